@@ -1,0 +1,155 @@
+"""Normalised Gaussian network (NGnet) features, eq. (3), batched over runs.
+
+Every run owns its own basis: centres ``mu [R, K, D]`` and the inverse Cholesky factors of the
+covariances ``[R, K, D, D]``. The features of a state are the softmax over the units'
+log-densities, so a state far from every centre still gives a finite vector that sums to one.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+
+class NGnet(nn.Module):
+    """``phi_k(x) = G(x; mu_k, Sigma_k) / sum_k' G(x; mu_k', Sigma_k')`` (eq. 3).
+
+    ``G`` is the Gaussian density, the ``|Sigma|^-1/2`` factor included (SPEC 1).
+
+    Args:
+        centres: ``[R, K, D]`` unit centres ``mu_k`` per run.
+        covariances: ``[R, K, D, D]`` full, symmetric positive-definite covariances ``Sigma_k``.
+
+    Calling the module maps states ``x [R, ..., D]`` to features ``[R, ..., K]``.
+    """
+
+    centres: torch.Tensor
+    cov_tril_inv: torch.Tensor
+    log_norm: torch.Tensor
+
+    def __init__(self, centres: torch.Tensor, covariances: torch.Tensor) -> None:
+        super().__init__()
+        if centres.dim() != 3:
+            raise ValueError(f"centres must be [R, K, D], got shape {tuple(centres.shape)}")
+        r, k, d = centres.shape
+        if covariances.shape != (r, k, d, d):
+            raise ValueError(
+                f"covariances must be [R, K, D, D] = {[r, k, d, d]}, "
+                f"got shape {tuple(covariances.shape)}"
+            )
+        chol = torch.linalg.cholesky(covariances)  # raises if some Sigma_k is not SPD
+        eye = torch.eye(d, dtype=chol.dtype, device=chol.device).expand_as(chol)
+        tril_inv = torch.linalg.solve_triangular(chol, eye, upper=False)
+        self.register_buffer("centres", centres.clone())
+        self.register_buffer("cov_tril_inv", tril_inv)
+        # log |Sigma|^-1/2 per unit; the (2 pi)^-D/2 factor is common to all units and cancels.
+        self.register_buffer("log_norm", -torch.diagonal(chol, dim1=-2, dim2=-1).log().sum(-1))
+
+    @property
+    def runs(self) -> int:
+        return self.centres.shape[0]
+
+    @property
+    def n_units(self) -> int:
+        return self.centres.shape[1]
+
+    @property
+    def state_dim(self) -> int:
+        return self.centres.shape[2]
+
+    def log_densities(self, x: torch.Tensor) -> torch.Tensor:
+        """Unnormalised log ``G(x; mu_k, Sigma_k)``: ``[R, ..., D] -> [R, ..., K]``."""
+        r, k, d = self.centres.shape
+        if x.shape[0] != r or x.shape[-1] != d:
+            raise ValueError(f"x must be [R={r}, ..., D={d}], got shape {tuple(x.shape)}")
+        batch = x.shape[1:-1]
+        flat = x.reshape(r, -1, 1, d)  # [R, N, 1, D]
+        diff = flat - self.centres.unsqueeze(1)  # [R, N, K, D]
+        if d == 1:
+            z = diff * self.cov_tril_inv.reshape(r, 1, k, 1)
+        else:
+            # z = L^-1 (x - mu), so that |z|^2 is the Mahalanobis distance
+            z = torch.einsum("rkde,rnke->rnkd", self.cov_tril_inv, diff)
+        logp = self.log_norm.unsqueeze(1) - 0.5 * z.square().sum(-1)  # [R, N, K]
+        return logp.reshape(r, *batch, k)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.softmax(self.log_densities(x), dim=-1)
+
+    @classmethod
+    def from_centres(
+        cls,
+        centres: Sequence[Sequence[float]] | torch.Tensor,
+        sigma: float | Sequence[float] | torch.Tensor,
+        runs: int = 1,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str = "cpu",
+    ) -> NGnet:
+        """The same basis for every run: ``centres [K, D]`` and one covariance for all units.
+
+        ``sigma`` is a variance (a scalar: ``sigma * I``), a vector of per-axis variances, or a
+        full ``[D, D]`` matrix. The 1-D task of section 4 is
+        ``NGnet.from_centres([[-2], [-1], [0], [1], [2]], 1 / 9)``.
+        """
+        mu = torch.as_tensor(centres, dtype=dtype, device=device)
+        if mu.dim() == 1:
+            mu = mu.unsqueeze(-1)
+        k, d = mu.shape
+        cov = torch.as_tensor(sigma, dtype=dtype, device=device)
+        if cov.dim() == 0:
+            cov = cov * torch.eye(d, dtype=dtype, device=device)
+        elif cov.dim() == 1:
+            cov = torch.diag(cov)
+        return cls(mu.expand(runs, k, d), cov.expand(runs, k, d, d))
+
+    @classmethod
+    def grid(
+        cls,
+        runs: int,
+        n_per_axis: Sequence[int],
+        low: Sequence[float],
+        high: Sequence[float],
+        std_scale: float = 0.4,
+        noise: float = 1.0,
+        centre_noise: float = 0.1,
+        std_noise: float = 0.3,
+        generators: Sequence[torch.Generator] | None = None,
+        dtype: torch.dtype = torch.float64,
+        device: torch.device | str = "cpu",
+    ) -> NGnet:
+        """A grid of units with per-run noise on centres and covariances (SPEC 1, section 5.1).
+
+        Centres start on ``linspace(low, high, n)`` per axis (spacing ``h``) with standard
+        deviation ``std_scale * h`` on each axis. Each centre coordinate then moves by
+        ``U(-c h, c h)`` with ``c = noise * centre_noise`` and each axis's standard deviation is
+        multiplied by ``U(1 - s, 1 + s)`` with ``s = noise * std_noise``: with the defaults,
+        ``U(-0.1 h, 0.1 h)`` and ``U(0.7, 1.3)``. ``noise=0`` gives the clean grid. Run ``r``
+        draws its noise from ``generators[r]`` (on the CPU, so a seed gives the same basis on
+        every device); the covariances stay axis-aligned.
+        """
+        if not (len(n_per_axis) == len(low) == len(high)):
+            raise ValueError("n_per_axis, low and high need one entry per state axis")
+        if noise < 0:
+            raise ValueError(f"noise must be >= 0, got {noise}")
+        axes = [torch.linspace(lo, hi, n, dtype=torch.float64) for n, lo, hi in
+                zip(n_per_axis, low, high, strict=True)]
+        spacing = torch.tensor([(hi - lo) / (n - 1) for n, lo, hi in
+                                zip(n_per_axis, low, high, strict=True)], dtype=torch.float64)
+        mesh = torch.meshgrid(*axes, indexing="ij")
+        base = torch.stack([m.reshape(-1) for m in mesh], dim=-1)  # [K, D], last axis fastest
+        k, d = base.shape
+        centres = base.expand(runs, k, d).clone()
+        std = (std_scale * spacing).expand(runs, k, d).clone()
+        if noise > 0:
+            if generators is None or len(generators) != runs:
+                raise ValueError("grid noise needs one torch.Generator per run")
+            for r, gen in enumerate(generators):
+                u_c = torch.rand(k, d, generator=gen, dtype=torch.float64)
+                u_s = torch.rand(k, d, generator=gen, dtype=torch.float64)
+                centres[r] += (2 * u_c - 1) * noise * centre_noise * spacing
+                std[r] *= 1 + (2 * u_s - 1) * noise * std_noise
+        cov = torch.diag_embed(std.square())
+        return cls(centres.to(dtype=dtype, device=device), cov.to(dtype=dtype, device=device))
+

@@ -18,8 +18,12 @@ def bootstrap_ci(values, level: float = 0.95, n_boot: int = 10_000,
     if v.ndim == 0 or v.shape[0] == 0:
         raise ValueError("bootstrap_ci needs at least one run along axis 0")
     rng = np.random.default_rng(seed)
-    idx = rng.integers(0, v.shape[0], size=(n_boot, v.shape[0]))
-    means = v[idx].mean(axis=1)  # [n_boot, ...]
+    r = v.shape[0]
+    idx = rng.integers(0, r, size=(n_boot, r))
+    # how often each run is drawn in each resample, so the means are one matrix product
+    counts = np.zeros((n_boot, r))
+    np.add.at(counts, (np.arange(n_boot)[:, None], idx), 1.0)
+    means = (counts @ v.reshape(r, -1) / r).reshape(n_boot, *v.shape[1:])
     alpha = (1.0 - level) / 2.0
     lo, hi = np.quantile(means, [alpha, 1.0 - alpha], axis=0)
     return lo, hi

@@ -59,24 +59,30 @@ class NGnet(nn.Module):
     def state_dim(self) -> int:
         return self.centres.shape[2]
 
-    def log_densities(self, x: torch.Tensor) -> torch.Tensor:
-        """Unnormalised log ``G(x; mu_k, Sigma_k)``: ``[R, ..., D] -> [R, ..., K]``."""
-        r, k, d = self.centres.shape
+    def log_densities(self, x: torch.Tensor, runs: torch.Tensor | None = None) -> torch.Tensor:
+        """Log ``G(x; mu_k, Sigma_k)`` up to a constant: ``[R, ..., D] -> [R, ..., K]``.
+
+        With ``runs`` (a ``[B]`` index tensor), ``x`` is ``[B, ..., D]`` and row ``b`` uses the
+        basis of run ``runs[b]``; the transition matrix needs that for a few (run, action) pairs.
+        """
+        centres, tril_inv, log_norm = self.centres, self.cov_tril_inv, self.log_norm
+        if runs is not None:
+            centres, tril_inv, log_norm = centres[runs], tril_inv[runs], log_norm[runs]
+        r, k, d = centres.shape
         if x.shape[0] != r or x.shape[-1] != d:
             raise ValueError(f"x must be [R={r}, ..., D={d}], got shape {tuple(x.shape)}")
         batch = x.shape[1:-1]
-        flat = x.reshape(r, -1, 1, d)  # [R, N, 1, D]
-        diff = flat - self.centres.unsqueeze(1)  # [R, N, K, D]
+        diff = x.reshape(r, -1, 1, d) - centres.unsqueeze(1)  # [R, N, K, D]
         if d == 1:
-            z = diff * self.cov_tril_inv.reshape(r, 1, k, 1)
+            z = diff * tril_inv.reshape(r, 1, k, 1)
         else:
             # z = L^-1 (x - mu), so that |z|^2 is the Mahalanobis distance
-            z = torch.einsum("rkde,rnke->rnkd", self.cov_tril_inv, diff)
-        logp = self.log_norm.unsqueeze(1) - 0.5 * z.square().sum(-1)  # [R, N, K]
+            z = torch.einsum("rkde,rnke->rnkd", tril_inv, diff)
+        logp = log_norm.unsqueeze(1) - 0.5 * z.square().sum(-1)  # [R, N, K]
         return logp.reshape(r, *batch, k)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.softmax(self.log_densities(x), dim=-1)
+    def forward(self, x: torch.Tensor, runs: torch.Tensor | None = None) -> torch.Tensor:
+        return torch.softmax(self.log_densities(x, runs), dim=-1)
 
     @classmethod
     def from_centres(

@@ -1,0 +1,29 @@
+# Fig. 2: how accurately a dynamics model predicts the next feature vector (section 4).
+#   python -m mixfs_torch.accuracy                        # MixFS, 10 runs, N_smp1 = 10..2000
+#   python -m mixfs_torch.accuracy model=simple runs=3
+#   python -m mixfs_torch.accuracy -m experiment=fig2     # Simple, MixFS, MixFS-autograd
+defaults:
+  - _self_
+  - model: mixfs
+  - env: line1d
+  # last, so that a preset overrides everything above it
+  - experiment: null
+
+runs: 10            # independent runs, batched as one tensor program
+seed: 0
+first_run: 0        # run r draws from the streams of (seed, first_run + r)
+alpha: 0.1          # step size of every on-line update
+n_samples: ${mixfs.range:10,2000,10}   # the N_smp1 at which every run is evaluated
+device: cpu         # cpu | cuda | cuda:N
+dtype: float64      # float64 | float32
+tensorboard: true
+per_run_curves: true   # TensorBoard: each run's curve beside the mean
+
+hydra:
+  run:
+    dir: outputs/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: outputs/multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

@@ -1,0 +1,1 @@
+"""Experiments as plain functions ``train(cfg) -> metrics`` that the Hydra apps and tests call."""

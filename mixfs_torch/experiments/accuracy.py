@@ -1,0 +1,109 @@
+"""Fig. 2: the RMS error of the predicted next feature vector against the number of samples.
+
+Each run trains one model on-line on its own stream of samples ``x ~ U(-2.5, 2.5)`` and is
+evaluated on the 251-point grid after its first ``N`` samples, for every ``N`` in
+``cfg.n_samples`` (SPEC 2: a model evaluated after its first N samples of a stream *is* a run
+with N samples).
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+from tqdm.auto import tqdm
+
+from mixfs_torch import config as C
+from mixfs_torch.features import NGnet
+from mixfs_torch.logging import Writer, write_json
+from mixfs_torch.models.base import DynamicsModel, Transition
+from mixfs_torch.seeding import run_generators
+from mixfs_torch.stats import bootstrap_ci
+
+log = logging.getLogger(__name__)
+
+
+def validate(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
+    """Every value this experiment reads, checked before any work."""
+    device, dtype = C.check_common(cfg)
+    C.check_model(cfg)
+    C.require(cfg, "n_samples",
+              lambda v: len(v) > 0 and all(C.is_int(n) and n >= 1 for n in v),
+              "a non-empty list of integers >= 1")
+    C.require(cfg, "env.features.sigma", lambda v: C.is_number(v) and v > 0, "a number > 0")
+    return device, dtype
+
+
+def rms_error(model: DynamicsModel, x: torch.Tensor, phi: torch.Tensor,
+              target: torch.Tensor) -> torch.Tensor:
+    """``[R]``: root mean square over points and features of ``f_a(phi, x) - target``."""
+    pred = model.predict(phi, x, 0)
+    return (pred - target).square().mean(dim=(-2, -1)).sqrt()
+
+
+def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]:
+    """Train ``cfg.runs`` models at once and return the metrics (also written to
+    ``output_dir/metrics.json`` with the TensorBoard curves, when ``output_dir`` is given)."""
+    device, dtype = validate(cfg)
+    runs = cfg.runs
+    n_samples = sorted(set(cfg.n_samples))
+    system = instantiate(cfg.env.system)
+    features = NGnet.from_centres(cfg.env.features.centres, cfg.env.features.sigma,
+                                  runs=runs, dtype=dtype, device=device)
+    model: DynamicsModel = instantiate(cfg.model, features=features,
+                                       n_actions=system.n_actions)
+
+    # every sample of every run up front: the loop below only learns
+    generators = run_generators(cfg.seed, runs, cfg.first_run)
+    xs = system.sample_states(generators, n_samples[-1], dtype=dtype, device=device)
+    xs_next = system.step(xs)
+    phis, phis_next = features(xs), features(xs_next)  # [R, N, K]
+    grid = system.evaluation_grid(dtype=dtype, device=device).expand(runs, -1, -1)
+    grid_phi, grid_target = features(grid), features(system.step(grid))
+
+    writer = Writer(output_dir if output_dir is not None and cfg.tensorboard else None,
+                    per_run=cfg.per_run_curves)
+    zeros = torch.zeros(runs, dtype=torch.long, device=device)
+    active = torch.ones(runs, dtype=torch.bool, device=device)
+    no_reward = torch.zeros(runs, dtype=dtype, device=device)
+    rms = []
+    checkpoints = iter(n_samples)
+    next_eval = next(checkpoints)
+    for n in tqdm(range(n_samples[-1]), desc=f"{model.label} x{runs} runs", disable=None,
+                  leave=False):
+        model.update(Transition(x=xs[:, n], phi=phis[:, n], action=zeros, reward=no_reward,
+                                x_next=xs_next[:, n], phi_next=phis_next[:, n], active=active))
+        if n + 1 == next_eval:
+            rms.append(rms_error(model, grid, grid_phi, grid_target))
+            writer.runs("losses/model_rms", rms[-1], next_eval)
+            next_eval = next(checkpoints, None)
+    rms_runs = torch.stack(rms, dim=1).double().cpu()  # [R, len(n_samples)]
+    lo, hi = bootstrap_ci(rms_runs.numpy())
+    metrics = {
+        "label": model.label,
+        "n_samples": n_samples,
+        "rms_mean": rms_runs.mean(0).tolist(),
+        "rms_ci95": [lo.tolist(), hi.tolist()],
+        "rms_runs": rms_runs.tolist(),
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
+    log.info("%s: mean RMS %.4g after %d samples, %.4g after %d", model.label,
+             metrics["rms_mean"][0], n_samples[0], metrics["rms_mean"][-1], n_samples[-1])
+    if output_dir is not None:
+        writer.hparams(_flat_hparams(cfg), {"hparams/final_rms": metrics["rms_mean"][-1]})
+        write_json(Path(output_dir) / "metrics.json", metrics)
+    writer.close()
+    return metrics
+
+
+def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:
+    flat = {"model": cfg.model._target_.rsplit(".", 1)[-1], "runs": cfg.runs,
+            "seed": cfg.seed, "alpha": cfg.alpha}
+    for key in ("update_rule", "lambda_x", "constrain"):
+        if key in cfg.model:
+            flat[f"model.{key}"] = cfg.model[key]
+    return flat

@@ -1,0 +1,94 @@
+"""What a job leaves behind: TensorBoard event files, ``metrics.json`` and checkpoints."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+log = logging.getLogger(__name__)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path`` and rename it over ``path``.
+
+    A crash part-way leaves either the old file or the new one, never a truncated one.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> None:
+    """``obj`` as indented JSON, written atomically."""
+    atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode())
+
+
+class Writer:
+    """A thin TensorBoard writer with the run dimension in mind.
+
+    ``runs(tag, values, step)`` logs the mean over runs as ``tag`` and each run as
+    ``tag/run_XX``, against one x-axis. ``log_dir=None`` gives a writer that records nothing.
+    """
+
+    def __init__(self, log_dir: str | os.PathLike | None, per_run: bool = True) -> None:
+        self.per_run = per_run
+        self._tb = None
+        if log_dir is not None:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self._tb = SummaryWriter(log_dir=str(log_dir))
+
+    def scalar(self, tag: str, value: float, step: int) -> None:
+        if self._tb is not None:
+            self._tb.add_scalar(tag, float(value), step)
+
+    def runs(self, tag: str, values: torch.Tensor, step: int) -> None:
+        """``values [R]``: their mean as ``tag`` and, with ``per_run``, each as ``tag/run_XX``."""
+        if self._tb is None:
+            return
+        v = values.detach().double().cpu()
+        self._tb.add_scalar(tag, float(v.mean()), step)
+        if self.per_run:
+            for r, x in enumerate(v.tolist()):
+                self._tb.add_scalar(f"{tag}/run_{r:02d}", x, step)
+
+    def text(self, tag: str, text: str) -> None:
+        if self._tb is not None:
+            self._tb.add_text(tag, text)
+
+    def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
+        """HParams into this job's own run (so a sweep compares in the HParams tab)."""
+        if self._tb is None:
+            return
+        from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+        clean = {k: v if isinstance(v, (int, float, str, bool)) else str(v)
+                 for k, v in hparams.items()}
+        exp, ssi, sei = hparams_summary(clean, dict(metrics))
+        writer = self._tb._get_file_writer()
+        for summary in (exp, ssi, sei):
+            writer.add_summary(summary)
+        for k, v in metrics.items():
+            self._tb.add_scalar(k, v)
+        rows = "\n".join(f"|{k}|{v}|" for k, v in clean.items())
+        self._tb.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")
+
+    def close(self) -> None:
+        if self._tb is not None:
+            self._tb.close()

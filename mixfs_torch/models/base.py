@@ -1,0 +1,148 @@
+"""The dynamics-model interface the planner sees, and the one transition type every learner uses."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from mixfs_torch.features import NGnet
+
+
+@dataclass
+class Transition:
+    """One real transition per run, all runs at once.
+
+    Attributes:
+        x: ``[R, D]`` state ``x_n``.
+        phi: ``[R, K]`` features ``phi(x_n)``.
+        action: ``[R]`` (long) action ``a_n``.
+        reward: ``[R]`` reward ``R_n``.
+        x_next: ``[R, D]`` the real next state ``x_{n+1}`` (also where the episode terminated).
+        phi_next: ``[R, K]`` the learning target ``phi(x_{n+1})``; zero where the episode
+            terminated (SPEC 4).
+        active: ``[R]`` (bool) the runs that made this transition; the others stay unchanged.
+    """
+
+    x: torch.Tensor
+    phi: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    x_next: torch.Tensor
+    phi_next: torch.Tensor
+    active: torch.Tensor
+
+
+def gather_actions(param: torch.Tensor, action: torch.Tensor | int,
+                   batch_ndim: int = 0) -> torch.Tensor:
+    """``param [R, A, *S]`` at ``action [R, ...]`` -> ``[R, ..., *S]``.
+
+    An int action is the same for every run and state: the result is ``[R, 1, ..., 1, *S]``
+    with ``batch_ndim`` ones, which broadcasts against a batch of states.
+    """
+    if isinstance(action, int):
+        p = param[:, action]
+        return p.view(p.shape[0], *([1] * batch_ndim), *p.shape[1:])
+    runs = torch.arange(param.shape[0], device=param.device)
+    return param[runs.view(-1, *([1] * (action.dim() - 1))), action]
+
+
+def matvec(matrix: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+    """``[..., M, N] @ [..., N] -> [..., M]``, broadcasting the leading dimensions."""
+    return (matrix @ vector.unsqueeze(-1)).squeeze(-1)
+
+
+def constrain_columns(F: torch.Tensor) -> torch.Tensor:
+    """The constraint of section 3.3.2 on ``F [..., K(j), K(i)]``.
+
+    Every entry is clipped to ``[0, 1]``; a column ``i`` (the successor distribution of feature
+    ``i``) whose sum exceeds 1 is divided by its sum.
+    """
+    F = F.clamp(0.0, 1.0)
+    total = F.sum(dim=-2, keepdim=True)
+    return F / total.clamp(min=1.0)
+
+
+class DynamicsModel(nn.Module, ABC):
+    """A learned model of the next feature vector, ``phi' ~ f_a(phi(x), x)``, for every run.
+
+    Subclasses keep their parameters as buffers with the run and action dimensions first
+    (``[R, A, ...]``) and implement ``predict``, ``update`` and ``_transition_columns``. The
+    feature transition matrix (eq. 9) is computed lazily per (run, action), as in section 3.3.1:
+    only when asked for, and only where the parameters changed since the last computation;
+    ``recomputed [R, A]`` counts the computations.
+
+    Args:
+        features: the run's basis, ``phi``.
+        n_actions: ``|A|``.
+        alpha: step size of the on-line updates.
+        constrain: apply the constraint of section 3.3.2 to the transition matrix.
+    """
+
+    recomputed: torch.Tensor
+    label: str = "model"  # the name figures and tables use
+
+    def __init__(self, features: NGnet, n_actions: int, alpha: float, constrain: bool) -> None:
+        super().__init__()
+        if n_actions < 1:
+            raise ValueError(f"n_actions must be >= 1, got {n_actions}")
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha}")
+        self.features = features
+        self.n_actions = n_actions
+        self.alpha = float(alpha)
+        self.constrain = bool(constrain)
+        r, k, _ = features.centres.shape
+        opts = {"dtype": features.centres.dtype, "device": features.centres.device}
+        self.register_buffer("_matrix", torch.zeros(r, n_actions, k, k, **opts))
+        self.register_buffer("_stale", torch.ones(r, n_actions, dtype=torch.bool,
+                                                  device=opts["device"]))
+        self.register_buffer("recomputed", torch.zeros(r, n_actions, dtype=torch.long,
+                                                       device=opts["device"]))
+
+    @property
+    def runs(self) -> int:
+        return self.features.runs
+
+    @property
+    def n_units(self) -> int:
+        return self.features.n_units
+
+    @abstractmethod
+    def predict(self, phi: torch.Tensor, x: torch.Tensor,
+                action: torch.Tensor | int) -> torch.Tensor:
+        """The predicted next feature vector: ``phi [R, ..., K]``, ``x [R, ..., D]``,
+        ``action [R, ...]`` or an int -> ``[R, ..., K]``."""
+
+    @abstractmethod
+    def update(self, transition: Transition) -> None:
+        """One on-line step on ``transition`` for every active run."""
+
+    @abstractmethod
+    def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Eq. (9) before any constraint, for the pairs ``(runs[b], actions[b])``: ``[B, K, K]``
+        with ``[b, j, i] = f_a(e_i, mu_i)[j]``."""
+
+    def _mark_changed(self, transition: Transition) -> None:
+        runs = torch.arange(self.runs, device=transition.action.device)
+        self._stale[runs, transition.action] |= transition.active
+
+    def transition_matrix(self, action: int | None = None) -> torch.Tensor:
+        """Feature transition matrices: ``F [R, K, K]`` for one action, ``[R, A, K, K]`` for all.
+
+        ``F[r, j, i]`` estimates the probability of going from feature ``i`` to feature ``j``.
+        """
+        stale = self._stale if action is None else self._stale[:, action:action + 1]
+        if bool(stale.any()):
+            runs, actions = stale.nonzero(as_tuple=True)
+            if action is not None:
+                actions = torch.full_like(actions, action)
+            F = self._transition_columns(runs, actions)
+            if self.constrain:
+                F = constrain_columns(F)
+            self._matrix[runs, actions] = F
+            self._stale[runs, actions] = False
+            self.recomputed[runs, actions] += 1
+        return self._matrix if action is None else self._matrix[:, action]

@@ -1,0 +1,52 @@
+"""The reward model ``R ~ b_a . phi(x)`` (eq. 5) and reward sources (section 5.3)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from mixfs_torch.features import NGnet
+from mixfs_torch.models.base import Transition, gather_actions
+
+
+class RewardModel(nn.Module):
+    """Linear reward model ``b [R, A, K]``, zero at the start.
+
+    Update (Alg. 1 line 14): ``b_a += alpha (R - b_a . phi) phi``.
+    """
+
+    b: torch.Tensor
+
+    def __init__(self, features: NGnet, n_actions: int, alpha: float) -> None:
+        super().__init__()
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha}")
+        self.features = features
+        self.alpha = float(alpha)
+        r, k, _ = features.centres.shape
+        self.register_buffer("b", torch.zeros(r, n_actions, k, dtype=features.centres.dtype,
+                                              device=features.centres.device))
+
+    def predict(self, phi: torch.Tensor, action: torch.Tensor | int) -> torch.Tensor:
+        """``[R, ..., K]`` features and ``[R, ...]`` actions -> ``[R, ...]`` rewards."""
+        return (gather_actions(self.b, action, phi.dim() - 2) * phi).sum(-1)
+
+    def update(self, transition: Transition) -> None:
+        tr = transition
+        runs = torch.arange(self.b.shape[0], device=tr.action.device)
+        b = self.b[runs, tr.action]  # [R, K]
+        error = (tr.reward - (b * tr.phi).sum(-1)) * self.alpha * tr.active
+        self.b[runs, tr.action] = b + error.unsqueeze(-1) * tr.phi
+
+    def set_reward_sources(self, states: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
+        """Embed reward sources ``{(x_i, R_i)}`` as prior knowledge (eqs. 13-14).
+
+        ``b_a = pinv([phi(x_1) ... phi(x_N)]^T) [R_1 ... R_N]^T`` for every action, in every run
+        (each with its own basis). ``states [N, D]``, ``rewards [N]``. Returns the index of each
+        source's largest feature, ``[R, N]``, where the planner's queue is seeded.
+        """
+        runs = self.b.shape[0]
+        phi = self.features(states.to(self.b).expand(runs, *states.shape))  # [R, N, K]
+        b = (torch.linalg.pinv(phi) @ rewards.to(self.b).unsqueeze(-1)).squeeze(-1)  # [R, K]
+        self.b.copy_(b.unsqueeze(1).expand_as(self.b))
+        return phi.argmax(dim=-1)

@@ -1,0 +1,39 @@
+"""The Simple dynamics model: a linear model in feature space (Alg. 1 lines 13-14, eq. 4)."""
+
+from __future__ import annotations
+
+import torch
+
+from mixfs_torch.features import NGnet
+from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec
+
+
+class SimpleDynamics(DynamicsModel):
+    """``phi' ~ F_a phi(x)`` with ``F [R, A, K, K]``, zero at the start.
+
+    Update (Alg. 1 line 13): ``F_a += alpha (phi' - F_a phi) phi^T``. Its transition matrix is
+    ``F_a`` as learned; ``constrain=True`` applies section 3.3.2 to it as well (SPEC 5).
+    """
+
+    F: torch.Tensor
+    label = "Simple"
+
+    def __init__(self, features: NGnet, n_actions: int, alpha: float,
+                 constrain: bool = False) -> None:
+        super().__init__(features, n_actions, alpha, constrain)
+        self.register_buffer("F", torch.zeros_like(self._matrix))
+
+    def predict(self, phi: torch.Tensor, x: torch.Tensor,
+                action: torch.Tensor | int) -> torch.Tensor:
+        return matvec(gather_actions(self.F, action, phi.dim() - 2), phi)
+
+    def update(self, transition: Transition) -> None:
+        tr = transition
+        runs = torch.arange(self.runs, device=tr.action.device)
+        F = self.F[runs, tr.action]  # [R, K, K]
+        error = (tr.phi_next - matvec(F, tr.phi)) * (self.alpha * tr.active.unsqueeze(-1))
+        self.F[runs, tr.action] = F + error.unsqueeze(-1) * tr.phi.unsqueeze(-2)
+        self._mark_changed(tr)
+
+    def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self.F[runs, actions]

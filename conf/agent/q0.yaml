@@ -1,0 +1,4 @@
+# @package _global_
+# Q(0)-learning: no planning, so no model is learned.
+defaults:
+  - override /planner: none

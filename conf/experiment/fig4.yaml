@@ -1,0 +1,11 @@
+# @package _global_
+# Fig. 4: Q(0), Dyna-MG(Simple) and Dyna-MG(MixFS) on map `wall`, 25 runs x 300 episodes.
+#   python -m mixfs_torch.navigate -m experiment=fig4
+#   python tools/plot_navigation.py outputs/multirun/navigate/<date> --out docs/fig4.png
+defaults:
+  - override /env: maze2d
+
+hydra:
+  sweeper:
+    params:
+      agent: q0,dyna_simple,dyna_mixfs

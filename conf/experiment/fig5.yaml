@@ -1,0 +1,14 @@
+# @package _global_
+# Fig. 5: as Fig. 4, the two Dyna agents starting from reward sources (section 5.3).
+# Q(0) has no reward model, so it is exactly the agent of Fig. 4.
+#   python -m mixfs_torch.navigate -m experiment=fig5
+#   python tools/plot_navigation.py outputs/multirun/navigate/<date> --out docs/fig5.png
+defaults:
+  - override /env: maze2d
+
+hydra:
+  sweeper:
+    params:
+      agent: q0,dyna_simple,dyna_mixfs
+
+reward_sources: true

@@ -1,0 +1,8 @@
+# MG prioritized sweeping (Alg. 1 lines 15-24); its values are the top-level keys.
+_target_: mixfs_torch.agent.DynaMG
+n_plan: ${n_plan}
+th1: ${th1}
+th2: ${th2}
+gamma: ${gamma}
+alpha: ${alpha}
+order: sequential   # sequential (Alg. 1, the definition) | parallel (faster, approximate)

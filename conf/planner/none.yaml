@@ -1,0 +1,2 @@
+# Q(0)-learning: no planning (Alg. 1 with N_plan = 0), so no model is learned either.
+_target_: null

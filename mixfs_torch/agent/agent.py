@@ -1,0 +1,47 @@
+"""One real step of linear Dyna-MG for every run: act, learn Q, learn the models, plan (Alg. 1)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from mixfs_torch.agent.dyna_mg import DynaMG
+from mixfs_torch.agent.q import LinearQ
+from mixfs_torch.models.base import DynamicsModel, Transition
+from mixfs_torch.models.reward import RewardModel
+
+
+class DynaAgent(nn.Module):
+    """Q(0) plus, where a planner is given, the dynamics and reward models and MG sweeping.
+
+    Without a planner (or with ``n_plan = 0``) this is Q(0)-learning; its models would never be
+    read, so none are learned.
+    """
+
+    def __init__(self, q: LinearQ, model: DynamicsModel | None = None,
+                 reward: RewardModel | None = None, planner: DynaMG | None = None) -> None:
+        super().__init__()
+        if planner is not None and (model is None or reward is None):
+            raise ValueError("a planner needs a dynamics model and a reward model")
+        self.q, self.model, self.reward, self.planner = q, model, reward, planner
+
+    @property
+    def plans(self) -> bool:
+        return self.planner is not None and self.planner.n_plan > 0
+
+    def act(self, phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        return self.q.act(phi, u)
+
+    def learn(self, tr: Transition) -> torch.Tensor:
+        """Alg. 1 lines 9-24 on one transition per run; returns the TD error ``[R]``.
+
+        ``tr.phi_next`` is the learning target: zero where the episode terminated.
+        """
+        delta = self.q.update(tr.phi, tr.action, tr.reward, tr.phi_next, tr.active)
+        if self.plans:
+            self.model.update(tr)
+            self.reward.update(tr)
+            self.planner.put_features(tr.phi, delta, tr.active)
+            self.planner.plan(self.q.theta, self.model.transition_matrix, self.reward.b,
+                              tr.active)
+        return delta

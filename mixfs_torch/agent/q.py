@@ -1,0 +1,68 @@
+"""Linear action values (eq. 1), the Boltzmann policy and Q(0)-learning (Alg. 1 lines 9-11)."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+
+class LinearQ(nn.Module):
+    """``Q(x, a) = theta_a . phi(x)`` with ``theta [R, A, K]``, zero at the start (SPEC 4).
+
+    Args:
+        runs, n_actions, n_units: ``R``, ``A``, ``K``.
+        alpha: step size of Q(0).
+        gamma: discount factor.
+        tau: temperature of the Boltzmann policy.
+    """
+
+    theta: torch.Tensor
+
+    def __init__(self, runs: int, n_actions: int, n_units: int, alpha: float, gamma: float,
+                 tau: float, dtype: torch.dtype = torch.float64,
+                 device: torch.device | str = "cpu") -> None:
+        super().__init__()
+        if not alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {alpha}")
+        if not 0 <= gamma < 1:
+            raise ValueError(f"gamma must be in [0, 1), got {gamma}")
+        if not tau > 0:
+            raise ValueError(f"tau must be > 0, got {tau}")
+        self.alpha, self.gamma, self.tau = float(alpha), float(gamma), float(tau)
+        self.register_buffer("theta", torch.zeros(runs, n_actions, n_units, dtype=dtype,
+                                                  device=device))
+
+    def values(self, phi: torch.Tensor) -> torch.Tensor:
+        """``phi [R, ..., K] -> Q [R, ..., A]``."""
+        r, a, k = self.theta.shape
+        flat = phi.reshape(r, -1, k)
+        return (flat @ self.theta.transpose(1, 2)).reshape(*phi.shape[:-1], a)
+
+    def act(self, phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Boltzmann actions ``pi(a | x) ~ exp(Q(x, a) / tau)`` from one uniform per run.
+
+        ``phi [R, K]``, ``u [R]`` in ``[0, 1)`` -> ``[R]`` (long): the first action whose
+        cumulative probability exceeds ``u`` (inverse-CDF sampling, so a run's action depends
+        only on its own stream).
+        """
+        probs = torch.softmax(self.values(phi) / self.tau, dim=-1)  # [R, A]
+        below = probs.cumsum(-1) <= u.unsqueeze(-1)
+        return below.sum(-1).clamp(max=probs.shape[-1] - 1)
+
+    def greedy(self, phi: torch.Tensor) -> torch.Tensor:
+        return self.values(phi).argmax(-1)
+
+    def update(self, phi: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
+               phi_next: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
+        """One Q(0) step for every active run; returns the TD error ``delta [R]``.
+
+        ``delta = R + gamma max_a theta_a . phi' - theta_{a_n} . phi`` and
+        ``theta_{a_n} += alpha delta phi`` (Alg. 1 lines 10-11). ``phi_next`` is the target:
+        the zero vector where the episode terminated (SPEC 4). Waiting runs get ``delta = 0``.
+        """
+        runs = torch.arange(self.theta.shape[0], device=phi.device)
+        theta_a = self.theta[runs, action]  # [R, K]
+        q_next = (self.theta @ phi_next.unsqueeze(-1)).squeeze(-1).amax(-1)  # [R]
+        delta = (reward + self.gamma * q_next - (theta_a * phi).sum(-1)) * active
+        self.theta[runs, action] = theta_a + (self.alpha * delta).unsqueeze(-1) * phi
+        return delta

@@ -1,0 +1,33 @@
+"""Shared fixtures. Slow tests run in a reduced form unless ``pytest --full`` is given."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from hydra.core.global_hydra import GlobalHydra
+
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption("--full", action="store_true",
+                     help="run the slow tests at the paper's full size")
+
+
+@pytest.fixture
+def full(request: pytest.FixtureRequest) -> bool:
+    """True under ``pytest --full``: slow tests use the paper's sizes, not a reduced form."""
+    return bool(request.config.getoption("--full"))
+
+
+@pytest.fixture
+def conf_dir() -> str:
+    return CONF_DIR
+
+
+@pytest.fixture(autouse=True)
+def _clear_hydra():
+    GlobalHydra.instance().clear()
+    yield
+    GlobalHydra.instance().clear()

@@ -1,0 +1,88 @@
+"""Benchmarks: wall time of the paper's multiruns and per-agent step rates.
+
+    python tools/bench.py                 # everything below
+    python tools/bench.py fig2            # the Fig. 2 multirun, process start-up included
+    python tools/bench.py fig4            # the Fig. 4 multirun and steps per second per agent
+
+Each figure is the median over ``--repeats`` runs; ratios are taken within one invocation, since
+the machines this runs on are shared and noisy.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def time_command(args: list[str], repeats: int) -> list[float]:
+    times = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            subprocess.run([sys.executable, *args, f"hydra.sweep.dir={tmp}/sweep",
+                            f"hydra.run.dir={tmp}/run"], cwd=ROOT, check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            times.append(time.perf_counter() - t0)
+    return times
+
+
+def bench_multirun(name: str, app: str, repeats: int) -> None:
+    times = time_command(["-m", app, "-m", f"experiment={name}"], repeats)
+    print(f"{name}: multirun wall time median {statistics.median(times):.2f} s "
+          f"(min {min(times):.2f}, max {max(times):.2f}, {repeats} repeats, start-up included)")
+
+
+def bench_agents(repeats: int, episodes: int) -> None:
+    """Real steps per second summed over runs, per agent, with R = 1 and R = 25."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from mixfs_torch.experiments.navigation import Navigation
+
+    torch.set_num_threads(1)
+    rows = []
+    for agent in ("q0", "dyna_simple", "dyna_mixfs"):
+        rates = {}
+        for runs in (1, 25):
+            with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+                cfg = compose("navigate", overrides=[f"agent={agent}", f"runs={runs}",
+                                                      f"episodes={episodes}"])
+            samples = []
+            for _ in range(repeats):
+                nav = Navigation(cfg, torch.device("cpu"), torch.float64)
+                t0 = time.perf_counter()
+                while not nav.finished:
+                    nav.step()
+                samples.append(int(nav.real_steps) / (time.perf_counter() - t0))
+            rates[runs] = statistics.median(samples)
+        rows.append((agent, rates[1], rates[25]))
+    print(f"real steps per second summed over runs ({episodes} episodes, median of {repeats}):")
+    print("| agent | R = 1 | R = 25 | ratio |")
+    print("| --- | ---: | ---: | ---: |")
+    for agent, r1, r25 in rows:
+        print(f"| {agent} | {r1:,.0f} | {r25:,.0f} | {r25 / r1:.1f}x |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", nargs="*", default=["fig2", "fig4"], choices=["fig2", "fig4"])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--episodes", type=int, default=50,
+                        help="episodes per run for the steps-per-second table")
+    args = parser.parse_args(argv)
+    if "fig2" in args.what:
+        bench_multirun("fig2", "mixfs_torch.accuracy", args.repeats)
+    if "fig4" in args.what:
+        bench_multirun("fig4", "mixfs_torch.navigate", args.repeats)
+        bench_agents(args.repeats, args.episodes)
+
+
+if __name__ == "__main__":
+    main()

@@ -62,7 +62,7 @@ def check_device(cfg: DictConfig, key: str = "device") -> torch.device:
 def check_common(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
     """The keys every app has: runs, seed, first_run, alpha, device, dtype."""
     require(cfg, "runs", lambda v: is_int(v) and v >= 1, "an integer >= 1")
-    require(cfg, "seed", is_int, "an integer")
+    require(cfg, "seed", lambda v: is_int(v) and v >= 0, "an integer >= 0")
     require(cfg, "first_run", lambda v: is_int(v) and v >= 0, "an integer >= 0")
     require(cfg, "alpha", lambda v: is_number(v) and v > 0, "a number > 0")
     dtype = DTYPES[require(cfg, "dtype", lambda v: v in DTYPES, " or ".join(DTYPES))]

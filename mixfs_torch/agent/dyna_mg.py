@@ -96,24 +96,28 @@ class DynaMG(nn.Module):
                 self._sweep_parallel(theta, F, b, pred, F_i, a_best)
 
     def _sweep_sequential(self, theta, F, b, pred, F_i, a_best) -> None:
-        runs = self._runs
         count = pred.sum(1)
         k_max = int(count.max())
         if k_max == 0:
             return
-        # the predecessors of each run in increasing order, padded at the end
-        order = torch.where(pred, self._units, self._units.numel()).sort(dim=1).values
-        for k in range(k_max):
-            ok = k < count
-            j = torch.where(ok, order[:, k], 0)
-            a = a_best[runs, j]
-            column = F[runs, a, :, j]  # [R, K]: F_a e_j
-            q_next = (theta @ column.unsqueeze(-1)).squeeze(-1).amax(-1)  # max_a' theta_a'.F_a e_j
-            theta_aj = theta[runs, a, j]
-            delta = (b[runs, a, j] + self.gamma * q_next - theta_aj) * ok
-            theta[runs, a, j] = theta_aj + self.alpha * delta
-            queued = self.queue[runs, j]
-            self.queue[runs, j] = torch.maximum(queued, (delta * F_i[runs, j]).abs() * ok)
+        runs, (r, n_actions, k) = self._runs, theta.shape
+        # each run's predecessors in increasing order (padding after them), and everything about
+        # them that the sweep does not change, gathered once
+        order = torch.where(pred, self._units, k).sort(dim=1).values[:, :k_max].clamp(max=k - 1)
+        ok = (self._units[:k_max] < count.unsqueeze(1)).to(theta.dtype)  # [R, k_max]
+        a = a_best.gather(1, order)
+        flat = (runs.unsqueeze(1) * n_actions + a) * k + order  # into theta / b as [R * A * K]
+        columns = F[runs.unsqueeze(1), a, :, order]  # [R, k_max, K]: F_a e_j
+        reward = b.reshape(-1)[flat]
+        weight = F_i.gather(1, order)  # F_a[i, j]
+        slots = runs.unsqueeze(1) * k + order  # into the queue as [R * K]
+        theta_flat, queue_flat = theta.view(-1), self.queue.view(-1)
+        for n in range(k_max):
+            # max_a' theta_a' . F_a e_j, with every earlier update of this sweep in theta
+            q_next = (theta @ columns[:, n].unsqueeze(-1)).squeeze(-1).amax(-1)
+            delta = (reward[:, n] + self.gamma * q_next - theta_flat[flat[:, n]]) * ok[:, n]
+            theta_flat.index_add_(0, flat[:, n], self.alpha * delta)
+            queue_flat.scatter_reduce_(0, slots[:, n], (delta * weight[:, n]).abs(), "amax")
         self.updates += count
 
     def _sweep_parallel(self, theta, F, b, pred, F_i, a_best) -> None:

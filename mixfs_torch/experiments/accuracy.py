@@ -34,6 +34,9 @@ def validate(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
     C.require(cfg, "n_samples",
               lambda v: len(v) > 0 and all(C.is_int(n) and n >= 1 for n in v),
               "a non-empty list of integers >= 1")
+    C.require(cfg, "env.features.centres",
+              lambda v: len(v) >= 1 and all(len(c) == 1 and C.is_number(c[0]) for c in v),
+              "a non-empty list of [x] centres, one per unit")
     C.require(cfg, "env.features.sigma", lambda v: C.is_number(v) and v > 0, "a number > 0")
     return device, dtype
 

@@ -224,3 +224,20 @@ def _flat_hparams(cfg: DictConfig, name: str) -> dict[str, Any]:
         flat[key] = cfg[key]
     flat["env.map"] = cfg.env.map
     return flat
+
+
+def summary(metrics: dict[str, Any]) -> str:
+    """A few lines for the terminal: the AUC with its interval and the last episodes."""
+    returns = torch.tensor(metrics["returns"])
+    lengths = torch.tensor(metrics["lengths"], dtype=torch.float64)
+    runs, episodes = returns.shape
+    tail = min(20, episodes)
+    lo, hi = metrics["auc_ci95"]
+    last = returns[:, -tail:]
+    return "\n".join([
+        f"{metrics['label']}: {runs} runs x {episodes} episodes",
+        f"  AUC (mean return over all episodes): {metrics['auc_mean']:.4f}  95% CI [{lo:.4f}, "
+        f"{hi:.4f}]",
+        f"  last {tail} episodes: mean return {last.mean():.4f}, mean length "
+        f"{lengths[:, -tail:].mean():.1f}, goal reached in {(last > 0).double().mean():.0%}",
+    ])

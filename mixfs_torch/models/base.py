@@ -133,7 +133,10 @@ class DynamicsModel(nn.Module, ABC):
         """Feature transition matrices: ``F [R, K, K]`` for one action, ``[R, A, K, K]`` for all.
 
         ``F[r, j, i]`` estimates the probability of going from feature ``i`` to feature ``j``.
+        The result is the model's cache, not a copy: read it, keep it only until the next update.
         """
+        if action is not None and not 0 <= action < self.n_actions:
+            raise IndexError(f"action must be in [0, {self.n_actions}), got {action}")
         stale = self._stale if action is None else self._stale[:, action:action + 1]
         if bool(stale.any()):
             runs, actions = stale.nonzero(as_tuple=True)

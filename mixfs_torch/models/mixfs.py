@@ -80,7 +80,7 @@ class MixFS(DynamicsModel):
         tr = transition
         runs = torch.arange(self.runs, device=tr.action.device)
         dF, W, d = self.dF[runs, tr.action], self.W[runs, tr.action], self.d[runs, tr.action]
-        step = self.alpha * tr.active.unsqueeze(-1)  # [R, 1]: 0 for the runs that wait
+        step = self.alpha * tr.active.unsqueeze(-1).to(dF.dtype)  # [R, 1]: 0 for the runs that wait
         if self.update_rule is UpdateRule.two_step:
             # Alg. 2: both errors come from the predictions made before the update
             x_pred = tr.x + matvec(W, tr.phi) + d  # line 1

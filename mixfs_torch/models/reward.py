@@ -35,7 +35,7 @@ class RewardModel(nn.Module):
         tr = transition
         runs = torch.arange(self.b.shape[0], device=tr.action.device)
         b = self.b[runs, tr.action]  # [R, K]
-        error = (tr.reward - (b * tr.phi).sum(-1)) * self.alpha * tr.active
+        error = (tr.reward - (b * tr.phi).sum(-1)) * (self.alpha * tr.active.to(b.dtype))
         self.b[runs, tr.action] = b + error.unsqueeze(-1) * tr.phi
 
     def set_reward_sources(self, states: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:

@@ -31,7 +31,8 @@ class SimpleDynamics(DynamicsModel):
         tr = transition
         runs = torch.arange(self.runs, device=tr.action.device)
         F = self.F[runs, tr.action]  # [R, K, K]
-        error = (tr.phi_next - matvec(F, tr.phi)) * (self.alpha * tr.active.unsqueeze(-1))
+        step = self.alpha * tr.active.unsqueeze(-1).to(F.dtype)  # [R, 1]: 0 for the runs that wait
+        error = (tr.phi_next - matvec(F, tr.phi)) * step
         self.F[runs, tr.action] = F + error.unsqueeze(-1) * tr.phi.unsqueeze(-2)
         self._mark_changed(tr)
 

@@ -1,0 +1,421 @@
+"""The 2-D robot navigation task of the paper's section 5.1 (SPEC 3), in two forms.
+
+``Maze2DEnv`` is the Gymnasium environment of one robot, registered as ``mixfs_torch/Maze2D-v0``;
+it is the reference. ``BatchedMaze2D`` moves ``R`` robots at once in torch, one per independent
+run, and agrees with ``Maze2DEnv`` step for step. Both take their constants from ``Maze2DTask``.
+
+The rule (SPEC 3): an action is ``n_substeps`` sub-steps of length ``substep`` along the action's
+direction. A sub-step whose segment ``x -> x + dx`` touches a wall (closed segments: touching and
+collinear overlap count) slides instead: ``dx`` becomes its projection on the first such wall's
+direction, and if that projected segment touches any wall the sub-step does not move. After every
+sub-step, a robot outside ``[-bound, bound]^2`` or inside the closed goal disc ends the episode;
+the sub-steps left in that action are not executed.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from numbers import Real
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+#: Named maps: lists of wall segments ``[x1, y1, x2, y2]`` (SPEC 3).
+MAPS: dict[str, list[list[float]]] = {
+    "wall": [[-0.1, 1.0, 0.1, -0.2]],
+    "open": [],
+}
+
+#: Unit directions of the actions, in the paper's order: up, left, down, right.
+DIRECTIONS: tuple[tuple[float, float], ...] = ((0.0, 1.0), (-1.0, 0.0), (0.0, -1.0), (1.0, 0.0))
+
+# A wall, precomputed: a = (ax, ay), b = (bx, by), w = b - a, |w|^2, then its box.
+Wall = tuple[float, float, float, float, float, float, float, float, float, float, float]
+
+
+def _touches(x: float, y: float, dx: float, dy: float, wall: Wall) -> bool:
+    """Whether the closed segment ``(x, y) -> (x + dx, y + dy)`` meets the closed wall."""
+    ax, ay, bx, by, wx, wy, _, x_lo, x_hi, y_lo, y_hi = wall
+    qx, qy = x + dx, y + dy
+    # The move's ends strictly on one side of the wall's line, or the wall's ends strictly on one
+    # side of the move's line: apart. (BatchedMaze2D computes these four numbers the same way.)
+    if (wx * (y - ay) - wy * (x - ax)) * (wx * (qy - ay) - wy * (qx - ax)) > 0:
+        return False
+    if (dx * (ay - y) - dy * (ax - x)) * (dx * (by - y) - dy * (bx - x)) > 0:
+        return False
+    # Both tests pass for crossing segments and for collinear ones; the boxes tell the latter.
+    return (
+        (x <= x_hi or qx <= x_hi)
+        and (x >= x_lo or qx >= x_lo)
+        and (y <= y_hi or qy <= y_hi)
+        and (y >= y_lo or qy >= y_lo)
+    )
+
+
+def _number(key: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
+        raise ValueError(f"{key} must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _point(key: str, value: Any) -> tuple[float, float]:
+    try:
+        x, y = value
+    except (TypeError, ValueError):
+        raise ValueError(f"{key} must be a point (x, y), got {value!r}") from None
+    return _number(f"{key}[0]", x), _number(f"{key}[1]", y)
+
+
+def _walls(map: str, walls: Sequence[Sequence[float]] | None) -> tuple[tuple[float, ...], ...]:
+    if map not in MAPS:
+        raise ValueError(f"map must be one of {sorted(MAPS)}, got {map!r}")
+    segments = MAPS[map] if walls is None else walls
+    out = []
+    for i, segment in enumerate(segments):
+        try:
+            values = list(segment)
+        except TypeError:
+            values = []
+        if len(values) != 4 or not all(
+            isinstance(v, Real) and not isinstance(v, bool) and math.isfinite(v) for v in values
+        ):
+            raise ValueError(
+                f"walls[{i}] must be 4 finite numbers [x1, y1, x2, y2], got {segment!r}"
+            )
+        x1, y1, x2, y2 = (float(v) for v in values)
+        if x1 == x2 and y1 == y2:
+            raise ValueError(
+                f"walls[{i}] = {values} has zero length, so it has no direction to slide along"
+            )
+        out.append((x1, y1, x2, y2))
+    return tuple(out)
+
+
+class Maze2DTask:
+    """The task's constants and its scalar sub-step rule (SPEC 3; paper section 5.1).
+
+    Both environments hold one as ``task``; ``act`` is the reference physics. The defaults are
+    the paper's: the area ``[-1, 1]^2``, start ``(-0.8, 0.1)``, the goal disc of radius 0.15 around
+    ``(0.75, 0.0)``, 10 sub-steps of 0.03 per action, rewards +1 (goal), -0.5 (outside), -0.003
+    per action, and truncation after 100 actions.
+
+    Args:
+        map: a name in ``MAPS`` (``"wall"`` or ``"open"``).
+        walls: segments ``[x1, y1, x2, y2]`` that replace the map's walls (``[]``: none).
+    """
+
+    def __init__(
+        self,
+        *,
+        map: str = "wall",
+        walls: Sequence[Sequence[float]] | None = None,
+        start: Sequence[float] = (-0.8, 0.1),
+        goal: Sequence[float] = (0.75, 0.0),
+        goal_radius: float = 0.15,
+        substep: float = 0.03,
+        n_substeps: int = 10,
+        max_steps: int = 100,
+        goal_reward: float = 1.0,
+        out_reward: float = -0.5,
+        action_cost: float = -0.003,
+        bound: float = 1.0,
+    ) -> None:
+        self.map = map
+        self.walls = _walls(map, walls)
+        self.bound = _number("bound", bound)
+        if self.bound <= 0:
+            raise ValueError(f"bound must be > 0, got {bound!r}")
+        self.start = _point("start", start)
+        if max(abs(c) for c in self.start) > self.bound:
+            raise ValueError(f"start must lie in [-bound, bound]^2 = [-{bound}, {bound}]^2, "
+                             f"got {start!r}")
+        self.goal = _point("goal", goal)
+        self.goal_radius = _number("goal_radius", goal_radius)
+        if self.goal_radius < 0:
+            raise ValueError(f"goal_radius must be >= 0, got {goal_radius!r}")
+        self.substep = _number("substep", substep)
+        if self.substep <= 0:
+            raise ValueError(f"substep must be > 0, got {substep!r}")
+        for key, value in (("n_substeps", n_substeps), ("max_steps", max_steps)):
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                raise ValueError(f"{key} must be an integer >= 1, got {value!r}")
+        self.n_substeps = int(n_substeps)
+        self.max_steps = int(max_steps)
+        self.goal_reward = _number("goal_reward", goal_reward)
+        self.out_reward = _number("out_reward", out_reward)
+        self.action_cost = _number("action_cost", action_cost)
+
+        #: one sub-step's displacement per action, ``[4][2]``
+        self.moves = tuple((ux * self.substep, uy * self.substep) for ux, uy in DIRECTIONS)
+        self._goal_r2 = self.goal_radius * self.goal_radius
+        self._segments: tuple[Wall, ...] = tuple(
+            (ax, ay, bx, by, bx - ax, by - ay, (bx - ax) * (bx - ax) + (by - ay) * (by - ay),
+             min(ax, bx), max(ax, bx), min(ay, by), max(ay, by))
+            for ax, ay, bx, by in self.walls
+        )
+
+    def __repr__(self) -> str:
+        return f"Maze2DTask(map={self.map!r}, walls={[list(w) for w in self.walls]})"
+
+    def act(self, x: float, y: float, action: int) -> tuple[float, float, float, bool]:
+        """One action from ``(x, y)``: returns ``(x', y', reward, terminated)`` (SPEC 3)."""
+        dx, dy = self.moves[action]
+        gx, gy = self.goal
+        bound, goal_r2 = self.bound, self._goal_r2
+        reward = self.action_cost
+        for _ in range(self.n_substeps):
+            mx, my = self._slide(x, y, dx, dy)
+            x, y = x + mx, y + my
+            if abs(x) > bound or abs(y) > bound:
+                return x, y, reward + self.out_reward, True
+            if (x - gx) * (x - gx) + (y - gy) * (y - gy) <= goal_r2:
+                return x, y, reward + self.goal_reward, True
+            if mx == 0.0 and my == 0.0:
+                break  # stuck: every later sub-step would start here and stay here
+        return x, y, reward, False
+
+    def _slide(self, x: float, y: float, dx: float, dy: float) -> tuple[float, float]:
+        """The displacement of one sub-step from ``(x, y)`` that wants to move by ``(dx, dy)``."""
+        walls = self._segments
+        for wall in walls:
+            if _touches(x, y, dx, dy, wall):
+                wx, wy, ww = wall[4:7]
+                k = (dx * wx + dy * wy) / ww
+                sx, sy = k * wx, k * wy
+                # One projection only: a slide that touches any wall (this one too) is no move.
+                for other in walls:
+                    if _touches(x, y, sx, sy, other):
+                        return 0.0, 0.0
+                return sx, sy
+        return dx, dy
+
+
+class Maze2DEnv(gym.Env[np.ndarray, np.int64]):
+    """The navigation task as a Gymnasium environment (SPEC 3; paper section 5.1).
+
+    Observations are the position ``[2]`` as float32 in ``[-(bound + substep), bound + substep]``
+    (the area padded by one sub-step: an episode ends at the first sub-step outside). The position
+    itself is kept in float64 (``position``). Actions: 0 up, 1 left, 2 down, 3 right. An episode
+    *terminates* on leaving the area (-0.5) or entering the goal (+1); each action costs -0.003;
+    after ``max_steps`` actions it is *truncated* (the env does this itself, so it is registered
+    without a ``TimeLimit``). The env is deterministic; ``reset(seed=...)`` only seeds
+    ``np_random``. Keywords as in ``Maze2DTask``.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, *, render_mode: str | None = None, **task: Any) -> None:
+        if render_mode is not None:
+            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+        self.task = Maze2DTask(**task)
+        pad = self.task.bound + self.task.substep
+        self.observation_space = gym.spaces.Box(-pad, pad, shape=(2,), dtype=np.float32)
+        self.action_space = gym.spaces.Discrete(len(DIRECTIONS))
+        self._position: np.ndarray | None = None
+        self._t = 0
+
+    @property
+    def position(self) -> np.ndarray:
+        """The robot's position ``[2]`` in float64 (a copy)."""
+        if self._position is None:
+            raise RuntimeError("call reset() first")
+        return self._position.copy()
+
+    @property
+    def t(self) -> int:
+        """Actions taken in the current episode."""
+        return self._t
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        self._position = np.array(self.task.start, dtype=np.float64)
+        self._t = 0
+        return self._position.astype(np.float32), {}
+
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        if self._position is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.action_space.contains(action):
+            raise ValueError(f"action must be one of 0, 1, 2, 3, got {action!r}")
+        x, y, reward, terminated = self.task.act(
+            float(self._position[0]), float(self._position[1]), int(action)
+        )
+        self._position = np.array((x, y), dtype=np.float64)
+        self._t += 1
+        truncated = not terminated and self._t >= self.task.max_steps
+        return self._position.astype(np.float32), reward, terminated, truncated, {}
+
+
+class BatchedMaze2D:
+    """``R`` robots of ``Maze2DEnv`` moved at once in torch, one per run (SPEC 3, DESIGN).
+
+    State: ``position [R, 2]`` and ``t [R]`` (actions taken in the current episode). A robot whose
+    episode ended stays at its final position until ``reset`` sends it back to the start. With the
+    default float64 it gives ``Maze2DEnv``'s positions, rewards and flags.
+
+    How a step is computed: every robot's ``n_substeps`` positions are found at once by a
+    cumulative sum, which performs the reference's sequential additions, and the first sub-step
+    outside or in the goal ends the action. That is exact for every robot whose whole move
+    touches no wall, since each sub-step's segment lies on it. The few robots whose move does touch
+    a wall are then redone one by one by ``Maze2DTask.act``, the reference's own code (in float64
+    whatever ``dtype`` is): for a handful of robots that is far cheaper than a batched loop of ten
+    sub-steps of some forty small tensor ops each. Finding them costs one host sync per step on a
+    map with walls.
+
+    Args:
+        runs: ``R``.
+        dtype, device: of all tensors; ``action`` and masks must be on ``device``.
+        **task: the keywords of ``Maze2DTask`` (``map``, ``walls``, ``start``, ...).
+    """
+
+    def __init__(
+        self,
+        runs: int,
+        *,
+        dtype: torch.dtype = torch.float64,
+        device: str | torch.device = "cpu",
+        **task: Any,
+    ) -> None:
+        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
+            raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
+        self.task = Maze2DTask(**task)
+        self.runs = runs
+        self.dtype = dtype
+        self.device = torch.device(device)
+        n, like = self.task.n_substeps, {"dtype": dtype, "device": self.device}
+
+        # Row 4 of the per-action tables is "stay", the action of inactive runs.
+        moves = torch.tensor((*self.task.moves, (0.0, 0.0)), **like)  # [5, 2]
+        self._substeps = moves.unsqueeze(1).expand(5, n, 2).contiguous()  # [5, n, 2]
+        cost = self.task.action_cost
+        self._cost = torch.tensor(cost, **like)
+        self._cost_out = torch.tensor(cost + self.task.out_reward, **like)
+        self._cost_goal = torch.tensor(cost + self.task.goal_reward, **like)
+        self._zero = torch.tensor(0.0, **like)
+        self._start = torch.tensor(self.task.start, **like)
+        self._goal = torch.tensor(self.task.goal, **like)
+        self._goal_r2 = self.task.goal_radius * self.task.goal_radius
+        self._arange = torch.arange(runs, device=self.device)
+
+        self.walls = torch.tensor(self.task.walls, **like).reshape(-1, 4)  # [W, 4]
+        n_walls = self.walls.shape[0]
+        a, b = self.walls[:, :2], self.walls[:, 2:]
+        normal = torch.stack((a[:, 1] - b[:, 1], b[:, 0] - a[:, 0]), -1)  # [W, 2]: w turned +90 deg
+        # The unit vector across each action's axis (up: x, left: y, ...; stay: any).
+        across = torch.tensor([[1.0, 0.0], [0.0, 1.0], [1.0, 0.0], [0.0, 1.0], [0.0, 1.0]], **like)
+        # The wall test of step() forms _touches' four signed numbers for the whole move as
+        # (path point - wall point) . vector, laid out [pair, member, W, 2]: pair 0 is the move's
+        # start and end against the wall's line (vector: its normal), pair 1 the wall's two ends
+        # against the move's line (vector: across; for an axis-aligned move that is all it takes).
+        self._path_rows = torch.tensor([[[0], [n]], [[0], [0]]], device=self.device)
+        self._wall_points = torch.stack((torch.stack((a, a)), torch.stack((a, b))))  # [2, 2, W, 2]
+        line = normal.expand(5, 2, n_walls, 2)
+        ends = across.view(5, 1, 1, 2).expand(5, 2, n_walls, 2)
+        self._normals = torch.stack((line, ends), 1).contiguous()  # [5, 2, 2, W, 2]
+
+        #: run-steps whose move touched a wall and were redone by ``Maze2DTask.act``
+        self.sequential_steps = 0
+        self.position = self._start.expand(runs, 2).clone()
+        self.t = torch.zeros(runs, dtype=torch.long, device=self.device)
+
+    def reset(self, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """Send the runs in ``mask [R]`` (all if ``None``) back to the start; returns ``[R, 2]``."""
+        if mask is None:
+            self.position = self._start.expand(self.runs, 2).clone()
+            self.t = torch.zeros_like(self.t)
+        else:
+            self.position = torch.where(mask.unsqueeze(1), self._start, self.position)
+            self.t = torch.where(mask, 0, self.t)
+        return self.position
+
+    def step(
+        self, action: torch.Tensor, active: torch.Tensor | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One action per run: ``action [R]`` long; the runs off in ``active [R]`` stay put.
+
+        Returns ``position [R, 2]``, ``reward [R]``, ``terminated [R]`` and ``truncated [R]``
+        (bool); inactive runs get reward 0 and false flags, and their ``t`` does not advance.
+        The returned tensors are new each step; do not modify ``position`` in place.
+        """
+        if action.shape != (self.runs,):
+            raise ValueError(f"action must be [R] = [{self.runs}], got {list(action.shape)}")
+        n, task = self.task.n_substeps, self.task
+        if active is not None:
+            action = torch.where(active, action, 4)
+
+        # path[:, k] is the position after k sub-steps if no wall is in the way: [R, n + 1, 2].
+        path = torch.cat((self.position.unsqueeze(1), self._substeps[action]), 1).cumsum(1)
+        moved = path[:, 1:]
+        off = moved - self._goal
+        outside = (moved.abs() > task.bound).any(-1)  # [R, n]
+        ended = outside | ((off * off).sum(-1) <= self._goal_r2)
+        if active is not None:
+            ended &= active.unsqueeze(1)
+        terminated = ended.any(1)
+        # argmax gives the first maximum (documented). Not ended.max(1): on bool it starts the
+        # thread pool even for a [25, 10] tensor, milliseconds on a busy 2-core CPU.
+        k = ended.byte().argmax(1)
+        # Outside wins over the goal in the same sub-step, as in Maze2DTask.act.
+        reward = torch.where(
+            terminated,
+            torch.where(outside[self._arange, k], self._cost_out, self._cost_goal),
+            self._cost if active is None else torch.where(active, self._cost, self._zero),
+        )
+        position = path[self._arange, torch.where(terminated, k + 1, n)]
+
+        if self.walls.shape[0]:
+            # _touches for the whole move. If it is clear, so is every sub-step, bit for bit:
+            # along an axis-aligned move each of the four numbers is, in floats too, a monotone
+            # function of the moving coordinate, so none changes sign between start and end.
+            side = (path[:, self._path_rows] - self._wall_points) * self._normals[action]
+            # [R, 2, 2, W] -> [R, 2, W]: a product <= 0 means the pair is not apart.
+            touching = (side.sum(-1).prod(2) <= 0).all(1).any(1)
+            if active is not None:
+                touching &= active
+            (rows,) = touching.nonzero(as_tuple=True)  # the step's one host sync
+            if len(rows):
+                self._redo(rows, action, position, reward, terminated)
+
+        self.t = self.t + (1 if active is None else active)
+        truncated = (self.t >= task.max_steps) & ~terminated
+        if active is not None:
+            truncated &= active
+        self.position = position
+        return position, reward, terminated, truncated
+
+    def _redo(
+        self,
+        rows: torch.Tensor,
+        action: torch.Tensor,
+        position: torch.Tensor,
+        reward: torch.Tensor,
+        terminated: torch.Tensor,
+    ) -> None:
+        """Overwrite ``rows`` of the step's results by ``Maze2DTask.act``, sub-step by sub-step."""
+        starts, actions = self.position.tolist(), action.tolist()
+        done = [self.task.act(*starts[r], actions[r]) for r in rows.tolist()]
+        self.sequential_steps += len(done)
+        x, y, r, e = zip(*done, strict=True)
+        like = {"dtype": self.dtype, "device": self.device}
+        position[rows] = torch.tensor((x, y), **like).T
+        reward[rows] = torch.tensor(r, **like)
+        terminated[rows] = torch.tensor(e, device=self.device)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """``position [R, 2]`` and ``t [R]``, for checkpoints."""
+        return {"position": self.position.clone(), "t": self.t.clone()}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        position, t = state["position"], state["t"]
+        if tuple(position.shape) != (self.runs, 2) or tuple(t.shape) != (self.runs,):
+            raise ValueError(
+                f"state must hold position [{self.runs}, 2] and t [{self.runs}], got "
+                f"{list(position.shape)} and {list(t.shape)}"
+            )
+        self.position = position.to(dtype=self.dtype, device=self.device).clone()
+        self.t = t.to(dtype=torch.long, device=self.device).clone()

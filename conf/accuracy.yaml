@@ -16,6 +16,7 @@ alpha: 0.1          # step size of every on-line update
 n_samples: ${mixfs.range:10,2000,10}   # the N_smp1 at which every run is evaluated
 device: cpu         # cpu | cuda | cuda:N
 dtype: float64      # float64 | float32
+threads: 1          # torch's intra-op threads (small tensors gain nothing from more); null: torch's choice
 tensorboard: true
 per_run_curves: true   # TensorBoard: each run's curve beside the mean
 

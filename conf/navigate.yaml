@@ -19,6 +19,7 @@ seed: 0
 first_run: 0        # run r draws from the streams of (seed, first_run + r)
 device: cpu         # cpu | cuda | cuda:N
 dtype: float64      # float64 | float32
+threads: 1          # torch's intra-op threads (small tensors gain nothing from more); null: torch's choice
 
 # section 5.1
 gamma: 0.9

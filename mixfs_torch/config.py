@@ -60,13 +60,22 @@ def check_device(cfg: DictConfig, key: str = "device") -> torch.device:
 
 
 def check_common(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
-    """The keys every app has: runs, seed, first_run, alpha, device, dtype."""
+    """The keys every app has: runs, seed, first_run, alpha, device, dtype, threads.
+
+    Sets torch's intra-op threads to ``threads``: the tensors here are small, so more threads
+    only cost, and parallel jobs on one machine must not oversubscribe its cores.
+    """
     require(cfg, "runs", lambda v: is_int(v) and v >= 1, "an integer >= 1")
     require(cfg, "seed", lambda v: is_int(v) and v >= 0, "an integer >= 0")
     require(cfg, "first_run", lambda v: is_int(v) and v >= 0, "an integer >= 0")
     require(cfg, "alpha", lambda v: is_number(v) and v > 0, "a number > 0")
     dtype = DTYPES[require(cfg, "dtype", lambda v: v in DTYPES, " or ".join(DTYPES))]
-    return check_device(cfg), dtype
+    threads = require(cfg, "threads", lambda v: v is None or (is_int(v) and v >= 1),
+                      "null or an integer >= 1")
+    device = check_device(cfg)
+    if threads is not None:
+        torch.set_num_threads(threads)
+    return device, dtype
 
 
 def check_model(cfg: DictConfig) -> None:

@@ -1,7 +1,6 @@
 """Normalised Gaussian network (NGnet) features, eq. (3), batched over runs.
 
-Every run owns its own basis: centres ``mu [R, K, D]`` and the inverse Cholesky factors of the
-covariances ``[R, K, D, D]``. The features of a state are the softmax over the units'
+Every run owns its own basis: centres ``mu [R, K, D]`` and covariances ``[R, K, D, D]``. The features of a state are the softmax over the units'
 log-densities, so a state far from every centre still gives a finite vector that sums to one.
 """
 
@@ -23,16 +22,23 @@ class NGnet(nn.Module):
         covariances: ``[R, K, D, D]`` full, symmetric positive-definite covariances ``Sigma_k``.
 
     Calling the module maps states ``x [R, ..., D]`` to features ``[R, ..., K]``.
+
+    Each log-density is a quadratic form in ``x``, so all of them are one matrix product of the
+    monomials ``(x_d x_e, x_d, 1)`` with per-unit coefficients: the features of many states cost
+    one batched ``matmul`` and a softmax. In float64 the expansion loses nothing that matters
+    (the error grows like ``|x|^2 * 1e-16``); in float32 it is about ``1e-5`` in the log-density
+    inside the area.
     """
 
     centres: torch.Tensor
-    cov_tril_inv: torch.Tensor
-    log_norm: torch.Tensor
+    covariances: torch.Tensor
+    coefficients: torch.Tensor
 
     def __init__(self, centres: torch.Tensor, covariances: torch.Tensor) -> None:
         super().__init__()
-        if centres.dim() != 3:
-            raise ValueError(f"centres must be [R, K, D], got shape {tuple(centres.shape)}")
+        if centres.dim() != 3 or centres.shape[1] < 1:
+            raise ValueError(f"centres must be [R, K, D] with K >= 1, got shape "
+                             f"{tuple(centres.shape)}")
         r, k, d = centres.shape
         if covariances.shape != (r, k, d, d):
             raise ValueError(
@@ -40,12 +46,16 @@ class NGnet(nn.Module):
                 f"got shape {tuple(covariances.shape)}"
             )
         chol = torch.linalg.cholesky(covariances)  # raises if some Sigma_k is not SPD
-        eye = torch.eye(d, dtype=chol.dtype, device=chol.device).expand_as(chol)
-        tril_inv = torch.linalg.solve_triangular(chol, eye, upper=False)
+        precision = torch.cholesky_inverse(chol)  # [R, K, D, D]
+        # log G = -0.5 x'Px + (P mu)'x - 0.5 mu'P mu - 0.5 log|Sigma| (+ a constant that cancels)
+        linear = (precision @ centres.unsqueeze(-1)).squeeze(-1)  # [R, K, D]
+        constant = (-0.5 * (centres * linear).sum(-1)
+                    - torch.diagonal(chol, dim1=-2, dim2=-1).log().sum(-1))  # [R, K]
+        coefficients = torch.cat([-0.5 * precision.reshape(r, k, d * d), linear,
+                                  constant.unsqueeze(-1)], dim=-1)  # [R, K, D*D + D + 1]
         self.register_buffer("centres", centres.clone())
-        self.register_buffer("cov_tril_inv", tril_inv)
-        # log |Sigma|^-1/2 per unit; the (2 pi)^-D/2 factor is common to all units and cancels.
-        self.register_buffer("log_norm", -torch.diagonal(chol, dim1=-2, dim2=-1).log().sum(-1))
+        self.register_buffer("covariances", covariances.clone())
+        self.register_buffer("coefficients", coefficients.transpose(1, 2).contiguous())
 
     @property
     def runs(self) -> int:
@@ -65,24 +75,21 @@ class NGnet(nn.Module):
         With ``runs`` (a ``[B]`` index tensor), ``x`` is ``[B, ..., D]`` and row ``b`` uses the
         basis of run ``runs[b]``; the transition matrix needs that for a few (run, action) pairs.
         """
-        centres, tril_inv, log_norm = self.centres, self.cov_tril_inv, self.log_norm
-        if runs is not None:
-            centres, tril_inv, log_norm = centres[runs], tril_inv[runs], log_norm[runs]
-        r, k, d = centres.shape
+        coefficients = self.coefficients if runs is None else self.coefficients[runs]
+        r, d, k = coefficients.shape[0], self.state_dim, self.n_units
         if x.shape[0] != r or x.shape[-1] != d:
             raise ValueError(f"x must be [R={r}, ..., D={d}], got shape {tuple(x.shape)}")
-        batch = x.shape[1:-1]
-        diff = x.reshape(r, -1, 1, d) - centres.unsqueeze(1)  # [R, N, K, D]
-        if d == 1:
-            z = diff * tril_inv.reshape(r, 1, k, 1)
-        else:
-            # z = L^-1 (x - mu), so that |z|^2 is the Mahalanobis distance
-            z = torch.einsum("rkde,rnke->rnkd", tril_inv, diff)
-        logp = log_norm.unsqueeze(1) - 0.5 * z.square().sum(-1)  # [R, N, K]
-        return logp.reshape(r, *batch, k)
+        flat = x.reshape(r, -1, d)  # [R, N, D]
+        n = flat.shape[1]
+        monomials = torch.cat([(flat.unsqueeze(-1) * flat.unsqueeze(-2)).reshape(r, n, d * d),
+                               flat, flat.new_ones(r, n, 1)], dim=-1)  # [R, N, D*D + D + 1]
+        return (monomials @ coefficients).reshape(*x.shape[:-1], k)
 
     def forward(self, x: torch.Tensor, runs: torch.Tensor | None = None) -> torch.Tensor:
-        return torch.softmax(self.log_densities(x, runs), dim=-1)
+        # the softmax, written out: on the CPU this is about twice as fast in float64
+        logp = self.log_densities(x, runs)
+        g = (logp - logp.amax(dim=-1, keepdim=True)).exp_()
+        return g / g.sum(dim=-1, keepdim=True)
 
     @classmethod
     def from_centres(

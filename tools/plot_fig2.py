@@ -87,14 +87,15 @@ def plot(curves: list[dict], out: Path, title: str, log_x: bool = True,
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description="Fig. 2 (paper section 4): mean RMS of the predicted next feature vector "
-                    "per model against N_smp1, with 95%% bootstrap bands over runs; prints a "
+                    "per model against N_smp1, with 95% bootstrap bands over runs; prints a "
                     "Markdown table of the mean RMS at N_smp1 = "
                     + ", ".join(map(str, TABLE_N)) + ".")
     parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
                         help="Hydra multirun directories of accuracy jobs (or job directories)")
     parser.add_argument("--out", type=Path, default=Path("fig2.png"),
                         help="PNG to write (default: %(default)s)")
-    parser.add_argument("--title", default="Fig. 2: accuracy of the dynamics models (1-D task)")
+    parser.add_argument("--title", default="Fig. 2: accuracy of the dynamics models (1-D task)",
+                        help="figure title (default: %(default)s)")
     parser.add_argument("--linear-x", action="store_true",
                         help="linear N_smp1 axis instead of the default logarithmic one, which "
                              "gives the few-sample end its share of the width")

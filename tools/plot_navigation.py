@@ -20,6 +20,7 @@ sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve
 import runs  # noqa: E402
 
 LAST = 20  # episodes at the end of training that the table's last column averages
+MAX_PATH = 10_000  # actions; the environment truncates long before, this only guards the loop
 
 
 def moving_average(x: np.ndarray, n: int) -> np.ndarray:
@@ -69,7 +70,10 @@ def plot_curves(curves: list[dict], out: Path, title: str, smooth: int) -> None:
     runs.use_agg()
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7.2, 4.6), layout="constrained")
+    longest = max(len(c["label"]) for c in curves)
+    ncols = min(len(curves), 3 if longest <= 18 else 2 if longest <= 34 else 1)
+    legend_rows = -(-len(curves) // ncols) + (2 if smooth > 1 else 1)  # entries and title
+    fig, ax = plt.subplots(figsize=(7.2, 4.3 + 0.25 * legend_rows), layout="constrained")
     for c in curves:
         style = runs.agent_style(c["label"])
         r, e = c["returns"].shape
@@ -83,8 +87,10 @@ def plot_curves(curves: list[dict], out: Path, title: str, smooth: int) -> None:
     ax.grid(True, alpha=0.3)
     legend_title = "mean over runs, 95% bootstrap band"
     if smooth > 1:
-        legend_title += f"\nmoving average over {smooth} episodes"
-    ax.legend(title=legend_title, loc="lower right")
+        legend_title += f"\neach run a moving average over its last {smooth} episodes"
+    # below the axes: a learning curve fills its panel somewhere, whatever the agents did
+    fig.legend(title=legend_title, loc="outside lower center", ncols=ncols, fontsize=9,
+               title_fontsize=9)
     fig.savefig(out, dpi=runs.DPI)
     plt.close(fig)
 
@@ -120,21 +126,45 @@ def q_values(theta, features, x: np.ndarray) -> np.ndarray:
         return (phi @ theta.T).numpy()
 
 
-def maze_env(maze: dict):
-    """The reference environment on the job's maze."""
-    from mixfs_torch.envs.maze2d import Maze2DEnv
-
-    return Maze2DEnv(walls=[list(w) for w in maze["walls"]], start=tuple(maze["start"]),
-                     goal=tuple(maze["goal"]), goal_radius=float(maze["goal_radius"]))
+# the task constants that the job's env config holds beside the maze (mixfs_torch.envs.maze2d)
+TASK_KEYS = ("bound", "substep", "n_substeps", "max_steps", "goal_reward", "out_reward",
+             "action_cost")
 
 
-def greedy_path(theta, features, maze: dict, env_factory=maze_env) -> tuple[np.ndarray, str]:
-    """Roll out ``argmax_a Q(x, a)`` from the start: positions ``[T + 1, D]`` and how it ended."""
-    env = env_factory(maze)
+def maze_task(job: runs.Job) -> dict:
+    """The job's maze (``metrics["maze"]``) with the task constants of its env config."""
+    maze = job.metrics.get("maze")
+    if not maze:
+        raise runs.RunsError(f"{job.path / 'metrics.json'}: no 'maze'")
+    env_cfg = job.config.get("env") or {}
+    return {**{k: env_cfg[k] for k in TASK_KEYS if k in env_cfg}, **maze}
+
+
+def maze_env(task: dict):
+    """The reference environment on a job's maze (``maze_task``)."""
+    try:
+        from mixfs_torch.envs.maze2d import Maze2DEnv
+    except ImportError as e:
+        raise runs.RunsError("the maze figure rolls out the greedy path in "
+                             "mixfs_torch.envs.maze2d.Maze2DEnv, which cannot be imported: "
+                             f"{e}") from e
+    return Maze2DEnv(walls=[list(w) for w in task["walls"]], start=tuple(task["start"]),
+                     goal=tuple(task["goal"]), goal_radius=float(task["goal_radius"]),
+                     **{k: task[k] for k in TASK_KEYS if k in task})
+
+
+def greedy_path(theta, features, maze: dict, env_factory=None) -> tuple[np.ndarray, str]:
+    """Roll out ``argmax_a Q(x, a)`` from the start: positions ``[T + 1, D]`` and how it ended.
+
+    ``env_factory(maze)`` builds the environment (default: ``maze_env``).
+    """
+    env = (env_factory or maze_env)(maze)
     obs, _ = env.reset(seed=0)
     path = [np.asarray(obs, dtype=np.float64)]
     terminated = truncated = False
-    while not (terminated or truncated):
+    for _ in range(MAX_PATH):
+        if terminated or truncated:
+            break
         action = int(np.argmax(q_values(theta, features, path[-1])))
         obs, _, terminated, truncated, _ = env.step(action)
         path.append(np.asarray(obs, dtype=np.float64))
@@ -153,18 +183,17 @@ def greedy_path(theta, features, maze: dict, env_factory=maze_env) -> tuple[np.n
 
 
 def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
-              env_factory=maze_env) -> None:
+              env_factory=None) -> None:
+    """One panel per agent: run 0's ``max_a Q`` on a ``grid x grid`` map, the maze, its path."""
     runs.use_agg()
     import matplotlib.patheffects as pe
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle
+    from matplotlib.patches import Circle, Rectangle
 
     panels = []
     for c in curves:
         job = c["agent"].jobs[0]
-        maze = job.metrics.get("maze")
-        if not maze:
-            raise runs.RunsError(f"{job.path / 'metrics.json'}: no 'maze'")
+        maze = maze_task(job)
         theta, features = load_final_state(job)
         b = float(maze.get("bound", 1.0))
         axis = np.linspace(-b, b, grid)
@@ -173,19 +202,20 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
         path, how = greedy_path(theta, features, maze, env_factory)
         panels.append((c["label"], maze, b, value, path, how))
 
-    vmin = min(p[3].min() for p in panels)
-    vmax = max(p[3].max() for p in panels)
-    if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
-        vmin, vmax = vmin - 0.5, vmax + 0.5
     n = len(panels)
-    cols = min(n, 4)
+    cols = n if n <= 4 else min(4, -(-n // 2))
     rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols + 1.0, 3.9 * rows),
-                             layout="constrained", squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.0 * rows), layout="constrained",
+                             squeeze=False)
     outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
     for ax, (label, maze, b, value, path, how) in zip(axes.flat, panels, strict=False):
+        # a colour scale per panel: reward sources lift an agent's values well above the others'
+        vmin, vmax = float(value.min()), float(value.max())
+        if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
+            vmin, vmax = vmin - 0.5, vmax + 0.5
         image = ax.imshow(value, origin="lower", extent=(-b, b, -b, b), cmap="viridis",
                           vmin=vmin, vmax=vmax, interpolation="nearest")
+        fig.colorbar(image, ax=ax, shrink=0.8, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
         for x1, y1, x2, y2 in maze["walls"]:
             ax.plot([x1, x2], [y1, y2], color="black", lw=4, solid_capstyle="round")
         ax.add_patch(Circle(maze["goal"], maze["goal_radius"], facecolor="gold", alpha=0.6,
@@ -196,17 +226,18 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
                 label="start")
         ax.plot(*path[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
                 label="path's end")
-        ax.set_xlim(-b, b)
-        ax.set_ylim(-b, b)
+        ax.add_patch(Rectangle((-b, -b), 2 * b, 2 * b, fill=False, edgecolor="black", lw=1.5))
+        margin = 0.06 * b  # a path that leaves the area ends one sub-step outside it
+        ax.set_xlim(-b - margin, b + margin)
+        ax.set_ylim(-b - margin, b + margin)
         ax.set_aspect("equal")
         ax.set_xlabel("$x_1$")
         ax.set_ylabel("$x_2$")
-        ax.set_title(f"{label}\ngreedy path: {how}", fontsize=9,
+        ax.set_title(f"{label}\ngreedy path: {how}", fontsize=8.5,
                      color=runs.agent_style(label)["color"])
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     axes.flat[0].legend(loc="lower left", fontsize=7, framealpha=0.8)
-    fig.colorbar(image, ax=axes, shrink=0.85, label=r"$\max_a Q(x, a)$, run 0")
     fig.suptitle(title)
     fig.savefig(out, dpi=runs.DPI)
     plt.close(fig)
@@ -215,13 +246,14 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         description="Figs. 4 and 5 (paper section 5): mean return per episode per agent with "
-                    "95%% bootstrap bands over runs; prints a Markdown table of the area under "
+                    "95% bootstrap bands over runs; prints a Markdown table of the area under "
                     f"the curve and the mean return over the last {LAST} episodes.")
     parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
                         help="Hydra multirun directories of navigation jobs (or job directories)")
     parser.add_argument("--out", type=Path, default=Path("fig4.png"),
                         help="PNG of the learning curves (default: %(default)s)")
-    parser.add_argument("--title", default="Learning curves of the navigation task")
+    parser.add_argument("--title", default="Learning curves of the navigation task",
+                        help="figure title, e.g. \"Fig. 4: map wall\" (default: %(default)s)")
     parser.add_argument("--maze", type=Path, metavar="PNG",
                         help="also draw each agent's value function and greedy path (run 0) "
                              "on the maze into this PNG")
@@ -248,7 +280,8 @@ def main(argv: list[str] | None = None) -> None:
     runs.log.info("wrote %s", args.out)
     if args.maze is not None:
         try:
-            plot_maze(curves, args.maze, f"{args.title}: value functions and greedy paths")
+            plot_maze(curves, args.maze,
+                      f"{args.title}: value function and greedy path of run 0")
         except runs.RunsError as e:
             parser.error(str(e))
         runs.log.info("wrote %s", args.maze)

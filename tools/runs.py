@@ -136,33 +136,80 @@ def load_jobs(roots: list[str | Path], kind: str) -> list[Job]:
     return jobs
 
 
+def _plans(job: Job) -> bool:
+    """Whether the job's agent plans; Q(0) has no reward model for reward sources to change."""
+    planner = job.config.get("planner")
+    if isinstance(planner, dict) and "_target_" in planner:
+        return planner["_target_"] is not None
+    return job.label != "Q(0)"
+
+
 def _uses_reward_sources(job: Job) -> bool:
-    return bool(job.config.get("reward_sources", False))
+    return bool(job.config.get("reward_sources", False)) and _plans(job)
+
+
+def _run_ids(job: Job) -> set[tuple] | None:
+    """``(seed, run)`` of every run the job holds, where its config says (mixfs_torch.seeding)."""
+    c = job.config
+    if not all(isinstance(c.get(k), int) for k in ("seed", "first_run", "runs")):
+        return None
+    return {(c["seed"], c["first_run"] + r) for r in range(c["runs"])}
 
 
 def group_agents(jobs: list[Job]) -> list[Agent]:
     """The jobs grouped by label, in the order of ``label_order``.
 
-    Where a label occurs both with and without reward sources (Fig. 4 and Fig. 5 directories
-    plotted together), the runs with reward sources become their own agent,
-    ``"<label> + reward sources"``, instead of being pooled with the others.
+    Where some jobs use reward sources and others do not (Fig. 4 and Fig. 5 directories plotted
+    together), the planning agents with reward sources become agents of their own,
+    ``"<label> + reward sources"``, instead of being pooled with the others. A job whose runs
+    (seed and run index) another job of the same agent already holds is left out, so that the
+    Q(0) job of Fig. 5, the same agent as Fig. 4's, is not counted twice.
     """
-    by_label: dict[str, list[Job]] = {}
-    for job in jobs:
-        by_label.setdefault(job.label, []).append(job)
+    mixed = len({_uses_reward_sources(j) for j in jobs}) > 1
     agents: dict[str, Agent] = {}
-    for label, group in by_label.items():
-        if len({_uses_reward_sources(j) for j in group}) > 1:
-            for job in group:
-                name = f"{label} + reward sources" if _uses_reward_sources(job) else label
-                agents.setdefault(name, Agent(name)).jobs.append(job)
-        else:
-            agents[label] = Agent(label, group)
+    for job in jobs:
+        name = f"{job.label} + reward sources" if mixed and _uses_reward_sources(job) else job.label
+        agent = agents.setdefault(name, Agent(name))
+        ids = _run_ids(job)
+        if ids is not None and any(ids & (_run_ids(j) or set()) for j in agent.jobs):
+            log.warning("%s: %s holds runs (same seed and run index) that another job of this "
+                        "agent holds; left out", name, job.path)
+            continue
+        agent.jobs.append(job)
     for agent in agents.values():
         if len(agent.jobs) > 1:
             log.info("%s: runs of %d jobs pooled (%s)", agent.label, len(agent.jobs),
                      ", ".join(str(j.path) for j in agent.jobs))
+            differ = _config_differences([j.config for j in agent.jobs])
+            if differ:
+                log.warning("%s: the pooled jobs' configs differ in %s; give them different "
+                            "labels if they are different agents", agent.label, ", ".join(differ))
     return sorted(agents.values(), key=lambda a: label_order(a.label))
+
+
+# keys in which the jobs of one agent may differ: they say which runs a job holds and how it
+# ran, not what the agent is
+_RUN_KEYS = {"seed", "first_run", "runs", "device", "dtype", "hydra", "tensorboard",
+             "per_run_curves", "log_every"}
+
+
+def _flatten(config: dict, prefix: str = "") -> dict:
+    flat = {}
+    for key, value in config.items():
+        if key in _RUN_KEYS:
+            continue
+        if isinstance(value, dict):
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _config_differences(configs: list[dict]) -> list[str]:
+    """The dotted keys whose values are not the same in all ``configs``."""
+    flat = [_flatten(c) for c in configs]
+    keys = sorted(set().union(*flat))
+    return [k for k in keys if any(f.get(k, "<unset>") != flat[0].get(k, "<unset>") for f in flat)]
 
 
 # Colours are fixed per model so that an agent looks the same in every figure.
@@ -217,6 +264,7 @@ def mean_interval(mean: float, lo: float, hi: float, fmt: str = "{:.4f}") -> str
 def markdown_table(header: list[str], rows: list[list[str]], right: set[int] = frozenset()) -> str:
     """A Markdown table; columns whose index is in ``right`` are right-aligned."""
     widths = [max(len(str(c)) for c in col) for col in zip(header, *rows, strict=True)]
+
     def line(cells):
         return "| " + " | ".join(str(c).rjust(w) if i in right else str(c).ljust(w)
                                  for i, (c, w) in enumerate(zip(cells, widths, strict=True))) + " |"
@@ -237,11 +285,15 @@ def use_agg() -> None:
 
 
 def plain_log_ticks(axis) -> None:
-    """Tick labels of a log axis as plain numbers (0.05, 100), minor ones too on a short range."""
+    """Tick labels of a log axis as plain numbers (0.05, 100); on a range of at most 1.5 decades
+    the minor ticks at 2, 3 and 5 times a power of ten are labelled too."""
     from matplotlib.ticker import FuncFormatter, NullFormatter
 
-    plain = FuncFormatter(lambda v, _: f"{v:g}")
-    axis.set_major_formatter(plain)
+    def minor(v, _):
+        mantissa = v / 10 ** np.floor(np.log10(v) + 1e-9)
+        return f"{v:g}" if round(mantissa) in (2, 3, 5) else ""
+
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
     lo, hi = axis.get_view_interval()
     short = lo > 0 and np.log10(hi / lo) <= 1.5
-    axis.set_minor_formatter(plain if short else NullFormatter())
+    axis.set_minor_formatter(FuncFormatter(minor) if short else NullFormatter())

@@ -97,27 +97,34 @@ class DynaMG(nn.Module):
 
     def _sweep_sequential(self, theta, F, b, pred, F_i, a_best) -> None:
         count = pred.sum(1)
-        k_max = int(count.max())
-        if k_max == 0:
+        n_max = int(count.max())
+        if n_max == 0:
             return
         runs, (r, n_actions, k) = self._runs, theta.shape
-        # each run's predecessors in increasing order (padding after them), and everything about
-        # them that the sweep does not change, gathered once
-        order = torch.where(pred, self._units, k).sort(dim=1).values[:, :k_max].clamp(max=k - 1)
-        ok = (self._units[:k_max] < count.unsqueeze(1)).to(theta.dtype)  # [R, k_max]
-        a = a_best.gather(1, order)
-        flat = (runs.unsqueeze(1) * n_actions + a) * k + order  # into theta / b as [R * A * K]
-        columns = F[runs.unsqueeze(1), a, :, order]  # [R, k_max, K]: F_a e_j
-        reward = b.reshape(-1)[flat]
-        weight = F_i.gather(1, order)  # F_a[i, j]
-        slots = runs.unsqueeze(1) * k + order  # into the queue as [R * K]
-        theta_flat, queue_flat = theta.view(-1), self.queue.view(-1)
-        for n in range(k_max):
-            # max_a' theta_a' . F_a e_j, with every earlier update of this sweep in theta
-            q_next = (theta @ columns[:, n].unsqueeze(-1)).squeeze(-1).amax(-1)
-            delta = (reward[:, n] + self.gamma * q_next - theta_flat[flat[:, n]]) * ok[:, n]
-            theta_flat.index_add_(0, flat[:, n], self.alpha * delta)
-            queue_flat.scatter_reduce_(0, slots[:, n], (delta * weight[:, n]).abs(), "amax")
+        # each run's predecessors j_1 < j_2 < ... (padded after the last), and all that the sweep
+        # itself does not change about them, gathered once
+        order = torch.where(pred, self._units, k).sort(dim=1).values[:, :n_max].clamp(max=k - 1)
+        ok = (self._units[:n_max] < count.unsqueeze(1)).to(theta.dtype)  # [R, n]
+        a = a_best.gather(1, order)  # [R, n]
+        flat = (runs.unsqueeze(1) * n_actions + a) * k + order  # (r, a_n, j_n) in theta, b
+        # columns F_a e_j as [R, n, K]: entry l of column n is F[r, a_n, l, j_n]
+        columns = F.reshape(-1).take((flat - order).unsqueeze(-1) * k
+                                     + self._units * k + order.unsqueeze(-1))
+        q = columns @ theta.transpose(1, 2)  # [R, n, A]: theta_a' . F_a e_j before the sweep
+        # an update of theta_a[j_m] moves theta_a . F e_j_n by alpha delta_m F[r, a_n, j_m, j_n]
+        coupling = columns.gather(2, order.unsqueeze(1).expand(r, n_max, n_max))  # [R, n, m]
+        base = b.reshape(-1)[flat] - theta.reshape(-1)[flat]  # theta_a[j] changes once only
+        deltas = torch.zeros_like(ok)
+        for n in range(n_max):
+            delta = (base[:, n] + self.gamma * q[:, n].amax(-1)) * ok[:, n]
+            deltas[:, n] = delta
+            # later predecessors see this update (Alg. 1's order), through action a_n of q
+            q.scatter_add_(2, a[:, n].view(r, 1, 1).expand(r, n_max, 1),
+                           (self.alpha * delta).view(r, 1, 1) * coupling[:, :, n:n + 1])
+        theta.view(-1).index_add_(0, flat.reshape(-1), (self.alpha * deltas).reshape(-1))
+        self.queue.view(-1).scatter_reduce_(
+            0, (runs.unsqueeze(1) * k + order).reshape(-1),
+            (deltas * F_i.gather(1, order)).abs().reshape(-1), "amax")
         self.updates += count
 
     def _sweep_parallel(self, theta, F, b, pred, F_i, a_best) -> None:

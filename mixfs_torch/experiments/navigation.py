@@ -206,16 +206,11 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     if output_dir is not None:
         out = Path(output_dir)
         torch.save({"theta": nav.agent.q.theta.cpu(), "centres": nav.features.centres.cpu(),
-                    "covariances": _covariances(nav.features).cpu()}, out / "final_state.pt")
+                    "covariances": nav.features.covariances.cpu()}, out / "final_state.pt")
         writer.hparams(_flat_hparams(cfg, name), {"hparams/auc": metrics["auc_mean"]})
         write_json(out / "metrics.json", metrics)
     writer.close()
     return metrics
-
-
-def _covariances(features: NGnet) -> torch.Tensor:
-    inv = torch.linalg.inv(features.cov_tril_inv)  # the Cholesky factor L
-    return inv @ inv.transpose(-1, -2)
 
 
 def _flat_hparams(cfg: DictConfig, name: str) -> dict[str, Any]:

@@ -1,7 +1,8 @@
 """Normalised Gaussian network (NGnet) features, eq. (3), batched over runs.
 
-Every run owns its own basis: centres ``mu [R, K, D]`` and covariances ``[R, K, D, D]``. The features of a state are the softmax over the units'
-log-densities, so a state far from every centre still gives a finite vector that sums to one.
+Every run owns its own basis: centres ``mu [R, K, D]`` and covariances ``[R, K, D, D]``. The
+features of a state are the softmax over the units' log-densities, so a state far from every
+centre still gives a finite vector that sums to one.
 """
 
 from __future__ import annotations

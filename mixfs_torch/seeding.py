@@ -8,8 +8,6 @@ different seeds never share a run.
 
 from __future__ import annotations
 
-import random
-
 import numpy as np
 import torch
 
@@ -20,17 +18,11 @@ def run_seed(seed: int, run: int, stream: int = 0) -> int:
     return int(state[0]) << 31 ^ int(state[1])
 
 
-def run_generators(seed: int, runs: int, first_run: int = 0, stream: int = 0) -> list[torch.Generator]:
+def run_generators(seed: int, runs: int, first_run: int = 0,
+                   stream: int = 0) -> list[torch.Generator]:
     """One CPU ``torch.Generator`` per run (CPU, so a seed draws the same numbers on any device)."""
     return [torch.Generator().manual_seed(run_seed(seed, first_run + r, stream))
             for r in range(runs)]
-
-
-def seed_everything(seed: int) -> None:
-    """Seed python, numpy and torch's global generators (the runs do not use them)."""
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
 
 
 class RunStreams:

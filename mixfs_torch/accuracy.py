@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 import hydra
-from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from mixfs_torch.experiments.accuracy import train
+from mixfs_torch.app import run_job
+from mixfs_torch.experiments.accuracy import train, validate
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="accuracy")
 def main(cfg: DictConfig) -> float:
-    metrics = train(cfg, output_dir=HydraConfig.get().runtime.output_dir)
+    metrics = run_job(cfg, validate, train)
     return metrics["rms_mean"][-1]
 
 

@@ -3,15 +3,20 @@
 from __future__ import annotations
 
 import hydra
-from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig
 
-from mixfs_torch.experiments.navigation import summary, train
+from mixfs_torch.app import run_job
+from mixfs_torch.experiments.navigation import summary, train, validate
+
+
+def _validate(cfg: DictConfig) -> None:
+    if not cfg.get("resume"):  # a resumed job is validated with the config it was started with
+        validate(cfg)
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="navigate")
 def main(cfg: DictConfig) -> float:
-    metrics = train(cfg, output_dir=HydraConfig.get().runtime.output_dir)
+    metrics = run_job(cfg, _validate, train)
     print(summary(metrics))  # noqa: T201  (the app's answer to the person who ran it)
     return metrics["auc_mean"]
 

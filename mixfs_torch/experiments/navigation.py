@@ -8,7 +8,9 @@ episodes.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -20,9 +22,10 @@ from tqdm.auto import tqdm
 
 from mixfs_torch import config as C
 from mixfs_torch.agent import DynaAgent, DynaMG, LinearQ
+from mixfs_torch.app import JobStopped
 from mixfs_torch.envs.maze2d import MAPS, BatchedMaze2D
 from mixfs_torch.features import NGnet
-from mixfs_torch.logging import Writer, write_json
+from mixfs_torch.logging import Writer, load_checkpoint, save_checkpoint, write_json
 from mixfs_torch.models import RewardModel, Transition
 from mixfs_torch.seeding import RunStreams, run_generators
 from mixfs_torch.stats import bootstrap_ci
@@ -50,6 +53,8 @@ def validate(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
               "null, or a list of [x1, y1, x2, y2] segments of 4 numbers each")
     C.require(cfg, "env.features.noise", lambda v: C.is_number(v) and v >= 0, "a number >= 0")
     C.require(cfg, "log_every", lambda v: C.is_int(v) and v >= 1, "an integer >= 1")
+    C.require(cfg, "checkpoint_every", lambda v: C.is_int(v) and v >= 1, "an integer >= 1")
+    C.require(cfg, "on_nonfinite", lambda v: v in ("stop", "drop"), "stop or drop")
     return device, dtype
 
 
@@ -110,6 +115,7 @@ class Navigation:
         self.returns = torch.zeros(runs, episodes, dtype=dtype, device=device)
         self.lengths = torch.zeros(runs, episodes, dtype=torch.long, device=device)
         self.active = torch.ones(runs, dtype=torch.bool, device=device)
+        self.dropped = torch.zeros(runs, dtype=torch.bool, device=device)
         self.steps = 0  # batched steps
         self.real_steps = torch.zeros((), dtype=torch.long, device=device)  # summed over runs
         self._runs = torch.arange(runs, device=device)
@@ -137,7 +143,7 @@ class Navigation:
             self.episode_return[done] = 0.0
             self.episode_length[done] = 0
             self.episode += done
-            self.active = self.episode < self.cfg.episodes
+            self.active = (self.episode < self.cfg.episodes) & ~self.dropped
             x_next = torch.where(done.unsqueeze(-1), self.env.reset(done), x_next)
             phi_next = torch.where(done.unsqueeze(-1), self.features(x_next), phi_next)
         self.x, self.phi = x_next, phi_next
@@ -147,34 +153,139 @@ class Navigation:
     def finished(self) -> bool:
         return not bool(self.active.any())
 
+    _LOOP_STATE = ("x", "phi", "episode", "episode_return", "episode_length", "returns",
+                   "lengths", "active", "dropped", "real_steps")
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit for bit: learner, maze, random streams, counters."""
+        state = {name: getattr(self, name) for name in self._LOOP_STATE}
+        state.update(steps=self.steps, agent=self.agent.state_dict(),
+                     features=self.features.state_dict(), env=self.env.state_dict(),
+                     streams=self.streams.state_dict())
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in self._LOOP_STATE:
+            setattr(self, name, state[name].to(getattr(self, name).device))
+        self.steps = int(state["steps"])
+        self.agent.load_state_dict(state["agent"])
+        self.features.load_state_dict(state["features"])
+        self.env.load_state_dict(state["env"])
+        self.streams.load_state_dict(state["streams"])
+
+    def nonfinite(self) -> dict[int, list[str]]:
+        """The runs whose learner state holds a NaN or an infinity, with the tensors that do.
+
+        A cheap sentinel first (``theta`` sums, one small reduction per step); only when it
+        fires is every per-run tensor of the agent inspected. The planner writes model errors
+        into ``theta`` within the same step, so the sentinel sees them at once.
+        """
+        sentinel = self.agent.q.theta.sum(dim=(1, 2))
+        if bool(torch.isfinite(sentinel).all()):
+            return {}
+        found: dict[int, list[str]] = {}
+        runs = self.agent.q.theta.shape[0]
+        for name, tensor in self.agent.state_dict().items():
+            if tensor.is_floating_point() and tensor.dim() > 0 and tensor.shape[0] == runs:
+                bad = ~torch.isfinite(tensor.reshape(runs, -1)).all(dim=1)
+                for r in bad.nonzero().flatten().tolist():
+                    found.setdefault(r, []).append(name)
+        return {r: names for r, names in found.items() if not bool(self.dropped[r])}
+
+
+CHECKPOINT = "checkpoint.pt"
+
+
+class Stopped(JobStopped):
+    """The job got SIGINT or SIGTERM; its checkpoint lets ``resume=<run dir>`` continue it."""
+
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.exit_code = 128 + signum
+
+
+class NonFiniteError(JobStopped, FloatingPointError):
+    """A run's learner state became NaN or infinite (``on_nonfinite=stop``)."""
+
+
+@contextlib.contextmanager
+def _catch_signals():
+    """Turn SIGINT and SIGTERM into a flag the loop checks between two steps."""
+    caught: list[signal.Signals] = []
+
+    def handler(signum, _frame):
+        caught.append(signal.Signals(signum))
+
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            previous[sig] = signal.signal(sig, handler)
+        except ValueError:  # not the main thread (some launchers): no graceful stop there
+            pass
+    try:
+        yield caught
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
 
 def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]:
-    """Run ``cfg.runs`` agents for ``cfg.episodes`` episodes each and return the metrics (also
-    written to ``output_dir/metrics.json``, with TensorBoard curves and ``final_state.pt``)."""
+    """Run ``cfg.runs`` agents for ``cfg.episodes`` episodes each and return the metrics.
+
+    With ``output_dir``, the job writes there: ``metrics.json``, TensorBoard curves,
+    ``final_state.pt`` and ``checkpoint.pt`` (every ``checkpoint_every`` episodes of the slowest
+    run, and on SIGINT / SIGTERM). With ``cfg.resume = <run dir>``, the job of that directory
+    continues from its checkpoint, with that job's config, and finishes in that directory.
+    """
+    resumed = None
+    if cfg.get("resume"):
+        run_dir = Path(cfg.resume)
+        resumed = load_checkpoint(run_dir / CHECKPOINT, map_location="cpu")
+        cfg = OmegaConf.create(resumed["config"])
+        output_dir = run_dir
+        log.info("resuming %s at batched step %d", run_dir, resumed["navigation"]["steps"])
     device, dtype = validate(cfg)
     nav = Navigation(cfg, device, dtype)
+    progress = {"tb_logged": 0, "next_checkpoint": cfg.checkpoint_every, "dropped_runs": []}
+    if resumed is not None:
+        nav.load_state_dict(resumed["navigation"])
+        progress = resumed["progress"]
     name = label(cfg, nav.agent)
-    writer = Writer(output_dir if output_dir is not None and cfg.tensorboard else None,
+    out = Path(output_dir) if output_dir is not None else None
+    writer = Writer(out if out is not None and cfg.tensorboard else None,
                     per_run=cfg.per_run_curves)
-    logged = 0  # episodes whose mean over runs is in TensorBoard
+
+    def checkpoint() -> None:
+        if out is not None:
+            save_checkpoint(out / CHECKPOINT, {
+                "config": OmegaConf.to_container(cfg, resolve=True),
+                "navigation": nav.state_dict(), "progress": progress})
+
+    def partial(status: str) -> dict[str, Any]:
+        metrics = _metrics(cfg, nav, name, progress, status)
+        if out is not None:
+            write_json(out / "metrics.json", metrics)
+        checkpoint()
+        writer.close()
+        return metrics
+
     t0 = last_time = time.perf_counter()
-    last_real = 0
-    with tqdm(total=cfg.runs * cfg.episodes, desc=f"{name} x{cfg.runs} runs", unit="ep",
-              disable=None, leave=False) as bar:
+    last_real = real_at_start = int(nav.real_steps)
+    done_before = int(nav.episode.sum())
+    with _catch_signals() as caught, tqdm(total=cfg.runs * cfg.episodes, initial=done_before,
+                                          desc=f"{name} x{cfg.runs} runs", unit="ep",
+                                          disable=None, leave=False) as bar:
         while not nav.finished:
             done = nav.step()
+            bad = nav.nonfinite()
+            if bad:
+                _handle_nonfinite(cfg, nav, bad, progress, partial)
             if bool(done.any()):
                 bar.update(int(done.sum()))
-                if cfg.per_run_curves and writer.per_run:
-                    for r in nav._runs[done].tolist():
-                        e = int(nav.episode[r]) - 1
-                        writer.scalar(f"charts/episodic_return/run_{r:02d}",
-                                      nav.returns[r, e], e)
-                ready = int(nav.episode.min())
-                for e in range(logged, ready):
-                    writer.scalar("charts/episodic_return", nav.returns[:, e].mean(), e)
-                    writer.scalar("charts/episodic_length", nav.lengths[:, e].double().mean(), e)
-                logged = ready
+                _log_episodes(writer, nav, done, progress)
+                if int(nav.episode.min()) >= progress["next_checkpoint"]:
+                    progress["next_checkpoint"] += cfg.checkpoint_every
+                    checkpoint()
             if nav.steps % cfg.log_every == 0:
                 now, real = time.perf_counter(), int(nav.real_steps)
                 writer.scalar("time/steps_per_second", (real - last_real) / (now - last_time),
@@ -183,34 +294,88 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
                 if nav.agent.plans:
                     writer.scalar("planner/updates", nav.agent.planner.updates.double().mean(),
                                   nav.steps)
+            if caught:
+                partial(f"stopped by {caught[0].name}")
+                raise Stopped(f"stopped by {caught[0].name} at batched step {nav.steps}; "
+                              f"continue with resume={out}", caught[0].value)
     elapsed = time.perf_counter() - t0
-    returns = nav.returns.double().cpu()
-    auc = returns.mean(dim=1).numpy()  # a run's mean return over all episodes
-    lo, hi = bootstrap_ci(auc)
-    maze = {"walls": nav.env.walls.tolist(), "start": list(cfg.env.start),
-            "goal": list(cfg.env.goal), "goal_radius": cfg.env.goal_radius,
-            "bound": cfg.env.bound}
-    metrics = {
-        "label": name,
-        "returns": returns.tolist(),
-        "lengths": nav.lengths.cpu().tolist(),
-        "auc_mean": float(auc.mean()),
-        "auc_ci95": [float(lo), float(hi)],
-        "maze": maze,
-        "config": OmegaConf.to_container(cfg, resolve=True),
-    }
-    total_steps = int(nav.lengths.sum())
+    metrics = _metrics(cfg, nav, name, progress, "complete")
+    total_steps = int(nav.real_steps)
+    lo, hi = metrics["auc_ci95"]
     log.info("%s: AUC %.4f [%.4f, %.4f] over %d runs x %d episodes; %d real steps in %.1f s "
              "(%.0f per second)", name, metrics["auc_mean"], lo, hi, cfg.runs, cfg.episodes,
-             total_steps, elapsed, total_steps / elapsed)
-    if output_dir is not None:
-        out = Path(output_dir)
+             total_steps, elapsed, (total_steps - real_at_start) / max(elapsed, 1e-9))
+    if out is not None:
         torch.save({"theta": nav.agent.q.theta.cpu(), "centres": nav.features.centres.cpu(),
                     "covariances": nav.features.covariances.cpu()}, out / "final_state.pt")
         writer.hparams(_flat_hparams(cfg, name), {"hparams/auc": metrics["auc_mean"]})
         write_json(out / "metrics.json", metrics)
+        checkpoint()
     writer.close()
     return metrics
+
+
+def _handle_nonfinite(cfg, nav: Navigation, bad: dict[int, list[str]], progress, partial) -> None:
+    for r, names in sorted(bad.items()):
+        where = (f"run {r} became non-finite at batched step {nav.steps} (episode "
+                 f"{int(nav.episode[r])}) in {', '.join(names)}")
+        if cfg.on_nonfinite == "stop":
+            log.error("%s; stopping", where)
+            partial("stopped: non-finite")
+            raise NonFiniteError(where)
+        log.warning("%s; dropping the run and going on with the others", where)
+        progress["dropped_runs"].append({"run": r, "step": nav.steps,
+                                         "episode": int(nav.episode[r]), "tensors": names})
+        nav.dropped[r] = True
+    nav.active &= ~nav.dropped
+
+
+def _log_episodes(writer: Writer, nav: Navigation, done: torch.Tensor, progress) -> None:
+    """Each run's return as its episode ends; the mean over runs once every run has it."""
+    if writer.per_run:
+        for r in nav._runs[done].tolist():
+            e = int(nav.episode[r]) - 1
+            writer.scalar(f"charts/episodic_return/run_{r:02d}", nav.returns[r, e], e)
+            writer.scalar(f"charts/episodic_length/run_{r:02d}", nav.lengths[r, e], e)
+    kept = ~nav.dropped
+    ready = int(nav.episode[kept].min()) if bool(kept.any()) else 0
+    for e in range(progress["tb_logged"], ready):
+        writer.scalar("charts/episodic_return", nav.returns[kept, e].mean(), e)
+        writer.scalar("charts/episodic_length", nav.lengths[kept, e].double().mean(), e)
+    progress["tb_logged"] = max(progress["tb_logged"], ready)
+
+
+def _metrics(cfg: DictConfig, nav: Navigation, name: str, progress, status: str) -> dict:
+    """``metrics.json``: the curves of the kept runs, their AUC with a 95% bootstrap interval.
+
+    While a job is unfinished (stopped), each run lists only the episodes it completed and the
+    AUC is null. Dropped runs are left out of the curves and listed under ``dropped_runs``.
+    """
+    kept = (~nav.dropped).nonzero().flatten().tolist()
+    episodes = nav.episode.tolist()
+    returns = nav.returns.double().cpu()
+    complete = status == "complete"
+    curves = [returns[r, :episodes[r]].tolist() for r in kept]
+    lengths = [nav.lengths[r, :episodes[r]].tolist() for r in kept]
+    auc_mean, ci = None, [None, None]
+    if complete and kept:
+        auc = returns[kept].mean(dim=1).numpy()  # a run's mean return over all episodes
+        lo, hi = bootstrap_ci(auc)
+        auc_mean, ci = float(auc.mean()), [float(lo), float(hi)]
+    return {
+        "label": name,
+        "status": status,
+        "returns": curves,
+        "lengths": lengths,
+        "auc_mean": auc_mean,
+        "auc_ci95": ci,
+        "runs_kept": kept,
+        "dropped_runs": progress["dropped_runs"],
+        "maze": {"walls": nav.env.walls.tolist(), "start": list(cfg.env.start),
+                 "goal": list(cfg.env.goal), "goal_radius": cfg.env.goal_radius,
+                 "bound": cfg.env.bound},
+        "config": OmegaConf.to_container(cfg, resolve=True),
+    }
 
 
 def _flat_hparams(cfg: DictConfig, name: str) -> dict[str, Any]:

@@ -1,0 +1,16 @@
+# @package _global_
+# Ablation of the MixFS update rule (SPEC 5): Alg. 2's two-step rule against one autograd SGD
+# step through phi. The one preset serves both apps, so it sweeps only a key both have, `model`;
+# each app keeps its own defaults (env, runs, N_smp1, episodes). In the navigation app the default
+# planner is Dyna-MG, so the sweep is Dyna-MG(MixFS) against Dyna-MG(MixFS, autograd), and the
+# accuracy app has no `reward_sources` key, so Figs. 4 and 5 are swept on its command line:
+#   python -m mixfs_torch.accuracy -m experiment=ablation_update_rule             # Fig. 2: 2 jobs
+#   python -m mixfs_torch.navigate -m experiment=ablation_update_rule reward_sources=false,true
+#                                                                                 # Figs. 4, 5: 4 jobs
+#   python tools/plot_ablation.py ACCURACY_SWEEP_DIR NAVIGATION_SWEEP_DIR --out docs/ablation.png
+# Runs with the same seed and run index share their basis and random streams whatever the rule,
+# so the plot script also reports the per-run paired difference autograd - two-step.
+hydra:
+  sweeper:
+    params:
+      model: mixfs,mixfs_autograd

@@ -1,0 +1,57 @@
+"""What the two Hydra entry points share: validate first, clean exits, clean directories."""
+
+from __future__ import annotations
+
+import logging
+import shutil
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig
+
+from mixfs_torch.config import ConfigError
+
+log = logging.getLogger(__name__)
+
+
+class JobStopped(RuntimeError):
+    """A job that stopped early on purpose (a signal, a numerical guard); ``exit_code`` is what
+    the process returns, after the job saved what it had."""
+
+    exit_code = 1
+
+
+def run_job(cfg: DictConfig, validate: Callable[[DictConfig], Any],
+            train: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    """Validate ``cfg`` before any work, then ``train(cfg, output_dir)``.
+
+    A bad value logs one line naming the key and exits with status 2; the output directory Hydra
+    made for the job is removed again when it holds nothing but Hydra's own record. A job that
+    stops on purpose exits with its ``exit_code`` (130 for SIGINT, 143 for SIGTERM).
+    """
+    output_dir = Path(HydraConfig.get().runtime.output_dir)
+    try:
+        validate(cfg)
+    except ConfigError as err:
+        log.error("%s", err)
+        _remove_if_empty(output_dir)
+        sys.exit(2)
+    try:
+        return train(cfg, output_dir=output_dir)
+    except JobStopped as err:
+        log.error("%s", err)
+        sys.exit(err.exit_code)
+
+
+def _remove_if_empty(output_dir: Path) -> None:
+    """Remove a job directory that holds only ``.hydra/`` and the job's log."""
+    if not output_dir.is_dir():
+        return
+    logging.shutdown()  # release the log file before it goes
+    leftovers = [p for p in output_dir.iterdir()
+                 if p.name != ".hydra" and not (p.suffix == ".log" and p.stat().st_size < 4096)]
+    if not leftovers:
+        shutil.rmtree(output_dir, ignore_errors=True)

@@ -88,20 +88,32 @@ class Agent:
 
 
 def _job_dirs(root: Path) -> list[Path]:
-    """The job directories under ``root`` (``root`` itself if it is one), in job order."""
+    """The job directories under ``root`` (``root`` itself if it is one), in job order.
+
+    A sweep folder holds one folder per setting and in it one per seed
+    (``model=simple/seed=0``), or plain numbered job folders: every folder below ``root`` that
+    holds a ``metrics.json`` is a job, at any depth. A leaf folder without one (a job that did
+    not finish) is skipped with a warning.
+    """
     if not root.is_dir():
         raise RunsError(f"{root}: not a directory")
     if (root / "metrics.json").is_file():
         return [root]
-    subdirs = [p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")]
-    subdirs.sort(key=lambda p: (not p.name.isdigit(), int(p.name) if p.name.isdigit() else 0,
-                                p.name))
-    found = []
-    for sub in subdirs:
+
+    def order(p: Path) -> tuple:
+        return tuple((not part.isdigit(), int(part) if part.isdigit() else 0, part)
+                     for part in p.relative_to(root).parts)
+
+    found, unfinished = [], []
+    for sub in sorted((p for p in root.rglob("*") if p.is_dir()), key=order):
+        if any(part.startswith(".") for part in sub.relative_to(root).parts):
+            continue
         if (sub / "metrics.json").is_file():
             found.append(sub)
-        else:
-            log.warning("%s: no metrics.json, skipped (unfinished or failed job?)", sub)
+        elif not any(c.is_dir() and not c.name.startswith(".") for c in sub.iterdir()):
+            unfinished.append(sub)
+    for sub in unfinished:
+        log.warning("%s: no metrics.json, skipped (unfinished or failed job?)", sub)
     if not found:
         raise RunsError(f"{root}: no metrics.json in it or in any of its subdirectories; "
                         "is this a finished Hydra multirun directory?")

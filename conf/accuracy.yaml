@@ -3,6 +3,8 @@
 #   python -m mixfs_torch.accuracy model=simple runs=3
 #   python -m mixfs_torch.accuracy -m experiment=fig2     # Simple, MixFS, MixFS-autograd
 defaults:
+  # the types of every key (mixfs_torch/schema.py), then the values below
+  - accuracy_schema
   - _self_
   - model: mixfs
   - env: line1d
@@ -30,10 +32,6 @@ hydra:
     subdir: ./${hydra.job.override_dirname}/seed=${seed}
   job:
     chdir: false
-  job_logging:
-    handlers:
-      console:
-        stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary
     config:
       override_dirname:
         kv_sep: "="
@@ -41,3 +39,7 @@ hydra:
         # only the seed, which the subdir adds itself: a key left out here would make
         # two jobs that differ only in it (experiment=fig4,fig5) share one folder
         exclude_keys: [seed]
+  job_logging:
+    handlers:
+      console:
+        stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary

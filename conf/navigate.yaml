@@ -4,6 +4,8 @@
 #   python -m mixfs_torch.navigate model=simple reward_sources=true env.map=open
 #   python -m mixfs_torch.navigate -m experiment=fig4       # the three agents of Fig. 4
 defaults:
+  # the types of every key (mixfs_torch/schema.py), then the values below
+  - navigate_schema
   - _self_
   - planner: dyna_mg
   - model: mixfs
@@ -54,10 +56,6 @@ hydra:
     subdir: ./${hydra.job.override_dirname}/seed=${seed}
   job:
     chdir: false
-  job_logging:
-    handlers:
-      console:
-        stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary
     config:
       override_dirname:
         kv_sep: "="
@@ -65,3 +63,7 @@ hydra:
         # only the seed, which the subdir adds itself: a key left out here would make
         # two jobs that differ only in it (experiment=fig4,fig5) share one folder
         exclude_keys: [seed]
+  job_logging:
+    handlers:
+      console:
+        stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary

@@ -13,7 +13,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
-from hydra.errors import HydraException
+from hydra.errors import ConfigCompositionException, HydraException
 from hydra.utils import instantiate
 from omegaconf import open_dict
 
@@ -224,10 +224,16 @@ BAD = [("alpha=-1", "alpha"), ("alpha=0", "alpha"), ("runs=0", "runs"),
 
 @pytest.mark.parametrize("override, key", BAD)
 def test_a_bad_value_fails_before_any_work_naming_the_key(compose_cfg, tmp_path, override, key):
-    cfg = compose_cfg(override, tensorboard=True)
     out = tmp_path / "job"
-    with pytest.raises(ConfigError, match=f"'{key}'"):
-        train(cfg, output_dir=out)
+    # a wrong type or an unknown choice fails while composing (the schema), a value out of
+    # range in train's validation: both before any work, both naming the key
+    try:
+        cfg = compose_cfg(override, tensorboard=True)
+    except ConfigCompositionException as err:
+        assert key in f"{err} {err.__cause__}"
+    else:
+        with pytest.raises(ConfigError, match=f"'{key}'"):
+            train(cfg, output_dir=out)
     assert not (out / "metrics.json").exists()
     assert not out.exists()  # not even a TensorBoard file
 

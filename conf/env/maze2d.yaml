@@ -1,4 +1,8 @@
 # The 2-D navigation task of section 5 (SPEC 3) and its 8 x 8 NGnet.
+defaults:
+  - maze2d_schema
+  - _self_
+
 _target_: mixfs_torch.envs.maze2d.BatchedMaze2D
 map: wall           # wall | open
 walls: null         # a list of [x1, y1, x2, y2] segments replaces the map's walls

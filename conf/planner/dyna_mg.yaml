@@ -1,4 +1,8 @@
 # MG prioritized sweeping (Alg. 1 lines 15-24); its values are the top-level keys.
+defaults:
+  - dyna_mg_schema
+  - _self_
+
 _target_: mixfs_torch.agent.DynaMG
 n_plan: ${n_plan}
 th1: ${th1}

@@ -92,7 +92,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
         "rms_mean": rms_runs.mean(0).tolist(),
         "rms_ci95": [lo.tolist(), hi.tolist()],
         "rms_runs": rms_runs.tolist(),
-        "config": OmegaConf.to_container(cfg, resolve=True),
+        "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
     }
     log.info("%s: mean RMS %.4g after %d samples, %.4g after %d", model.label,
              metrics["rms_mean"][0], n_samples[0], metrics["rms_mean"][-1], n_samples[-1])

@@ -74,8 +74,8 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype):
                           high=[bound, bound], std_scale=env_cfg.features.std_scale,
                           noise=env_cfg.features.noise, generators=generators, dtype=dtype,
                           device=device)
-    env_kwargs = {k: v for k, v in OmegaConf.to_container(env_cfg, resolve=True).items()
-                  if k != "features"}
+    env_kwargs = OmegaConf.to_container(env_cfg, resolve=True, enum_to_str=True)
+    env_kwargs.pop("features")
     env: BatchedMaze2D = instantiate(env_kwargs, runs=runs, dtype=dtype, device=device)
     n_actions, n_units = 4, features.n_units
     q = LinearQ(runs, n_actions, n_units, cfg.alpha, cfg.gamma, cfg.tau, dtype, device)
@@ -258,7 +258,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     def checkpoint() -> None:
         if out is not None:
             save_checkpoint(out / CHECKPOINT, {
-                "config": OmegaConf.to_container(cfg, resolve=True),
+                "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
                 "navigation": nav.state_dict(), "progress": progress})
 
     def partial(status: str) -> dict[str, Any]:
@@ -374,7 +374,7 @@ def _metrics(cfg: DictConfig, nav: Navigation, name: str, progress, status: str)
         "maze": {"walls": nav.env.walls.tolist(), "start": list(cfg.env.start),
                  "goal": list(cfg.env.goal), "goal_radius": cfg.env.goal_radius,
                  "bound": cfg.env.bound},
-        "config": OmegaConf.to_container(cfg, resolve=True),
+        "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
     }
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from mixfs_torch.config import ConfigError
@@ -28,30 +29,44 @@ def run_job(cfg: DictConfig, validate: Callable[[DictConfig], Any],
             train: Callable[..., dict[str, Any]]) -> dict[str, Any]:
     """Validate ``cfg`` before any work, then ``train(cfg, output_dir)``.
 
-    A bad value logs one line naming the key and exits with status 2; the output directory Hydra
-    made for the job is removed again when it holds nothing but Hydra's own record. A job that
-    stops on purpose exits with its ``exit_code`` (130 for SIGINT, 143 for SIGTERM).
+    A bad value logs one line naming the key; the output directory Hydra made for the job is
+    removed again when it holds nothing but Hydra's own record. A single job then exits with
+    status 2, and a job that stops on purpose with its ``exit_code`` (130 for SIGINT, 143 for
+    SIGTERM). In a sweep the error is raised instead, so that Hydra marks this one job failed
+    and the other jobs of the sweep still run.
     """
-    output_dir = Path(HydraConfig.get().runtime.output_dir)
+    hydra_cfg = HydraConfig.get()
+    output_dir = Path(hydra_cfg.runtime.output_dir)
+    sweep = hydra_cfg.mode == RunMode.MULTIRUN
     try:
         validate(cfg)
     except ConfigError as err:
         log.error("%s", err)
-        _remove_if_empty(output_dir)
+        _remove_if_empty(output_dir, Path(hydra_cfg.sweep.dir) if sweep else output_dir.parent)
+        if sweep:
+            raise
         sys.exit(2)
     try:
         return train(cfg, output_dir=output_dir)
     except JobStopped as err:
         log.error("%s", err)
+        if sweep:
+            raise
         sys.exit(err.exit_code)
 
 
-def _remove_if_empty(output_dir: Path) -> None:
-    """Remove a job directory that holds only ``.hydra/`` and the job's log."""
+def _remove_if_empty(output_dir: Path, top: Path) -> None:
+    """Remove a job directory that holds only ``.hydra/`` and the job's log, and the folders
+    above it, up to ``top``, that this leaves empty."""
     if not output_dir.is_dir():
         return
     logging.shutdown()  # release the log file before it goes
     leftovers = [p for p in output_dir.iterdir()
                  if p.name != ".hydra" and not (p.suffix == ".log" and p.stat().st_size < 4096)]
-    if not leftovers:
-        shutil.rmtree(output_dir, ignore_errors=True)
+    if leftovers:
+        return
+    shutil.rmtree(output_dir, ignore_errors=True)
+    parent, top = output_dir.parent.resolve(), top.resolve()
+    while parent != top and top in parent.parents and not any(parent.iterdir()):
+        parent.rmdir()
+        parent = parent.parent

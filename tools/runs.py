@@ -1,7 +1,8 @@
 """Loading finished Hydra multiruns for the figure scripts, and what the figures share.
 
-A multirun directory holds one numbered job directory per sweep point (``<dir>/0``,
-``<dir>/1``, ...), each with the ``metrics.json`` its experiment wrote. Two kinds of job exist:
+A sweep directory holds one job directory per sweep point, at any depth (``<dir>/model=simple/
+seed=0``, or numbered ``<dir>/0``), each with the ``metrics.json`` its experiment wrote. Two
+kinds of job exist:
 
 - accuracy (Fig. 2): ``label``, ``n_samples [N]``, ``rms_runs [R][N]``;
 - navigation (Figs. 4, 5): ``label``, ``returns [R][E]``, ``maze``, and ``final_state.pt`` beside

@@ -82,9 +82,12 @@ class Line1DSystem:
     grid_step: float = MISSING
 
 
+# lists of points are list[Any]: OmegaConf does not turn the integers of a nested list into
+# floats ([[0, -1, 0, 0.5]] would be refused); validate() checks that every entry is a number
+
 @dataclass
 class Line1DFeatures:
-    centres: list[list[float]] = MISSING
+    centres: list[Any] = MISSING
     sigma: float = MISSING
 
 
@@ -105,7 +108,7 @@ class GridFeatures:
 class Maze2DEnv:
     _target_: str = MISSING
     map: MapName = MISSING
-    walls: Optional[list[list[float]]] = None
+    walls: Optional[list[Any]] = None
     start: list[float] = MISSING
     goal: list[float] = MISSING
     goal_radius: float = MISSING
@@ -143,7 +146,7 @@ class AccuracyConfig(Common):
 
 @dataclass
 class Sources:
-    states: list[list[float]] = MISSING
+    states: list[Any] = MISSING
     rewards: list[float] = MISSING
     seed_queue: bool = MISSING
     priority: Optional[float] = None

@@ -46,6 +46,13 @@ def validate(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
     for key in ("th1", "th2"):
         C.require(cfg, key, lambda v: C.is_number(v) and 0 <= v <= 1, "a number in [0, 1]")
     C.require(cfg, "reward_sources", lambda v: isinstance(v, bool), "true or false")
+    C.require(cfg, "sources.states",
+              lambda v: len(v) >= 1 and all(len(s) == 2 and all(C.is_number(c) for c in s)
+                                            for s in v),
+              "a non-empty list of [x1, x2] points")
+    C.require(cfg, "sources.rewards",
+              lambda v: len(v) == len(cfg.sources.states) and all(C.is_number(r) for r in v),
+              "one number per source state")
     C.require(cfg, "env.map", lambda v: v in MAPS, " or ".join(MAPS))
     C.require(cfg, "env.walls",
               lambda v: v is None or all(len(s) == 4 and all(C.is_number(c) for c in s)
@@ -306,6 +313,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
              "(%.0f per second)", name, metrics["auc_mean"], lo, hi, cfg.runs, cfg.episodes,
              total_steps, elapsed, (total_steps - real_at_start) / max(elapsed, 1e-9))
     if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
         torch.save({"theta": nav.agent.q.theta.cpu(), "centres": nav.features.centres.cpu(),
                     "covariances": nav.features.covariances.cpu()}, out / "final_state.pt")
         writer.hparams(_flat_hparams(cfg, name), {"hparams/auc": metrics["auc_mean"]})

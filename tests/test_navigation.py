@@ -1,0 +1,370 @@
+"""Figs. 4 and 5's experiment (section 5, SPEC 3-7): the config, the job, the app, learning."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.errors import HydraException
+from omegaconf import open_dict
+from omegaconf.errors import OmegaConfBaseException
+
+from mixfs_torch.agent import DynaMG, PlanOrder
+from mixfs_torch.config import ConfigError
+from mixfs_torch.envs.maze2d import MAPS
+from mixfs_torch.experiments.navigation import Navigation, train
+from mixfs_torch.models import MixFS, SimpleDynamics, UpdateRule
+
+F64 = torch.float64
+CPU = torch.device("cpu")
+KEYS = {"returns", "lengths", "auc_mean", "auc_ci95", "config", "label", "maze"}
+GOAL, OUT, COST = 1.0, -0.5, -0.003  # SPEC 3
+
+
+@pytest.fixture
+def compose_cfg(conf_dir):
+    """``compose_cfg(*overrides, runs=2, episodes=2, tensorboard=False)``: the real config,
+    shrunk inside ``open_dict`` where the overrides do not set the key themselves."""
+    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
+        def _compose(*overrides: str, runs=2, episodes=2, tensorboard=False):
+            cfg = compose("navigate", overrides=list(overrides))
+            given = {o.split("=", 1)[0] for o in overrides}
+            with open_dict(cfg):
+                for key, value in (("runs", runs), ("episodes", episodes),
+                                   ("tensorboard", tensorboard)):
+                    if key not in given:
+                        cfg[key] = value
+            return cfg
+
+        yield _compose
+
+
+def run_job(cfg, out: Path) -> tuple[dict, dict]:
+    """``train`` into ``out`` (made first, as Hydra does); the returned and the written metrics."""
+    out.mkdir(parents=True, exist_ok=True)
+    returned = train(cfg, output_dir=out)
+    return returned, json.loads((out / "metrics.json").read_text())
+
+
+def final_theta(out: Path) -> torch.Tensor:
+    return torch.load(out / "final_state.pt", weights_only=True)["theta"]
+
+
+def outcome(ret: float, length: int, max_steps: int = 100) -> str:
+    """Which end an episode had, from its return and length: every action costs 0.003, the last
+    one included, and the goal (+1) or leaving the area (-0.5) is added to the last one."""
+    kinds = {"goal": GOAL + COST * length, "out": OUT + COST * length}
+    if length == max_steps:
+        kinds["truncated"] = COST * length
+    found = [k for k, v in kinds.items() if abs(ret - v) < 1e-9]
+    assert len(found) == 1, (ret, length)
+    return found[0]
+
+
+# --- every option composes, builds and runs -----------------------------------------------------
+
+# (overrides, label, model class, MixFS update rule, planner order)
+OPTIONS = [
+    (["agent=q0"], "Q(0)", None, None, None),
+    (["agent=dyna_simple"], "Dyna-MG(Simple)", SimpleDynamics, None, "sequential"),
+    (["agent=dyna_mixfs"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "sequential"),
+    (["agent=dyna_mixfs_autograd"], "Dyna-MG(MixFS, autograd)", MixFS, UpdateRule.autograd,
+     "sequential"),
+    (["planner=none"], "Q(0)", None, None, None),
+    (["planner=dyna_mg", "model=simple"], "Dyna-MG(Simple)", SimpleDynamics, None, "sequential"),
+    (["model=mixfs"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "sequential"),
+    (["model=mixfs_autograd"], "Dyna-MG(MixFS, autograd)", MixFS, UpdateRule.autograd,
+     "sequential"),
+    (["planner.order=parallel"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "parallel"),
+    (["n_plan=0"], "Q(0)", None, None, None),
+    (["env=maze2d", "env.map=wall"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step,
+     "sequential"),
+    (["env.map=open", "agent=dyna_simple"], "Dyna-MG(Simple)", SimpleDynamics, None,
+     "sequential"),
+    (["env.walls=[[0.0,-0.5,0.0,0.5],[0.3,0.3,0.6,0.3]]"], "Dyna-MG(MixFS)", MixFS,
+     UpdateRule.two_step, "sequential"),
+    (["experiment=fig4"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "sequential"),
+    (["experiment=fig5"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "sequential"),
+    (["experiment=fig4", "agent=q0"], "Q(0)", None, None, None),
+    (["experiment=fig5", "agent=dyna_simple"], "Dyna-MG(Simple)", SimpleDynamics, None,
+     "sequential"),
+]
+
+
+@pytest.mark.parametrize("overrides, name, model, rule, order", OPTIONS,
+                         ids=[",".join(o[0]) for o in OPTIONS])
+def test_every_option_composes_builds_and_runs(compose_cfg, tmp_path, overrides, name, model,
+                                               rule, order):
+    cfg = compose_cfg(*overrides, tensorboard=True)
+    agent = Navigation(cfg, CPU, F64).agent
+    if model is None:
+        assert not agent.plans and agent.model is None and agent.reward is None
+    else:
+        assert type(agent.model) is model and agent.plans
+        assert isinstance(agent.planner, DynaMG) and agent.planner.order is PlanOrder(order)
+        assert agent.planner.n_plan == 5 and agent.planner.th1 == 0.2 and agent.planner.th2 == 0.3
+        if rule is not None:
+            assert agent.model.update_rule is rule
+    if "experiment=fig5" in overrides:
+        assert cfg.reward_sources is True
+    elif "experiment=fig4" in overrides:
+        assert cfg.reward_sources is False and cfg.env.map == "wall"
+
+    out = tmp_path / "job"
+    returned, metrics = run_job(cfg, out)
+    assert KEYS <= metrics.keys() and metrics["label"] == name == returned["label"]
+    walls = MAPS[cfg.env.map] if cfg.env.walls is None else cfg.env.walls
+    np.testing.assert_allclose(np.reshape(metrics["maze"]["walls"], (-1, 4)),
+                               np.reshape(np.array(walls, dtype=float), (-1, 4)))
+    assert metrics["config"]["runs"] == 2 and metrics["config"]["episodes"] == 2
+    returns, lengths = metrics["returns"], metrics["lengths"]
+    assert [len(row) for row in returns] == [2, 2] and [len(row) for row in lengths] == [2, 2]
+    assert all(1 <= n <= 100 for row in lengths for n in row)
+    for row_r, row_l in zip(returns, lengths, strict=True):
+        for ret, n in zip(row_r, row_l, strict=True):
+            outcome(ret, n)
+    state = torch.load(out / "final_state.pt", weights_only=True)
+    assert state["theta"].shape == (2, 4, 64) and torch.isfinite(state["theta"]).all()
+    assert state["centres"].shape == (2, 64, 2)
+    assert list(out.glob("events.out.tfevents.*"))
+
+
+def test_defaults_are_the_papers(compose_cfg):
+    cfg = compose("navigate")  # inside the fixture's Hydra context, not shrunk
+    assert (cfg.runs, cfg.episodes, cfg.gamma, cfg.alpha, cfg.tau) == (25, 300, 0.9, 0.1, 0.1)
+    assert (cfg.n_plan, cfg.th1, cfg.th2, cfg.reward_sources) == (5, 0.2, 0.3, False)
+    assert cfg.env.map == "wall" and list(cfg.env.start) == [-0.8, 0.1]
+    assert list(cfg.env.goal) == [0.75, 0.0] and cfg.env.goal_radius == 0.15
+    assert cfg.env.max_steps == 100 and cfg.env.action_cost == COST
+    assert (cfg.env.goal_reward, cfg.env.out_reward) == (GOAL, OUT)
+    assert cfg.model._target_.endswith("MixFS") and cfg.planner.order == "sequential"
+    assert [list(s) for s in cfg.sources.states] == [[0.75, 0.0]]
+    assert list(cfg.sources.rewards) == [1.0]
+
+
+# --- what a job reports --------------------------------------------------------------------------
+
+def test_auc_is_the_mean_over_runs_of_each_runs_mean_return(compose_cfg, tmp_path):
+    returned, metrics = run_job(compose_cfg("env.map=open", runs=4, episodes=5), tmp_path / "j")
+    returns = metrics["returns"]
+    assert len(returns) == 4 and all(len(row) == 5 for row in returns)
+    by_hand = sum(sum(row) / len(row) for row in returns) / len(returns)
+    assert metrics["auc_mean"] == pytest.approx(by_hand, abs=1e-12)
+    lo, hi = metrics["auc_ci95"]
+    assert lo <= by_hand <= hi and lo < hi
+    assert returned["auc_mean"] == metrics["auc_mean"]
+
+
+@pytest.mark.parametrize("overrides, runs, episodes, max_steps, kinds", [
+    # a job that learns to reach the goal on the open map: goal and out episodes
+    (["agent=dyna_mixfs", "env.map=open"], 3, 40, 100, {"goal", "out"}),
+    # short episodes: truncations beside the episodes that leave the area
+    (["agent=q0", "env.max_steps=5"], 3, 10, 5, {"truncated", "out"}),
+])
+def test_returns_are_consistent_with_lengths(compose_cfg, tmp_path, overrides, runs, episodes,
+                                             max_steps, kinds):
+    _, metrics = run_job(compose_cfg(*overrides, runs=runs, episodes=episodes), tmp_path / "j")
+    seen = set()
+    for row_r, row_l in zip(metrics["returns"], metrics["lengths"], strict=True):
+        assert len(row_r) == len(row_l) == episodes  # each run did exactly its episodes
+        for ret, n in zip(row_r, row_l, strict=True):
+            assert 1 <= n <= max_steps
+            seen.add(outcome(ret, n, max_steps))
+    assert kinds <= seen, seen
+
+
+# --- runs are a tensor dimension, and seeds decide everything -----------------------------------
+
+BATCH_AGENTS = {
+    "q0": ["agent=q0"],
+    # a lower th2 and reward sources, so that the planner does sweep in these few episodes
+    "dyna_simple": ["agent=dyna_simple", "th2=0.05", "reward_sources=true"],
+    "dyna_mixfs": ["agent=dyna_mixfs", "th2=0.05", "reward_sources=true"],
+}
+
+
+@pytest.mark.parametrize("agent", list(BATCH_AGENTS))
+def test_a_batch_of_runs_equals_single_run_jobs(compose_cfg, tmp_path, agent):
+    overrides = [*BATCH_AGENTS[agent], "dtype=float64", "seed=2"]
+    _, batched = run_job(compose_cfg(*overrides, runs=3, episodes=6), tmp_path / "batch")
+    theta = final_theta(tmp_path / "batch")
+    bitwise = []
+    for r in range(3):
+        out = tmp_path / f"run{r}"
+        _, single = run_job(compose_cfg(*overrides, f"first_run={r}", runs=1, episodes=6), out)
+        theta_r = final_theta(out)[0]
+        assert single["lengths"][0] == batched["lengths"][r]
+        np.testing.assert_allclose(single["returns"][0], batched["returns"][r], rtol=0,
+                                   atol=1e-12)
+        assert torch.allclose(theta_r, theta[r], rtol=0, atol=1e-10)
+        bitwise.append(torch.equal(theta_r, theta[r]))
+    assert batched["returns"][0] != batched["returns"][1]
+    # Q(0) agrees bit for bit; the models' batched matrix products may round differently with
+    # the batch size (MixFS's theta agrees to about 1e-16 here), hence allclose above
+    if agent == "q0":
+        assert all(bitwise)
+
+
+def test_the_planner_does_sweep_in_the_batched_jobs(compose_cfg):
+    # the point of the Dyna variants of the test above: planning changed theta there
+    for agent in ("dyna_simple", "dyna_mixfs"):
+        nav = Navigation(compose_cfg(*BATCH_AGENTS[agent], "seed=2", runs=3, episodes=6), CPU,
+                         F64)
+        while not nav.finished:
+            nav.step()
+        assert (nav.agent.planner.updates > 0).all(), agent
+
+
+def test_same_seed_same_metrics_json(compose_cfg, tmp_path):
+    overrides = ["agent=dyna_mixfs", "seed=3"]
+    _, a = run_job(compose_cfg(*overrides, episodes=4), tmp_path / "a")
+    _, b = run_job(compose_cfg(*overrides, episodes=4), tmp_path / "b")
+    assert a == b
+    assert torch.equal(final_theta(tmp_path / "a"), final_theta(tmp_path / "b"))
+    _, c = run_job(compose_cfg("agent=dyna_mixfs", "seed=4", episodes=4), tmp_path / "c")
+    assert c["returns"] != a["returns"]
+
+
+# --- reward sources (section 5.3, eqs. 13-14) ---------------------------------------------------
+
+def goal_features(nav: Navigation, states) -> torch.Tensor:
+    x = torch.tensor(states, dtype=F64).expand(nav.cfg.runs, len(states), 2)
+    return nav.features(x)  # [R, N, K]
+
+
+@pytest.mark.parametrize("agent", ["dyna_simple", "dyna_mixfs"])
+def test_reward_sources_embed_the_goal_and_seed_the_queue(compose_cfg, agent):
+    nav = Navigation(compose_cfg(f"agent={agent}", "reward_sources=true", runs=3), CPU, F64)
+    b, queue = nav.agent.reward.b, nav.agent.planner.queue  # [R, A, K], [R, K]
+    phi = goal_features(nav, [[0.75, 0.0]])[:, 0]  # [R, K]
+    np.testing.assert_allclose((b * phi.unsqueeze(1)).sum(-1).numpy(), np.ones((3, 4)),
+                               rtol=0, atol=1e-10)
+    for r in range(3):
+        top = int(phi[r].argmax())
+        assert queue[r].nonzero().flatten().tolist() == [top]
+        assert float(queue[r, top]) == 1.0  # |R_1|
+    plain = Navigation(compose_cfg(f"agent={agent}", runs=3), CPU, F64).agent
+    assert not plain.reward.b.any() and not plain.planner.queue.any()
+
+
+def test_several_reward_sources_and_their_priority(compose_cfg):
+    states, rewards = [[0.75, 0.0], [-0.6, -0.7]], [1.0, -0.5]
+    nav = Navigation(compose_cfg("agent=dyna_mixfs", "reward_sources=true",
+                                 f"sources.states={states}", f"sources.rewards={rewards}",
+                                 "sources.priority=0.25", runs=2), CPU, F64)
+    phi = goal_features(nav, states)  # [R, 2, K]
+    b = nav.agent.reward.b
+    for r in range(2):
+        for a in range(4):
+            np.testing.assert_allclose((phi[r] @ b[r, a]).numpy(), rewards, rtol=0, atol=1e-10)
+        tops = sorted(phi[r].argmax(-1).tolist())
+        assert nav.agent.planner.queue[r].nonzero().flatten().tolist() == tops
+        np.testing.assert_array_equal(nav.agent.planner.queue[r, tops].numpy(), [0.25, 0.25])
+    quiet = Navigation(compose_cfg("agent=dyna_mixfs", "reward_sources=true",
+                                   "sources.seed_queue=false", runs=2), CPU, F64)
+    assert quiet.agent.reward.b.any() and not quiet.agent.planner.queue.any()
+
+
+def test_q0_ignores_reward_sources(compose_cfg, tmp_path):
+    nav = Navigation(compose_cfg("agent=q0", "reward_sources=true"), CPU, F64)
+    assert nav.agent.reward is None and nav.agent.planner is None
+    _, with_sources = run_job(compose_cfg("agent=q0", "reward_sources=true", episodes=4),
+                              tmp_path / "a")
+    _, without = run_job(compose_cfg("agent=q0", episodes=4), tmp_path / "b")
+    assert with_sources["returns"] == without["returns"] and with_sources["label"] == "Q(0)"
+    assert torch.equal(final_theta(tmp_path / "a"), final_theta(tmp_path / "b"))
+
+
+# --- a bad value fails before any work, naming the key ------------------------------------------
+
+BAD = [("alpha=-1", "alpha"), ("gamma=1", "gamma"), ("th1=1.5", "th1"), ("th2=-0.1", "th2"),
+       ("tau=0", "tau"), ("runs=0", "runs"), ("episodes=0", "episodes"),
+       ("n_plan=-1", "n_plan"), ("env.map=foo", "env.map"), ("env.walls=[[0,0,1]]", "env.walls"),
+       ("env.walls=[[0.0,0.0,1.0]]", "env.walls"), ("planner.order=random", "planner.order")]
+
+
+@pytest.mark.parametrize("override, key", BAD, ids=[b[0] for b in BAD])
+def test_a_bad_value_fails_before_any_work_naming_the_key(compose_cfg, tmp_path, override, key):
+    out = tmp_path / "job"
+    try:
+        cfg = compose_cfg(override, tensorboard=True)
+    except (HydraException, OmegaConfBaseException) as err:  # refused by the schema already
+        assert key in f"{err} {err.__cause__}"
+    else:
+        with pytest.raises(ConfigError, match=f"'{key}'"):
+            train(cfg, output_dir=out)
+    assert not (out / "metrics.json").exists()
+    assert not out.exists()  # not even a TensorBoard file
+
+
+def test_an_unknown_planner_is_refused_by_hydra(compose_cfg):
+    with pytest.raises(HydraException, match="planner"):
+        compose_cfg("planner=foo")
+
+
+def test_a_job_without_tensorboard_creates_its_output_dir(compose_cfg, tmp_path):
+    out = tmp_path / "not_yet"
+    train(compose_cfg(tensorboard=False), output_dir=out)
+    assert (out / "metrics.json").exists() and (out / "final_state.pt").exists()
+
+
+def test_walls_and_sources_with_integer_coordinates_are_accepted(compose_cfg, tmp_path):
+    # SPEC 3: any list of segments can be given; validate() itself accepts ints as numbers
+    cfg = compose_cfg("env.walls=[[0,-1,0,0.5]]", "reward_sources=true",
+                      "sources.states=[[0.75,0]]")
+    nav = Navigation(cfg, CPU, F64)
+    assert nav.env.walls.tolist() == [[0.0, -1.0, 0.0, 0.5]]
+
+
+# --- the app ------------------------------------------------------------------------------------
+
+def run_app(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "mixfs_torch.navigate", *overrides,
+                           f"hydra.run.dir={tmp_path / 'job'}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=180)
+
+
+def test_the_app_end_to_end(tmp_path):
+    done = run_app(tmp_path, "runs=2", "episodes=3")
+    assert done.returncode == 0, done.stderr
+    assert "Dyna-MG(MixFS): 2 runs x 3 episodes" in done.stdout
+    assert "AUC" in done.stdout
+    job = tmp_path / "job"
+    metrics = json.loads((job / "metrics.json").read_text())
+    assert KEYS <= metrics.keys() and np.array(metrics["returns"]).shape == (2, 3)
+    assert f"{metrics['auc_mean']:.4f}" in done.stdout
+    assert (job / "final_state.pt").exists()
+    assert list(job.glob("events.out.tfevents.*"))
+    assert (job / ".hydra" / "config.yaml").exists()
+
+
+def test_the_app_refuses_a_bad_value(tmp_path):
+    done = run_app(tmp_path, "runs=2", "episodes=3", "gamma=1")
+    assert done.returncode != 0
+    assert "'gamma'" in done.stderr
+    assert not (tmp_path / "job" / "metrics.json").exists()
+
+
+# --- the agent learns (section 5.2): Dyna-MG(MixFS) reaches the goal on the open map ----------
+
+@pytest.mark.slow
+def test_dyna_mg_mixfs_learns_to_reach_the_goal(compose_cfg, full):
+    # full: 25 runs x 100 episodes, the goal in most of the last 20 (about 6 s here);
+    # reduced: 3 runs x 60 episodes, the goal in most of the last 10 (about 2 s here)
+    runs, episodes, tail = (25, 100, 20) if full else (3, 60, 10)
+    cfg = compose_cfg("agent=dyna_mixfs", "env.map=open", runs=runs, episodes=episodes)
+    t0 = time.perf_counter()
+    returns = np.array(train(cfg)["returns"])
+    elapsed = time.perf_counter() - t0
+    assert returns.shape == (runs, episodes)
+    goal = returns > 0  # only an episode that reached the goal has a positive return
+    assert goal[:, -tail:].mean() > 0.5, (goal[:, -tail:].mean(axis=1), elapsed)
+    assert goal[:, -tail:].mean() > goal[:, :tail].mean()  # it learned: more than at first
+    assert np.median(goal[:, -tail:].mean(axis=1)) > 0.5  # and most runs did, not a few

@@ -126,6 +126,7 @@ class Navigation:
         self.steps = 0  # batched steps
         self.real_steps = torch.zeros((), dtype=torch.long, device=device)  # summed over runs
         self._runs = torch.arange(runs, device=device)
+        self._learned: list[torch.Tensor] | None = None  # the tensors the guard watches
 
     def step(self) -> torch.Tensor:
         """One real step of every active run; returns the runs whose episode ended ``[R]``."""
@@ -183,15 +184,19 @@ class Navigation:
     def nonfinite(self) -> dict[int, list[str]]:
         """The runs whose learner state holds a NaN or an infinity, with the tensors that do.
 
-        A cheap sentinel first (``theta`` sums, one small reduction per step); only when it
-        fires is every per-run tensor of the agent inspected. The planner writes model errors
-        into ``theta`` within the same step, so the sentinel sees them at once.
+        A cheap sentinel first: every learned per-run tensor summed to one number per run (a
+        NaN or infinity anywhere in a run makes its sum non-finite), one reduction per tensor
+        and a single sync per step. Only when it fires is every tensor inspected.
         """
-        sentinel = self.agent.q.theta.sum(dim=(1, 2))
+        runs = self.agent.q.theta.shape[0]
+        if self._learned is None:
+            self._learned = [t for name, t in self.agent.named_buffers()
+                             if t.is_floating_point() and t.dim() > 1 and t.shape[0] == runs
+                             and not name.rsplit(".", 1)[-1].startswith("_")]
+        sentinel = sum(t.reshape(runs, -1).sum(dim=1) for t in self._learned)
         if bool(torch.isfinite(sentinel).all()):
             return {}
         found: dict[int, list[str]] = {}
-        runs = self.agent.q.theta.shape[0]
         for name, tensor in self.agent.state_dict().items():
             if tensor.is_floating_point() and tensor.dim() > 0 and tensor.shape[0] == runs:
                 bad = ~torch.isfinite(tensor.reshape(runs, -1)).all(dim=1)
@@ -308,15 +313,16 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     elapsed = time.perf_counter() - t0
     metrics = _metrics(cfg, nav, name, progress, "complete")
     total_steps = int(nav.real_steps)
-    lo, hi = metrics["auc_ci95"]
-    log.info("%s: AUC %.4f [%.4f, %.4f] over %d runs x %d episodes; %d real steps in %.1f s "
-             "(%.0f per second)", name, metrics["auc_mean"], lo, hi, cfg.runs, cfg.episodes,
-             total_steps, elapsed, (total_steps - real_at_start) / max(elapsed, 1e-9))
+    log.info("%s: AUC %s over %d of %d runs x %d episodes; %d real steps in %.1f s "
+             "(%.0f per second)", name, _auc_text(metrics), len(metrics["runs_kept"]), cfg.runs,
+             cfg.episodes, total_steps, elapsed,
+             (total_steps - real_at_start) / max(elapsed, 1e-9))
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         torch.save({"theta": nav.agent.q.theta.cpu(), "centres": nav.features.centres.cpu(),
                     "covariances": nav.features.covariances.cpu()}, out / "final_state.pt")
-        writer.hparams(_flat_hparams(cfg, name), {"hparams/auc": metrics["auc_mean"]})
+        if metrics["auc_mean"] is not None:  # None: every run was dropped
+            writer.hparams(_flat_hparams(cfg, name), {"hparams/auc": metrics["auc_mean"]})
         write_json(out / "metrics.json", metrics)
         checkpoint()
     writer.close()
@@ -394,18 +400,26 @@ def _flat_hparams(cfg: DictConfig, name: str) -> dict[str, Any]:
     return flat
 
 
+def _auc_text(metrics: dict[str, Any]) -> str:
+    if metrics["auc_mean"] is None:
+        return "none (no run completed)"
+    lo, hi = metrics["auc_ci95"]
+    return f"{metrics['auc_mean']:.4f}  95% CI [{lo:.4f}, {hi:.4f}]"
+
+
 def summary(metrics: dict[str, Any]) -> str:
     """A few lines for the terminal: the AUC with its interval and the last episodes."""
-    returns = torch.tensor(metrics["returns"])
-    lengths = torch.tensor(metrics["lengths"], dtype=torch.float64)
-    runs, episodes = returns.shape
-    tail = min(20, episodes)
-    lo, hi = metrics["auc_ci95"]
-    last = returns[:, -tail:]
-    return "\n".join([
-        f"{metrics['label']}: {runs} runs x {episodes} episodes",
-        f"  AUC (mean return over all episodes): {metrics['auc_mean']:.4f}  95% CI [{lo:.4f}, "
-        f"{hi:.4f}]",
-        f"  last {tail} episodes: mean return {last.mean():.4f}, mean length "
-        f"{lengths[:, -tail:].mean():.1f}, goal reached in {(last > 0).double().mean():.0%}",
-    ])
+    lines = [f"{metrics['label']}: {len(metrics['returns'])} runs x "
+             f"{metrics['config']['episodes']} episodes",
+             f"  AUC (mean return over all episodes): {_auc_text(metrics)}"]
+    if metrics["dropped_runs"]:
+        lines.append(f"  dropped (non-finite): runs {[d['run'] for d in metrics['dropped_runs']]}")
+    if metrics["returns"]:
+        returns = torch.tensor(metrics["returns"])
+        lengths = torch.tensor(metrics["lengths"], dtype=torch.float64)
+        tail = min(20, returns.shape[1])
+        last = returns[:, -tail:]
+        lines.append(f"  last {tail} episodes: mean return {last.mean():.4f}, mean length "
+                     f"{lengths[:, -tail:].mean():.1f}, goal reached in "
+                     f"{(last > 0).double().mean():.0%}")
+    return "\n".join(lines)

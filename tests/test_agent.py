@@ -15,7 +15,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from mixfs_torch.agent import DynaAgent, DynaMG, LinearQ, PlanOrder
+from mixfs_torch.agent import DynaAgent, DynaMG, LinearQ, PlanOrder, fixed_transition_matrix
 from mixfs_torch.experiments.navigation import Navigation
 from mixfs_torch.features import NGnet
 from mixfs_torch.models import RewardModel, SimpleDynamics, Transition
@@ -253,16 +253,17 @@ def test_one_pop_by_hand(order):
     theta = t([THETA_HAND])
     calls = []
 
-    def transition_matrix():
-        calls.append(1)
-        return t([F_HAND])
+    def transition_matrix(transposed=False):
+        calls.append(transposed)
+        F = t([F_HAND])
+        return F.transpose(-1, -2).contiguous() if transposed else F
 
     planner.plan(theta, transition_matrix, t([B_HAND]), torch.tensor([True]))
     expected_theta, expected_queue = HAND_RESULT[order]
     np.testing.assert_allclose(theta[0].numpy(), expected_theta, rtol=0, atol=1e-12)
     np.testing.assert_allclose(planner.queue[0].numpy(), expected_queue, rtol=0, atol=1e-12)
     assert planner.updates.tolist() == [2]  # j = 1 and j = 2
-    assert len(calls) == 1
+    assert calls == [False, True]  # F and its transpose, each asked for once
 
 
 def test_sequential_and_parallel_differ_noticeably_on_the_hand_example():
@@ -275,7 +276,7 @@ def test_a_predecessors_new_priority_replaces_a_smaller_one():
     # j = 1's new priority beats an existing smaller one (the other half of the "larger" rule)
     planner = make_planner(n_plan=1, alpha=ALPHA_HAND, queue=[[0.9, 0.3, 0.1, 0.8]])
     theta = t([THETA_HAND])
-    planner.plan(theta, lambda: t([F_HAND]), t([B_HAND]), torch.tensor([True]))
+    planner.plan(theta, fixed_transition_matrix(t([F_HAND])), t([B_HAND]), torch.tensor([True]))
     assert float(planner.queue[0, 1]) == pytest.approx(0.476, abs=1e-12)
 
 
@@ -327,7 +328,7 @@ def test_n_plan_pops_match_alg_1_by_hand(order, seed):
     theta, F, b, queue = random_problem(seed, runs=1)
     planner = make_planner(k=7, n_plan=5, order=order, queue=queue)
     th = t(theta)
-    planner.plan(th, lambda: t(F), t(b), torch.tensor([True]))
+    planner.plan(th, fixed_transition_matrix(t(F)), t(b), torch.tensor([True]))
     want_theta, want_queue, popped, updates = plan_by_hand(
         theta[0].tolist(), F[0].tolist(), b[0].tolist(), queue[0].tolist(), 5, 0.3, GAMMA,
         ALPHA, order)
@@ -351,14 +352,14 @@ def test_n_plan_pops_in_priority_order():
     planner = make_planner(k=5, n_plan=3, queue=[[0.3, 0.9, 0.5, 0.7, 0.1]])
     theta = t([[[0.1] * 5, [0.2] * 5]])
     before = theta.clone()
-    planner.plan(theta, lambda: torch.zeros(1, 2, 5, 5, dtype=F64), t([[[0.0] * 5] * 2]),
-                 torch.tensor([True]))
+    zero = fixed_transition_matrix(torch.zeros(1, 2, 5, 5, dtype=F64))
+    planner.plan(theta, zero, t([[[0.0] * 5] * 2]), torch.tensor([True]))
     np.testing.assert_array_equal(planner.queue.numpy(), [[0.3, 0.0, 0.0, 0.0, 0.1]])
     assert torch.equal(theta, before) and planner.updates.tolist() == [0]
     # fewer entries than n_plan: the queue empties and planning stops
     planner = make_planner(k=5, n_plan=5, queue=[[0.0, 0.2, 0.0, 0.4, 0.0]])
-    planner.plan(theta, lambda: torch.zeros(1, 2, 5, 5, dtype=F64), t([[[0.0] * 5] * 2]),
-                 torch.tensor([True]))
+    zero = fixed_transition_matrix(torch.zeros(1, 2, 5, 5, dtype=F64))
+    planner.plan(theta, zero, t([[[0.0] * 5] * 2]), torch.tensor([True]))
     assert not planner.queue.any()
 
 
@@ -368,7 +369,7 @@ def test_pops_follow_priority_through_requeued_predecessors():
     theta, F, b = [THETA_HAND], [F_HAND], [B_HAND]
     planner = make_planner(n_plan=3, alpha=ALPHA_HAND, queue=[QUEUE_HAND])
     th = t(theta)
-    planner.plan(th, lambda: t(F), t(b), torch.tensor([True]))
+    planner.plan(th, fixed_transition_matrix(t(F)), t(b), torch.tensor([True]))
     want_theta, want_queue, popped, _ = plan_by_hand(THETA_HAND, F_HAND, B_HAND, QUEUE_HAND, 3,
                                                      0.3, GAMMA, ALPHA_HAND)
     assert popped == [0, 3, 2]
@@ -377,7 +378,7 @@ def test_pops_follow_priority_through_requeued_predecessors():
 
 
 def test_an_empty_queue_plans_nothing_and_never_asks_for_the_transition_matrix():
-    def transition_matrix():
+    def transition_matrix(transposed=False):
         raise AssertionError("the transition matrix was asked for with nothing to pop")
 
     planner = make_planner(runs=2, n_plan=5)
@@ -394,7 +395,8 @@ def test_an_empty_queue_plans_nothing_and_never_asks_for_the_transition_matrix()
 def test_n_plan_zero_plans_nothing():
     planner = make_planner(n_plan=0, queue=[QUEUE_HAND])
     theta = t([THETA_HAND])
-    planner.plan(theta, lambda: pytest.fail("asked for F"), t([B_HAND]), torch.tensor([True]))
+    planner.plan(theta, lambda transposed=False: pytest.fail("asked for F"), t([B_HAND]),
+                 torch.tensor([True]))
     assert torch.equal(theta, t([THETA_HAND]))
     np.testing.assert_array_equal(planner.queue[0].numpy(), QUEUE_HAND)
 
@@ -404,7 +406,7 @@ def test_inactive_runs_do_not_plan(order):
     theta, F, b, queue = random_problem(3, runs=2)
     planner = make_planner(runs=2, k=7, n_plan=5, order=order, queue=queue)
     th = t(theta)
-    planner.plan(th, lambda: t(F), t(b), torch.tensor([True, False]))
+    planner.plan(th, fixed_transition_matrix(t(F)), t(b), torch.tensor([True, False]))
     np.testing.assert_array_equal(th[1].numpy(), theta[1])
     np.testing.assert_array_equal(planner.queue[1].numpy(), queue[1])
     assert int(planner.updates[1]) == 0
@@ -421,11 +423,11 @@ def test_a_batch_of_three_planners_equals_three_single_ones(order):
     queue[1] = 0.0  # one run with nothing to pop, beside two that plan
     batched = make_planner(runs=3, k=7, n_plan=5, order=order, queue=queue)
     th = t(theta)
-    batched.plan(th, lambda: t(F), t(b), torch.ones(3, dtype=torch.bool))
+    batched.plan(th, fixed_transition_matrix(t(F)), t(b), torch.ones(3, dtype=torch.bool))
     for r in range(3):
         single = make_planner(runs=1, k=7, n_plan=5, order=order, queue=queue[r:r + 1])
         th_r = t(theta[r:r + 1])
-        single.plan(th_r, lambda r=r: t(F[r:r + 1]), t(b[r:r + 1]),
+        single.plan(th_r, fixed_transition_matrix(t(F[r:r + 1])), t(b[r:r + 1]),
                     torch.ones(1, dtype=torch.bool))
         torch.testing.assert_close(th[r], th_r[0], rtol=0, atol=1e-14)
         torch.testing.assert_close(batched.queue[r], single.queue[0], rtol=0, atol=1e-14)

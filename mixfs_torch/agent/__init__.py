@@ -1,7 +1,7 @@
 """The learner: linear Q, the Dyna-MG planner, and the step that ties them together."""
 
 from mixfs_torch.agent.agent import DynaAgent
-from mixfs_torch.agent.dyna_mg import DynaMG, PlanOrder
+from mixfs_torch.agent.dyna_mg import DynaMG, PlanOrder, fixed_transition_matrix
 from mixfs_torch.agent.q import LinearQ
 
-__all__ = ["DynaAgent", "DynaMG", "LinearQ", "PlanOrder"]
+__all__ = ["DynaAgent", "DynaMG", "LinearQ", "PlanOrder", "fixed_transition_matrix"]

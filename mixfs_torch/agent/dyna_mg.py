@@ -18,6 +18,17 @@ class PlanOrder(str, Enum):
     parallel = "parallel"
 
 
+def fixed_transition_matrix(F: torch.Tensor) -> Callable[..., torch.Tensor]:
+    """Fixed matrices ``F [R, A, K, K]`` in the form ``DynaMG.plan`` asks for them, like a
+    model's ``transition_matrix(transposed=False)`` method (for planning on a given model)."""
+    F_t = F.transpose(-1, -2).contiguous()
+
+    def transition_matrix(transposed: bool = False) -> torch.Tensor:
+        return F_t if transposed else F
+
+    return transition_matrix
+
+
 class DynaMG(nn.Module):
     """The planner of linear Dyna-MG, for every run at once.
 
@@ -66,36 +77,44 @@ class DynaMG(nn.Module):
         keep = (phi > self.th1) & active.unsqueeze(-1)
         torch.maximum(self.queue, torch.where(keep, priority, 0.0), out=self.queue)
 
-    def plan(self, theta: torch.Tensor, transition_matrix: Callable[[], torch.Tensor],
+    def plan(self, theta: torch.Tensor, transition_matrix: Callable[..., torch.Tensor],
              b: torch.Tensor, active: torch.Tensor) -> None:
         """Up to ``n_plan`` pops (Alg. 1 lines 18-24), updating ``theta [R, A, K]`` in place.
 
-        ``transition_matrix()`` gives ``F [R, A, K, K]``; it is asked for only once some run has
-        something to pop (section 3.3.1).
+        ``transition_matrix()`` gives ``F [R, A, K, K]`` and ``transition_matrix(transposed=True)``
+        its contiguous transpose (a model's ``transition_matrix`` method); they are asked for only
+        once some run has something to pop (section 3.3.1).
 
         Each active run pops its highest-priority feature ``i``; for every ``j != i`` (in
         increasing order) with ``max_a F_a[i, j] > th2`` and ``a = argmax_a F_a[i, j]``:
         ``delta = b_a[j] + gamma max_a' theta_a' . F_a[:, j] - theta_a[j]``,
         ``theta_a[j] += alpha delta``, and ``j`` is queued with ``|delta F_a[i, j]|``.
         """
-        runs = self._runs
-        F = None
+        runs, (r, n_actions, k) = self._runs, theta.shape
+        rows = None
         for _ in range(self.n_plan):
             priority, i = self.queue.max(dim=1)
             live = (priority > 0) & active
             if not bool(live.any()):
                 break
-            if F is None:
-                F = transition_matrix()
+            if rows is None:
+                # F as [R * A * K(i), K(j)] and F^T as [R * A * K(j), K(i)]: one row per gather
+                rows = transition_matrix().reshape(-1, k)
+                columns = transition_matrix(transposed=True).reshape(-1, k)
+                first_row = (runs.unsqueeze(1) * n_actions + self._actions(n_actions)) * k
             self.queue[runs, i] = torch.where(live, 0.0, priority)
-            F_i, a_best = F[runs, :, i, :].max(dim=1)  # [R, K(j)]: max_a F_a[i, j], argmax
+            F_i = rows.index_select(0, (first_row + i.unsqueeze(1)).reshape(-1))
+            F_i, a_best = F_i.reshape(r, n_actions, k).max(dim=1)  # max_a F_a[i, j], argmax
             pred = (F_i > self.th2) & (self._units != i.unsqueeze(1)) & live.unsqueeze(1)
             if self.order is PlanOrder.sequential:
-                self._sweep_sequential(theta, F, b, pred, F_i, a_best)
+                self._sweep_sequential(theta, columns, b, pred, F_i, a_best)
             else:
-                self._sweep_parallel(theta, F, b, pred, F_i, a_best)
+                self._sweep_parallel(theta, columns, b, pred, F_i, a_best)
 
-    def _sweep_sequential(self, theta, F, b, pred, F_i, a_best) -> None:
+    def _actions(self, n_actions: int) -> torch.Tensor:
+        return torch.arange(n_actions, device=self._runs.device)
+
+    def _sweep_sequential(self, theta, columns, b, pred, F_i, a_best) -> None:
         count = pred.sum(1)
         n_max = int(count.max())
         if n_max == 0:
@@ -104,36 +123,37 @@ class DynaMG(nn.Module):
         # each run's predecessors j_1 < j_2 < ... (padded after the last), and all that the sweep
         # itself does not change about them, gathered once
         order = torch.where(pred, self._units, k).sort(dim=1).values[:, :n_max].clamp(max=k - 1)
-        ok = (self._units[:n_max] < count.unsqueeze(1)).to(theta.dtype)  # [R, n]
         a = a_best.gather(1, order)  # [R, n]
-        flat = (runs.unsqueeze(1) * n_actions + a) * k + order  # (r, a_n, j_n) in theta, b
-        # columns F_a e_j as [R, n, K]: entry l of column n is F[r, a_n, l, j_n]
-        columns = F.reshape(-1).take((flat - order).unsqueeze(-1) * k
-                                     + self._units * k + order.unsqueeze(-1))
-        q = columns @ theta.transpose(1, 2)  # [R, n, A]: theta_a' . F_a e_j before the sweep
+        flat = (runs.unsqueeze(1) * n_actions + a) * k + order  # (r, a_n, j_n) in theta, b, F^T
+        col = columns.index_select(0, flat.reshape(-1)).reshape(r, n_max, k)  # F_a e_j
+        # gamma theta_a' . F_a e_j before the sweep, [R, n, A]
+        q = (self.gamma * col) @ theta.transpose(1, 2)
         # an update of theta_a[j_m] moves theta_a . F e_j_n by alpha delta_m F[r, a_n, j_m, j_n]
-        coupling = columns.gather(2, order.unsqueeze(1).expand(r, n_max, n_max))  # [R, n, m]
-        base = b.reshape(-1)[flat] - theta.reshape(-1)[flat]  # theta_a[j] changes once only
-        deltas = torch.zeros_like(ok)
+        coupling = (self.alpha * self.gamma) * col.gather(
+            2, order.unsqueeze(1).expand(r, n_max, n_max))  # [R, n, m]
+        base = (b - theta).reshape(-1)[flat]  # b_a[j] - theta_a[j]: theta_a[j] changes once only
+        deltas = torch.empty_like(base)
+        q_rows, base_n, delta_n = q.unbind(1), base.unbind(1), deltas.unbind(1)
+        coupling_m = coupling.unbind(2)
+        a_m = a.view(r, 1, n_max, 1).expand(r, n_max, n_max, 1).unbind(2)
         for n in range(n_max):
-            delta = (base[:, n] + self.gamma * q[:, n].amax(-1)) * ok[:, n]
-            deltas[:, n] = delta
+            delta = base_n[n] + q_rows[n].amax(-1)
+            delta_n[n].copy_(delta)
             # later predecessors see this update (Alg. 1's order), through action a_n of q
-            q.scatter_add_(2, a[:, n].view(r, 1, 1).expand(r, n_max, 1),
-                           (self.alpha * delta).view(r, 1, 1) * coupling[:, :, n:n + 1])
+            q.scatter_add_(2, a_m[n], (delta.unsqueeze(1) * coupling_m[n]).unsqueeze(-1))
+        deltas *= self._units[:n_max] < count.unsqueeze(1)  # the padding does nothing
         theta.view(-1).index_add_(0, flat.reshape(-1), (self.alpha * deltas).reshape(-1))
         self.queue.view(-1).scatter_reduce_(
             0, (runs.unsqueeze(1) * k + order).reshape(-1),
             (deltas * F_i.gather(1, order)).abs().reshape(-1), "amax")
         self.updates += count
 
-    def _sweep_parallel(self, theta, F, b, pred, F_i, a_best) -> None:
-        runs = self._runs.unsqueeze(1)
-        j = self._units.unsqueeze(0)
-        columns = F[runs, a_best, :, j]  # [R, K(j), K]
-        q_next = (columns @ theta.transpose(1, 2)).amax(-1)  # [R, K(j)]
-        theta_aj = theta[runs, a_best, j]
-        delta = (b[runs, a_best, j] + self.gamma * q_next - theta_aj) * pred
-        theta[runs, a_best, j] = theta_aj + self.alpha * delta
+    def _sweep_parallel(self, theta, columns, b, pred, F_i, a_best) -> None:
+        runs, (r, n_actions, k) = self._runs, theta.shape
+        flat = (runs.unsqueeze(1) * n_actions + a_best) * k + self._units  # (r, a_j, j)
+        col = columns.index_select(0, flat.reshape(-1)).reshape(r, k, k)  # F_a e_j, [R, j, K]
+        q_next = (col @ theta.transpose(1, 2)).amax(-1)  # [R, K(j)]
+        delta = ((b - theta).reshape(-1)[flat] + self.gamma * q_next) * pred
+        theta.view(-1).index_add_(0, flat.reshape(-1), (self.alpha * delta).reshape(-1))
         torch.maximum(self.queue, (delta * F_i).abs() * pred, out=self.queue)
         self.updates += pred.sum(1)

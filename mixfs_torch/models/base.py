@@ -97,6 +97,7 @@ class DynamicsModel(nn.Module, ABC):
         r, k, _ = features.centres.shape
         opts = {"dtype": features.centres.dtype, "device": features.centres.device}
         self.register_buffer("_matrix", torch.zeros(r, n_actions, k, k, **opts))
+        self.register_buffer("_matrix_t", torch.zeros(r, n_actions, k, k, **opts))
         self.register_buffer("_stale", torch.ones(r, n_actions, dtype=torch.bool,
                                                   device=opts["device"]))
         self.register_buffer("recomputed", torch.zeros(r, n_actions, dtype=torch.long,
@@ -129,11 +130,14 @@ class DynamicsModel(nn.Module, ABC):
         runs = torch.arange(self.runs, device=transition.action.device)
         self._stale[runs, transition.action] |= transition.active
 
-    def transition_matrix(self, action: int | None = None) -> torch.Tensor:
+    def transition_matrix(self, action: int | None = None,
+                          transposed: bool = False) -> torch.Tensor:
         """Feature transition matrices: ``F [R, K, K]`` for one action, ``[R, A, K, K]`` for all.
 
         ``F[r, j, i]`` estimates the probability of going from feature ``i`` to feature ``j``.
-        The result is the model's cache, not a copy: read it, keep it only until the next update.
+        ``transposed=True`` gives ``F^T`` laid out contiguously (row ``i`` is the successor
+        distribution of feature ``i``), which the planner reads row by row. The result is the
+        model's cache, not a copy: read it, keep it only until the next update.
         """
         if action is not None and not 0 <= action < self.n_actions:
             raise IndexError(f"action must be in [0, {self.n_actions}), got {action}")
@@ -146,6 +150,8 @@ class DynamicsModel(nn.Module, ABC):
             if self.constrain:
                 F = constrain_columns(F)
             self._matrix[runs, actions] = F
+            self._matrix_t[runs, actions] = F.transpose(-1, -2)
             self._stale[runs, actions] = False
             self.recomputed[runs, actions] += 1
-        return self._matrix if action is None else self._matrix[:, action]
+        matrix = self._matrix_t if transposed else self._matrix
+        return matrix if action is None else matrix[:, action]

@@ -65,7 +65,7 @@ def validate(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
     return device, dtype
 
 
-def label(cfg: DictConfig, agent: DynaAgent) -> str:
+def label(agent: DynaAgent) -> str:
     """The agent's name in figures and tables: ``Q(0)``, ``Dyna-MG(Simple)``, ..."""
     if not agent.plans:
         return "Q(0)"
@@ -262,7 +262,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     if resumed is not None:
         nav.load_state_dict(resumed["navigation"])
         progress = resumed["progress"]
-    name = label(cfg, nav.agent)
+    name = label(nav.agent)
     out = Path(output_dir) if output_dir is not None else None
     writer = Writer(out if out is not None and cfg.tensorboard else None,
                     per_run=cfg.per_run_curves)

@@ -9,4 +9,4 @@ th1: ${th1}
 th2: ${th2}
 gamma: ${gamma}
 alpha: ${alpha}
-order: sequential   # sequential (Alg. 1, the definition) | parallel (faster, approximate)
+order: sequential   # sequential (Alg. 1, the definition) | parallel (all at once, approximate)

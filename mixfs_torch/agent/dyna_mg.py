@@ -12,7 +12,8 @@ from torch import nn
 class PlanOrder(str, Enum):
     """``sequential``: Alg. 1's order, each predecessor's update seen by the next (the default,
     and the definition). ``parallel``: all predecessors of a popped feature from the same
-    ``theta`` at once, a faster approximation."""
+    ``theta`` at once, an approximation with fewer sequential steps (on a CPU it is not faster:
+    the work of each pop dominates there, see the README's benchmark)."""
 
     sequential = "sequential"
     parallel = "parallel"

@@ -2,7 +2,9 @@
 
     python tools/bench.py                 # everything below
     python tools/bench.py fig2            # the Fig. 2 multirun, process start-up included
-    python tools/bench.py fig4            # the Fig. 4 multirun and steps per second per agent
+    python tools/bench.py fig4            # the Fig. 4 multirun
+    python tools/bench.py agents          # real steps per second per agent, R = 1 and R = 25
+    python tools/bench.py agents --agents dyna_simple dyna_mixfs --set planner.order=parallel
 
 Each figure is the median over ``--repeats`` runs; ratios are taken within one invocation, since
 the machines this runs on are shared and noisy.
@@ -39,7 +41,8 @@ def bench_multirun(name: str, app: str, repeats: int) -> None:
           f"(min {min(times):.2f}, max {max(times):.2f}, {repeats} repeats, start-up included)")
 
 
-def bench_agents(repeats: int, episodes: int) -> None:
+def bench_agents(repeats: int, episodes: int, overrides: list[str],
+                 agents: list[str]) -> None:
     """Real steps per second summed over runs, per agent, with R = 1 and R = 25."""
     import torch
     from hydra import compose, initialize_config_dir
@@ -48,12 +51,12 @@ def bench_agents(repeats: int, episodes: int) -> None:
 
     torch.set_num_threads(1)
     rows = []
-    for agent in ("q0", "dyna_simple", "dyna_mixfs"):
+    for agent in agents:
         rates = {}
         for runs in (1, 25):
             with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
                 cfg = compose("navigate", overrides=[f"agent={agent}", f"runs={runs}",
-                                                      f"episodes={episodes}"])
+                                                      f"episodes={episodes}", *overrides])
             samples = []
             for _ in range(repeats):
                 nav = Navigation(cfg, torch.device("cpu"), torch.float64)
@@ -63,7 +66,9 @@ def bench_agents(repeats: int, episodes: int) -> None:
                 samples.append(int(nav.real_steps) / (time.perf_counter() - t0))
             rates[runs] = statistics.median(samples)
         rows.append((agent, rates[1], rates[25]))
-    print(f"real steps per second summed over runs ({episodes} episodes, median of {repeats}):")
+    extra = f", {' '.join(overrides)}" if overrides else ""
+    print(f"real steps per second summed over runs ({episodes} episodes, median of {repeats}"
+          f"{extra}):")
     print("| agent | R = 1 | R = 25 | ratio |")
     print("| --- | ---: | ---: | ---: |")
     for agent, r1, r25 in rows:
@@ -72,16 +77,22 @@ def bench_agents(repeats: int, episodes: int) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", nargs="*", default=["fig2", "fig4"], choices=["fig2", "fig4"])
+    parser.add_argument("what", nargs="*", default=["fig2", "fig4", "agents"],
+                        choices=["fig2", "fig4", "agents"])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=50,
                         help="episodes per run for the steps-per-second table")
+    parser.add_argument("--agents", nargs="+", default=["q0", "dyna_simple", "dyna_mixfs"],
+                        help="the agents of the steps-per-second table")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for the steps-per-second table (repeatable)")
     args = parser.parse_args(argv)
     if "fig2" in args.what:
         bench_multirun("fig2", "mixfs_torch.accuracy", args.repeats)
     if "fig4" in args.what:
         bench_multirun("fig4", "mixfs_torch.navigate", args.repeats)
-        bench_agents(args.repeats, args.episodes)
+    if "agents" in args.what:
+        bench_agents(args.repeats, args.episodes, args.set, args.agents)
 
 
 if __name__ == "__main__":

@@ -5,9 +5,9 @@ from __future__ import annotations
 import json
 import math
 import subprocess
-import sys
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 import torch
@@ -293,9 +293,7 @@ def test_a_batch_of_runs_equals_single_run_jobs(compose_cfg, model):
 # --- the app -----------------------------------------------------------------------------------
 
 def run_app(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "mixfs_torch.accuracy", *overrides,
-                           f"hydra.run.dir={tmp_path / 'job'}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    return helpers.run_app("accuracy", tmp_path, *overrides, timeout=120)
 
 
 def test_the_app_end_to_end(tmp_path):

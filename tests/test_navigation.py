@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 import torch
@@ -326,9 +326,7 @@ def test_walls_and_sources_with_integer_coordinates_are_accepted(compose_cfg, tm
 # --- the app ------------------------------------------------------------------------------------
 
 def run_app(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "mixfs_torch.navigate", *overrides,
-                           f"hydra.run.dir={tmp_path / 'job'}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=180)
+    return helpers.run_app("navigate", tmp_path, *overrides, timeout=180)
 
 
 def test_the_app_end_to_end(tmp_path):

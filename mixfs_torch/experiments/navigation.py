@@ -128,8 +128,14 @@ class Navigation:
         self._runs = torch.arange(runs, device=device)
         self._learned: list[torch.Tensor] | None = None  # the tensors the guard watches
 
+    @torch.inference_mode()
     def step(self) -> torch.Tensor:
-        """One real step of every active run; returns the runs whose episode ended ``[R]``."""
+        """One real step of every active run; returns the runs whose episode ended ``[R]``.
+
+        It runs in inference mode, which spares every tensor operation autograd's bookkeeping
+        (a quarter of a step's time on a CPU); a model that learns by autograd leaves it for
+        its own update.
+        """
         active = self.active
         u = self.streams.next(active)
         action = self.agent.act(self.phi, u)
@@ -341,7 +347,7 @@ def _handle_nonfinite(cfg, nav: Navigation, bad: dict[int, list[str]], progress,
         progress["dropped_runs"].append({"run": r, "step": nav.steps,
                                          "episode": int(nav.episode[r]), "tensors": names})
         nav.dropped[r] = True
-    nav.active &= ~nav.dropped
+    nav.active = nav.active & ~nav.dropped
 
 
 def _log_episodes(writer: Writer, nav: Navigation, done: torch.Tensor, progress) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 from enum import Enum
 
 import torch
@@ -112,8 +113,10 @@ class MixFS(DynamicsModel):
                       d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """``d loss / d (dF, W, d)`` per run by torch.autograd (each run's loss depends only on its
         own parameters, so the gradient of the sum is the per-run gradient)."""
-        with torch.enable_grad():
-            leaves = [p.detach().requires_grad_(True) for p in (dF, W, d)]
+        with torch.inference_mode(False), torch.enable_grad():
+            # copies: tensors made in inference mode (the navigation loop's) cannot enter a graph
+            leaves = [p.clone().requires_grad_(True) for p in (dF, W, d)]
+            tr = Transition(**{f.name: getattr(tr, f.name).clone() for f in fields(tr)})
             total = self.loss(tr, *leaves).sum()
             grads = torch.autograd.grad(total, leaves)
         return grads[0], grads[1], grads[2]

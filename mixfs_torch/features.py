@@ -7,6 +7,7 @@ centre still gives a finite vector that sums to one.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import torch
@@ -76,7 +77,8 @@ class NGnet(nn.Module):
         With ``runs`` (a ``[B]`` index tensor), ``x`` is ``[B, ..., D]`` and row ``b`` uses the
         basis of run ``runs[b]``; the transition matrix needs that for a few (run, action) pairs.
         """
-        coefficients = self.coefficients if runs is None else self.coefficients[runs]
+        coefficients = (self.coefficients if runs is None
+                        else self.coefficients.index_select(0, runs))
         r, d, k = coefficients.shape[0], self.state_dim, self.n_units
         if x.shape[0] != r or x.shape[-1] != d:
             raise ValueError(f"x must be [R={r}, ..., D={d}], got shape {tuple(x.shape)}")
@@ -87,10 +89,24 @@ class NGnet(nn.Module):
         return (monomials @ coefficients).reshape(*x.shape[:-1], k)
 
     def forward(self, x: torch.Tensor, runs: torch.Tensor | None = None) -> torch.Tensor:
-        # the softmax, written out: on the CPU this is about twice as fast in float64
+        """Features of ``x [R, ..., D]``, ``[R, ..., K]``.
+
+        The softmax is written out: on the CPU it is about twice as fast in float64. A unit
+        whose log-density lies more than ``-log(tiny) - 8`` below the largest (700 in float64,
+        79 in float32) gets exactly 0 where its value would be below ``3000 tiny`` (1e-304 in
+        float64): ``exp`` takes a slow path on the CPU there, 30 times slower, and a transition
+        matrix holds thousands of such far units.
+        """
         logp = self.log_densities(x, runs)
-        g = (logp - logp.amax(dim=-1, keepdim=True)).exp_()
-        return g / g.sum(dim=-1, keepdim=True)
+        floor = math.log(torch.finfo(logp.dtype).tiny) + 8.0
+        if logp.requires_grad:  # autograd records this: no in-place steps
+            g = torch.threshold((logp - logp.amax(dim=-1, keepdim=True)).clamp(min=floor).exp(),
+                                math.exp(floor), 0.0)
+            return g / g.sum(dim=-1, keepdim=True)
+        # the same operations in place: the arrays of a transition matrix are large
+        g = logp.sub_(logp.amax(dim=-1, keepdim=True)).clamp_(min=floor).exp_()
+        torch.threshold_(g, math.exp(floor), 0.0)  # the clamped units (and only those) to 0
+        return g.div_(g.sum(dim=-1, keepdim=True))
 
     @classmethod
     def from_centres(

@@ -91,70 +91,78 @@ class DynaMG(nn.Module):
         ``delta = b_a[j] + gamma max_a' theta_a' . F_a[:, j] - theta_a[j]``,
         ``theta_a[j] += alpha delta``, and ``j`` is queued with ``|delta F_a[i, j]|``.
         """
-        runs, (r, n_actions, k) = self._runs, theta.shape
+        (r, n_actions, k), queue = theta.shape, self.queue
         rows = None
         for _ in range(self.n_plan):
-            priority, i = self.queue.max(dim=1)
+            priority, i = queue.max(dim=1)
             live = (priority > 0) & active
-            if not bool(live.any()):
-                break
             if rows is None:
+                if not bool(live.any()):
+                    break
                 # F as [R * A * K(i), K(j)] and F^T as [R * A * K(j), K(i)]: one row per gather
                 rows = transition_matrix().reshape(-1, k)
                 columns = transition_matrix(transposed=True).reshape(-1, k)
-                first_row = (runs.unsqueeze(1) * n_actions + self._actions(n_actions)) * k
-            self.queue[runs, i] = torch.where(live, 0.0, priority)
-            F_i = rows.index_select(0, (first_row + i.unsqueeze(1)).reshape(-1))
-            F_i, a_best = F_i.reshape(r, n_actions, k).max(dim=1)  # max_a F_a[i, j], argmax
-            pred = (F_i > self.th2) & (self._units != i.unsqueeze(1)) & live.unsqueeze(1)
+                first_row = (self._runs.unsqueeze(1) * n_actions + self._actions(n_actions)) * k
+            # pop: the popped priority becomes 0 where the run is live, and stays where it waits
+            i1 = i.unsqueeze(1)
+            queue.scatter_(1, i1, (priority * ~live).unsqueeze(1))
+            F_i = rows.index_select(0, (first_row + i1).view(-1)).view(r, n_actions, k)
+            F_i, a_best = F_i.max(dim=1)  # max_a F_a[i, j] and its argmax, [R, K(j)]
+            F_i *= live.unsqueeze(1)  # a run that is not live has no predecessors,
+            F_i.scatter_(1, i1, 0.0)  # nor is i its own
+            pred = F_i > self.th2
             if self.order is PlanOrder.sequential:
-                self._sweep_sequential(theta, columns, b, pred, F_i, a_best)
+                swept = self._sweep_sequential(theta, columns, b, pred, F_i, a_best)
             else:
                 self._sweep_parallel(theta, columns, b, pred, F_i, a_best)
+                swept = False  # it does not know without a sync; the check below makes one
+            if not swept and not bool(live.any()):
+                break  # nothing live now means nothing live in the pops left either
 
     def _actions(self, n_actions: int) -> torch.Tensor:
         return torch.arange(n_actions, device=self._runs.device)
 
-    def _sweep_sequential(self, theta, columns, b, pred, F_i, a_best) -> None:
+    def _sweep_sequential(self, theta, columns, b, pred, F_i, a_best) -> bool:
         count = pred.sum(1)
         n_max = int(count.max())
         if n_max == 0:
-            return
-        runs, (r, n_actions, k) = self._runs, theta.shape
-        # each run's predecessors j_1 < j_2 < ... (padded after the last), and all that the sweep
-        # itself does not change about them, gathered once
-        order = torch.where(pred, self._units, k).sort(dim=1).values[:, :n_max].clamp(max=k - 1)
+            return False
+        (r, n_actions, k), gamma = theta.shape, self.gamma
+        # each run's predecessors j_1 < j_2 < ... (padded with K after the last), and all that
+        # the sweep itself does not change about them, gathered once
+        order = torch.where(pred, self._units, k).topk(n_max, dim=1, largest=False).values
+        valid = order < k
+        order.clamp_(max=k - 1)
         a = a_best.gather(1, order)  # [R, n]
-        flat = (runs.unsqueeze(1) * n_actions + a) * k + order  # (r, a_n, j_n) in theta, b, F^T
-        col = columns.index_select(0, flat.reshape(-1)).reshape(r, n_max, k)  # F_a e_j
+        flat = (self._runs.unsqueeze(1) * n_actions + a) * k + order  # (r, a_n, j_n) in theta, b
+        col = columns.index_select(0, flat.view(-1)).view(r, n_max, k)  # F_a e_j, the successors
         # gamma theta_a' . F_a e_j before the sweep, [R, n, A]
-        q = (self.gamma * col) @ theta.transpose(1, 2)
+        q = (gamma * col) @ theta.transpose(1, 2)
         # an update of theta_a[j_m] moves theta_a . F e_j_n by alpha delta_m F[r, a_n, j_m, j_n]
-        coupling = (self.alpha * self.gamma) * col.gather(
+        coupling = (self.alpha * gamma) * col.gather(
             2, order.unsqueeze(1).expand(r, n_max, n_max))  # [R, n, m]
-        base = (b - theta).reshape(-1)[flat]  # b_a[j] - theta_a[j]: theta_a[j] changes once only
-        deltas = torch.empty_like(base)
-        q_rows, base_n, delta_n = q.unbind(1), base.unbind(1), deltas.unbind(1)
-        coupling_m = coupling.unbind(2)
+        base = (b - theta).view(-1).take(flat)  # b_a[j] - theta_a[j]: theta_a[j] changes once
+        q_rows, base_n, coupling_m = q.unbind(1), base.unbind(1), coupling.unbind(2)
         a_m = a.view(r, 1, n_max, 1).expand(r, n_max, n_max, 1).unbind(2)
+        deltas = []
         for n in range(n_max):
             delta = base_n[n] + q_rows[n].amax(-1)
-            delta_n[n].copy_(delta)
-            # later predecessors see this update (Alg. 1's order), through action a_n of q
-            q.scatter_add_(2, a_m[n], (delta.unsqueeze(1) * coupling_m[n]).unsqueeze(-1))
-        deltas *= self._units[:n_max] < count.unsqueeze(1)  # the padding does nothing
-        theta.view(-1).index_add_(0, flat.reshape(-1), (self.alpha * deltas).reshape(-1))
-        self.queue.view(-1).scatter_reduce_(
-            0, (runs.unsqueeze(1) * k + order).reshape(-1),
-            (deltas * F_i.gather(1, order)).abs().reshape(-1), "amax")
+            deltas.append(delta)
+            if n + 1 < n_max:
+                # later predecessors see this update (Alg. 1's order), through action a_n of q
+                q.scatter_add_(2, a_m[n], (delta.unsqueeze(1) * coupling_m[n]).unsqueeze(-1))
+        delta = torch.stack(deltas, 1) * valid  # the padding does nothing
+        theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))
+        self.queue.scatter_reduce_(1, order, (delta * F_i.gather(1, order)).abs(), "amax")
         self.updates += count
+        return True
 
     def _sweep_parallel(self, theta, columns, b, pred, F_i, a_best) -> None:
-        runs, (r, n_actions, k) = self._runs, theta.shape
-        flat = (runs.unsqueeze(1) * n_actions + a_best) * k + self._units  # (r, a_j, j)
-        col = columns.index_select(0, flat.reshape(-1)).reshape(r, k, k)  # F_a e_j, [R, j, K]
+        (r, n_actions, k) = theta.shape
+        flat = (self._runs.unsqueeze(1) * n_actions + a_best) * k + self._units  # (r, a_j, j)
+        col = columns.index_select(0, flat.view(-1)).view(r, k, k)  # F_a e_j, [R, j, K]
         q_next = (col @ theta.transpose(1, 2)).amax(-1)  # [R, K(j)]
-        delta = ((b - theta).reshape(-1)[flat] + self.gamma * q_next) * pred
-        theta.view(-1).index_add_(0, flat.reshape(-1), (self.alpha * delta).reshape(-1))
+        delta = ((b - theta).view(-1).take(flat) + self.gamma * q_next) * pred
+        theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))
         torch.maximum(self.queue, (delta * F_i).abs() * pred, out=self.queue)
         self.updates += pred.sum(1)

@@ -60,9 +60,11 @@ class LinearQ(nn.Module):
         ``theta_{a_n} += alpha delta phi`` (Alg. 1 lines 10-11). ``phi_next`` is the target:
         the zero vector where the episode terminated (SPEC 4). Waiting runs get ``delta = 0``.
         """
-        runs = torch.arange(self.theta.shape[0], device=phi.device)
-        theta_a = self.theta[runs, action]  # [R, K]
+        r, n_actions, k = self.theta.shape
+        pairs = torch.arange(0, r * n_actions, n_actions, device=phi.device) + action
+        theta = self.theta.view(-1, k)
         q_next = (self.theta @ phi_next.unsqueeze(-1)).squeeze(-1).amax(-1)  # [R]
-        delta = (reward + self.gamma * q_next - (theta_a * phi).sum(-1)) * active
-        self.theta[runs, action] = theta_a + (self.alpha * delta).unsqueeze(-1) * phi
+        q_now = (theta.index_select(0, pairs) * phi).sum(-1)  # [R]
+        delta = (reward + self.gamma * q_next - q_now) * active
+        theta.index_add_(0, pairs, (self.alpha * delta).unsqueeze(-1) * phi)
         return delta

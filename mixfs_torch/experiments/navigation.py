@@ -190,18 +190,24 @@ class Navigation:
     def nonfinite(self) -> dict[int, list[str]]:
         """The runs whose learner state holds a NaN or an infinity, with the tensors that do.
 
-        A cheap sentinel first: every learned per-run tensor summed to one number per run (a
-        NaN or infinity anywhere in a run makes its sum non-finite), one reduction per tensor
-        and a single sync per step. Only when it fires is every tensor inspected.
+        A cheap sentinel first: every learned per-run tensor summed to one number (a NaN or an
+        infinity anywhere makes the sum non-finite), one full reduction per tensor and a single
+        sync per step. Only when it fires is every tensor inspected, run by run (a sum that
+        overflows from finite values fires it too, and then finds nothing). Once some run has
+        been dropped, the sentinel is one number per run, and the dropped ones are left out.
         """
         runs = self.agent.q.theta.shape[0]
         if self._learned is None:
             self._learned = [t for name, t in self.agent.named_buffers()
                              if t.is_floating_point() and t.dim() > 1 and t.shape[0] == runs
                              and not name.rsplit(".", 1)[-1].startswith("_")]
-        sentinel = sum(t.reshape(runs, -1).sum(dim=1) for t in self._learned)
-        if bool(torch.isfinite(sentinel).all()):
-            return {}
+        if not bool(self.dropped.any()):
+            if bool(torch.stack([t.sum() for t in self._learned]).sum().isfinite()):
+                return {}
+        else:
+            sentinel = sum(t.reshape(runs, -1).sum(dim=1) for t in self._learned)
+            if bool(torch.isfinite(sentinel[~self.dropped]).all()):
+                return {}
         found: dict[int, list[str]] = {}
         for name, tensor in self.agent.state_dict().items():
             if tensor.is_floating_point() and tensor.dim() > 0 and tensor.shape[0] == runs:

@@ -54,15 +54,15 @@ def matvec(matrix: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
     return (matrix @ vector.unsqueeze(-1)).squeeze(-1)
 
 
-def constrain_columns(F: torch.Tensor) -> torch.Tensor:
+def constrain_columns(F: torch.Tensor, inplace: bool = False) -> torch.Tensor:
     """The constraint of section 3.3.2 on ``F [..., K(j), K(i)]``.
 
     Every entry is clipped to ``[0, 1]``; a column ``i`` (the successor distribution of feature
-    ``i``) whose sum exceeds 1 is divided by its sum.
+    ``i``) whose sum exceeds 1 is divided by its sum. ``inplace=True`` overwrites ``F``.
     """
-    F = F.clamp(0.0, 1.0)
-    total = F.sum(dim=-2, keepdim=True)
-    return F / total.clamp(min=1.0)
+    F = F.clamp_(0.0, 1.0) if inplace else F.clamp(0.0, 1.0)
+    total = F.sum(dim=-2, keepdim=True).clamp_(min=1.0)
+    return F.div_(total)
 
 
 class DynamicsModel(nn.Module, ABC):
@@ -124,11 +124,29 @@ class DynamicsModel(nn.Module, ABC):
     @abstractmethod
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Eq. (9) before any constraint, for the pairs ``(runs[b], actions[b])``: ``[B, K, K]``
-        with ``[b, j, i] = f_a(e_i, mu_i)[j]``."""
+        with ``[b, j, i] = f_a(e_i, mu_i)[j]``, a tensor of its own (the constraint overwrites
+        it)."""
 
-    def _mark_changed(self, transition: Transition) -> None:
-        runs = torch.arange(self.runs, device=transition.action.device)
-        self._stale[runs, transition.action] |= transition.active
+    def _pairs(self, action: torch.Tensor) -> torch.Tensor:
+        """``action [R]`` -> the index ``r * A + action[r]`` of each run's pair in a parameter
+        viewed as ``[R * A, ...]``: the updates read and write per-action slices through it with
+        ``index_select``/``index_copy_``, which on a CPU cost a fraction of advanced indexing."""
+        return torch.arange(0, self.runs * self.n_actions, self.n_actions,
+                            device=action.device) + action
+
+    def _mark_changed(self, pairs: torch.Tensor, active: torch.Tensor) -> None:
+        """The pairs ``pairs [R]`` (from ``_pairs``) changed where ``active [R]``."""
+        stale = self._stale.view(-1)
+        stale.scatter_(0, pairs, stale.take(pairs) | active)
+
+    def _store(self, pairs: torch.Tensor, F: torch.Tensor) -> None:
+        """Cache ``F [B, K, K]`` (constrained, if the model is) for ``pairs [B]``."""
+        k = self.n_units
+        self._matrix.view(-1, k, k).index_copy_(0, pairs, F)
+        self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
+
+    def _cache(self, transposed: bool) -> torch.Tensor:
+        return self._matrix_t if transposed else self._matrix
 
     def transition_matrix(self, action: int | None = None,
                           transposed: bool = False) -> torch.Tensor:
@@ -148,10 +166,11 @@ class DynamicsModel(nn.Module, ABC):
                 actions = torch.full_like(actions, action)
             F = self._transition_columns(runs, actions)
             if self.constrain:
-                F = constrain_columns(F)
-            self._matrix[runs, actions] = F
-            self._matrix_t[runs, actions] = F.transpose(-1, -2)
-            self._stale[runs, actions] = False
-            self.recomputed[runs, actions] += 1
-        matrix = self._matrix_t if transposed else self._matrix
+                F = constrain_columns(F, inplace=True)  # F is the model's fresh result
+            pairs = runs * self.n_actions + actions
+            self._store(pairs, F)
+            counts = self.recomputed if action is None else self.recomputed[:, action:action + 1]
+            counts += stale
+            stale.zero_()
+        matrix = self._cache(transposed)
         return matrix if action is None else matrix[:, action]

@@ -79,8 +79,10 @@ class MixFS(DynamicsModel):
 
     def update(self, transition: Transition) -> None:
         tr = transition
-        runs = torch.arange(self.runs, device=tr.action.device)
-        dF, W, d = self.dF[runs, tr.action], self.W[runs, tr.action], self.d[runs, tr.action]
+        pairs = self._pairs(tr.action)
+        k, dim = self.n_units, self.features.state_dim
+        dF_all, W_all, d_all = self.dF.view(-1, k, k), self.W.view(-1, dim, k), self.d.view(-1, dim)
+        dF, W, d = (p.index_select(0, pairs) for p in (dF_all, W_all, d_all))
         step = self.alpha * tr.active.unsqueeze(-1).to(dF.dtype)  # [R, 1]: 0 for the runs that wait
         if self.update_rule is UpdateRule.two_step:
             # Alg. 2: both errors come from the predictions made before the update
@@ -88,15 +90,15 @@ class MixFS(DynamicsModel):
             phi_pred = matvec(dF, tr.phi) + self.features(x_pred)  # line 2
             state_error = (tr.x_next - x_pred) * step
             feature_error = (tr.phi_next - phi_pred) * step
-            W = W + state_error.unsqueeze(-1) * tr.phi.unsqueeze(-2)  # line 3
-            d = d + state_error  # line 4
-            dF = dF + feature_error.unsqueeze(-1) * tr.phi.unsqueeze(-2)  # line 5
+            W_all.index_add_(0, pairs, state_error.unsqueeze(-1) * tr.phi.unsqueeze(-2))  # line 3
+            d_all.index_add_(0, pairs, state_error)  # line 4
+            dF_all.index_add_(0, pairs, feature_error.unsqueeze(-1) * tr.phi.unsqueeze(-2))  # 5
         else:
             grad_dF, grad_W, grad_d = self.loss_gradient(tr, dF, W, d)
-            dF, W, d = dF - step.unsqueeze(-1) * grad_dF, W - step.unsqueeze(-1) * grad_W, \
-                d - step * grad_d
-        self.dF[runs, tr.action], self.W[runs, tr.action], self.d[runs, tr.action] = dF, W, d
-        self._mark_changed(tr)
+            dF_all.index_add_(0, pairs, -step.unsqueeze(-1) * grad_dF)
+            W_all.index_add_(0, pairs, -step.unsqueeze(-1) * grad_W)
+            d_all.index_add_(0, pairs, -step * grad_d)
+        self._mark_changed(pairs, tr.active)
 
     def loss(self, tr: Transition, dF: torch.Tensor, W: torch.Tensor,
              d: torch.Tensor) -> torch.Tensor:
@@ -123,7 +125,11 @@ class MixFS(DynamicsModel):
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         # column i of eq. (9): dF_a[:, i] + phi(mu_i + W_a[:, i] + d_a)
-        points = (self.features.centres[runs] + self.W[runs, actions].transpose(-1, -2)
-                  + self.d[runs, actions].unsqueeze(-2))  # [B, K(i), D]
+        pairs = runs * self.n_actions + actions
+        k, dim = self.n_units, self.features.state_dim
+        W = self.W.view(-1, dim, k).index_select(0, pairs)
+        d = self.d.view(-1, dim).index_select(0, pairs)
+        points = (self.features.centres.index_select(0, runs) + W.transpose(-1, -2)
+                  + d.unsqueeze(-2))  # [B, K(i), D]
         phi = self.features(points, runs=runs)  # [B, K(i), K(j)]
-        return self.dF[runs, actions] + phi.transpose(-1, -2)
+        return self.dF.view(-1, k, k).index_select(0, pairs).add_(phi.transpose(-1, -2))

@@ -33,10 +33,12 @@ class RewardModel(nn.Module):
 
     def update(self, transition: Transition) -> None:
         tr = transition
-        runs = torch.arange(self.b.shape[0], device=tr.action.device)
-        b = self.b[runs, tr.action]  # [R, K]
-        error = (tr.reward - (b * tr.phi).sum(-1)) * (self.alpha * tr.active.to(b.dtype))
-        self.b[runs, tr.action] = b + error.unsqueeze(-1) * tr.phi
+        r, n_actions, k = self.b.shape
+        pairs = torch.arange(0, r * n_actions, n_actions, device=tr.action.device) + tr.action
+        b = self.b.view(-1, k)
+        error = ((tr.reward - (b.index_select(0, pairs) * tr.phi).sum(-1))
+                 * (self.alpha * tr.active.to(b.dtype)))
+        b.index_add_(0, pairs, error.unsqueeze(-1) * tr.phi)
 
     def set_reward_sources(self, states: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
         """Embed reward sources ``{(x_i, R_i)}`` as prior knowledge (eqs. 13-14).

@@ -28,13 +28,23 @@ class SimpleDynamics(DynamicsModel):
         return matvec(gather_actions(self.F, action, phi.dim() - 2), phi)
 
     def update(self, transition: Transition) -> None:
-        tr = transition
-        runs = torch.arange(self.runs, device=tr.action.device)
-        F = self.F[runs, tr.action]  # [R, K, K]
+        tr, k = transition, self.n_units
+        pairs = self._pairs(tr.action)
+        F = self.F.view(-1, k, k)
         step = self.alpha * tr.active.unsqueeze(-1).to(F.dtype)  # [R, 1]: 0 for the runs that wait
-        error = (tr.phi_next - matvec(F, tr.phi)) * step
-        self.F[runs, tr.action] = F + error.unsqueeze(-1) * tr.phi.unsqueeze(-2)
-        self._mark_changed(tr)
+        error = (tr.phi_next - matvec(F.index_select(0, pairs), tr.phi)) * step
+        F.index_add_(0, pairs, error.unsqueeze(-1) * tr.phi.unsqueeze(-2))
+        self._mark_changed(pairs, tr.active)
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.F[runs, actions]
+
+    def _store(self, pairs: torch.Tensor, F: torch.Tensor) -> None:
+        if self.constrain:
+            super()._store(pairs, F)
+        else:  # F as learned is the matrix: only its transpose needs a copy
+            k = self.n_units
+            self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
+
+    def _cache(self, transposed: bool) -> torch.Tensor:
+        return super()._cache(transposed) if self.constrain or transposed else self.F

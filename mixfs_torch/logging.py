@@ -63,6 +63,18 @@ class Writer:
         if self._tb is not None:
             self._tb.add_scalar(tag, float(value), step)
 
+    def scalars(self, values: Mapping[str, float], step: int) -> None:
+        """Several scalars at one step as a single event: TensorBoard shows each under its tag
+        as if written one by one, and the job pays the cost of one event instead of one each
+        (a job of 25 runs writes tens of thousands of per-run points)."""
+        if self._tb is None or not values:
+            return
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v))
+                                 for tag, v in values.items()])
+        self._tb._get_file_writer().add_summary(summary, step)
+
     def runs(self, tag: str, values: torch.Tensor, step: int) -> None:
         """``values [R]``: their mean as ``tag`` and, with ``per_run``, each as ``tag/run_XX``."""
         if self._tb is None:

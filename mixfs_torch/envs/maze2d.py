@@ -312,7 +312,7 @@ class BatchedMaze2D:
         # (path point - wall point) . vector, laid out [pair, member, W, 2]: pair 0 is the move's
         # start and end against the wall's line (vector: its normal), pair 1 the wall's two ends
         # against the move's line (vector: across; for an axis-aligned move that is all it takes).
-        self._path_rows = torch.tensor([[[0], [n]], [[0], [0]]], device=self.device)
+        self._path_rows = torch.tensor([0, n, 0, 0], device=self.device)  # [pair, member]
         self._wall_points = torch.stack((torch.stack((a, a)), torch.stack((a, b))))  # [2, 2, W, 2]
         line = normal.expand(5, 2, n_walls, 2)
         ends = across.view(5, 1, 1, 2).expand(5, 2, n_walls, 2)
@@ -349,7 +349,8 @@ class BatchedMaze2D:
             action = torch.where(active, action, 4)
 
         # path[:, k] is the position after k sub-steps if no wall is in the way: [R, n + 1, 2].
-        path = torch.cat((self.position.unsqueeze(1), self._substeps[action]), 1).cumsum(1)
+        path = torch.cat((self.position.unsqueeze(1), self._substeps.index_select(0, action)),
+                         1).cumsum(1)
         moved = path[:, 1:]
         off = moved - self._goal
         outside = (moved.abs() > task.bound).any(-1)  # [R, n]
@@ -363,16 +364,19 @@ class BatchedMaze2D:
         # Outside wins over the goal in the same sub-step, as in Maze2DTask.act.
         reward = torch.where(
             terminated,
-            torch.where(outside[self._arange, k], self._cost_out, self._cost_goal),
+            torch.where(outside.gather(1, k.unsqueeze(1)).squeeze(1), self._cost_out,
+                        self._cost_goal),
             self._cost if active is None else torch.where(active, self._cost, self._zero),
         )
-        position = path[self._arange, torch.where(terminated, k + 1, n)]
+        last = torch.where(terminated, k + 1, n).view(-1, 1, 1).expand(-1, 1, 2)
+        position = path.gather(1, last).squeeze(1)
 
         if self.walls.shape[0]:
             # _touches for the whole move. If it is clear, so is every sub-step, bit for bit:
             # along an axis-aligned move each of the four numbers is, in floats too, a monotone
             # function of the moving coordinate, so none changes sign between start and end.
-            side = (path[:, self._path_rows] - self._wall_points) * self._normals[action]
+            side = ((path.index_select(1, self._path_rows).view(-1, 2, 2, 1, 2) - self._wall_points)
+                    * self._normals.index_select(0, action))
             # [R, 2, 2, W] -> [R, 2, W]: a product <= 0 means the pair is not apart.
             touching = (side.sum(-1).prod(2) <= 0).all(1).any(1)
             if active is not None:

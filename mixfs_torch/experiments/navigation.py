@@ -123,9 +123,12 @@ class Navigation:
         self.lengths = torch.zeros(runs, episodes, dtype=torch.long, device=device)
         self.active = torch.ones(runs, dtype=torch.bool, device=device)
         self.dropped = torch.zeros(runs, dtype=torch.bool, device=device)
+        self.episodes = int(episodes)
+        self.ended = 0  # episodes that ended in the last step, summed over runs
         self.steps = 0  # batched steps
         self.real_steps = torch.zeros((), dtype=torch.long, device=device)  # summed over runs
         self._runs = torch.arange(runs, device=device)
+        self._slots = self._runs * episodes  # where run r's episodes start in returns.view(-1)
         self._learned: list[torch.Tensor] | None = None  # the tensors the guard watches
 
     @torch.inference_mode()
@@ -150,14 +153,18 @@ class Navigation:
         self.steps += 1
         self.real_steps += active.sum()
         done = (terminated | truncated) & active
-        if bool(done.any()):
-            runs, ep = self._runs[done], self.episode[done]
-            self.returns[runs, ep] = self.episode_return[done]
-            self.lengths[runs, ep] = self.episode_length[done]
-            self.episode_return[done] = 0.0
-            self.episode_length[done] = 0
+        self.ended = int(done.sum())  # the step's one sync of its own
+        if self.ended:
+            # each ended episode into its run's slot (the other runs write their slot back)
+            slot = self._slots + self.episode.clamp(max=self.episodes - 1)
+            for record, value in ((self.returns, self.episode_return),
+                                  (self.lengths, self.episode_length)):
+                flat = record.view(-1)
+                flat.scatter_(0, slot, torch.where(done, value, flat.take(slot)))
+            self.episode_return.masked_fill_(done, 0.0)
+            self.episode_length.masked_fill_(done, 0)
             self.episode += done
-            self.active = (self.episode < self.cfg.episodes) & ~self.dropped
+            self.active = (self.episode < self.episodes) & ~self.dropped
             x_next = torch.where(done.unsqueeze(-1), self.env.reset(done), x_next)
             phi_next = torch.where(done.unsqueeze(-1), self.features(x_next), phi_next)
         self.x, self.phi = x_next, phi_next
@@ -187,6 +194,7 @@ class Navigation:
         self.env.load_state_dict(state["env"])
         self.streams.load_state_dict(state["streams"])
 
+    @torch.inference_mode()
     def nonfinite(self) -> dict[int, list[str]]:
         """The runs whose learner state holds a NaN or an infinity, with the tensors that do.
 
@@ -299,18 +307,19 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     with _catch_signals() as caught, tqdm(total=cfg.runs * cfg.episodes, initial=done_before,
                                           desc=f"{name} x{cfg.runs} runs", unit="ep",
                                           disable=None, leave=False) as bar:
+        log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
         while not nav.finished:
-            done = nav.step()
+            nav.step()
             bad = nav.nonfinite()
             if bad:
                 _handle_nonfinite(cfg, nav, bad, progress, partial)
-            if bool(done.any()):
-                bar.update(int(done.sum()))
-                _log_episodes(writer, nav, done, progress)
+            if nav.ended:
+                bar.update(nav.ended)
+                _log_episodes(writer, nav, progress)
                 if int(nav.episode.min()) >= progress["next_checkpoint"]:
-                    progress["next_checkpoint"] += cfg.checkpoint_every
+                    progress["next_checkpoint"] += checkpoint_every
                     checkpoint()
-            if nav.steps % cfg.log_every == 0:
+            if nav.steps % log_every == 0:
                 now, real = time.perf_counter(), int(nav.real_steps)
                 writer.scalar("time/steps_per_second", (real - last_real) / (now - last_time),
                               nav.steps)
@@ -356,19 +365,29 @@ def _handle_nonfinite(cfg, nav: Navigation, bad: dict[int, list[str]], progress,
     nav.active = nav.active & ~nav.dropped
 
 
-def _log_episodes(writer: Writer, nav: Navigation, done: torch.Tensor, progress) -> None:
-    """Each run's return as its episode ends; the mean over runs once every run has it."""
-    if writer.per_run:
-        for r in nav._runs[done].tolist():
-            e = int(nav.episode[r]) - 1
-            writer.scalar(f"charts/episodic_return/run_{r:02d}", nav.returns[r, e], e)
-            writer.scalar(f"charts/episodic_length/run_{r:02d}", nav.lengths[r, e], e)
+def _log_episodes(writer: Writer, nav: Navigation, progress) -> None:
+    """Return and length of every episode that all kept runs have finished: the mean over runs
+    and, with ``per_run_curves``, each run's, one TensorBoard event per episode."""
     kept = ~nav.dropped
     ready = int(nav.episode[kept].min()) if bool(kept.any()) else 0
-    for e in range(progress["tb_logged"], ready):
-        writer.scalar("charts/episodic_return", nav.returns[kept, e].mean(), e)
-        writer.scalar("charts/episodic_length", nav.lengths[kept, e].double().mean(), e)
-    progress["tb_logged"] = max(progress["tb_logged"], ready)
+    if ready <= progress["tb_logged"]:
+        return
+    episodes = slice(progress["tb_logged"], ready)
+    runs = kept.nonzero().flatten().tolist()
+    returns = nav.returns[kept, episodes].double().cpu()
+    lengths = nav.lengths[kept, episodes].double().cpu()
+    mean_return, mean_length = returns.mean(0).tolist(), lengths.mean(0).tolist()
+    returns, lengths = returns.T.tolist(), lengths.T.tolist()
+    for n, e in enumerate(range(progress["tb_logged"], ready)):
+        values = {"charts/episodic_return": mean_return[n],
+                  "charts/episodic_length": mean_length[n]}
+        if writer.per_run:
+            values.update({f"charts/episodic_return/run_{r:02d}": v
+                           for r, v in zip(runs, returns[n], strict=True)})
+            values.update({f"charts/episodic_length/run_{r:02d}": v
+                           for r, v in zip(runs, lengths[n], strict=True)})
+        writer.scalars(values, e)
+    progress["tb_logged"] = ready
 
 
 def _metrics(cfg: DictConfig, nav: Navigation, name: str, progress, status: str) -> dict:

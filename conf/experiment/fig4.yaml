@@ -4,6 +4,8 @@
 #   python tools/plot_navigation.py outputs/multirun/navigate/<date> --out docs/fig4.png
 defaults:
   - override /env: maze2d
+  # its jobs in parallel, one core each (hydra/launcher=basic: one after the other)
+  - override /hydra/launcher: local
 
 hydra:
   sweeper:

@@ -5,6 +5,8 @@
 #   python tools/plot_navigation.py outputs/multirun/navigate/<date> --out docs/fig5.png
 defaults:
   - override /env: maze2d
+  # its jobs in parallel, one core each (hydra/launcher=basic: one after the other)
+  - override /hydra/launcher: local
 
 hydra:
   sweeper:

@@ -96,10 +96,13 @@ class DynamicsModel(nn.Module, ABC):
         self.constrain = bool(constrain)
         r, k, _ = features.centres.shape
         opts = {"dtype": features.centres.dtype, "device": features.centres.device}
-        self.register_buffer("_matrix", torch.zeros(r, n_actions, k, k, **opts))
-        self.register_buffer("_matrix_t", torch.zeros(r, n_actions, k, k, **opts))
+        if self._keeps_matrix:
+            # derived from the parameters: not in checkpoints, and recomputed after loading one
+            self.register_buffer("_matrix", torch.zeros(r, n_actions, k, k, **opts),
+                                 persistent=False)
         self.register_buffer("_stale", torch.ones(r, n_actions, dtype=torch.bool,
                                                   device=opts["device"]))
+        self.register_load_state_dict_post_hook(DynamicsModel._all_stale)
         self.register_buffer("recomputed", torch.zeros(r, n_actions, dtype=torch.long,
                                                        device=opts["device"]))
 
@@ -139,38 +142,47 @@ class DynamicsModel(nn.Module, ABC):
         stale = self._stale.view(-1)
         stale.scatter_(0, pairs, stale.take(pairs) | active)
 
-    def _store(self, pairs: torch.Tensor, F: torch.Tensor) -> None:
-        """Cache ``F [B, K, K]`` (constrained, if the model is) for ``pairs [B]``."""
-        k = self.n_units
-        self._matrix.view(-1, k, k).index_copy_(0, pairs, F)
-        self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
 
-    def _cache(self, transposed: bool) -> torch.Tensor:
-        return self._matrix_t if transposed else self._matrix
+    @staticmethod
+    def _all_stale(module: DynamicsModel, _incompatible_keys) -> None:
+        module._stale.fill_(True)  # the cache is not in the state: recompute it when asked
+
+    #: whether the transition matrix needs a cache of its own (not when it is a parameter)
+    _keeps_matrix = True
+
+    def _refresh(self, stale: torch.Tensor, action: int | None) -> None:
+        """Recompute the cache where ``stale`` (``[R, A]``, or ``[R, 1]`` for ``action``)."""
+        runs, actions = stale.nonzero(as_tuple=True)
+        if action is not None:
+            actions = torch.full_like(actions, action)
+        F = self._transition_columns(runs, actions)
+        if self.constrain:
+            F = constrain_columns(F, inplace=True)  # F is the model's own fresh result
+        k = self.n_units
+        self._matrix.view(-1, k, k).index_copy_(0, runs * self.n_actions + actions, F)
+
+    def _current_matrix(self) -> torch.Tensor:
+        return self._matrix
 
     def transition_matrix(self, action: int | None = None,
                           transposed: bool = False) -> torch.Tensor:
         """Feature transition matrices: ``F [R, K, K]`` for one action, ``[R, A, K, K]`` for all.
 
         ``F[r, j, i]`` estimates the probability of going from feature ``i`` to feature ``j``.
-        ``transposed=True`` gives ``F^T`` laid out contiguously (row ``i`` is the successor
-        distribution of feature ``i``), which the planner reads row by row. The result is the
-        model's cache, not a copy: read it, keep it only until the next update.
+        The result is the model's cache (or, for a model whose matrix is a parameter, that
+        parameter), not a copy: read it, keep it only until the next update. ``transposed=True``
+        gives a contiguous copy of ``F^T`` instead (row ``i``: the successor distribution of
+        feature ``i``).
         """
         if action is not None and not 0 <= action < self.n_actions:
             raise IndexError(f"action must be in [0, {self.n_actions}), got {action}")
         stale = self._stale if action is None else self._stale[:, action:action + 1]
         if bool(stale.any()):
-            runs, actions = stale.nonzero(as_tuple=True)
-            if action is not None:
-                actions = torch.full_like(actions, action)
-            F = self._transition_columns(runs, actions)
-            if self.constrain:
-                F = constrain_columns(F, inplace=True)  # F is the model's fresh result
-            pairs = runs * self.n_actions + actions
-            self._store(pairs, F)
+            self._refresh(stale, action)
             counts = self.recomputed if action is None else self.recomputed[:, action:action + 1]
             counts += stale
             stale.zero_()
-        matrix = self._cache(transposed)
-        return matrix if action is None else matrix[:, action]
+        matrix = self._current_matrix()
+        if action is not None:
+            matrix = matrix[:, action]
+        return matrix.transpose(-1, -2).contiguous() if transposed else matrix

@@ -21,7 +21,9 @@ class SimpleDynamics(DynamicsModel):
     def __init__(self, features: NGnet, n_actions: int, alpha: float,
                  constrain: bool = False) -> None:
         super().__init__(features, n_actions, alpha, constrain)
-        self.register_buffer("F", torch.zeros_like(self._matrix))
+        r, k, _ = features.centres.shape
+        self.register_buffer("F", torch.zeros(r, n_actions, k, k, dtype=features.centres.dtype,
+                                              device=features.centres.device))
 
     def predict(self, phi: torch.Tensor, x: torch.Tensor,
                 action: torch.Tensor | int) -> torch.Tensor:
@@ -39,12 +41,13 @@ class SimpleDynamics(DynamicsModel):
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return self.F[runs, actions]
 
-    def _store(self, pairs: torch.Tensor, F: torch.Tensor) -> None:
-        if self.constrain:
-            super()._store(pairs, F)
-        else:  # F as learned is the matrix: only its transpose needs a copy
-            k = self.n_units
-            self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
+    @property
+    def _keeps_matrix(self) -> bool:
+        return self.constrain  # unconstrained, the matrix is F itself
 
-    def _cache(self, transposed: bool) -> torch.Tensor:
-        return super()._cache(transposed) if self.constrain or transposed else self.F
+    def _refresh(self, stale: torch.Tensor, action: int | None) -> None:
+        if self.constrain:
+            super()._refresh(stale, action)
+
+    def _current_matrix(self) -> torch.Tensor:
+        return self._matrix if self.constrain else self.F

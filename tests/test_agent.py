@@ -263,7 +263,7 @@ def test_one_pop_by_hand(order):
     np.testing.assert_allclose(theta[0].numpy(), expected_theta, rtol=0, atol=1e-12)
     np.testing.assert_allclose(planner.queue[0].numpy(), expected_queue, rtol=0, atol=1e-12)
     assert planner.updates.tolist() == [2]  # j = 1 and j = 2
-    assert calls == [False]  # F, asked for once
+    assert calls == [False, True]  # F and its transpose, each asked for once
 
 
 def test_sequential_and_parallel_differ_noticeably_on_the_hand_example():

@@ -21,10 +21,11 @@ class PlanOrder(str, Enum):
 
 def fixed_transition_matrix(F: torch.Tensor) -> Callable[..., torch.Tensor]:
     """Fixed matrices ``F [R, A, K, K]`` in the form ``DynaMG.plan`` asks for them, like a
-    model's ``transition_matrix`` method (for planning on a given model)."""
+    model's ``transition_matrix(transposed=False)`` method (for planning on a given model)."""
+    F_t = F.transpose(-1, -2).contiguous()
 
     def transition_matrix(transposed: bool = False) -> torch.Tensor:
-        return F.transpose(-1, -2).contiguous() if transposed else F
+        return F_t if transposed else F
 
     return transition_matrix
 
@@ -66,7 +67,6 @@ class DynaMG(nn.Module):
         self.register_buffer("updates", torch.zeros(runs, dtype=torch.long, device=device))
         self.register_buffer("_units", torch.arange(n_units, device=device))
         self.register_buffer("_runs", torch.arange(runs, device=device))
-        self._offset_cache: tuple | None = None
 
     def put(self, index: torch.Tensor, priority: torch.Tensor) -> None:
         """Queue ``index [R, M]`` with ``priority [R, M]``, keeping the larger priority."""
@@ -82,8 +82,9 @@ class DynaMG(nn.Module):
              b: torch.Tensor, active: torch.Tensor) -> None:
         """Up to ``n_plan`` pops (Alg. 1 lines 18-24), updating ``theta [R, A, K]`` in place.
 
-        ``transition_matrix()`` gives ``F [R, A, K, K]`` (a model's ``transition_matrix`` method);
-        it is asked for only once some run has something to pop (section 3.3.1), and once.
+        ``transition_matrix()`` gives ``F [R, A, K, K]`` and ``transition_matrix(transposed=True)``
+        its contiguous transpose (a model's ``transition_matrix`` method); they are asked for only
+        once some run has something to pop (section 3.3.1).
 
         Each active run pops its highest-priority feature ``i``; for every ``j != i`` (in
         increasing order) with ``max_a F_a[i, j] > th2`` and ``a = argmax_a F_a[i, j]``:
@@ -98,64 +99,50 @@ class DynaMG(nn.Module):
             if rows is None:
                 if not bool(live.any()):
                     break
-                # F as [R * A * K(i), K(j)]: the rows of a popped i are one gather
+                # F as [R * A * K(i), K(j)] and F^T as [R * A * K(j), K(i)]: one row per gather
                 rows = transition_matrix().reshape(-1, k)
-                first_row, run_offset, units, units_k = self._offsets(r, n_actions, k)
+                columns = transition_matrix(transposed=True).reshape(-1, k)
+                first_row = (self._runs.unsqueeze(1) * n_actions + self._actions(n_actions)) * k
             # pop: the popped priority becomes 0 where the run is live, and stays where it waits
             i1 = i.unsqueeze(1)
-            queue.scatter_(1, i1, torch.where(live, 0.0, priority).unsqueeze(1))
+            queue.scatter_(1, i1, (priority * ~live).unsqueeze(1))
             F_i = rows.index_select(0, (first_row + i1).view(-1)).view(r, n_actions, k)
             F_i, a_best = F_i.max(dim=1)  # max_a F_a[i, j] and its argmax, [R, K(j)]
-            # a run that is not live has no predecessors, nor is i its own
-            pred = (F_i > self.th2) & live.unsqueeze(1)
-            pred.scatter_(1, i1, False)
+            F_i *= live.unsqueeze(1)  # a run that is not live has no predecessors,
+            F_i.scatter_(1, i1, 0.0)  # nor is i its own
+            pred = F_i > self.th2
             if self.order is PlanOrder.sequential:
-                swept = self._sweep_sequential(theta, rows, b, pred, F_i, a_best,
-                                               run_offset, units, units_k)
+                swept = self._sweep_sequential(theta, columns, b, pred, F_i, a_best)
             else:
-                self._sweep_parallel(theta, rows, b, pred, F_i, a_best, run_offset, units,
-                                     units_k)
+                self._sweep_parallel(theta, columns, b, pred, F_i, a_best)
                 swept = False  # it does not know without a sync; the check below makes one
             if not swept and not bool(live.any()):
                 break  # nothing live now means nothing live in the pops left either
 
-    def _offsets(self, r: int, n_actions: int, k: int) -> tuple[torch.Tensor, ...]:
-        """Index arithmetic that depends only on the shapes, made once: the first row of each
-        ``(r, a)`` block of ``F`` as rows ``[R, A]``, each run's offset ``r A K`` ``[R, 1]`` in
-        ``theta.view(-1)``, the units ``0 .. K-1`` and the same times ``K``."""
-        key = (r, n_actions, k, self._runs.device)
-        if self._offset_cache is None or self._offset_cache[0] != key:
-            actions = torch.arange(n_actions, device=self._runs.device)
-            run_offset = (self._runs * (n_actions * k)).unsqueeze(1)
-            self._offset_cache = (key, (run_offset + actions * k, run_offset, self._units,
-                                        self._units * k))
-        return self._offset_cache[1]
+    def _actions(self, n_actions: int) -> torch.Tensor:
+        return torch.arange(n_actions, device=self._runs.device)
 
-    def _sweep_sequential(self, theta, rows, b, pred, F_i, a_best, run_offset, units,
-                          units_k) -> bool:
+    def _sweep_sequential(self, theta, columns, b, pred, F_i, a_best) -> bool:
         count = pred.sum(1)
         n_max = int(count.max())
         if n_max == 0:
             return False
-        (r, _, k), gamma = theta.shape, self.gamma
+        (r, n_actions, k), gamma = theta.shape, self.gamma
         # each run's predecessors j_1 < j_2 < ... (padded with K after the last), and all that
         # the sweep itself does not change about them, gathered once
-        order = torch.where(pred, units, k).topk(n_max, dim=1, largest=False).values
-        padding = order == k
+        order = torch.where(pred, self._units, k).topk(n_max, dim=1, largest=False).values
+        valid = order < k
         order.clamp_(max=k - 1)
         a = a_best.gather(1, order)  # [R, n]
-        block = a * k + run_offset  # (r, a_n, 0) in theta.view(-1)
-        flat = block + order  # (r, a_n, j_n) in theta.view(-1), b.view(-1)
-        # F_a e_j, the successors of j: column j_n of F_a_n, [R, n, K]
-        col = rows.take((block * k + order).unsqueeze(-1) + units_k)
+        flat = (self._runs.unsqueeze(1) * n_actions + a) * k + order  # (r, a_n, j_n) in theta, b
+        col = columns.index_select(0, flat.view(-1)).view(r, n_max, k)  # F_a e_j, the successors
         # gamma theta_a' . F_a e_j before the sweep, [R, n, A]
-        q = torch.bmm(gamma * col, theta.transpose(1, 2))
+        q = (gamma * col) @ theta.transpose(1, 2)
         # an update of theta_a[j_m] moves theta_a . F e_j_n by alpha delta_m F[r, a_n, j_m, j_n]
         coupling = (self.alpha * gamma) * col.gather(
             2, order.unsqueeze(1).expand(r, n_max, n_max))  # [R, n, m]
         base = (b - theta).view(-1).take(flat)  # b_a[j] - theta_a[j]: theta_a[j] changes once
-        q_rows, base_n = q.unbind(1), base.unbind(1)
-        coupling_m = coupling.unsqueeze(-1).unbind(2)  # [R, n, 1] each
+        q_rows, base_n, coupling_m = q.unbind(1), base.unbind(1), coupling.unbind(2)
         a_m = a.view(r, 1, n_max, 1).expand(r, n_max, n_max, 1).unbind(2)
         deltas = []
         for n in range(n_max):
@@ -163,19 +150,17 @@ class DynaMG(nn.Module):
             deltas.append(delta)
             if n + 1 < n_max:
                 # later predecessors see this update (Alg. 1's order), through action a_n of q
-                q.scatter_add_(2, a_m[n], delta.view(r, 1, 1) * coupling_m[n])
-        delta = torch.stack(deltas, 1).masked_fill_(padding, 0.0)  # the padding does nothing
+                q.scatter_add_(2, a_m[n], (delta.unsqueeze(1) * coupling_m[n]).unsqueeze(-1))
+        delta = torch.stack(deltas, 1) * valid  # the padding does nothing
         theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))
         self.queue.scatter_reduce_(1, order, (delta * F_i.gather(1, order)).abs(), "amax")
         self.updates += count
         return True
 
-    def _sweep_parallel(self, theta, rows, b, pred, F_i, a_best, run_offset, units,
-                        units_k) -> None:
+    def _sweep_parallel(self, theta, columns, b, pred, F_i, a_best) -> None:
         (r, n_actions, k) = theta.shape
-        block = a_best * k + run_offset  # (r, a_j, 0) in theta.view(-1)
-        flat = block + units  # (r, a_j, j)
-        col = rows.take((block * k + units).unsqueeze(-1) + units_k)  # F_a e_j, [R, j, K]
+        flat = (self._runs.unsqueeze(1) * n_actions + a_best) * k + self._units  # (r, a_j, j)
+        col = columns.index_select(0, flat.view(-1)).view(r, k, k)  # F_a e_j, [R, j, K]
         q_next = (col @ theta.transpose(1, 2)).amax(-1)  # [R, K(j)]
         delta = ((b - theta).view(-1).take(flat) + self.gamma * q_next) * pred
         theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))

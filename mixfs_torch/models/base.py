@@ -96,10 +96,12 @@ class DynamicsModel(nn.Module, ABC):
         self.constrain = bool(constrain)
         r, k, _ = features.centres.shape
         opts = {"dtype": features.centres.dtype, "device": features.centres.device}
+        # derived from the parameters: not in checkpoints, and recomputed after loading one
         if self._keeps_matrix:
-            # derived from the parameters: not in checkpoints, and recomputed after loading one
             self.register_buffer("_matrix", torch.zeros(r, n_actions, k, k, **opts),
                                  persistent=False)
+        self.register_buffer("_matrix_t", torch.zeros(r, n_actions, k, k, **opts),
+                             persistent=False)
         self.register_buffer("_stale", torch.ones(r, n_actions, dtype=torch.bool,
                                                   device=opts["device"]))
         self.register_load_state_dict_post_hook(DynamicsModel._all_stale)
@@ -145,7 +147,11 @@ class DynamicsModel(nn.Module, ABC):
 
     @staticmethod
     def _all_stale(module: DynamicsModel, _incompatible_keys) -> None:
-        module._stale.fill_(True)  # the cache is not in the state: recompute it when asked
+        module.forget_cache()  # the cache is not in the state: recompute it when asked
+
+    def forget_cache(self) -> None:
+        """Treat every cached transition matrix as stale (after writing parameters directly)."""
+        self._stale.fill_(True)
 
     #: whether the transition matrix needs a cache of its own (not when it is a parameter)
     _keeps_matrix = True
@@ -158,8 +164,10 @@ class DynamicsModel(nn.Module, ABC):
         F = self._transition_columns(runs, actions)
         if self.constrain:
             F = constrain_columns(F, inplace=True)  # F is the model's own fresh result
-        k = self.n_units
-        self._matrix.view(-1, k, k).index_copy_(0, runs * self.n_actions + actions, F)
+        k, pairs = self.n_units, runs * self.n_actions + actions
+        if self._keeps_matrix:
+            self._matrix.view(-1, k, k).index_copy_(0, pairs, F)
+        self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
 
     def _current_matrix(self) -> torch.Tensor:
         return self._matrix
@@ -169,10 +177,10 @@ class DynamicsModel(nn.Module, ABC):
         """Feature transition matrices: ``F [R, K, K]`` for one action, ``[R, A, K, K]`` for all.
 
         ``F[r, j, i]`` estimates the probability of going from feature ``i`` to feature ``j``.
-        The result is the model's cache (or, for a model whose matrix is a parameter, that
-        parameter), not a copy: read it, keep it only until the next update. ``transposed=True``
-        gives a contiguous copy of ``F^T`` instead (row ``i``: the successor distribution of
-        feature ``i``).
+        ``transposed=True`` gives ``F^T`` laid out contiguously (row ``i`` is the successor
+        distribution of feature ``i``), which the planner reads row by row. The result is the
+        model's cache (or, for a model whose matrix is a parameter, that parameter), not a copy:
+        read it, keep it only until the next update.
         """
         if action is not None and not 0 <= action < self.n_actions:
             raise IndexError(f"action must be in [0, {self.n_actions}), got {action}")
@@ -182,7 +190,5 @@ class DynamicsModel(nn.Module, ABC):
             counts = self.recomputed if action is None else self.recomputed[:, action:action + 1]
             counts += stale
             stale.zero_()
-        matrix = self._current_matrix()
-        if action is not None:
-            matrix = matrix[:, action]
-        return matrix.transpose(-1, -2).contiguous() if transposed else matrix
+        matrix = self._matrix_t if transposed else self._current_matrix()
+        return matrix if action is None else matrix[:, action]

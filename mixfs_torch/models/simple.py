@@ -13,6 +13,8 @@ class SimpleDynamics(DynamicsModel):
 
     Update (Alg. 1 line 13): ``F_a += alpha (phi' - F_a phi) phi^T``. Its transition matrix is
     ``F_a`` as learned; ``constrain=True`` applies section 3.3.2 to it as well (SPEC 5).
+    Unconstrained, the planner's transposed copy takes each update too instead of being copied
+    again: after writing ``F`` directly once the model has planned, call ``forget_cache()``.
     """
 
     F: torch.Tensor
@@ -24,6 +26,10 @@ class SimpleDynamics(DynamicsModel):
         r, k, _ = features.centres.shape
         self.register_buffer("F", torch.zeros(r, n_actions, k, k, dtype=features.centres.dtype,
                                               device=features.centres.device))
+        # the (run, action) pairs where the transposed cache is a copy of F kept in step
+        self.register_buffer("_mirrored", torch.zeros(r, n_actions, dtype=torch.bool,
+                                                      device=features.centres.device),
+                             persistent=False)
 
     def predict(self, phi: torch.Tensor, x: torch.Tensor,
                 action: torch.Tensor | int) -> torch.Tensor:
@@ -36,18 +42,40 @@ class SimpleDynamics(DynamicsModel):
         step = self.alpha * tr.active.unsqueeze(-1).to(F.dtype)  # [R, 1]: 0 for the runs that wait
         error = (tr.phi_next - matvec(F.index_select(0, pairs), tr.phi)) * step
         F.index_add_(0, pairs, error.unsqueeze(-1) * tr.phi.unsqueeze(-2))
+        if not self.constrain:
+            # F^T takes the same step, the same products transposed: it stays F^T bit for bit
+            # without a transposing copy of F per step
+            self._matrix_t.view(-1, k, k).index_add_(
+                0, pairs, tr.phi.unsqueeze(-1) * error.unsqueeze(-2))
         self._mark_changed(pairs, tr.active)
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        return self.F[runs, actions]
+        k = self.n_units
+        return self.F.view(-1, k, k).index_select(0, runs * self.n_actions + actions)
 
     @property
     def _keeps_matrix(self) -> bool:
         return self.constrain  # unconstrained, the matrix is F itself
 
+    def _current_matrix(self) -> torch.Tensor:
+        return self._matrix if self.constrain else self.F
+
     def _refresh(self, stale: torch.Tensor, action: int | None) -> None:
         if self.constrain:
             super()._refresh(stale, action)
+            return
+        # F^T follows F through update(); it is copied only where it never was a copy of F
+        mirrored = self._mirrored if action is None else self._mirrored[:, action:action + 1]
+        todo = stale & ~mirrored
+        if bool(todo.any()):
+            runs, actions = todo.nonzero(as_tuple=True)
+            if action is not None:
+                actions = torch.full_like(actions, action)
+            k, pairs = self.n_units, runs * self.n_actions + actions
+            self._matrix_t.view(-1, k, k).index_copy_(
+                0, pairs, self.F.view(-1, k, k).index_select(0, pairs).transpose(-1, -2))
+            mirrored |= todo
 
-    def _current_matrix(self) -> torch.Tensor:
-        return self._matrix if self.constrain else self.F
+    def forget_cache(self) -> None:
+        super().forget_cache()
+        self._mirrored.fill_(False)

@@ -67,6 +67,7 @@ class DynaMG(nn.Module):
         self.register_buffer("updates", torch.zeros(runs, dtype=torch.long, device=device))
         self.register_buffer("_units", torch.arange(n_units, device=device))
         self.register_buffer("_runs", torch.arange(runs, device=device))
+        self._offset_cache: tuple | None = None
 
     def put(self, index: torch.Tensor, priority: torch.Tensor) -> None:
         """Queue ``index [R, M]`` with ``priority [R, M]``, keeping the larger priority."""
@@ -102,47 +103,58 @@ class DynaMG(nn.Module):
                 # F as [R * A * K(i), K(j)] and F^T as [R * A * K(j), K(i)]: one row per gather
                 rows = transition_matrix().reshape(-1, k)
                 columns = transition_matrix(transposed=True).reshape(-1, k)
-                first_row = (self._runs.unsqueeze(1) * n_actions + self._actions(n_actions)) * k
+                first_row, run_offset, units = self._offsets(r, n_actions, k)
             # pop: the popped priority becomes 0 where the run is live, and stays where it waits
             i1 = i.unsqueeze(1)
-            queue.scatter_(1, i1, (priority * ~live).unsqueeze(1))
+            queue.scatter_(1, i1, torch.where(live, 0.0, priority).unsqueeze(1))
             F_i = rows.index_select(0, (first_row + i1).view(-1)).view(r, n_actions, k)
             F_i, a_best = F_i.max(dim=1)  # max_a F_a[i, j] and its argmax, [R, K(j)]
-            F_i *= live.unsqueeze(1)  # a run that is not live has no predecessors,
-            F_i.scatter_(1, i1, 0.0)  # nor is i its own
-            pred = F_i > self.th2
+            # a run that is not live has no predecessors, nor is i its own
+            pred = (F_i > self.th2) & live.unsqueeze(1)
+            pred.scatter_(1, i1, False)
             if self.order is PlanOrder.sequential:
-                swept = self._sweep_sequential(theta, columns, b, pred, F_i, a_best)
+                swept = self._sweep_sequential(theta, columns, b, pred, F_i, a_best,
+                                               run_offset, units)
             else:
-                self._sweep_parallel(theta, columns, b, pred, F_i, a_best)
+                self._sweep_parallel(theta, columns, b, pred, F_i, a_best, run_offset, units)
                 swept = False  # it does not know without a sync; the check below makes one
             if not swept and not bool(live.any()):
                 break  # nothing live now means nothing live in the pops left either
 
-    def _actions(self, n_actions: int) -> torch.Tensor:
-        return torch.arange(n_actions, device=self._runs.device)
+    def _offsets(self, r: int, n_actions: int, k: int) -> tuple[torch.Tensor, ...]:
+        """Index arithmetic that depends only on the shapes, made once: the first row of each
+        ``(r, a)`` block of ``F`` as rows, ``[R, A]``; each run's offset ``r A K`` in
+        ``theta.view(-1)``, ``[R, 1]``; and the units ``0 .. K-1``."""
+        key = (r, n_actions, k, self._runs.device)
+        if self._offset_cache is None or self._offset_cache[0] != key:
+            actions = torch.arange(n_actions, device=self._runs.device)
+            run_offset = (self._runs * (n_actions * k)).unsqueeze(1)
+            self._offset_cache = (key, (run_offset + actions * k, run_offset, self._units))
+        return self._offset_cache[1]
 
-    def _sweep_sequential(self, theta, columns, b, pred, F_i, a_best) -> bool:
+    def _sweep_sequential(self, theta, columns, b, pred, F_i, a_best, run_offset,
+                          units) -> bool:
         count = pred.sum(1)
         n_max = int(count.max())
         if n_max == 0:
             return False
-        (r, n_actions, k), gamma = theta.shape, self.gamma
+        (r, _, k), gamma = theta.shape, self.gamma
         # each run's predecessors j_1 < j_2 < ... (padded with K after the last), and all that
         # the sweep itself does not change about them, gathered once
-        order = torch.where(pred, self._units, k).topk(n_max, dim=1, largest=False).values
-        valid = order < k
+        order = torch.where(pred, units, k).topk(n_max, dim=1, largest=False).values
+        padding = order == k
         order.clamp_(max=k - 1)
         a = a_best.gather(1, order)  # [R, n]
-        flat = (self._runs.unsqueeze(1) * n_actions + a) * k + order  # (r, a_n, j_n) in theta, b
+        flat = a * k + order + run_offset  # (r, a_n, j_n) in theta.view(-1), b.view(-1)
         col = columns.index_select(0, flat.view(-1)).view(r, n_max, k)  # F_a e_j, the successors
         # gamma theta_a' . F_a e_j before the sweep, [R, n, A]
-        q = (gamma * col) @ theta.transpose(1, 2)
+        q = torch.bmm(gamma * col, theta.transpose(1, 2))
         # an update of theta_a[j_m] moves theta_a . F e_j_n by alpha delta_m F[r, a_n, j_m, j_n]
         coupling = (self.alpha * gamma) * col.gather(
             2, order.unsqueeze(1).expand(r, n_max, n_max))  # [R, n, m]
         base = (b - theta).view(-1).take(flat)  # b_a[j] - theta_a[j]: theta_a[j] changes once
-        q_rows, base_n, coupling_m = q.unbind(1), base.unbind(1), coupling.unbind(2)
+        q_rows, base_n = q.unbind(1), base.unbind(1)
+        coupling_m = coupling.unsqueeze(-1).unbind(2)  # [R, n, 1] each
         a_m = a.view(r, 1, n_max, 1).expand(r, n_max, n_max, 1).unbind(2)
         deltas = []
         for n in range(n_max):
@@ -150,16 +162,16 @@ class DynaMG(nn.Module):
             deltas.append(delta)
             if n + 1 < n_max:
                 # later predecessors see this update (Alg. 1's order), through action a_n of q
-                q.scatter_add_(2, a_m[n], (delta.unsqueeze(1) * coupling_m[n]).unsqueeze(-1))
-        delta = torch.stack(deltas, 1) * valid  # the padding does nothing
+                q.scatter_add_(2, a_m[n], delta.view(r, 1, 1) * coupling_m[n])
+        delta = torch.stack(deltas, 1).masked_fill_(padding, 0.0)  # the padding does nothing
         theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))
         self.queue.scatter_reduce_(1, order, (delta * F_i.gather(1, order)).abs(), "amax")
         self.updates += count
         return True
 
-    def _sweep_parallel(self, theta, columns, b, pred, F_i, a_best) -> None:
-        (r, n_actions, k) = theta.shape
-        flat = (self._runs.unsqueeze(1) * n_actions + a_best) * k + self._units  # (r, a_j, j)
+    def _sweep_parallel(self, theta, columns, b, pred, F_i, a_best, run_offset, units) -> None:
+        (r, _, k) = theta.shape
+        flat = a_best * k + units + run_offset  # (r, a_j, j) in theta.view(-1), b.view(-1)
         col = columns.index_select(0, flat.view(-1)).view(r, k, k)  # F_a e_j, [R, j, K]
         q_next = (col @ theta.transpose(1, 2)).amax(-1)  # [R, K(j)]
         delta = ((b - theta).view(-1).take(flat) + self.gamma * q_next) * pred

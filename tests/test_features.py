@@ -330,3 +330,40 @@ def test_noisy_grid_needs_a_generator_per_run():
         NGnet.grid(2, [8, 8], [-1.0, -1.0], [1.0, 1.0], noise=1.0)
     with pytest.raises(ValueError):
         NGnet.grid(2, [8, 8], [-1.0, -1.0], [1.0, 1.0], generators=run_generators(0, 1))
+
+
+# --- far units: exactly 0 beyond the floor, the exact softmax above it -------------------------
+
+@pytest.mark.parametrize("dtype, gap_zero, gap_kept", [(torch.float64, 720.0, 690.0),
+                                                       (torch.float32, 85.0, 70.0)])
+def test_units_far_below_the_largest_get_exactly_zero(dtype, gap_zero, gap_kept):
+    # Equal variances 1 at 0 and at c: at x = 0 the log-density gap is c^2 / 2. The floor is
+    # log(tiny) + 8: -700.4 in float64, -79.3 in float32.
+    floor = math.log(torch.finfo(dtype).tiny) + 8.0
+    assert -gap_zero < floor < -gap_kept
+    for gap, zero in ((gap_zero, True), (gap_kept, False)):
+        net = NGnet.from_centres([[0.0], [math.sqrt(2 * gap)]], 1.0, dtype=dtype)
+        phi = net(torch.zeros(1, 1, dtype=dtype))[0]
+        assert float(phi[0]) == 1.0
+        if zero:
+            assert float(phi[1]) == 0.0  # exactly: the exact value is below e^8 tiny
+        else:
+            assert float(phi[1]) == pytest.approx(math.exp(-gap), rel=1e-5)
+
+
+def test_features_under_autograd_equal_those_without():
+    # The in-place path (no graph) and the out-of-place one (autograd records) compute the
+    # same numbers, far units included.
+    rng = np.random.default_rng(7)
+    centres, covs = random_basis(rng, runs=3, k=6, d=2)
+    net = net_of(centres, covs)
+    x = torch.tensor(rng.uniform(-40, 40, size=(3, 50, 2)))
+    with torch.no_grad():
+        plain = net(x)
+    x_grad = x.clone().requires_grad_(True)
+    recorded = net(x_grad)
+    assert recorded.requires_grad
+    assert torch.equal(plain, recorded.detach())
+    assert int((plain == 0).sum()) > 0  # the case has far units
+    (grad,) = torch.autograd.grad(recorded[..., 0].sum(), x_grad)
+    assert torch.isfinite(grad).all()

@@ -497,3 +497,44 @@ def test_two_reward_sources_with_three_units_take_the_least_norm_solution():
         np.testing.assert_allclose(model.b[0, a].numpy(), b, rtol=1e-10)
     np.testing.assert_allclose(phi @ model.b[0, 0].numpy(), rewards, rtol=1e-10)
     assert idx.tolist() == [[1, 2]]
+
+
+# --- the transition-matrix cache: derived state ------------------------------------------------
+
+@pytest.mark.parametrize("kind", ["simple_constrained", "two_step"])
+def test_the_cache_is_not_saved_and_is_rebuilt_after_loading(kind):
+    rng = np.random.default_rng(5)
+
+    def fresh():
+        if kind == "simple_constrained":
+            return SimpleDynamics(basis(2), 2, ALPHA, constrain=True)
+        return MixFS(basis(2), 2, ALPHA)
+
+    model = fresh()
+    for name, p in parameters(model).items():
+        getattr(model, name).copy_(torch.tensor(rng.normal(scale=0.5, size=p.shape)))
+    F, F_t = model.transition_matrix().clone(), model.transition_matrix(transposed=True).clone()
+    state = model.state_dict()
+    assert not [key for key in state if "matrix" in key]
+    loaded = fresh()
+    loaded.transition_matrix()  # a cache of the zero parameters, which loading must drop
+    loaded.load_state_dict(state)
+    assert torch.equal(loaded.transition_matrix(), F)
+    assert torch.equal(loaded.transition_matrix(transposed=True), F_t)
+    assert torch.equal(F_t, F.transpose(-1, -2))
+
+
+def test_simple_keeps_its_transpose_in_step_bit_for_bit():
+    model = SimpleDynamics(basis(2), 2, ALPHA)
+    g = torch.Generator().manual_seed(3)
+    model.F.copy_(torch.randn(2, 2, 2, 2, generator=g, dtype=F64))  # before any planning
+    assert torch.equal(model.transition_matrix(transposed=True), model.F.transpose(-1, -2))
+    for n in range(30):
+        tr = transition(n % 3, 2, 2, active=[True, n % 4 != 0])
+        tr.action = torch.tensor([n % 2, (n // 2) % 2])
+        model.update(tr)
+        # every update moved F^T the same way as F, without a copy
+        assert torch.equal(model.transition_matrix(transposed=True), model.F.transpose(-1, -2))
+    model.F.mul_(2.0)  # written directly: forget_cache() makes the transpose follow
+    model.forget_cache()
+    assert torch.equal(model.transition_matrix(transposed=True), model.F.transpose(-1, -2))

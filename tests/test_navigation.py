@@ -366,3 +366,23 @@ def test_dyna_mg_mixfs_learns_to_reach_the_goal(compose_cfg, full):
     assert goal[:, -tail:].mean() > 0.5, (goal[:, -tail:].mean(axis=1), elapsed)
     assert goal[:, -tail:].mean() > goal[:, :tail].mean()  # it learned: more than at first
     assert np.median(goal[:, -tail:].mean(axis=1)) > 0.5  # and most runs did, not a few
+
+
+def test_tensorboard_has_each_episode_per_run_and_the_mean(compose_cfg, tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    out = tmp_path / "job"
+    metrics = train(compose_cfg("agent=dyna_mixfs", runs=3, episodes=4, tensorboard=True), out)
+    (event_file,) = out.glob("events.out.tfevents.*")
+    events = EventAccumulator(str(event_file))
+    events.Reload()
+    returns = np.array(metrics["returns"])  # [runs, episodes]
+    lengths = np.array(metrics["lengths"])
+    for tag, table in (("charts/episodic_return", returns), ("charts/episodic_length", lengths)):
+        mean = events.Scalars(tag)
+        assert [p.step for p in mean] == [0, 1, 2, 3]
+        np.testing.assert_allclose([p.value for p in mean], table.mean(0), rtol=1e-6)
+        for r in range(3):
+            points = events.Scalars(f"{tag}/run_{r:02d}")
+            assert [p.step for p in points] == [0, 1, 2, 3]
+            np.testing.assert_allclose([p.value for p in points], table[r], rtol=1e-6)

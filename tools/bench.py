@@ -2,7 +2,7 @@
 
     python tools/bench.py                 # everything below
     python tools/bench.py fig2            # the Fig. 2 multirun, process start-up included
-    python tools/bench.py fig4            # the Fig. 4 multirun
+    python tools/bench.py fig4            # the Fig. 4 multirun, its jobs in parallel and in turn
     python tools/bench.py agents          # real steps per second per agent, R = 1 and R = 25
     python tools/bench.py agents --agents dyna_simple dyna_mixfs --set planner.order=parallel
 
@@ -35,9 +35,10 @@ def time_command(args: list[str], repeats: int) -> list[float]:
     return times
 
 
-def bench_multirun(name: str, app: str, repeats: int) -> None:
-    times = time_command(["-m", app, "-m", f"experiment={name}"], repeats)
-    print(f"{name}: multirun wall time median {statistics.median(times):.2f} s "
+def bench_multirun(name: str, app: str, repeats: int, extra: tuple[str, ...] = (),
+                   what: str = "") -> None:
+    times = time_command(["-m", app, "-m", f"experiment={name}", *extra], repeats)
+    print(f"{name}{what}: multirun wall time median {statistics.median(times):.2f} s "
           f"(min {min(times):.2f}, max {max(times):.2f}, {repeats} repeats, start-up included)")
 
 
@@ -90,7 +91,11 @@ def main(argv: list[str] | None = None) -> None:
     if "fig2" in args.what:
         bench_multirun("fig2", "mixfs_torch.accuracy", args.repeats)
     if "fig4" in args.what:
-        bench_multirun("fig4", "mixfs_torch.navigate", args.repeats)
+        # the preset runs its three jobs in parallel, one core each; and one after the other
+        bench_multirun("fig4", "mixfs_torch.navigate", args.repeats,
+                       what=" (jobs in parallel, the preset)")
+        bench_multirun("fig4", "mixfs_torch.navigate", args.repeats,
+                       ("hydra/launcher=basic",), " (jobs one after the other)")
     if "agents" in args.what:
         bench_agents(args.repeats, args.episodes, args.set, args.agents)
 

@@ -135,7 +135,7 @@ class DynamicsModel(nn.Module, ABC):
     def _pairs(self, action: torch.Tensor) -> torch.Tensor:
         """``action [R]`` -> the index ``r * A + action[r]`` of each run's pair in a parameter
         viewed as ``[R * A, ...]``: the updates read and write per-action slices through it with
-        ``index_select``/``index_copy_``, which on a CPU cost a fraction of advanced indexing."""
+        ``index_select``/``index_add_``, which on a CPU cost a fraction of advanced indexing."""
         return torch.arange(0, self.runs * self.n_actions, self.n_actions,
                             device=action.device) + action
 
@@ -143,7 +143,6 @@ class DynamicsModel(nn.Module, ABC):
         """The pairs ``pairs [R]`` (from ``_pairs``) changed where ``active [R]``."""
         stale = self._stale.view(-1)
         stale.scatter_(0, pairs, stale.take(pairs) | active)
-
 
     @staticmethod
     def _all_stale(module: DynamicsModel, _incompatible_keys) -> None:

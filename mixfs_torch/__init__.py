@@ -1,20 +1,26 @@
 """mixfs_torch: MixFS dynamics models inside linear Dyna-MG, every run a slice of one tensor.
 
-Importing the package registers the ``mixfs.range`` config resolver and the config schemas.
+Importing the package registers the ``mixfs.range`` config resolver and the config schemas;
+it imports torch only when one of its classes is first used.
 """
 
 from mixfs_torch import config as _config  # noqa: F401  (registers the resolver)
 from mixfs_torch import schema as _schema  # noqa: F401  (registers the config schemas)
-from mixfs_torch.features import NGnet
-from mixfs_torch.models import (
-    DynamicsModel,
-    MixFS,
-    RewardModel,
-    SimpleDynamics,
-    Transition,
-    UpdateRule,
-)
 
 __all__ = ["DynamicsModel", "MixFS", "NGnet", "RewardModel", "SimpleDynamics", "Transition",
            "UpdateRule"]
 __version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # the classes load torch on first use, not on import: a sweep's launching process composes
+    # configs only, and starts without torch
+    if name == "NGnet":
+        from mixfs_torch.features import NGnet
+
+        return NGnet
+    if name in __all__:
+        from mixfs_torch import models
+
+        return getattr(models, name)
+    raise AttributeError(f"module 'mixfs_torch' has no attribute {name!r}")

@@ -6,11 +6,13 @@ import hydra
 from omegaconf import DictConfig
 
 from mixfs_torch.app import run_job
-from mixfs_torch.experiments.accuracy import train, validate
 
 
 @hydra.main(version_base="1.3", config_path="../conf", config_name="accuracy")
 def main(cfg: DictConfig) -> float:
+    # imported by the job, not by the process that launches a sweep's jobs (torch is slow to load)
+    from mixfs_torch.experiments.accuracy import train, validate
+
     metrics = run_job(cfg, validate, train)
     return metrics["rms_mean"][-1]
 

@@ -1,13 +1,19 @@
-"""Checks every config value before any work starts, and the helpers the apps share."""
+"""Checks every config value before any work starts, and the helpers the apps share.
+
+Importing it does not import torch (the checks that need it import it when they run), so the
+process that composes a sweep's configs and launches its jobs starts fast.
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
 from omegaconf import DictConfig, ListConfig, OmegaConf
+
+if TYPE_CHECKING:
+    import torch
 
 
 class ConfigError(ValueError):
@@ -45,11 +51,13 @@ def is_number(v: Any) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
-DTYPES = {"float32": torch.float32, "float64": torch.float64}
+DTYPES = ("float32", "float64")  # the names of torch's dtypes a config may ask for
 
 
 def check_device(cfg: DictConfig, key: str = "device") -> torch.device:
     """``cpu``, ``cuda`` or ``cuda:N``; cuda only where torch sees a GPU."""
+    import torch
+
     def ok(v: Any) -> bool:
         dev = torch.device(v)
         if dev.type == "cuda":
@@ -65,11 +73,13 @@ def check_common(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
     Sets torch's intra-op threads to ``threads``: the tensors here are small, so more threads
     only cost, and parallel jobs on one machine must not oversubscribe its cores.
     """
+    import torch
+
     require(cfg, "runs", lambda v: is_int(v) and v >= 1, "an integer >= 1")
     require(cfg, "seed", lambda v: is_int(v) and v >= 0, "an integer >= 0")
     require(cfg, "first_run", lambda v: is_int(v) and v >= 0, "an integer >= 0")
     require(cfg, "alpha", lambda v: is_number(v) and v > 0, "a number > 0")
-    dtype = DTYPES[require(cfg, "dtype", lambda v: v in DTYPES, " or ".join(DTYPES))]
+    dtype = getattr(torch, require(cfg, "dtype", lambda v: v in DTYPES, " or ".join(DTYPES)))
     threads = require(cfg, "threads", lambda v: v is None or (is_int(v) and v >= 1),
                       "null or an integer >= 1")
     device = check_device(cfg)

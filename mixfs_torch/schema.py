@@ -15,8 +15,7 @@ from typing import Any, Optional
 from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 
-from mixfs_torch.agent.dyna_mg import PlanOrder
-from mixfs_torch.models.mixfs import UpdateRule
+from mixfs_torch.choices import PlanOrder, UpdateRule
 
 
 class DType(str, Enum):

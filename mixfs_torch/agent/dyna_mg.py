@@ -3,20 +3,11 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from enum import Enum
 
 import torch
 from torch import nn
 
-
-class PlanOrder(str, Enum):
-    """``sequential``: Alg. 1's order, each predecessor's update seen by the next (the default,
-    and the definition). ``parallel``: all predecessors of a popped feature from the same
-    ``theta`` at once, an approximation with fewer sequential steps (on a CPU it is not faster:
-    the work of each pop dominates there, see the README's benchmark)."""
-
-    sequential = "sequential"
-    parallel = "parallel"
+from mixfs_torch.choices import PlanOrder
 
 
 def fixed_transition_matrix(F: torch.Tensor) -> Callable[..., torch.Tensor]:

@@ -3,23 +3,12 @@
 from __future__ import annotations
 
 from dataclasses import fields
-from enum import Enum
 
 import torch
 
+from mixfs_torch.choices import UpdateRule
 from mixfs_torch.features import NGnet
 from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec
-
-
-class UpdateRule(str, Enum):
-    """How MixFS learns (SPEC 5).
-
-    ``two_step``: Alg. 2, the state part from the state error, then ``dF_a`` from the feature
-    error. ``autograd``: one SGD step on the feature loss over all parameters together.
-    """
-
-    two_step = "two_step"
-    autograd = "autograd"
 
 
 class MixFS(DynamicsModel):

@@ -1,0 +1,30 @@
+"""The named choices of the models and the planner, as the configs spell them.
+
+They live apart from the code that uses them, without torch, so that the process that composes
+configs and launches jobs (a Hydra sweep's) starts without importing torch.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+
+
+class PlanOrder(str, Enum):
+    """``sequential``: Alg. 1's order, each predecessor's update seen by the next (the default,
+    and the definition). ``parallel``: all predecessors of a popped feature from the same
+    ``theta`` at once, an approximation with fewer sequential steps (on a CPU it is not faster:
+    the work of each pop dominates there, see the README's benchmark)."""
+
+    sequential = "sequential"
+    parallel = "parallel"
+
+
+class UpdateRule(str, Enum):
+    """How MixFS learns (SPEC 5).
+
+    ``two_step``: Alg. 2, the state part from the state error, then ``dF_a`` from the feature
+    error. ``autograd``: one SGD step on the feature loss over all parameters together.
+    """
+
+    two_step = "two_step"
+    autograd = "autograd"

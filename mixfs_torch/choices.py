@@ -12,8 +12,8 @@ from enum import Enum
 class PlanOrder(str, Enum):
     """``sequential``: Alg. 1's order, each predecessor's update seen by the next (the default,
     and the definition). ``parallel``: all predecessors of a popped feature from the same
-    ``theta`` at once, an approximation with fewer sequential steps (on a CPU it is not faster:
-    the work of each pop dominates there, see the README's benchmark)."""
+    ``theta`` at once, an approximation with fewer sequential steps (on a CPU with 25 runs it is
+    slower: it gathers every unit's column per pop; see the README's benchmark)."""
 
     sequential = "sequential"
     parallel = "parallel"

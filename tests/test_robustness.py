@@ -376,6 +376,38 @@ def test_guard_stop_names_run_step_and_tensor(tmp_path, monkeypatch, agent, tens
     assert state["steps"] == NAN_AT
 
 
+@pytest.mark.parametrize("mode", ["stop", "drop"])
+def test_a_hit_between_two_checks_is_replayed_to_its_exact_step(tmp_path, monkeypatch, mode):
+    # the guard looks only every GUARD_EVERY steps (and before anything is written); a NaN
+    # that appears in between is found later, and the job goes back and steps to it again
+    import mixfs_torch.experiments.navigation as navigation
+
+    monkeypatch.setattr(navigation, "GUARD_EVERY", 10_000)
+    cfg = compose_cfg("runs=3", "episodes=6", "agent=dyna_mixfs", f"on_nonfinite={mode}",
+                      "tensorboard=false", "log_every=10000", "checkpoint_every=100")
+    clean = train(cfg)
+    taken: list[int] = []
+    inject = poison(["model.dF"])
+
+    def after_step(nav: Navigation) -> None:
+        taken.append(nav.steps)
+        inject(nav)
+
+    patch_step(monkeypatch, after_step)
+    if mode == "stop":
+        with pytest.raises(NonFiniteError) as err:
+            train(cfg, tmp_path)
+        assert f"batched step {NAN_AT} " in str(err.value)
+        assert load_checkpoint(tmp_path / CHECKPOINT)["navigation"]["steps"] == NAN_AT
+    else:
+        metrics = train(cfg, tmp_path)
+        [dropped] = metrics["dropped_runs"]
+        assert (dropped["run"], dropped["step"]) == (1, NAN_AT)
+        assert metrics["returns"] == [clean["returns"][0], clean["returns"][2]]
+    assert taken.count(NAN_AT) == 2  # step 30 twice: going past it, then in the replay
+    assert max(taken) > NAN_AT + 1  # the job went on before the guard looked
+
+
 @pytest.mark.parametrize("agent, tensors", [("q0", ["q.theta"]),
                                             ("dyna_mixfs", ["q.theta", "model.dF"])])
 def test_guard_drop_keeps_the_other_runs(tmp_path, monkeypatch, agent, tensors):

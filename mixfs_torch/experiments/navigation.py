@@ -304,22 +304,51 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     t0 = last_time = time.perf_counter()
     last_real = real_at_start = int(nav.real_steps)
     done_before = int(nav.episode.sum())
+    # the state last found finite, and its step: the guard goes back to it on a hit
+    checked = (nav.steps, _clone(nav.state_dict()))
+
+    def guard() -> bool:
+        """The numerical guard, at the exact step where a tensor went bad: on a hit, the job
+        goes back to the state last found finite and takes the steps since one at a time,
+        checking each (the steps replay bit for bit). Returns whether it went back."""
+        nonlocal checked
+        bad, went_back, hit_at = nav.nonfinite(), False, nav.steps
+        if bad and hit_at > checked[0] + 1:
+            nav.load_state_dict(_clone(checked[1]))
+            went_back = True
+            bad = {}
+            while not bad and nav.steps < hit_at:  # (bounded: a GPU may not replay exactly)
+                nav.step()
+                bad = nav.nonfinite()
+        if bad:
+            _handle_nonfinite(cfg, nav, bad, progress, partial)
+        checked = (nav.steps, _clone(nav.state_dict()))
+        bar.update(int(nav.episode.sum()) - bar.n)
+        return went_back
+
     with _catch_signals() as caught, tqdm(total=cfg.runs * cfg.episodes, initial=done_before,
                                           desc=f"{name} x{cfg.runs} runs", unit="ep",
                                           disable=None, leave=False) as bar:
         log_every, checkpoint_every = int(cfg.log_every), int(cfg.checkpoint_every)
         while not nav.finished:
             nav.step()
-            bad = nav.nonfinite()
-            if bad:
-                _handle_nonfinite(cfg, nav, bad, progress, partial)
+            # the guard runs every GUARD_EVERY steps, and before anything leaves the job
+            logs = nav.steps % log_every == 0
+            ready = checkpoint_due = False
             if nav.ended:
-                bar.update(nav.ended)
+                kept = ~nav.dropped
+                ready = bool(kept.any()) and int(nav.episode[kept].min()) > progress["tb_logged"]
+                checkpoint_due = int(nav.episode.min()) >= progress["next_checkpoint"]
+            if (nav.steps - checked[0] >= GUARD_EVERY or nav.finished or caught or logs or ready
+                    or checkpoint_due):
+                if guard():  # now at an earlier step: what was due waits for a later one
+                    ready = checkpoint_due = logs = False
+            if ready:
                 _log_episodes(writer, nav, progress)
-                if int(nav.episode.min()) >= progress["next_checkpoint"]:
-                    progress["next_checkpoint"] += checkpoint_every
-                    checkpoint()
-            if nav.steps % log_every == 0:
+            if checkpoint_due:
+                progress["next_checkpoint"] += checkpoint_every
+                checkpoint()
+            if logs:
                 now, real = time.perf_counter(), int(nav.real_steps)
                 writer.scalar("time/steps_per_second", (real - last_real) / (now - last_time),
                               nav.steps)
@@ -348,6 +377,21 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
         checkpoint()
     writer.close()
     return metrics
+
+
+#: batched steps between two checks of the numerical guard (a hit is replayed to its exact step)
+GUARD_EVERY = 32
+
+
+def _clone(state: Any) -> Any:
+    """A copy of a state dict that later steps do not change."""
+    if isinstance(state, torch.Tensor):
+        return state.clone()
+    if isinstance(state, dict):
+        return {k: _clone(v) for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(_clone(v) for v in state)
+    return state
 
 
 def _handle_nonfinite(cfg, nav: Navigation, bad: dict[int, list[str]], progress, partial) -> None:

@@ -116,6 +116,7 @@ class Navigation:
                                   device=device)
         self.x = self.env.reset()
         self.phi = self.features(self.x)
+        self._phi_start = self.phi.clone()  # every episode starts here
         zeros = torch.zeros(runs, dtype=dtype, device=device)
         self.episode = torch.zeros(runs, dtype=torch.long, device=device)
         self.episode_return, self.episode_length = zeros.clone(), torch.zeros_like(self.episode)
@@ -166,7 +167,7 @@ class Navigation:
             self.episode += done
             self.active = (self.episode < self.episodes) & ~self.dropped
             x_next = torch.where(done.unsqueeze(-1), self.env.reset(done), x_next)
-            phi_next = torch.where(done.unsqueeze(-1), self.features(x_next), phi_next)
+            phi_next = torch.where(done.unsqueeze(-1), self._phi_start, phi_next)
         self.x, self.phi = x_next, phi_next
         return done
 
@@ -191,6 +192,8 @@ class Navigation:
         self.steps = int(state["steps"])
         self.agent.load_state_dict(state["agent"])
         self.features.load_state_dict(state["features"])
+        with torch.inference_mode():  # the loaded basis at the start (the maze is loaded next)
+            self._phi_start = self.features(self.env.reset())
         self.env.load_state_dict(state["env"])
         self.streams.load_state_dict(state["streams"])
 

@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from mixfs_torch.models.base import pair_index
+
 
 class LinearQ(nn.Module):
     """``Q(x, a) = theta_a . phi(x)`` with ``theta [R, A, K]``, zero at the start (SPEC 4).
@@ -60,9 +62,8 @@ class LinearQ(nn.Module):
         ``theta_{a_n} += alpha delta phi`` (Alg. 1 lines 10-11). ``phi_next`` is the target:
         the zero vector where the episode terminated (SPEC 4). Waiting runs get ``delta = 0``.
         """
-        r, n_actions, k = self.theta.shape
-        pairs = torch.arange(0, r * n_actions, n_actions, device=phi.device) + action
-        theta = self.theta.view(-1, k)
+        pairs = pair_index(action, self.theta.shape[1])
+        theta = self.theta.view(-1, self.theta.shape[2])
         q_next = (self.theta @ phi_next.unsqueeze(-1)).squeeze(-1).amax(-1)  # [R]
         q_now = (theta.index_select(0, pairs) * phi).sum(-1)  # [R]
         delta = (reward + self.gamma * q_next - q_now) * active

@@ -49,6 +49,14 @@ def gather_actions(param: torch.Tensor, action: torch.Tensor | int,
     return param[runs.view(-1, *([1] * (action.dim() - 1))), action]
 
 
+def pair_index(action: torch.Tensor, n_actions: int) -> torch.Tensor:
+    """``action [R]`` -> ``r * A + action[r]``, each run's row in a per-action parameter viewed
+    as ``[R * A, ...]``. Updates read and write their slices through it with ``index_select``
+    and ``index_add_``, which on a CPU cost a fraction of advanced indexing."""
+    runs = action.shape[0]
+    return torch.arange(0, runs * n_actions, n_actions, device=action.device) + action
+
+
 def matvec(matrix: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
     """``[..., M, N] @ [..., N] -> [..., M]``, broadcasting the leading dimensions."""
     return (matrix @ vector.unsqueeze(-1)).squeeze(-1)
@@ -132,15 +140,8 @@ class DynamicsModel(nn.Module, ABC):
         with ``[b, j, i] = f_a(e_i, mu_i)[j]``, a tensor of its own (the constraint overwrites
         it)."""
 
-    def _pairs(self, action: torch.Tensor) -> torch.Tensor:
-        """``action [R]`` -> the index ``r * A + action[r]`` of each run's pair in a parameter
-        viewed as ``[R * A, ...]``: the updates read and write per-action slices through it with
-        ``index_select``/``index_add_``, which on a CPU cost a fraction of advanced indexing."""
-        return torch.arange(0, self.runs * self.n_actions, self.n_actions,
-                            device=action.device) + action
-
     def _mark_changed(self, pairs: torch.Tensor, active: torch.Tensor) -> None:
-        """The pairs ``pairs [R]`` (from ``_pairs``) changed where ``active [R]``."""
+        """The pairs ``pairs [R]`` (from ``pair_index``) changed where ``active [R]``."""
         stale = self._stale.view(-1)
         stale.scatter_(0, pairs, stale.take(pairs) | active)
 
@@ -155,15 +156,21 @@ class DynamicsModel(nn.Module, ABC):
     #: whether the transition matrix needs a cache of its own (not when it is a parameter)
     _keeps_matrix = True
 
-    def _refresh(self, stale: torch.Tensor, action: int | None) -> None:
-        """Recompute the cache where ``stale`` (``[R, A]``, or ``[R, 1]`` for ``action``)."""
+    def _where(self, stale: torch.Tensor, action: int | None) -> tuple[torch.Tensor, ...]:
+        """``runs, actions, pairs`` of the true entries of ``stale`` (``[R, A]``, or the
+        ``[R, 1]`` column of ``action``), ``pairs`` as ``pair_index`` gives them."""
         runs, actions = stale.nonzero(as_tuple=True)
         if action is not None:
             actions = torch.full_like(actions, action)
+        return runs, actions, runs * self.n_actions + actions
+
+    def _refresh(self, stale: torch.Tensor, action: int | None) -> None:
+        """Recompute the cache where ``stale`` (``[R, A]``, or ``[R, 1]`` for ``action``)."""
+        runs, actions, pairs = self._where(stale, action)
         F = self._transition_columns(runs, actions)
         if self.constrain:
             F = constrain_columns(F, inplace=True)  # F is the model's own fresh result
-        k, pairs = self.n_units, runs * self.n_actions + actions
+        k = self.n_units
         if self._keeps_matrix:
             self._matrix.view(-1, k, k).index_copy_(0, pairs, F)
         self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))

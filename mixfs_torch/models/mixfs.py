@@ -8,7 +8,7 @@ import torch
 
 from mixfs_torch.choices import UpdateRule
 from mixfs_torch.features import NGnet
-from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec
+from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec, pair_index
 
 
 class MixFS(DynamicsModel):
@@ -68,7 +68,7 @@ class MixFS(DynamicsModel):
 
     def update(self, transition: Transition) -> None:
         tr = transition
-        pairs = self._pairs(tr.action)
+        pairs = pair_index(tr.action, self.n_actions)
         k, dim = self.n_units, self.features.state_dim
         dF_all, W_all, d_all = self.dF.view(-1, k, k), self.W.view(-1, dim, k), self.d.view(-1, dim)
         dF, W, d = (p.index_select(0, pairs) for p in (dF_all, W_all, d_all))

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from mixfs_torch.features import NGnet
-from mixfs_torch.models.base import Transition, gather_actions
+from mixfs_torch.models.base import Transition, gather_actions, pair_index
 
 
 class RewardModel(nn.Module):
@@ -33,9 +33,8 @@ class RewardModel(nn.Module):
 
     def update(self, transition: Transition) -> None:
         tr = transition
-        r, n_actions, k = self.b.shape
-        pairs = torch.arange(0, r * n_actions, n_actions, device=tr.action.device) + tr.action
-        b = self.b.view(-1, k)
+        pairs = pair_index(tr.action, self.b.shape[1])
+        b = self.b.view(-1, self.b.shape[2])
         error = ((tr.reward - (b.index_select(0, pairs) * tr.phi).sum(-1))
                  * (self.alpha * tr.active.to(b.dtype)))
         b.index_add_(0, pairs, error.unsqueeze(-1) * tr.phi)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from mixfs_torch.features import NGnet
-from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec
+from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec, pair_index
 
 
 class SimpleDynamics(DynamicsModel):
@@ -37,7 +37,7 @@ class SimpleDynamics(DynamicsModel):
 
     def update(self, transition: Transition) -> None:
         tr, k = transition, self.n_units
-        pairs = self._pairs(tr.action)
+        pairs = pair_index(tr.action, self.n_actions)
         F = self.F.view(-1, k, k)
         step = self.alpha * tr.active.unsqueeze(-1).to(F.dtype)  # [R, 1]: 0 for the runs that wait
         error = (tr.phi_next - matvec(F.index_select(0, pairs), tr.phi)) * step
@@ -68,10 +68,7 @@ class SimpleDynamics(DynamicsModel):
         mirrored = self._mirrored if action is None else self._mirrored[:, action:action + 1]
         todo = stale & ~mirrored
         if bool(todo.any()):
-            runs, actions = todo.nonzero(as_tuple=True)
-            if action is not None:
-                actions = torch.full_like(actions, action)
-            k, pairs = self.n_units, runs * self.n_actions + actions
+            k, (_, _, pairs) = self.n_units, self._where(todo, action)
             self._matrix_t.view(-1, k, k).index_copy_(
                 0, pairs, self.F.view(-1, k, k).index_select(0, pairs).transpose(-1, -2))
             mirrored |= todo

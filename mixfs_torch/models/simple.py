@@ -68,7 +68,8 @@ class SimpleDynamics(DynamicsModel):
         mirrored = self._mirrored if action is None else self._mirrored[:, action:action + 1]
         todo = stale & ~mirrored
         if bool(todo.any()):
-            k, (_, _, pairs) = self.n_units, self._where(todo, action)
+            _, _, pairs = self._where(todo, action)
+            k = self.n_units
             self._matrix_t.view(-1, k, k).index_copy_(
                 0, pairs, self.F.view(-1, k, k).index_select(0, pairs).transpose(-1, -2))
             mirrored |= todo

@@ -296,3 +296,23 @@ def test_fig4_and_fig5_together(tmp_path, capsys):
     assert list(rows) == ["Q(0)", "Dyna-MG(MixFS)", "Dyna-MG(MixFS) + reward sources"]
     assert rows["Q(0)"][0] == "2"
     assert rows["Dyna-MG(MixFS) + reward sources"][2] == "1.0000"
+
+
+def test_profile_step_times_every_part_of_a_short_job(capsys):
+    import profile_step
+
+    profile_step.main(["--agent", "dyna_mixfs", "--episodes", "2", "--runs", "2"])
+    out = capsys.readouterr().out
+    head, *rows = [line for line in out.splitlines() if line.startswith("| ") and "---" not in line]
+    assert head == "| part | s | us per step |"
+    spent = {row.split(" | ")[0][2:]: float(row.split(" | ")[1]) for row in rows}
+    # the parts a Dyna step calls, each seen; a part inside another costs no more than it
+    for part in ("DynaMG.plan", "MixFS.update", "BatchedMaze2D.step", "NGnet.forward",
+                 "LinearQ.act", "LinearQ.update", "RewardModel.update"):
+        assert part in spent, out
+    assert spent["DynaMG._sweep_sequential"] <= spent["DynaMG.plan"]
+    total = float(out.split(": ")[1].split(" s,")[0])
+    assert spent["DynaMG.plan"] <= total
+    # the wrappers are removed again
+    from mixfs_torch.agent import DynaMG
+    assert not hasattr(DynaMG.plan, "__wrapped__")

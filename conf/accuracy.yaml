@@ -8,6 +8,8 @@ defaults:
   - _self_
   - model: mixfs
   - env: line1d
+  # the output folders, job names and logging both apps share
+  - hydra: default
   # last, so that a preset overrides everything above it
   - experiment: null
 
@@ -21,25 +23,3 @@ dtype: float64      # float64 | float32
 threads: 1          # torch's intra-op threads (small tensors gain nothing from more); null: torch's choice
 tensorboard: true
 per_run_curves: true   # TensorBoard: each run's curve beside the mean
-
-hydra:
-  run:
-    dir: outputs/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
-  sweep:
-    dir: outputs/multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
-    # <overrides but seed>/seed=N: the seeds of one setting side by side. The leading ./
-    # keeps a sweep over seeds alone (no other overrides) inside the sweep dir.
-    subdir: ./${hydra.job.override_dirname}/seed=${seed}
-  job:
-    chdir: false
-    config:
-      override_dirname:
-        kv_sep: "="
-        item_sep: ","
-        # only the seed, which the subdir adds itself: a key left out here would make
-        # two jobs that differ only in it (experiment=fig4,fig5) share one folder
-        exclude_keys: [seed]
-  job_logging:
-    handlers:
-      console:
-        stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary

@@ -12,6 +12,8 @@ defaults:
   - env: maze2d
   # agent=q0|dyna_simple|dyna_mixfs|dyna_mixfs_autograd picks planner and model together
   - agent: null
+  # the output folders, job names and logging both apps share
+  - hydra: default
   # last, so that a preset overrides everything above it
   - experiment: null
 
@@ -43,27 +45,8 @@ tensorboard: true
 per_run_curves: true   # TensorBoard: each run's curve beside the mean
 log_every: 200         # batched steps between the planner and speed scalars
 checkpoint_every: 50   # episodes (of the slowest run) between checkpoints; also on SIGINT/SIGTERM
+guard_every: 32        # batched steps between two looks of the numerical guard (it also looks
+                       # before anything is written, and a hit is replayed to its exact step)
+last_episodes: 20      # the window of the "last episodes" summaries (the app's, the analysis')
 on_nonfinite: stop     # a run's parameters became NaN/inf: stop (after saving) | drop that run
 resume: null           # a run directory: continue that job from its checkpoint, in that directory
-
-hydra:
-  run:
-    dir: outputs/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
-  sweep:
-    dir: outputs/multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
-    # <overrides but seed>/seed=N: the seeds of one setting side by side. The leading ./
-    # keeps a sweep over seeds alone (no other overrides) inside the sweep dir.
-    subdir: ./${hydra.job.override_dirname}/seed=${seed}
-  job:
-    chdir: false
-    config:
-      override_dirname:
-        kv_sep: "="
-        item_sep: ","
-        # only the seed, which the subdir adds itself: a key left out here would make
-        # two jobs that differ only in it (experiment=fig4,fig5) share one folder
-        exclude_keys: [seed]
-  job_logging:
-    handlers:
-      console:
-        stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary

@@ -5,15 +5,15 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from mixfs_torch.app import run_job
+from mixfs_torch.app import CONFIG_DIR, run_job
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="accuracy")
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="accuracy")
 def main(cfg: DictConfig) -> float:
     # imported by the job, not by the process that launches a sweep's jobs (torch is slow to load)
-    from mixfs_torch.experiments.accuracy import train, validate
+    from mixfs_torch.experiments.accuracy import train
 
-    metrics = run_job(cfg, validate, train)
+    metrics = run_job(cfg, train)
     return metrics["rms_mean"][-1]
 
 

@@ -1,4 +1,4 @@
-"""What the two Hydra entry points share: validate first, clean exits, clean directories."""
+"""What the Hydra entry points share: the config directory, clean exits, clean directories."""
 
 from __future__ import annotations
 
@@ -17,6 +17,10 @@ from mixfs_torch.config import ConfigError
 
 log = logging.getLogger(__name__)
 
+#: the primary configs, the groups and the presets (an absolute path, so that the console
+#: scripts, which import the apps instead of running them as ``-m``, find them too)
+CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
 
 class JobStopped(RuntimeError):
     """A job that stopped early on purpose (a signal, a numerical guard); ``exit_code`` is what
@@ -25,29 +29,27 @@ class JobStopped(RuntimeError):
     exit_code = 1
 
 
-def run_job(cfg: DictConfig, validate: Callable[[DictConfig], Any],
-            train: Callable[..., dict[str, Any]]) -> dict[str, Any]:
-    """Validate ``cfg`` before any work, then ``train(cfg, output_dir)``.
+def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any]]) -> dict[str, Any]:
+    """``train(cfg, output_dir)``, which checks every value before any work.
 
-    A bad value logs one line naming the key; the output directory Hydra made for the job is
-    removed again when it holds nothing but Hydra's own record. A single job then exits with
-    status 2, and a job that stops on purpose with its ``exit_code`` (130 for SIGINT, 143 for
-    SIGTERM). In a sweep the error is raised instead, so that Hydra marks this one job failed
-    and the other jobs of the sweep still run.
+    A bad value logs one line per bad key, naming it, its value and what is allowed; the output
+    directory Hydra made for the job is removed again when it holds nothing but Hydra's own
+    record. A single job then exits with status 2, and a job that stops on purpose with its
+    ``exit_code`` (130 for SIGINT, 143 for SIGTERM). In a sweep the error is raised instead, so
+    that Hydra marks this one job failed and the other jobs of the sweep still run.
     """
     hydra_cfg = HydraConfig.get()
     output_dir = Path(hydra_cfg.runtime.output_dir)
     sweep = hydra_cfg.mode == RunMode.MULTIRUN
     try:
-        validate(cfg)
+        return train(cfg, output_dir=output_dir)
     except ConfigError as err:
-        log.error("%s", err)
+        for line in str(err).splitlines():
+            log.error("%s", line)
         _remove_if_empty(output_dir, Path(hydra_cfg.sweep.dir) if sweep else output_dir.parent)
         if sweep:
             raise
         sys.exit(2)
-    try:
-        return train(cfg, output_dir=output_dir)
     except JobStopped as err:
         log.error("%s", err)
         if sweep:

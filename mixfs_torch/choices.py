@@ -1,7 +1,8 @@
-"""The named choices of the models and the planner, as the configs spell them.
+"""The named choices of the configs, each one table, without torch.
 
-They live apart from the code that uses them, without torch, so that the process that composes
-configs and launches jobs (a Hydra sweep's) starts without importing torch.
+They live apart from the code that uses them so that the process that composes configs and
+launches jobs (a Hydra sweep's) starts without importing torch. The schema's rules
+(``rules.one_of``) are made from these tables; nothing repeats their names.
 """
 
 from __future__ import annotations
@@ -28,3 +29,14 @@ class UpdateRule(str, Enum):
 
     two_step = "two_step"
     autograd = "autograd"
+
+
+class OnNonFinite(str, Enum):
+    """What a job does when a run's learned tensors become NaN or infinite."""
+
+    stop = "stop"  # save metrics.json and a checkpoint, then stop with an error
+    drop = "drop"  # leave that run out and go on with the others
+
+
+#: the names of torch's dtypes a config may ask for
+DTYPES = ("float32", "float64")

@@ -1,23 +1,36 @@
-"""Checks every config value before any work starts, and the helpers the apps share.
+"""The one validation layer: every config value checked against its rule before any work.
 
-Importing it does not import torch (the checks that need it import it when they run), so the
-process that composes a sweep's configs and launches its jobs starts fast.
+``validate(cfg)`` walks the composed config with its schema (``mixfs_torch.schema``) and checks
+every key against the rule the schema gives it, however the value arrived (the yaml, a preset,
+the command line, an interpolation from a top-level key). A value that only the components can
+judge (a source point of the wrong dimension for the task) is refused by the component's own
+check while the job is built, before any work; ``keys(prefix)`` turns that refusal into the same
+message, naming the full key. Either way the app shows ``ConfigError``'s lines and exits with
+status 2 (``mixfs_torch.app``).
+
+Importing this module does not import torch (``runtime`` imports it when it runs).
 """
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable
+import contextlib
+import dataclasses
+import re
+import typing
+from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
+from omegaconf.errors import MissingMandatoryValue
+
+from mixfs_torch.rules import BadValue
 
 if TYPE_CHECKING:
     import torch
 
 
 class ConfigError(ValueError):
-    """A config value that is not allowed; the message names the key, the value and the rule."""
+    """Config values that are not allowed; each line names a key, its value and the rule."""
 
 
 def _range(start: int, stop: int, step: int = 1) -> list[int]:
@@ -29,70 +42,97 @@ if not OmegaConf.has_resolver("mixfs.range"):
     OmegaConf.register_new_resolver("mixfs.range", _range)
 
 
-def require(cfg: DictConfig, key: str, ok: Callable[[Any], bool], allowed: str) -> Any:
-    """The value at ``key``, or a ``ConfigError`` naming it when ``ok(value)`` is false."""
-    value = OmegaConf.select(cfg, key, throw_on_missing=True)
+def _plain(value: Any) -> Any:
+    return OmegaConf.to_container(value, resolve=True) if isinstance(
+        value, (DictConfig, ListConfig)) else value
+
+
+def refusal(key: str, value: Any, allowed: str, via: str | None = None) -> str:
+    """The line that refuses one value: ``config key 'planner.th1' = 5 is not allowed: ...``."""
+    source = f" (set by '{via}')" if via else ""
+    return f"config key '{key}' = {_plain(value)!r}{source} is not allowed: {allowed}"
+
+
+_INTERPOLATION = re.compile(r"^\$\{([\w.]+)\}$")
+
+
+def _schema_of(node: Any) -> type | None:
+    kind = OmegaConf.get_type(node) if isinstance(node, DictConfig) else None
+    return kind if kind is not None and dataclasses.is_dataclass(kind) else None
+
+
+def _walk(node: DictConfig, schema: type, prefix: str, found: list[str]) -> None:
+    hints = typing.get_type_hints(schema)
+    for f in dataclasses.fields(schema):
+        name, full = f.name, prefix + f.name
+        if name not in node:
+            continue
+        try:
+            value = node[name]
+        except MissingMandatoryValue:
+            found.append(f"config key '{full}' has no value (???): give it one")
+            continue
+        sub = hints[name] if dataclasses.is_dataclass(hints[name]) else _schema_of(value)
+        if sub is not None and isinstance(value, DictConfig):
+            _walk(value, sub, f"{full}.", found)
+        rule = f.metadata.get("rule")
+        if rule is None:
+            continue
+        try:
+            siblings = {n: _plain(node[n]) for n in rule.needs}
+        except MissingMandatoryValue:
+            continue  # the sibling is reported on its own
+        plain = _plain(value)
+        if not rule.ok(plain, **siblings):
+            child = node._get_node(name)
+            source = None
+            if child is not None and child._is_interpolation():
+                match = _INTERPOLATION.match(str(child._value()))
+                source = match.group(1) if match else str(child._value())
+            found.append(refusal(full, plain, rule.words(**siblings), source))
+
+
+def validate(cfg: DictConfig, schema: type | None = None) -> None:
+    """Check every key of ``cfg`` against its schema's rule; ``ConfigError`` lists each bad one.
+
+    ``schema`` defaults to the config's own structured type; a group node whose type is known
+    (composed from its ``*_schema``) is checked against its group's schema.
+    """
+    schema = schema or _schema_of(cfg)
+    if schema is None:
+        raise TypeError("validate() needs a structured config (composed with its schema) or "
+                        "the schema to check it against")
+    found: list[str] = []
+    _walk(cfg, schema, "", found)
+    if found:
+        raise ConfigError("\n".join(found))
+
+
+@contextlib.contextmanager
+def keys(prefix: str = "") -> Iterator[None]:
+    """Turn a component's ``BadValue`` for argument ``name`` into a ``ConfigError`` naming the
+    config key ``prefix + name`` (``keys("planner.")`` around building the planner)."""
+    from hydra.errors import InstantiationException
+
     try:
-        good = ok(value)
-    except (TypeError, ValueError):
-        good = False
-    if not good:
-        shown = OmegaConf.to_container(value) if isinstance(value, (DictConfig, ListConfig)) \
-            else value
-        raise ConfigError(f"config key '{key}' = {shown!r} is not allowed: {allowed}")
-    return value
+        yield
+    except BadValue as err:
+        raise ConfigError(refusal(prefix + err.name, err.value, err.allowed)) from None
+    except InstantiationException as err:  # hydra's instantiate wraps what the target raised
+        if not isinstance(err.__cause__, BadValue):
+            raise
+        bad = err.__cause__
+        raise ConfigError(refusal(prefix + bad.name, bad.value, bad.allowed)) from None
 
 
-def is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+def runtime(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
+    """The job's device and dtype; sets torch's intra-op threads to ``cfg.threads``.
 
-
-def is_number(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-
-
-DTYPES = ("float32", "float64")  # the names of torch's dtypes a config may ask for
-
-
-def check_device(cfg: DictConfig, key: str = "device") -> torch.device:
-    """``cpu``, ``cuda`` or ``cuda:N``; cuda only where torch sees a GPU."""
-    import torch
-
-    def ok(v: Any) -> bool:
-        dev = torch.device(v)
-        if dev.type == "cuda":
-            return torch.cuda.is_available() and (dev.index or 0) < torch.cuda.device_count()
-        return dev.type == "cpu"
-
-    return torch.device(require(cfg, key, ok, "cpu, or cuda / cuda:N where a GPU is visible"))
-
-
-def check_common(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
-    """The keys every app has: runs, seed, first_run, alpha, device, dtype, threads.
-
-    Sets torch's intra-op threads to ``threads``: the tensors here are small, so more threads
-    only cost, and parallel jobs on one machine must not oversubscribe its cores.
+    The tensors here are small, so more threads only cost, and parallel jobs on one machine must
+    not oversubscribe its cores.
     """
     import torch
 
-    require(cfg, "runs", lambda v: is_int(v) and v >= 1, "an integer >= 1")
-    require(cfg, "seed", lambda v: is_int(v) and v >= 0, "an integer >= 0")
-    require(cfg, "first_run", lambda v: is_int(v) and v >= 0, "an integer >= 0")
-    require(cfg, "alpha", lambda v: is_number(v) and v > 0, "a number > 0")
-    dtype = getattr(torch, require(cfg, "dtype", lambda v: v in DTYPES, " or ".join(DTYPES)))
-    threads = require(cfg, "threads", lambda v: v is None or (is_int(v) and v >= 1),
-                      "null or an integer >= 1")
-    device = check_device(cfg)
-    if threads is not None:
-        torch.set_num_threads(threads)
-    return device, dtype
-
-
-def check_model(cfg: DictConfig) -> None:
-    require(cfg, "model._target_", lambda v: isinstance(v, str) and v.startswith("mixfs_torch."),
-            "a model class of mixfs_torch.models (choose model=simple|mixfs|mixfs_autograd)")
-    if OmegaConf.select(cfg, "model.update_rule") is not None:
-        require(cfg, "model.update_rule", lambda v: v in ("two_step", "autograd"),
-                "two_step or autograd")
-    if OmegaConf.select(cfg, "model.lambda_x") is not None:
-        require(cfg, "model.lambda_x", lambda v: is_number(v) and v >= 0, "a number >= 0")
+    if cfg.threads is not None:
+        torch.set_num_threads(cfg.threads)
+    return torch.device(cfg.device), getattr(torch, cfg.dtype)

@@ -159,10 +159,14 @@ class NGnet(nn.Module):
         draws its noise from ``generators[r]`` (on the CPU, so a seed gives the same basis on
         every device); the covariances stay axis-aligned.
         """
+        from mixfs_torch.rules import BadValue, check_args
+        from mixfs_torch.schema import GridFeaturesConfig  # the rule of every argument
+
+        n_per_axis = list(n_per_axis)
+        check_args(GridFeaturesConfig, n_per_axis=n_per_axis, std_scale=std_scale, noise=noise)
         if not (len(n_per_axis) == len(low) == len(high)):
-            raise ValueError("n_per_axis, low and high need one entry per state axis")
-        if noise < 0:
-            raise ValueError(f"noise must be >= 0, got {noise}")
+            raise BadValue("n_per_axis", n_per_axis,
+                           f"one count per state axis ({len(low)}), as low and high have")
         axes = [torch.linspace(lo, hi, n, dtype=torch.float64) for n, lo, hi in
                 zip(n_per_axis, low, high, strict=True)]
         spacing = torch.tensor([(hi - lo) / (n - 1) for n, lo, hi in

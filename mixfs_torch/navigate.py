@@ -5,22 +5,15 @@ from __future__ import annotations
 import hydra
 from omegaconf import DictConfig
 
-from mixfs_torch.app import run_job
+from mixfs_torch.app import CONFIG_DIR, run_job
 
 
-def _validate(cfg: DictConfig) -> None:
-    from mixfs_torch.experiments.navigation import validate
-
-    if not cfg.get("resume"):  # a resumed job is validated with the config it was started with
-        validate(cfg)
-
-
-@hydra.main(version_base="1.3", config_path="../conf", config_name="navigate")
-def main(cfg: DictConfig) -> float:
+@hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="navigate")
+def main(cfg: DictConfig) -> float | None:
     # imported by the job, not by the process that launches a sweep's jobs (torch is slow to load)
-    from mixfs_torch.experiments.navigation import summary, train
+    from mixfs_torch.experiments.control import summary, train
 
-    metrics = run_job(cfg, _validate, train)
+    metrics = run_job(cfg, train)
     print(summary(metrics))  # noqa: T201  (the app's answer to the person who ran it)
     return metrics["auc_mean"]
 

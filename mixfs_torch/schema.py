@@ -1,184 +1,198 @@
-"""Structured configs: the type of every key, checked by Hydra when the config is composed.
+"""Structured configs: the type of every key and the rule its value must keep.
 
-The values (and the comments that explain them) live in ``conf/``; these dataclasses only say
-what each key is, so that a misspelt key, a word where a number belongs or an unknown choice
-fails before a job starts. Ranges (``alpha > 0``, ``0 <= gamma < 1``, ...) are checked by
-``validate`` in each experiment, still before any work.
+The values (and the comments that explain them) live in ``conf/``; these dataclasses say what
+each key is. Hydra checks the types while it composes a config (a misspelt key or a word where a
+number belongs fails there); every value is then checked against its rule before any work
+(``mixfs_torch.config.validate``), and the components check their own arguments against the
+same fields (``rules.check_args``). A rule is stated here once; a top-level key that feeds a
+group key (``th1`` feeds ``planner.th1``) takes that key's rule with ``same_as``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from enum import Enum
+from dataclasses import dataclass
 from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
-from omegaconf import MISSING
 
-from mixfs_torch.choices import PlanOrder, UpdateRule
+from mixfs_torch.choices import DTYPES, OnNonFinite, PlanOrder, UpdateRule
+from mixfs_torch.envs.maps import MAPS
+from mixfs_torch.rules import (
+    below,
+    counts,
+    device,
+    importable,
+    integer,
+    key,
+    number,
+    one_of,
+    one_per,
+    optional,
+    point,
+    point_inside,
+    points,
+    same_as,
+    segments,
+)
 
-
-class DType(str, Enum):
-    float32 = "float32"
-    float64 = "float64"
-
-
-class OnNonFinite(str, Enum):
-    """What a navigation job does when a run's parameters become NaN or infinite."""
-
-    stop = "stop"  # save metrics.json and a checkpoint, then stop with an error
-    drop = "drop"  # leave that run out and go on with the others
-
-
-class MapName(str, Enum):
-    wall = "wall"
-    open = "open"
-
+STEP_SIZE = number(0, low_open=True)  # alpha of every on-line update
+POSITIVE = number(0, low_open=True)
+CLASS = importable()
 
 # --- groups -----------------------------------------------------------------------------------
 
-@dataclass
-class SimpleModel:
-    _target_: str = MISSING
-    alpha: float = MISSING
-    constrain: bool = MISSING
-
 
 @dataclass
-class MixFSModel:
-    _target_: str = MISSING
-    alpha: float = MISSING
-    update_rule: UpdateRule = MISSING
-    lambda_x: float = MISSING
-    constrain: bool = MISSING
+class SimpleConfig:
+    _target_: str = key(CLASS)
+    alpha: float = key(STEP_SIZE)
+    constrain: bool = key()
 
 
 @dataclass
-class DynaMGPlanner:
-    _target_: str = MISSING
-    n_plan: int = MISSING
-    th1: float = MISSING
-    th2: float = MISSING
-    gamma: float = MISSING
-    alpha: float = MISSING
-    order: PlanOrder = MISSING
+class MixFSConfig:
+    _target_: str = key(CLASS)
+    alpha: float = key(STEP_SIZE)
+    update_rule: str = key(one_of(UpdateRule))
+    lambda_x: float = key(number(0))
+    constrain: bool = key()
 
 
 @dataclass
-class NoPlanner:
+class DynaMGConfig:
+    _target_: str = key(CLASS)
+    n_plan: int = key(integer(0))
+    th1: float = key(number(0, 1))
+    th2: float = key(number(0, 1))
+    gamma: float = key(number(0, 1, high_open=True))
+    alpha: float = key(STEP_SIZE)
+    order: str = key(one_of(PlanOrder))
+
+
+@dataclass
+class NoPlannerConfig:
     _target_: Optional[str] = None
 
 
 @dataclass
-class Line1DSystem:
-    _target_: str = MISSING
-    slope: float = MISSING
-    offset: float = MISSING
-    low: float = MISSING
-    high: float = MISSING
-    sample_low: float = MISSING
-    sample_high: float = MISSING
-    grid_step: float = MISSING
+class Line1DSystemConfig:
+    _target_: str = key(CLASS)
+    slope: float = key(number())
+    offset: float = key(number())
+    low: float = key(below("high"))
+    high: float = key(number())
+    sample_low: float = key(below("sample_high"))
+    sample_high: float = key(number())
+    grid_step: float = key(POSITIVE)
 
 
 # lists of points are list[Any]: OmegaConf does not turn the integers of a nested list into
-# floats ([[0, -1, 0, 0.5]] would be refused); validate() checks that every entry is a number
+# floats ([[0, -1, 0, 0.5]] would be refused); their rules check that every entry is a number
 
 @dataclass
-class Line1DFeatures:
-    centres: list[Any] = MISSING
-    sigma: float = MISSING
-
-
-@dataclass
-class Line1DEnv:
-    system: Line1DSystem = field(default_factory=Line1DSystem)
-    features: Line1DFeatures = field(default_factory=Line1DFeatures)
+class Line1DFeaturesConfig:
+    centres: list[Any] = key(points(dim=1))
+    sigma: float = key(POSITIVE)  # the variance of every unit
 
 
 @dataclass
-class GridFeatures:
-    n_per_axis: list[int] = MISSING
-    std_scale: float = MISSING
-    noise: float = MISSING
+class Line1DConfig:
+    system: Line1DSystemConfig = key(factory=Line1DSystemConfig)
+    features: Line1DFeaturesConfig = key(factory=Line1DFeaturesConfig)
 
 
 @dataclass
-class Maze2DEnv:
-    _target_: str = MISSING
-    map: MapName = MISSING
-    walls: Optional[list[Any]] = None
-    start: list[float] = MISSING
-    goal: list[float] = MISSING
-    goal_radius: float = MISSING
-    substep: float = MISSING
-    n_substeps: int = MISSING
-    max_steps: int = MISSING
-    goal_reward: float = MISSING
-    out_reward: float = MISSING
-    action_cost: float = MISSING
-    bound: float = MISSING
-    features: GridFeatures = field(default_factory=GridFeatures)
+class GridFeaturesConfig:
+    n_per_axis: list[int] = key(counts(2))
+    std_scale: float = key(POSITIVE)
+    noise: float = key(number(0))
+
+
+@dataclass
+class Maze2DConfig:
+    _target_: str = key(CLASS)
+    map: str = key(one_of(MAPS))
+    walls: Optional[list[Any]] = key(segments(), None, required=False)
+    start: list[float] = key(point_inside("bound", 2))
+    goal: list[float] = key(point(2))
+    goal_radius: float = key(number(0))
+    substep: float = key(POSITIVE)
+    n_substeps: int = key(integer(1))
+    max_steps: int = key(integer(1))
+    goal_reward: float = key(number())
+    out_reward: float = key(number())
+    action_cost: float = key(number())
+    bound: float = key(POSITIVE)
+    features: GridFeaturesConfig = key(factory=GridFeaturesConfig)
 
 
 # --- primary configs --------------------------------------------------------------------------
 
 @dataclass
-class Common:
-    runs: int = MISSING
-    seed: int = MISSING
-    first_run: int = MISSING
-    alpha: float = MISSING
-    device: str = MISSING
-    dtype: DType = MISSING
-    threads: Optional[int] = MISSING
-    tensorboard: bool = MISSING
-    per_run_curves: bool = MISSING
-    model: Any = MISSING
-    env: Any = MISSING
+class CommonConfig:
+    runs: int = key(integer(1))
+    seed: int = key(integer(0))
+    first_run: int = key(integer(0))
+    alpha: float = key(STEP_SIZE)
+    device: str = key(device())
+    dtype: str = key(one_of(DTYPES))
+    threads: Optional[int] = key(optional(integer(1)))
+    tensorboard: bool = key()
+    per_run_curves: bool = key()
+    model: Any = key()
+    env: Any = key()
 
 
 @dataclass
-class AccuracyConfig(Common):
-    n_samples: list[int] = MISSING
+class AccuracyConfig(CommonConfig):
+    n_samples: list[int] = key(counts(1))
 
 
 @dataclass
-class Sources:
-    states: list[Any] = MISSING
-    rewards: list[float] = MISSING
-    seed_queue: bool = MISSING
-    priority: Optional[float] = None
+class SourcesConfig:
+    states: list[Any] = key(points())
+    rewards: list[float] = key(one_per("states", "the reward of each source state"))
+    seed_queue: bool = key()
+    priority: Optional[float] = key(optional(POSITIVE), None, required=False)
 
 
 @dataclass
-class NavigateConfig(Common):
-    episodes: int = MISSING
-    gamma: float = MISSING
-    tau: float = MISSING
-    n_plan: int = MISSING
-    th1: float = MISSING
-    th2: float = MISSING
-    reward_sources: bool = MISSING
-    sources: Sources = field(default_factory=Sources)
-    planner: Any = MISSING
-    log_every: int = MISSING
-    checkpoint_every: int = MISSING
-    on_nonfinite: OnNonFinite = MISSING
+class NavigateConfig(CommonConfig):
+    episodes: int = key(integer(1))
+    gamma: float = same_as(DynaMGConfig, "gamma")
+    tau: float = key(POSITIVE)
+    n_plan: int = same_as(DynaMGConfig, "n_plan")
+    th1: float = same_as(DynaMGConfig, "th1")
+    th2: float = same_as(DynaMGConfig, "th2")
+    reward_sources: bool = key()
+    sources: SourcesConfig = key(factory=SourcesConfig)
+    planner: Any = key()
+    log_every: int = key(integer(1))
+    checkpoint_every: int = key(integer(1))
+    guard_every: int = key(integer(1))
+    last_episodes: int = key(integer(1))
+    on_nonfinite: str = key(one_of(OnNonFinite))
     resume: Optional[str] = None
+
+
+#: the schema of each config group's options, by the name its yaml files give in their defaults
+GROUPS: dict[str, dict[str, type]] = {
+    "model": {"simple_schema": SimpleConfig, "mixfs_schema": MixFSConfig},
+    "planner": {"dyna_mg_schema": DynaMGConfig, "none_schema": NoPlannerConfig},
+    "env": {"line1d_schema": Line1DConfig, "maze2d_schema": Maze2DConfig},
+}
+PRIMARY: dict[str, type] = {"accuracy_schema": AccuracyConfig,
+                            "navigate_schema": NavigateConfig}
 
 
 def register() -> None:
     """Put the schemas in Hydra's ConfigStore (the yaml files name them in their defaults)."""
     cs = ConfigStore.instance()
-    cs.store(name="accuracy_schema", node=AccuracyConfig)
-    cs.store(name="navigate_schema", node=NavigateConfig)
-    cs.store(group="model", name="simple_schema", node=SimpleModel)
-    cs.store(group="model", name="mixfs_schema", node=MixFSModel)
-    cs.store(group="planner", name="dyna_mg_schema", node=DynaMGPlanner)
-    cs.store(group="planner", name="none_schema", node=NoPlanner)
-    cs.store(group="env", name="line1d_schema", node=Line1DEnv)
-    cs.store(group="env", name="maze2d_schema", node=Maze2DEnv)
+    for name, node in PRIMARY.items():
+        cs.store(name=name, node=node)
+    for group, options in GROUPS.items():
+        for name, node in options.items():
+            cs.store(group=group, name=name, node=node)
 
 
 register()

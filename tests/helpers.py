@@ -5,6 +5,39 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
+
+import torch
+from hydra import compose as hydra_compose
+from hydra import initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import DictConfig, open_dict
+
+ROOT = Path(__file__).resolve().parents[1]
+CONF_DIR = str(ROOT / "conf")
+CPU, F64 = torch.device("cpu"), torch.float64
+
+
+def compose(app: str, *overrides: str, **values: Any) -> DictConfig:
+    """The real config of ``app`` (``conf/<app>.yaml``) with ``overrides``, as the command line
+    gives them. ``values`` shrink it (``runs=2, tensorboard=False``): each is set inside
+    ``open_dict`` unless an override sets that key itself."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+        cfg = hydra_compose(app, overrides=list(overrides))
+    given = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
+    with open_dict(cfg):
+        for key, value in values.items():
+            if key not in given:
+                cfg[key] = value
+    return cfg
+
+
+def rollout(cfg: DictConfig):
+    """The ``Rollout`` of a navigation config, on the CPU in float64, without a job around it."""
+    from mixfs_torch.experiments.control import rollout_from_config
+
+    return rollout_from_config(cfg, CPU, F64)
 
 
 def run_app(app: str, tmp_path: Path, *overrides: str,

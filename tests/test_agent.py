@@ -10,13 +10,12 @@ from __future__ import annotations
 import copy
 import math
 
+import helpers
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from mixfs_torch.agent import DynaAgent, DynaMG, LinearQ, PlanOrder, fixed_transition_matrix
-from mixfs_torch.experiments.navigation import Navigation
 from mixfs_torch.features import NGnet
 from mixfs_torch.models import RewardModel, SimpleDynamics, Transition
 
@@ -522,14 +521,11 @@ def test_a_planner_without_models_is_refused():
 
 # --- the queue is agent state: it survives the end of an episode (SPEC 6) -----------------------
 
-def test_the_queue_survives_an_episode_end(conf_dir):
-    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
-        cfg = compose("navigate", overrides=["agent=dyna_mixfs", "runs=2", "episodes=4",
-                                             "tensorboard=false"])
-    nav = Navigation(cfg, torch.device("cpu"), F64)
+def test_the_queue_survives_an_episode_end():
+    nav = helpers.rollout(helpers.compose("navigate", "agent=dyna_mixfs", runs=2, episodes=4))
     planner = nav.agent.planner
     at_reset, at_put = [], []
-    reset, put_features = nav.env.reset, planner.put_features
+    reset, put_features = nav.task.reset, planner.put_features
 
     def spy_reset(mask=None):
         before = planner.queue.clone()
@@ -541,7 +537,7 @@ def test_the_queue_survives_an_episode_end(conf_dir):
         at_put.append(planner.queue.clone())
         put_features(phi, delta, active)
 
-    nav.env.reset, planner.put_features = spy_reset, spy_put_features
+    nav.task.reset, planner.put_features = spy_reset, spy_put_features
     carried = 0  # episode ends with something queued for the run that ended
     while not nav.finished:
         done = nav.step()

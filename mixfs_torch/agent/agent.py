@@ -29,6 +29,16 @@ class DynaAgent(nn.Module):
     def plans(self) -> bool:
         return self.planner is not None and self.planner.n_plan > 0
 
+    def identity(self) -> dict[str, str | bool | None]:
+        """What the agent is, as ``metrics.json``'s ``agent`` says it: the planner
+        (``"none"`` for Q(0)), the model and its update rule (None without one), and whether
+        the reward model starts from reward sources."""
+        if not self.plans:
+            return {"planner": "none", "model": None, "update_rule": None,
+                    "reward_sources": False}
+        return {"planner": self.planner.name, **self.model.identity(),
+                "reward_sources": self.reward.has_sources}
+
     def act(self, phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         return self.q.act(phi, u)
 

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from mixfs_torch.choices import PlanOrder
+from mixfs_torch.rules import check_args
 
 
 def fixed_transition_matrix(F: torch.Tensor) -> Callable[..., torch.Tensor]:
@@ -40,16 +41,16 @@ class DynaMG(nn.Module):
 
     queue: torch.Tensor
     updates: torch.Tensor
+    name = "dyna_mg"  # what metrics.json's agent.planner calls it
 
     def __init__(self, runs: int, n_units: int, n_plan: int, th1: float, th2: float,
                  gamma: float, alpha: float, order: PlanOrder | str = PlanOrder.sequential,
                  dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu") -> None:
+        from mixfs_torch.schema import DynaMGConfig  # the rule of every argument
+
+        check_args(DynaMGConfig, n_plan=n_plan, th1=th1, th2=th2, gamma=gamma, alpha=alpha,
+                   order=order)
         super().__init__()
-        if n_plan < 0:
-            raise ValueError(f"n_plan must be >= 0, got {n_plan}")
-        for name, value in (("th1", th1), ("th2", th2)):
-            if not 0 <= value <= 1:
-                raise ValueError(f"{name} must be in [0, 1], got {value}")
         self.n_plan, self.th1, self.th2 = int(n_plan), float(th1), float(th2)
         self.gamma, self.alpha = float(gamma), float(alpha)
         self.order = PlanOrder(order)

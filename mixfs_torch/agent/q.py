@@ -6,6 +6,7 @@ import torch
 from torch import nn
 
 from mixfs_torch.models.base import pair_index
+from mixfs_torch.rules import check_args
 
 
 class LinearQ(nn.Module):
@@ -23,13 +24,10 @@ class LinearQ(nn.Module):
     def __init__(self, runs: int, n_actions: int, n_units: int, alpha: float, gamma: float,
                  tau: float, dtype: torch.dtype = torch.float64,
                  device: torch.device | str = "cpu") -> None:
+        from mixfs_torch.schema import NavigateConfig  # the rule of every argument
+
+        check_args(NavigateConfig, alpha=alpha, gamma=gamma, tau=tau)
         super().__init__()
-        if not alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {alpha}")
-        if not 0 <= gamma < 1:
-            raise ValueError(f"gamma must be in [0, 1), got {gamma}")
-        if not tau > 0:
-            raise ValueError(f"tau must be > 0, got {tau}")
         self.alpha, self.gamma, self.tau = float(alpha), float(gamma), float(tau)
         self.register_buffer("theta", torch.zeros(runs, n_actions, n_units, dtype=dtype,
                                                   device=device))

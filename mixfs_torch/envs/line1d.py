@@ -6,6 +6,8 @@ from collections.abc import Sequence
 
 import torch
 
+from mixfs_torch.rules import check_args
+
 
 class Line1D:
     """``x' = clip(slope x + offset, low, high)`` with one action (eq. 12, SPEC 2).
@@ -20,15 +22,18 @@ class Line1D:
     def __init__(self, slope: float = 1.2, offset: float = 0.5, low: float = -1.0,
                  high: float = 2.0, sample_low: float = -2.5, sample_high: float = 2.5,
                  grid_step: float = 0.02) -> None:
-        if not low < high:
-            raise ValueError(f"low must be below high, got low={low}, high={high}")
-        if not sample_low < sample_high:
-            raise ValueError(f"sample_low must be below sample_high, got {sample_low}, "
-                             f"{sample_high}")
-        if not grid_step > 0:
-            raise ValueError(f"grid_step must be > 0, got {grid_step}")
+        from mixfs_torch.schema import Line1DSystemConfig  # the rule of every argument
+
+        check_args(Line1DSystemConfig, slope=slope, offset=offset, low=low, high=high,
+                   sample_low=sample_low, sample_high=sample_high, grid_step=grid_step)
         self.slope, self.offset, self.low, self.high = slope, offset, low, high
         self.sample_low, self.sample_high, self.grid_step = sample_low, sample_high, grid_step
+
+    def settings(self) -> dict[str, float | str]:
+        """The system's name and constants (``metrics.json``'s ``task``)."""
+        return {"env": "line1d", "slope": self.slope, "offset": self.offset, "low": self.low,
+                "high": self.high, "sample_low": self.sample_low,
+                "sample_high": self.sample_high, "grid_step": self.grid_step}
 
     def step(self, x: torch.Tensor) -> torch.Tensor:
         """The next state, elementwise, for states of any shape."""

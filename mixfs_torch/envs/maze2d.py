@@ -14,20 +14,15 @@ the sub-steps left in that action are not executed.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
-from numbers import Real
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-#: Named maps: lists of wall segments ``[x1, y1, x2, y2]`` (SPEC 3).
-MAPS: dict[str, list[list[float]]] = {
-    "wall": [[-0.1, 1.0, 0.1, -0.2]],
-    "open": [],
-}
+from mixfs_torch.envs.maps import MAPS
+from mixfs_torch.rules import check_args
 
 #: Unit directions of the actions, in the paper's order: up, left, down, right.
 DIRECTIONS: tuple[tuple[float, float], ...] = ((0.0, 1.0), (-1.0, 0.0), (0.0, -1.0), (1.0, 0.0))
@@ -53,45 +48,6 @@ def _touches(x: float, y: float, dx: float, dy: float, wall: Wall) -> bool:
         and (y <= y_hi or qy <= y_hi)
         and (y >= y_lo or qy >= y_lo)
     )
-
-
-def _number(key: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value):
-        raise ValueError(f"{key} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _point(key: str, value: Any) -> tuple[float, float]:
-    try:
-        x, y = value
-    except (TypeError, ValueError):
-        raise ValueError(f"{key} must be a point (x, y), got {value!r}") from None
-    return _number(f"{key}[0]", x), _number(f"{key}[1]", y)
-
-
-def _walls(map: str, walls: Sequence[Sequence[float]] | None) -> tuple[tuple[float, ...], ...]:
-    if map not in MAPS:
-        raise ValueError(f"map must be one of {sorted(MAPS)}, got {map!r}")
-    segments = MAPS[map] if walls is None else walls
-    out = []
-    for i, segment in enumerate(segments):
-        try:
-            values = list(segment)
-        except TypeError:
-            values = []
-        if len(values) != 4 or not all(
-            isinstance(v, Real) and not isinstance(v, bool) and math.isfinite(v) for v in values
-        ):
-            raise ValueError(
-                f"walls[{i}] must be 4 finite numbers [x1, y1, x2, y2], got {segment!r}"
-            )
-        x1, y1, x2, y2 = (float(v) for v in values)
-        if x1 == x2 and y1 == y2:
-            raise ValueError(
-                f"walls[{i}] = {values} has zero length, so it has no direction to slide along"
-            )
-        out.append((x1, y1, x2, y2))
-    return tuple(out)
 
 
 class Maze2DTask:
@@ -123,30 +79,25 @@ class Maze2DTask:
         action_cost: float = -0.003,
         bound: float = 1.0,
     ) -> None:
+        from mixfs_torch.schema import Maze2DConfig  # the rule of every argument
+
+        check_args(Maze2DConfig, map=map, walls=walls, start=start, goal=goal,
+                   goal_radius=goal_radius, substep=substep, n_substeps=n_substeps,
+                   max_steps=max_steps, goal_reward=goal_reward, out_reward=out_reward,
+                   action_cost=action_cost, bound=bound)
         self.map = map
-        self.walls = _walls(map, walls)
-        self.bound = _number("bound", bound)
-        if self.bound <= 0:
-            raise ValueError(f"bound must be > 0, got {bound!r}")
-        self.start = _point("start", start)
-        if max(abs(c) for c in self.start) > self.bound:
-            raise ValueError(f"start must lie in [-bound, bound]^2 = [-{bound}, {bound}]^2, "
-                             f"got {start!r}")
-        self.goal = _point("goal", goal)
-        self.goal_radius = _number("goal_radius", goal_radius)
-        if self.goal_radius < 0:
-            raise ValueError(f"goal_radius must be >= 0, got {goal_radius!r}")
-        self.substep = _number("substep", substep)
-        if self.substep <= 0:
-            raise ValueError(f"substep must be > 0, got {substep!r}")
-        for key, value in (("n_substeps", n_substeps), ("max_steps", max_steps)):
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
-                raise ValueError(f"{key} must be an integer >= 1, got {value!r}")
+        self.walls = tuple(tuple(float(c) for c in w) for w in (MAPS[map] if walls is None
+                                                                 else walls))
+        self.bound = float(bound)
+        self.start = (float(start[0]), float(start[1]))
+        self.goal = (float(goal[0]), float(goal[1]))
+        self.goal_radius = float(goal_radius)
+        self.substep = float(substep)
         self.n_substeps = int(n_substeps)
         self.max_steps = int(max_steps)
-        self.goal_reward = _number("goal_reward", goal_reward)
-        self.out_reward = _number("out_reward", out_reward)
-        self.action_cost = _number("action_cost", action_cost)
+        self.goal_reward = float(goal_reward)
+        self.out_reward = float(out_reward)
+        self.action_cost = float(action_cost)
 
         #: one sub-step's displacement per action, ``[4][2]``
         self.moves = tuple((ux * self.substep, uy * self.substep) for ux, uy in DIRECTIONS)
@@ -159,6 +110,15 @@ class Maze2DTask:
 
     def __repr__(self) -> str:
         return f"Maze2DTask(map={self.map!r}, walls={[list(w) for w in self.walls]})"
+
+    def settings(self) -> dict[str, Any]:
+        """Everything that defines the task, as plain values (``metrics.json``'s ``task``)."""
+        return {"map": self.map, "walls": [list(w) for w in self.walls],
+                "start": list(self.start), "goal": list(self.goal),
+                "goal_radius": self.goal_radius, "bound": self.bound, "substep": self.substep,
+                "n_substeps": self.n_substeps, "max_steps": self.max_steps,
+                "goal_reward": self.goal_reward, "out_reward": self.out_reward,
+                "action_cost": self.action_cost}
 
     def act(self, x: float, y: float, action: int) -> tuple[float, float, float, bool]:
         """One action from ``(x, y)``: returns ``(x', y', reward, terminated)`` (SPEC 3)."""
@@ -273,6 +233,10 @@ class BatchedMaze2D:
         **task: the keywords of ``Maze2DTask`` (``map``, ``walls``, ``start``, ...).
     """
 
+    name = "maze2d"
+    n_actions = len(DIRECTIONS)
+    state_dim = 2
+
     def __init__(
         self,
         runs: int,
@@ -281,8 +245,9 @@ class BatchedMaze2D:
         device: str | torch.device = "cpu",
         **task: Any,
     ) -> None:
-        if isinstance(runs, bool) or not isinstance(runs, int) or runs < 1:
-            raise ValueError(f"runs must be an integer >= 1, got {runs!r}")
+        from mixfs_torch.schema import CommonConfig
+
+        check_args(CommonConfig, runs=runs)
         self.task = Maze2DTask(**task)
         self.runs = runs
         self.dtype = dtype
@@ -297,6 +262,9 @@ class BatchedMaze2D:
         self._cost_out = torch.tensor(cost + self.task.out_reward, **like)
         self._cost_goal = torch.tensor(cost + self.task.goal_reward, **like)
         self._zero = torch.tensor(0.0, **like)
+        #: the box the features cover, ``[D]`` each: the area ``[-bound, bound]^2``
+        self.low = torch.full((2,), -self.task.bound, **like)
+        self.high = torch.full((2,), self.task.bound, **like)
         self._start = torch.tensor(self.task.start, **like)
         self._goal = torch.tensor(self.task.goal, **like)
         self._goal_r2 = self.task.goal_radius * self.task.goal_radius
@@ -322,6 +290,10 @@ class BatchedMaze2D:
         self.sequential_steps = 0
         self.position = self._start.expand(runs, 2).clone()
         self.t = torch.zeros(runs, dtype=torch.long, device=self.device)
+
+    def settings(self) -> dict[str, Any]:
+        """The task's name and settings, as plain values (``metrics.json``'s ``task``)."""
+        return {"env": self.name, **self.task.settings()}
 
     def reset(self, mask: torch.Tensor | None = None) -> torch.Tensor:
         """Send the runs in ``mask [R]`` (all if ``None``) back to the start; returns ``[R, 2]``."""

@@ -17,7 +17,8 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
-from mixfs_torch import config as C
+from mixfs_torch.analysis.style import label
+from mixfs_torch.config import keys, runtime, validate
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, write_json
 from mixfs_torch.models.base import DynamicsModel, Transition
@@ -25,20 +26,6 @@ from mixfs_torch.seeding import run_generators
 from mixfs_torch.stats import bootstrap_ci
 
 log = logging.getLogger(__name__)
-
-
-def validate(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
-    """Every value this experiment reads, checked before any work."""
-    device, dtype = C.check_common(cfg)
-    C.check_model(cfg)
-    C.require(cfg, "n_samples",
-              lambda v: len(v) > 0 and all(C.is_int(n) and n >= 1 for n in v),
-              "a non-empty list of integers >= 1")
-    C.require(cfg, "env.features.centres",
-              lambda v: len(v) >= 1 and all(len(c) == 1 and C.is_number(c[0]) for c in v),
-              "a non-empty list of [x] centres, one per unit")
-    C.require(cfg, "env.features.sigma", lambda v: C.is_number(v) and v > 0, "a number > 0")
-    return device, dtype
 
 
 def rms_error(model: DynamicsModel, x: torch.Tensor, phi: torch.Tensor,
@@ -50,15 +37,22 @@ def rms_error(model: DynamicsModel, x: torch.Tensor, phi: torch.Tensor,
 
 def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]:
     """Train ``cfg.runs`` models at once and return the metrics (also written to
-    ``output_dir/metrics.json`` with the TensorBoard curves, when ``output_dir`` is given)."""
-    device, dtype = validate(cfg)
+    ``output_dir/metrics.json`` with the TensorBoard curves, when ``output_dir`` is given).
+
+    Every value is checked first (``ConfigError`` before any work)."""
+    validate(cfg)
+    device, dtype = runtime(cfg)
     runs = cfg.runs
     n_samples = sorted(set(cfg.n_samples))
-    system = instantiate(cfg.env.system)
-    features = NGnet.from_centres(cfg.env.features.centres, cfg.env.features.sigma,
-                                  runs=runs, dtype=dtype, device=device)
-    model: DynamicsModel = instantiate(cfg.model, features=features,
-                                       n_actions=system.n_actions)
+    with keys("env.system."):
+        system = instantiate(cfg.env.system)
+    features = NGnet.from_centres(OmegaConf.to_container(cfg.env.features.centres),
+                                  cfg.env.features.sigma, runs=runs, dtype=dtype, device=device)
+    with keys("model."):
+        model: DynamicsModel = instantiate(cfg.model, features=features,
+                                           n_actions=system.n_actions)
+    identity = model.identity()
+    name = label(identity)
 
     # every sample of every run up front: the loop below only learns
     generators = run_generators(cfg.seed, runs, cfg.first_run)
@@ -76,7 +70,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     rms = []
     checkpoints = iter(n_samples)
     next_eval = next(checkpoints)
-    for n in tqdm(range(n_samples[-1]), desc=f"{model.label} x{runs} runs", disable=None,
+    for n in tqdm(range(n_samples[-1]), desc=f"{name} x{runs} runs", disable=None,
                   leave=False):
         model.update(Transition(x=xs[:, n], phi=phis[:, n], action=zeros, reward=no_reward,
                                 x_next=xs_next[:, n], phi_next=phis_next[:, n], active=active))
@@ -87,14 +81,15 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
     rms_runs = torch.stack(rms, dim=1).double().cpu()  # [R, len(n_samples)]
     lo, hi = bootstrap_ci(rms_runs.numpy())
     metrics = {
-        "label": model.label,
+        **identity,
+        "task": system.settings(),
         "n_samples": n_samples,
         "rms_mean": rms_runs.mean(0).tolist(),
         "rms_ci95": [lo.tolist(), hi.tolist()],
         "rms_runs": rms_runs.tolist(),
         "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
     }
-    log.info("%s: mean RMS %.4g after %d samples, %.4g after %d", model.label,
+    log.info("%s: mean RMS %.4g after %d samples, %.4g after %d", name,
              metrics["rms_mean"][0], n_samples[0], metrics["rms_mean"][-1], n_samples[-1])
     if output_dir is not None:
         writer.hparams(_flat_hparams(cfg), {"hparams/final_rms": metrics["rms_mean"][-1]})

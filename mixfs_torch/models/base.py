@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from mixfs_torch.features import NGnet
+from mixfs_torch.rules import check_args
 
 
 @dataclass
@@ -90,14 +91,16 @@ class DynamicsModel(nn.Module, ABC):
     """
 
     recomputed: torch.Tensor
-    label: str = "model"  # the name figures and tables use
+    #: what the model is, as ``metrics.json``'s ``agent.model`` names it
+    name: str = "model"
 
     def __init__(self, features: NGnet, n_actions: int, alpha: float, constrain: bool) -> None:
-        super().__init__()
+        from mixfs_torch.schema import SimpleConfig
+
         if n_actions < 1:
             raise ValueError(f"n_actions must be >= 1, got {n_actions}")
-        if not alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {alpha}")
+        check_args(SimpleConfig, alpha=alpha)  # every model's step size keeps one rule
+        super().__init__()
         self.features = features
         self.n_actions = n_actions
         self.alpha = float(alpha)
@@ -115,6 +118,11 @@ class DynamicsModel(nn.Module, ABC):
         self.register_load_state_dict_post_hook(DynamicsModel._all_stale)
         self.register_buffer("recomputed", torch.zeros(r, n_actions, dtype=torch.long,
                                                        device=opts["device"]))
+
+    def identity(self) -> dict[str, str | None]:
+        """What the model is: ``{"model": name, "update_rule": ...}`` (None where it has none)."""
+        rule = getattr(self, "update_rule", None)
+        return {"model": self.name, "update_rule": None if rule is None else str(rule.value)}
 
     @property
     def runs(self) -> int:

@@ -9,6 +9,7 @@ import torch
 from mixfs_torch.choices import UpdateRule
 from mixfs_torch.features import NGnet
 from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec, pair_index
+from mixfs_torch.rules import check_args
 
 
 class MixFS(DynamicsModel):
@@ -35,14 +36,11 @@ class MixFS(DynamicsModel):
     def __init__(self, features: NGnet, n_actions: int, alpha: float,
                  update_rule: UpdateRule | str = UpdateRule.two_step, lambda_x: float = 0.0,
                  constrain: bool = True) -> None:
+        from mixfs_torch.schema import MixFSConfig  # the rule of every argument
+
+        check_args(MixFSConfig, alpha=alpha, update_rule=update_rule, lambda_x=lambda_x)
         super().__init__(features, n_actions, alpha, constrain)
-        try:
-            self.update_rule = UpdateRule(update_rule)
-        except ValueError:
-            allowed = ", ".join(rule.value for rule in UpdateRule)
-            raise ValueError(f"update_rule must be one of {allowed}, got {update_rule!r}") from None
-        if lambda_x < 0:
-            raise ValueError(f"lambda_x must be >= 0, got {lambda_x}")
+        self.update_rule = UpdateRule(update_rule)
         self.lambda_x = float(lambda_x)
         r, k, dim = features.centres.shape
         opts = {"dtype": features.centres.dtype, "device": features.centres.device}
@@ -50,9 +48,7 @@ class MixFS(DynamicsModel):
         self.register_buffer("W", torch.zeros(r, n_actions, dim, k, **opts))
         self.register_buffer("d", torch.zeros(r, n_actions, dim, **opts))
 
-    @property
-    def label(self) -> str:
-        return "MixFS" if self.update_rule is UpdateRule.two_step else "MixFS (autograd)"
+    name = "mixfs"
 
     def predict_state(self, phi: torch.Tensor, x: torch.Tensor,
                       action: torch.Tensor | int) -> torch.Tensor:

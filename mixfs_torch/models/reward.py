@@ -7,6 +7,7 @@ from torch import nn
 
 from mixfs_torch.features import NGnet
 from mixfs_torch.models.base import Transition, gather_actions, pair_index
+from mixfs_torch.rules import BadValue, check_args
 
 
 class RewardModel(nn.Module):
@@ -18,11 +19,13 @@ class RewardModel(nn.Module):
     b: torch.Tensor
 
     def __init__(self, features: NGnet, n_actions: int, alpha: float) -> None:
+        from mixfs_torch.schema import NavigateConfig
+
+        check_args(NavigateConfig, alpha=alpha)
         super().__init__()
-        if not alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {alpha}")
         self.features = features
         self.alpha = float(alpha)
+        self.has_sources = False  # whether b started from reward sources
         r, k, _ = features.centres.shape
         self.register_buffer("b", torch.zeros(r, n_actions, k, dtype=features.centres.dtype,
                                               device=features.centres.device))
@@ -46,8 +49,14 @@ class RewardModel(nn.Module):
         (each with its own basis). ``states [N, D]``, ``rewards [N]``. Returns the index of each
         source's largest feature, ``[R, N]``, where the planner's queue is seeded.
         """
-        runs = self.b.shape[0]
+        runs, dim = self.b.shape[0], self.features.state_dim
+        if states.dim() != 2 or states.shape[0] < 1 or states.shape[1] != dim:
+            raise BadValue("states", states.tolist(),
+                           f"a non-empty list of points of the task's {dim} coordinates")
+        if rewards.shape != (states.shape[0],):
+            raise BadValue("rewards", rewards.tolist(), "one number per source state")
         phi = self.features(states.to(self.b).expand(runs, *states.shape))  # [R, N, K]
         b = (torch.linalg.pinv(phi) @ rewards.to(self.b).unsqueeze(-1)).squeeze(-1)  # [R, K]
         self.b.copy_(b.unsqueeze(1).expand_as(self.b))
+        self.has_sources = True
         return phi.argmax(dim=-1)

@@ -18,7 +18,7 @@ class SimpleDynamics(DynamicsModel):
     """
 
     F: torch.Tensor
-    label = "Simple"
+    name = "simple"
 
     def __init__(self, features: NGnet, n_actions: int, alpha: float,
                  constrain: bool = False) -> None:

@@ -1,0 +1,21 @@
+# What both apps ask of Hydra, in one place (the primary configs list it in their defaults).
+run:
+  dir: outputs/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+sweep:
+  dir: outputs/multirun/${hydra.job.name}/${now:%Y-%m-%d_%H-%M-%S}
+  # <overrides but seed>/seed=N: the seeds of one setting side by side. The leading ./
+  # keeps a sweep over seeds alone (no other overrides) inside the sweep dir.
+  subdir: ./${hydra.job.override_dirname}/seed=${seed}
+job:
+  chdir: false
+  config:
+    override_dirname:
+      kv_sep: "="
+      item_sep: ","
+      # only the seed, which the subdir adds itself: a key left out here would make
+      # two jobs that differ only in it (experiment=fig4,fig5) share one folder
+      exclude_keys: [seed]
+job_logging:
+  handlers:
+    console:
+      stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary

@@ -1,0 +1,402 @@
+"""Learning to control a task, every run at once: Figs. 4 and 5, and any task after them.
+
+Three pieces, each with one job:
+
+- ``build(cfg, device, dtype) -> Setup``: the task, the features and the agent of every run,
+  made from the config. It is the only place that reads the task's and the agent's config; a
+  job is given its builder (``train(cfg, build=...)``), so a new task is a new builder or a new
+  ``env`` config, never a change to the loop.
+- ``Rollout``: all runs' task, features, agent, action streams and episode records between two
+  batched steps; ``step()`` is one real step of every active run (DESIGN's flow of one step).
+- ``Loop``: the job, a short loop over batched steps that calls hooks
+  (``mixfs_torch.experiments.hooks``) for logging, checkpoints, the numerical guard, the
+  progress bar and the results.
+
+A run whose episode ends starts its next one on the following step, with its own episode
+counter, so no run waits for the slowest; a run that has finished all its episodes waits,
+masked, until the others are done. Every run does exactly ``cfg.episodes`` episodes.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from mixfs_torch.agent import DynaAgent, LinearQ
+from mixfs_torch.analysis.style import label
+from mixfs_torch.config import ConfigError, keys, refusal, runtime, validate
+from mixfs_torch.experiments import hooks as H
+from mixfs_torch.features import NGnet
+from mixfs_torch.logging import Writer, load_checkpoint
+from mixfs_torch.models import RewardModel, Transition
+from mixfs_torch.seeding import RunStreams, run_generators
+from mixfs_torch.stats import bootstrap_ci
+
+log = logging.getLogger(__name__)
+
+BASIS_STREAM, ACTION_STREAM = 0, 1  # the streams of each run (mixfs_torch.seeding)
+
+
+@dataclass
+class Setup:
+    """What a builder makes: the task (SPEC 8.1's batched protocol: ``n_actions``, ``low`` and
+    ``high``, ``reset(done)``, ``step(action, active)``, ``settings()``, ``state_dict``), the
+    features and the agent, all with the run dimension first."""
+
+    task: Any
+    features: NGnet
+    agent: DynaAgent
+
+
+Builder = Callable[[DictConfig, torch.device, torch.dtype], Setup]
+
+
+def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
+    """The task of ``cfg.env``, an NGnet grid over its box (SPEC 8.2) and the agent.
+
+    A component that refuses one of its arguments is refused as the config key that gave it
+    (``keys``), before any step.
+    """
+    runs = cfg.runs
+    task_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    grid = task_cfg.pop("features")
+    with keys("env."):
+        task = instantiate(task_cfg, runs=runs, dtype=dtype, device=device)
+    with keys("env.features."):
+        features = NGnet.grid(runs, grid["n_per_axis"], low=task.low.tolist(),
+                              high=task.high.tolist(), std_scale=grid["std_scale"],
+                              noise=grid["noise"], dtype=dtype, device=device,
+                              generators=run_generators(cfg.seed, runs, cfg.first_run,
+                                                        stream=BASIS_STREAM))
+    n_actions, n_units = task.n_actions, features.n_units
+    with keys():
+        q = LinearQ(runs, n_actions, n_units, cfg.alpha, cfg.gamma, cfg.tau, dtype, device)
+    model = reward = planner = None
+    if cfg.planner.get("_target_") and cfg.planner.n_plan > 0:  # else Q(0): no model to learn
+        with keys("model."):
+            model = instantiate(cfg.model, features=features, n_actions=n_actions)
+        with keys():
+            reward = RewardModel(features, n_actions, cfg.alpha)
+        with keys("planner."):
+            planner = instantiate(cfg.planner, runs=runs, n_units=n_units, dtype=dtype,
+                                  device=device)
+        if cfg.reward_sources:
+            src = cfg.sources
+            with keys("sources."):
+                rewards = torch.tensor(list(src.rewards), dtype=dtype, device=device)
+                index = reward.set_reward_sources(
+                    torch.tensor(OmegaConf.to_container(src.states), dtype=dtype,
+                                 device=device), rewards)  # [R, N]
+            if src.seed_queue:
+                priority = (rewards.abs() if src.priority is None
+                            else torch.full_like(rewards, float(src.priority)))
+                planner.put(index, priority.expand_as(index).clone())
+    return Setup(task, features, DynaAgent(q, model, reward, planner))
+
+
+class Rollout:
+    """Every run's task, features, agent, action stream and episode records, stepped at once.
+
+    Attributes (all runs at once): ``x [R, D]`` and ``phi [R, K]`` now; ``episode [R]`` (the
+    episodes each run has finished); ``returns``, ``lengths [R, E]``; ``active [R]`` (the runs
+    that still step) and ``dropped [R]`` (left out by the guard). Host-side counters, for the
+    hooks: ``steps`` (batched steps), ``ended`` (episodes that ended in the last step),
+    ``episodes_done`` (summed over runs) and ``slowest`` (episodes every kept run has finished).
+    """
+
+    _STATE = ("x", "phi", "episode", "episode_return", "episode_length", "returns", "lengths",
+              "active", "dropped", "real_steps")
+
+    def __init__(self, setup: Setup, episodes: int, streams: RunStreams) -> None:
+        self.task, self.features, self.agent = setup.task, setup.features, setup.agent
+        self.streams = streams
+        self.runs, self.episodes = setup.features.runs, int(episodes)
+        device, dtype = setup.features.centres.device, setup.features.centres.dtype
+        self.x = self.task.reset()
+        self.phi = self.features(self.x)
+        self._phi_start = self.phi.clone()  # every episode starts here
+        self.episode = torch.zeros(self.runs, dtype=torch.long, device=device)
+        self.episode_return = torch.zeros(self.runs, dtype=dtype, device=device)
+        self.episode_length = torch.zeros_like(self.episode)
+        self.returns = torch.zeros(self.runs, self.episodes, dtype=dtype, device=device)
+        self.lengths = torch.zeros(self.runs, self.episodes, dtype=torch.long, device=device)
+        self.active = torch.ones(self.runs, dtype=torch.bool, device=device)
+        self.dropped = torch.zeros(self.runs, dtype=torch.bool, device=device)
+        self.real_steps = torch.zeros((), dtype=torch.long, device=device)  # summed over runs
+        self.steps = self.ended = self.episodes_done = self.slowest = 0
+        self._all_dropped = False
+        self._slots = torch.arange(self.runs, device=device) * self.episodes  # run r's episodes
+        self._learned: list[torch.Tensor] | None = None  # the tensors the guard watches
+
+    @torch.inference_mode()
+    def step(self) -> torch.Tensor:
+        """One real step of every active run; returns the runs whose episode ended ``[R]``.
+
+        It runs in inference mode, which spares every tensor operation autograd's bookkeeping
+        (a quarter of a step's time on a CPU); a model that learns by autograd leaves it for
+        its own update.
+        """
+        active = self.active
+        u = self.streams.next(active)
+        action = self.agent.act(self.phi, u)
+        x_next, reward, terminated, truncated = self.task.step(action, active)
+        phi_next = self.features(x_next)
+        # on termination the learning target is the zero vector (SPEC 4)
+        target = torch.where(terminated.unsqueeze(-1), 0.0, phi_next)
+        self.agent.learn(Transition(x=self.x, phi=self.phi, action=action, reward=reward,
+                                    x_next=x_next, phi_next=target, active=active))
+        self.episode_return += reward
+        self.episode_length += active
+        self.steps += 1
+        self.real_steps += active.sum()
+        done = (terminated | truncated) & active
+        self.ended = int(done.sum())  # the step's one sync of its own
+        if self.ended:
+            # each ended episode into its run's slot (the other runs write their slot back)
+            slot = self._slots + self.episode.clamp(max=self.episodes - 1)
+            for record, value in ((self.returns, self.episode_return),
+                                  (self.lengths, self.episode_length)):
+                flat = record.view(-1)
+                flat.scatter_(0, slot, torch.where(done, value, flat.take(slot)))
+            self.episode_return.masked_fill_(done, 0.0)
+            self.episode_length.masked_fill_(done, 0)
+            self.episode += done
+            self.active = (self.episode < self.episodes) & ~self.dropped
+            self.episodes_done += self.ended
+            self._count_slowest()
+            x_next = torch.where(done.unsqueeze(-1), self.task.reset(done), x_next)
+            phi_next = torch.where(done.unsqueeze(-1), self._phi_start, phi_next)
+        self.x, self.phi = x_next, phi_next
+        return done
+
+    def _count_slowest(self) -> None:
+        self.slowest = 0 if self._all_dropped else int(
+            torch.where(self.dropped, self.episodes, self.episode).min())
+
+    @property
+    def finished(self) -> bool:
+        return not bool(self.active.any())
+
+    def drop(self, runs: Sequence[int]) -> None:
+        """Leave ``runs`` out: they stop stepping, and the curves and summaries skip them."""
+        self.dropped[list(runs)] = True
+        self.active = self.active & ~self.dropped
+        self._all_dropped = bool(self.dropped.all())
+        self._count_slowest()
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit for bit: learner, task, random streams, counters."""
+        state = {name: getattr(self, name) for name in self._STATE}
+        state.update(steps=self.steps, agent=self.agent.state_dict(),
+                     features=self.features.state_dict(), env=self.task.state_dict(),
+                     streams=self.streams.state_dict())
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in self._STATE:
+            setattr(self, name, state[name].to(getattr(self, name).device))
+        self.steps = int(state["steps"])
+        self.agent.load_state_dict(state["agent"])
+        self.features.load_state_dict(state["features"])
+        with torch.inference_mode():  # the loaded basis at the start (the task is loaded next)
+            self._phi_start = self.features(self.task.reset())
+        self.task.load_state_dict(state["env"])
+        self.streams.load_state_dict(state["streams"])
+        self.episodes_done = int(self.episode.sum())
+        self._all_dropped = bool(self.dropped.all())
+        self._count_slowest()
+
+    @torch.inference_mode()
+    def nonfinite(self) -> dict[int, list[str]]:
+        """The runs whose learner state holds a NaN or an infinity, with the tensors that do.
+
+        A cheap sentinel first: every learned per-run tensor summed to one number (a NaN or an
+        infinity anywhere makes the sum non-finite), one full reduction per tensor and a single
+        sync. Only when it fires is every tensor inspected, run by run (a sum that overflows
+        from finite values fires it too, and then finds nothing). Once some run has been
+        dropped, the sentinel is one number per run, and the dropped ones are left out.
+        """
+        runs = self.runs
+        if self._learned is None:
+            self._learned = [t for name, t in self.agent.named_buffers()
+                             if t.is_floating_point() and t.dim() > 1 and t.shape[0] == runs
+                             and not name.rsplit(".", 1)[-1].startswith("_")]
+        if not bool(self.dropped.any()):
+            if bool(torch.stack([t.sum() for t in self._learned]).sum().isfinite()):
+                return {}
+        else:
+            sentinel = sum(t.reshape(runs, -1).sum(dim=1) for t in self._learned)
+            if bool(torch.isfinite(sentinel[~self.dropped]).all()):
+                return {}
+        found: dict[int, list[str]] = {}
+        for name, tensor in self.agent.state_dict().items():
+            if tensor.is_floating_point() and tensor.dim() > 0 and tensor.shape[0] == runs:
+                bad = ~torch.isfinite(tensor.reshape(runs, -1)).all(dim=1)
+                for r in bad.nonzero().flatten().tolist():
+                    found.setdefault(r, []).append(name)
+        return {r: names for r, names in found.items() if not bool(self.dropped[r])}
+
+    def metrics(self, status: str, dropped_runs: list[dict[str, Any]]) -> dict[str, Any]:
+        """The curves of the kept runs and their AUC with a 95% bootstrap interval.
+
+        While a job is unfinished (stopped), each run lists only the episodes it completed and
+        the AUC is null. Dropped runs are left out of the curves and listed in ``dropped_runs``.
+        """
+        kept = (~self.dropped).nonzero().flatten().tolist()
+        episodes = self.episode.tolist()
+        returns = self.returns.double().cpu()
+        auc_mean, ci = None, [None, None]
+        if status == "complete" and kept:
+            auc = returns[kept].mean(dim=1).numpy()  # a run's mean return over all episodes
+            lo, hi = bootstrap_ci(auc)
+            auc_mean, ci = float(auc.mean()), [float(lo), float(hi)]
+        return {
+            "status": status,
+            "agent": self.agent.identity(),
+            "task": self.task.settings(),
+            "returns": [returns[r, :episodes[r]].tolist() for r in kept],
+            "lengths": [self.lengths[r, :episodes[r]].tolist() for r in kept],
+            "auc_mean": auc_mean,
+            "auc_ci95": ci,
+            "runs_kept": kept,
+            "dropped_runs": dropped_runs,
+        }
+
+
+class Loop:
+    """The job: batched steps until every run has done its episodes, and hooks around them.
+
+    Before any hook writes, the numerical guard looks at the learner (and may take the job back
+    to an earlier step, from which it steps again); see ``mixfs_torch.experiments.hooks``.
+    ``fit()`` returns the metrics (``Rollout.metrics`` with ``config`` added) and leaves them
+    in ``result``.
+    """
+
+    def __init__(self, rollout: Rollout, hooks: Sequence[H.Hook] = (),
+                 guard: H.NumericalGuard | None = None, config: dict[str, Any] | None = None,
+                 progress: H.Progress | None = None) -> None:
+        self.rollout, self.hooks, self.guard = rollout, list(hooks), guard
+        self.config = config if config is not None else {}
+        self.progress = progress if progress is not None else H.Progress()
+        self.result: dict[str, Any] | None = None
+
+    def fit(self) -> dict[str, Any]:
+        run, guard = self.rollout, self.guard
+        every = [guard, *self.hooks] if guard is not None else self.hooks
+        try:
+            for hook in every:
+                hook.on_fit_start(self)
+            while not run.finished:
+                run.step()
+                if any(hook.due(self) for hook in every) and guard is not None:
+                    if not guard.check(self):
+                        continue  # back at an earlier step: what was due comes again
+                for hook in self.hooks:
+                    hook.on_step_end(self)
+            self.result = self._metrics("complete")
+            for hook in every:
+                hook.on_fit_end(self)
+        except H.JobStopped as stop:
+            self.result = self._metrics(getattr(stop, "status", "stopped"))
+            for hook in every:
+                hook.on_stop(self, stop)
+            raise
+        finally:
+            for hook in every:
+                hook.teardown(self)
+        return self.result
+
+    def _metrics(self, status: str) -> dict[str, Any]:
+        return {**self.rollout.metrics(status, self.progress.dropped_runs),
+                "config": self.config}
+
+
+def rollout_from_config(cfg: DictConfig, device: torch.device, dtype: torch.dtype,
+                        builder: Builder = build) -> Rollout:
+    """``Rollout`` of ``builder(cfg)``'s setup, with each run's action stream of ``cfg.seed``."""
+    streams = RunStreams(run_generators(cfg.seed, cfg.runs, cfg.first_run, stream=ACTION_STREAM),
+                         dtype=dtype, device=device)
+    return Rollout(builder(cfg, device, dtype), cfg.episodes, streams)
+
+
+def train(cfg: DictConfig, output_dir: str | Path | None = None,
+          builder: Builder = build) -> dict[str, Any]:
+    """Run ``cfg.runs`` agents for ``cfg.episodes`` episodes each and return the metrics.
+
+    Every value is checked first (``ConfigError`` before any work). With ``output_dir`` the job
+    writes there: ``metrics.json``, TensorBoard curves, ``final_state.pt`` and
+    ``checkpoint.pt`` (every ``checkpoint_every`` episodes of the slowest run, and on SIGINT /
+    SIGTERM). With ``cfg.resume = <run dir>``, the job of that directory continues from its
+    checkpoint, with that job's config, and finishes in that directory.
+    """
+    resumed = None
+    if cfg.get("resume"):
+        run_dir = Path(cfg.resume)
+        if not (run_dir / H.CHECKPOINT).is_file():
+            raise ConfigError(refusal("resume", cfg.resume, "the directory of a job that holds "
+                                      f"{H.CHECKPOINT}"))
+        resumed = load_checkpoint(run_dir / H.CHECKPOINT, map_location="cpu")
+        schema = OmegaConf.get_type(cfg)
+        cfg, output_dir = OmegaConf.create(resumed["config"]), run_dir
+        validate(cfg, schema)
+        log.info("resuming %s at batched step %d", run_dir, _rollout_state(resumed)["steps"])
+    else:
+        validate(cfg)
+    device, dtype = runtime(cfg)
+    rollout = rollout_from_config(cfg, device, dtype, builder)
+    progress = H.Progress()
+    if resumed is not None:
+        rollout.load_state_dict(_rollout_state(resumed))
+        progress = H.Progress.from_state(resumed["progress"])
+    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
+    name = label(rollout.agent.identity())
+    hooks: list[H.Hook] = []
+    out = Path(output_dir) if output_dir is not None else None
+    if out is not None:
+        if cfg.tensorboard:
+            hooks.append(H.TensorBoard(Writer(out, per_run=cfg.per_run_curves), cfg.log_every,
+                                       hparams=_flat_hparams(cfg, name)))
+        hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, config),
+                  H.Results(out)]
+    hooks += [H.ProgressBar(name), H.StopOnSignal(resume_from=out)]
+    loop = Loop(rollout, hooks, H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite), config,
+                progress)
+    return loop.fit()
+
+
+def _rollout_state(checkpoint: dict[str, Any]) -> dict[str, Any]:
+    # "navigation": the name the rollout's state had in checkpoints of earlier versions
+    return checkpoint["rollout"] if "rollout" in checkpoint else checkpoint["navigation"]
+
+
+def _flat_hparams(cfg: DictConfig, name: str) -> dict[str, Any]:
+    flat = {"agent": name, "runs": cfg.runs, "episodes": cfg.episodes, "seed": cfg.seed}
+    for key in ("gamma", "alpha", "tau", "n_plan", "th1", "th2", "reward_sources"):
+        flat[key] = cfg[key]
+    flat["env.map"] = cfg.env.map
+    return flat
+
+
+def summary(metrics: dict[str, Any]) -> str:
+    """A few lines for the terminal: the AUC with its interval and the last episodes."""
+    lines = [f"{label(metrics['agent'])}: {len(metrics['returns'])} runs x "
+             f"{metrics['config']['episodes']} episodes",
+             f"  AUC (mean return over all episodes): {H.auc_text(metrics)}"]
+    if metrics["dropped_runs"]:
+        lines.append(f"  dropped (non-finite): runs {[d['run'] for d in metrics['dropped_runs']]}")
+    if metrics["returns"]:
+        returns = torch.tensor(metrics["returns"])
+        lengths = torch.tensor(metrics["lengths"], dtype=torch.float64)
+        tail = min(metrics["config"]["last_episodes"], returns.shape[1])
+        last = returns[:, -tail:]
+        lines.append(f"  last {tail} episodes: mean return {last.mean():.4f}, mean length "
+                     f"{lengths[:, -tail:].mean():.1f}, goal reached in "
+                     f"{(last > 0).double().mean():.0%}")
+    return "\n".join(lines)

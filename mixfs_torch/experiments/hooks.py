@@ -1,0 +1,369 @@
+"""What a job does around its steps, one small class each: logging, checkpoints, the numerical
+guard, the progress bar, the results, stopping on a signal.
+
+The loop (``mixfs_torch.experiments.control.Loop``) calls every hook at the same points, in
+the spirit of Lightning's callbacks:
+
+- ``on_fit_start(loop)`` once, before the first step (also after a resume);
+- ``due(loop)`` after every batched step: whether the hook has something to write now. The loop
+  lets the numerical guard look at the learner first, so nothing non-finite leaves the job;
+- ``on_step_end(loop)`` after every step the guard has not taken back;
+- ``on_fit_end(loop)`` once every run has done its episodes, with ``loop.result`` (the
+  metrics) filled in; ``on_stop(loop, stop)`` instead when the job stops early (a signal, a
+  non-finite value), with the partial metrics;
+- ``teardown(loop)`` last, whatever happened.
+
+A hook reads the learner through ``loop.rollout`` (its ``steps``, ``slowest``, ``ended``, ...)
+and the job's own progress through ``loop.progress`` (a ``Progress``, saved in checkpoints).
+"""
+
+from __future__ import annotations
+
+import logging
+import signal
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import torch
+
+from mixfs_torch.app import JobStopped
+from mixfs_torch.choices import OnNonFinite
+from mixfs_torch.logging import Writer, save_checkpoint, write_json
+
+if TYPE_CHECKING:
+    from mixfs_torch.experiments.control import Loop
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT = "checkpoint.pt"
+METRICS = "metrics.json"
+FINAL_STATE = "final_state.pt"
+
+
+@dataclass
+class Progress:
+    """How far a job has come, beyond the learner's own state; it goes into the checkpoint.
+
+    Attributes:
+        episodes_logged: episodes that every kept run has finished and TensorBoard has shown.
+        next_checkpoint: the periodic checkpoint is due once every kept run has finished this
+            many episodes (0: the checkpoint hook sets it when the job starts).
+        dropped_runs: the runs the guard left out (``on_nonfinite=drop``): ``run``, ``step``,
+            ``episode`` and the ``tensors`` that were not finite.
+    """
+
+    episodes_logged: int = 0
+    next_checkpoint: int = 0
+    dropped_runs: list[dict[str, Any]] = field(default_factory=list)
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> Progress:
+        """From ``asdict(progress)`` as a checkpoint holds it (also the older ``tb_logged``)."""
+        state = dict(state)
+        if "tb_logged" in state:
+            state["episodes_logged"] = state.pop("tb_logged")
+        return cls(**state)
+
+
+class Stopped(JobStopped):
+    """The job got SIGINT or SIGTERM; its checkpoint lets ``resume=<run dir>`` continue it."""
+
+    def __init__(self, message: str, signum: int) -> None:
+        super().__init__(message)
+        self.exit_code = 128 + signum
+        self.status = f"stopped by {signal.Signals(signum).name}"
+
+
+class NonFiniteError(JobStopped, FloatingPointError):
+    """A run's learner state became NaN or infinite (``on_nonfinite=stop``)."""
+
+    status = "stopped: non-finite"
+
+
+class Hook:
+    """A hook that does nothing; subclasses override the calls they need."""
+
+    def on_fit_start(self, loop: Loop) -> None:
+        pass
+
+    def due(self, loop: Loop) -> bool:
+        return False
+
+    def on_step_end(self, loop: Loop) -> None:
+        pass
+
+    def on_fit_end(self, loop: Loop) -> None:
+        pass
+
+    def on_stop(self, loop: Loop, stop: JobStopped) -> None:
+        pass
+
+    def teardown(self, loop: Loop) -> None:
+        pass
+
+
+# --- the numerical guard -------------------------------------------------------------------------
+
+def clone_state(state: Any) -> Any:
+    """A copy of a state dict that later steps do not change."""
+    if isinstance(state, torch.Tensor):
+        return state.clone()
+    if isinstance(state, dict):
+        return {k: clone_state(v) for k, v in state.items()}
+    if isinstance(state, (list, tuple)):
+        return type(state)(clone_state(v) for v in state)
+    return state
+
+
+class NumericalGuard(Hook):
+    """Finds the exact step where a run's learned tensors stopped being finite.
+
+    Looking costs a sum over every learned tensor, so the guard looks every ``every`` steps and
+    before anything leaves the job (the loop calls ``check`` whenever some hook is due, and at
+    the end). It keeps a copy of the state it last found finite; on a hit it goes back to that
+    copy and takes the steps since one at a time, looking after each (the steps replay bit for
+    bit on a CPU), so the step it names is the one where the value appeared. The replay stops at
+    the step of the hit, since a GPU may not replay exactly.
+
+    ``mode``: ``stop`` raises ``NonFiniteError`` (the job then saves what it has); ``drop``
+    leaves the run out, records it in ``loop.progress.dropped_runs`` and goes on.
+    """
+
+    def __init__(self, every: int, mode: OnNonFinite | str = OnNonFinite.stop) -> None:
+        self.every, self.mode = int(every), OnNonFinite(mode)
+        self._step, self._state = -1, None
+
+    def on_fit_start(self, loop: Loop) -> None:
+        self._remember(loop)
+
+    def due(self, loop: Loop) -> bool:
+        run = loop.rollout
+        return run.steps - self._step >= self.every or run.finished
+
+    def check(self, loop: Loop) -> bool:
+        """Look now; False where the job went back to an earlier step (what was due then comes
+        again later)."""
+        run = loop.rollout
+        bad, hit, went_back = run.nonfinite(), run.steps, False
+        if bad and hit > self._step + 1:
+            run.load_state_dict(clone_state(self._state))
+            went_back, bad = True, {}
+            while not bad and run.steps < hit:
+                run.step()
+                bad = run.nonfinite()
+        if bad:
+            self._handle(loop, bad)
+        self._remember(loop)
+        return not went_back
+
+    def _remember(self, loop: Loop) -> None:
+        self._step, self._state = loop.rollout.steps, clone_state(loop.rollout.state_dict())
+
+    def _handle(self, loop: Loop, bad: dict[int, list[str]]) -> None:
+        run = loop.rollout
+        for r, names in sorted(bad.items()):
+            where = (f"run {r} became non-finite at batched step {run.steps} (episode "
+                     f"{int(run.episode[r])}) in {', '.join(names)}")
+            if self.mode is OnNonFinite.stop:
+                log.error("%s; stopping", where)
+                raise NonFiniteError(where)
+            log.warning("%s; dropping the run and going on with the others", where)
+            loop.progress.dropped_runs.append({"run": r, "step": run.steps,
+                                               "episode": int(run.episode[r]), "tensors": names})
+        run.drop(sorted(bad))
+
+
+# --- what leaves the job -------------------------------------------------------------------------
+
+class TensorBoard(Hook):
+    """Learning curves, speed and the planner's work in TensorBoard; HParams at the end.
+
+    Every episode that all kept runs have finished goes out as one event: the mean return and
+    length over runs (``charts/episodic_return``, ``charts/episodic_length``) and, with the
+    writer's ``per_run``, each run's (``.../run_XX``). Every ``log_every`` batched steps:
+    ``time/steps_per_second`` (real steps summed over runs) and ``planner/updates``. At the end,
+    ``hparams`` with the metric ``metric_tag`` (the result's ``metric``).
+    """
+
+    def __init__(self, writer: Writer, log_every: int, hparams: dict[str, Any] | None = None,
+                 metric: str = "auc_mean", metric_tag: str = "hparams/auc") -> None:
+        self.writer, self.log_every = writer, int(log_every)
+        self.hparams, self.metric, self.metric_tag = hparams, metric, metric_tag
+        self._time, self._real = 0.0, 0
+
+    def on_fit_start(self, loop: Loop) -> None:
+        self._time, self._real = time.perf_counter(), int(loop.rollout.real_steps)
+
+    def due(self, loop: Loop) -> bool:
+        run = loop.rollout
+        return run.steps % self.log_every == 0 or run.slowest > loop.progress.episodes_logged
+
+    def on_step_end(self, loop: Loop) -> None:
+        run = loop.rollout
+        if run.slowest > loop.progress.episodes_logged:
+            self._episodes(loop)
+        if run.steps % self.log_every == 0:
+            now, real = time.perf_counter(), int(run.real_steps)
+            self.writer.scalar("time/steps_per_second", (real - self._real) / (now - self._time),
+                               run.steps)
+            self._time, self._real = now, real
+            if run.agent.plans:
+                self.writer.scalar("planner/updates", run.agent.planner.updates.double().mean(),
+                                   run.steps)
+
+    def _episodes(self, loop: Loop) -> None:
+        run, first, ready = loop.rollout, loop.progress.episodes_logged, loop.rollout.slowest
+        kept = ~run.dropped
+        runs = kept.nonzero().flatten().tolist()
+        returns = run.returns[kept, first:ready].double().cpu()
+        lengths = run.lengths[kept, first:ready].double().cpu()
+        mean_return, mean_length = returns.mean(0).tolist(), lengths.mean(0).tolist()
+        returns, lengths = returns.T.tolist(), lengths.T.tolist()
+        for n, episode in enumerate(range(first, ready)):
+            values = {"charts/episodic_return": mean_return[n],
+                      "charts/episodic_length": mean_length[n]}
+            if self.writer.per_run:
+                values.update({f"charts/episodic_return/run_{r:02d}": v
+                               for r, v in zip(runs, returns[n], strict=True)})
+                values.update({f"charts/episodic_length/run_{r:02d}": v
+                               for r, v in zip(runs, lengths[n], strict=True)})
+            self.writer.scalars(values, episode)
+        loop.progress.episodes_logged = ready
+
+    def on_fit_end(self, loop: Loop) -> None:
+        value = loop.result.get(self.metric) if loop.result else None
+        if self.hparams is not None and value is not None:  # None: every run was dropped
+            self.writer.hparams(self.hparams, {self.metric_tag: value})
+
+    def teardown(self, loop: Loop) -> None:
+        self.writer.close()
+
+
+class Checkpoint(Hook):
+    """``checkpoint.pt`` every ``every`` episodes (of the slowest kept run), at the end, and when
+    the job stops early: the job's config, the learner's whole state and the job's progress."""
+
+    def __init__(self, path: str | Path, every: int, config: dict[str, Any]) -> None:
+        self.path, self.every, self.config = Path(path), int(every), config
+
+    def on_fit_start(self, loop: Loop) -> None:
+        if loop.progress.next_checkpoint <= 0:
+            loop.progress.next_checkpoint = self.every
+
+    def due(self, loop: Loop) -> bool:
+        return loop.rollout.slowest >= loop.progress.next_checkpoint
+
+    def on_step_end(self, loop: Loop) -> None:
+        if self.due(loop):
+            loop.progress.next_checkpoint += self.every
+            self.save(loop)
+
+    def on_fit_end(self, loop: Loop) -> None:
+        self.save(loop)
+
+    def on_stop(self, loop: Loop, stop: JobStopped) -> None:
+        self.save(loop)
+
+    def save(self, loop: Loop) -> None:
+        save_checkpoint(self.path, {"config": self.config, "rollout": loop.rollout.state_dict(),
+                                    "progress": asdict(loop.progress)})
+
+
+class Results(Hook):
+    """``metrics.json`` in ``out`` at the end (and, partial, when the job stops early), with
+    ``final_state.pt``: every run's ``theta`` and basis, what the maze figure draws."""
+
+    def __init__(self, out: str | Path) -> None:
+        self.out = Path(out)
+
+    def on_fit_end(self, loop: Loop) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        run = loop.rollout
+        torch.save({"theta": run.agent.q.theta.cpu(), "centres": run.features.centres.cpu(),
+                    "covariances": run.features.covariances.cpu()}, self.out / FINAL_STATE)
+        write_json(self.out / METRICS, loop.result)
+
+    def on_stop(self, loop: Loop, stop: JobStopped) -> None:
+        write_json(self.out / METRICS, loop.result)
+
+
+class StopOnSignal(Hook):
+    """SIGINT and SIGTERM become a stop between two steps: the job saves what it has (every
+    hook's ``on_stop``) and raises ``Stopped``, whose message says how to resume."""
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, resume_from: str | Path | None = None) -> None:
+        self.resume_from = resume_from
+        self.caught: list[signal.Signals] = []
+        self._previous: dict[signal.Signals, Any] = {}
+
+    def _handler(self, signum: int, _frame: Any) -> None:
+        self.caught.append(signal.Signals(signum))
+
+    def on_fit_start(self, loop: Loop) -> None:
+        for sig in self.SIGNALS:
+            try:
+                self._previous[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread (some launchers): no graceful stop there
+                pass
+
+    def due(self, loop: Loop) -> bool:
+        return bool(self.caught)
+
+    def on_step_end(self, loop: Loop) -> None:
+        if self.caught:
+            sig = self.caught[0]
+            hint = f"; continue with resume={self.resume_from}" if self.resume_from else ""
+            raise Stopped(f"stopped by {sig.name} at batched step {loop.rollout.steps}{hint}",
+                          sig.value)
+
+    def teardown(self, loop: Loop) -> None:
+        for sig, old in self._previous.items():
+            signal.signal(sig, old)
+        self._previous.clear()
+
+
+class ProgressBar(Hook):
+    """A bar of the episodes done over all runs (on a terminal only), and the line the job's log
+    gets at the end: the AUC, the runs kept and the real steps per second."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self._bar = None
+        self._time, self._real = 0.0, 0
+
+    def on_fit_start(self, loop: Loop) -> None:
+        from tqdm.auto import tqdm
+
+        run = loop.rollout
+        self._bar = tqdm(total=run.runs * run.episodes, initial=run.episodes_done,
+                         desc=f"{self.name} x{run.runs} runs", unit="ep", disable=None,
+                         leave=False)
+        self._time, self._real = time.perf_counter(), int(run.real_steps)
+
+    def on_step_end(self, loop: Loop) -> None:
+        if loop.rollout.ended:
+            self._bar.update(loop.rollout.episodes_done - self._bar.n)
+
+    def on_fit_end(self, loop: Loop) -> None:
+        run, result = loop.rollout, loop.result
+        elapsed = time.perf_counter() - self._time
+        real = int(run.real_steps)
+        log.info("%s: AUC %s over %d of %d runs x %d episodes; %d real steps in %.1f s "
+                 "(%.0f per second)", self.name, auc_text(result), len(result["runs_kept"]),
+                 run.runs, run.episodes, real, elapsed, (real - self._real) / max(elapsed, 1e-9))
+
+    def teardown(self, loop: Loop) -> None:
+        if self._bar is not None:
+            self._bar.close()
+
+
+def auc_text(metrics: dict[str, Any]) -> str:
+    """``0.5894  95% CI [0.5591, 0.6189]``, or why there is none."""
+    if metrics["auc_mean"] is None:
+        return "none (no run completed)"
+    lo, hi = metrics["auc_ci95"]
+    return f"{metrics['auc_mean']:.4f}  95% CI [{lo:.4f}, {hi:.4f}]"

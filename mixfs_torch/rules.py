@@ -1,0 +1,240 @@
+"""What a value may be: each rule stated once, in words a user reads when a value breaks it.
+
+A ``Rule`` is a predicate and the phrase that says what it allows (``"a number in [0, 1]"``).
+The config schema (``mixfs_torch.schema``) attaches one rule to every key it types; the app
+checks a whole config against them before any work (``mixfs_torch.config.validate``), and the
+components check their own arguments against the same fields (``check_args``), so a value is
+refused in the same words whichever way it arrives: the command line, a preset, or Python.
+
+Nothing here imports torch: the process that launches a sweep composes configs only.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import numbers
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+
+class BadValue(ValueError):
+    """A value that breaks its rule: ``name`` (a parameter, or a config key), the value, and what
+    is allowed."""
+
+    def __init__(self, name: str, value: Any, allowed: str) -> None:
+        self.name, self.value, self.allowed = name, value, allowed
+        super().__init__(f"{name} = {value!r} is not allowed: {allowed}")
+
+
+def is_int(v: Any) -> bool:
+    """An integer (a NumPy one too), not a bool."""
+    return isinstance(v, numbers.Integral) and not isinstance(v, bool)
+
+
+def is_number(v: Any) -> bool:
+    """A finite real number (a NumPy one too), not a bool."""
+    return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
+
+
+@dataclass(frozen=True)
+class Rule:
+    """``test(value, **siblings) -> bool`` and the phrase ``allowed`` that says what passes.
+
+    ``needs`` names sibling keys the test reads (``start`` must lie inside ``bound``); they are
+    passed as keywords and may appear in ``allowed`` as ``{bound}``. ``outside`` holds values the
+    rule refuses, in the config's own spelling (as on the command line), at the defaults of its
+    siblings: the tests give each key each of them.
+    """
+
+    allowed: str
+    test: Callable[..., bool]
+    outside: tuple[str, ...] = ()
+    needs: tuple[str, ...] = ()
+
+    def ok(self, value: Any, **siblings: Any) -> bool:
+        try:
+            return bool(self.test(value, **siblings))
+        except (TypeError, ValueError, KeyError, IndexError, ImportError, AttributeError,
+                RuntimeError):
+            return False
+
+    def words(self, **siblings: Any) -> str:
+        return self.allowed.format(**siblings) if self.needs else self.allowed
+
+    def check(self, name: str, value: Any, **siblings: Any) -> Any:
+        """``value``, or ``BadValue`` naming ``name`` where the rule refuses it."""
+        if not self.ok(value, **siblings):
+            raise BadValue(name, value, self.words(**siblings))
+        return value
+
+
+# --- the rules -----------------------------------------------------------------------------------
+
+def number(low: float | None = None, high: float | None = None, *, low_open: bool = False,
+           high_open: bool = False) -> Rule:
+    """A finite number, optionally bounded: ``number(0, low_open=True)`` is ``> 0``."""
+    def test(v: Any) -> bool:
+        if not is_number(v):
+            return False
+        if low is not None and (v <= low if low_open else v < low):
+            return False
+        return high is None or (v < high if high_open else v <= high)
+
+    if low is not None and high is not None:
+        words = (f"a number in {'(' if low_open else '['}{low:g}, {high:g}"
+                 f"{')' if high_open else ']'}")
+    elif low is not None:
+        words = f"a number {'>' if low_open else '>='} {low:g}"
+    elif high is not None:
+        words = f"a number {'<' if high_open else '<='} {high:g}"
+    else:
+        words = "a finite number"
+    outside = ["nan", "inf"]
+    if low is not None:
+        outside.append(f"{low:g}" if low_open else f"{low - 1:g}")
+    if high is not None:
+        outside.append(f"{high:g}" if high_open else f"{high + 1:g}")
+    return Rule(words, test, tuple(outside))
+
+
+def integer(low: int) -> Rule:
+    """An integer ``>= low``."""
+    return Rule(f"an integer >= {low}", lambda v: is_int(v) and v >= low, (f"{low - 1}",))
+
+
+def one_of(choices: Iterable[Any]) -> Rule:
+    """One of ``choices``: names, or an ``Enum`` whose values are the names."""
+    names = [c.value if isinstance(c, Enum) else c for c in choices]
+    return Rule(" or ".join(names) if len(names) <= 2 else "one of " + ", ".join(names),
+                lambda v: (v.value if isinstance(v, Enum) else v) in names, ("no_such_choice",))
+
+
+def optional(rule: Rule) -> Rule:
+    """``null`` or what ``rule`` allows."""
+    return Rule(f"null, or {rule.allowed}", lambda v, **s: v is None or rule.test(v, **s),
+                rule.outside, rule.needs)
+
+
+def importable() -> Rule:
+    """A dotted path to a class (``mixfs_torch.models.MixFS``), imported to check it."""
+    def test(v: Any) -> bool:
+        module, _, name = v.rpartition(".")
+        return isinstance(getattr(importlib.import_module(module), name), type)
+
+    return Rule("the dotted path of an importable class", test, ("no.such.Class",))
+
+
+def device() -> Rule:
+    """``cpu``, ``cuda`` or ``cuda:N``; cuda only where torch sees a GPU (imports torch)."""
+    def test(v: Any) -> bool:
+        import torch
+
+        dev = torch.device(v)
+        if dev.type == "cuda":
+            return torch.cuda.is_available() and (dev.index or 0) < torch.cuda.device_count()
+        return dev.type == "cpu"
+
+    return Rule("cpu, or cuda / cuda:N where a GPU is visible", test, ("tpu", "cuda:99"))
+
+
+def _is_point(p: Any, dim: int | None = None) -> bool:
+    return (isinstance(p, Sequence) and not isinstance(p, str) and len(p) >= 1
+            and (dim is None or len(p) == dim) and all(is_number(c) for c in p))
+
+
+def point(dim: int) -> Rule:
+    """``dim`` finite numbers."""
+    return Rule(f"a point of {dim} finite numbers", lambda v: _is_point(v, dim),
+                ("[1]", "[nan,0]"))
+
+
+def point_inside(bound: str, dim: int) -> Rule:
+    """``dim`` numbers in ``[-bound, bound]`` each, ``bound`` a sibling key."""
+    return Rule(f"a point of {dim} numbers, each in [-{{{bound}}}, {{{bound}}}]",
+                lambda v, **s: _is_point(v, dim) and max(abs(c) for c in v) <= s[bound],
+                ("[5,5]", "[0]"), (bound,))
+
+
+def points(dim: int | None = None) -> Rule:
+    """A non-empty list of points of one dimension (``dim``, where given)."""
+    what = "[x1, x2, ...]" if dim is None else "[" + ", ".join(f"x{d + 1}" for d in range(dim)) + "]"
+    return Rule(f"a non-empty list of points {what} of finite numbers, all of one length",
+                lambda v: (len(v) >= 1 and all(_is_point(p, dim) for p in v)
+                           and len({len(p) for p in v}) == 1),
+                ("[]", "[[nan]]"))
+
+
+def one_per(sibling: str, what: str) -> Rule:
+    """A list of finite numbers, one per entry of the sibling list ``sibling``."""
+    return Rule(f"a list of finite numbers, one per entry of {sibling} ({what})",
+                lambda v, **s: len(v) == len(s[sibling]) and all(is_number(r) for r in v),
+                ("[1,2,3]", "[nan]"), (sibling,))
+
+
+def counts(low: int) -> Rule:
+    """A non-empty list of integers ``>= low``."""
+    return Rule(f"a non-empty list of integers >= {low}",
+                lambda v: len(v) >= 1 and all(is_int(n) and n >= low for n in v),
+                ("[]", f"[{low - 1}]"))
+
+
+def _is_segment(s: Any) -> bool:
+    return _is_point(s, 4) and (s[0], s[1]) != (s[2], s[3])
+
+
+def segments() -> Rule:
+    """``null`` or a list of wall segments ``[x1, y1, x2, y2]`` of non-zero length."""
+    return Rule("null, or a list of [x1, y1, x2, y2] segments of 4 finite numbers each, of "
+                "non-zero length",
+                lambda v: v is None or all(_is_segment(s) for s in v),
+                ("[[0,0,0,0]]", "[[0,0,1]]", "[[0,0,1,nan]]"))
+
+
+def below(sibling: str) -> Rule:
+    """A finite number below the sibling ``sibling``."""
+    return Rule(f"a finite number below {sibling} = {{{sibling}}}",
+                lambda v, **s: is_number(v) and v < s[sibling], ("nan", "1e9"), (sibling,))
+
+
+# --- rules on dataclass fields -------------------------------------------------------------------
+
+def key(rule: Rule | None = None, default: Any = None, *, factory: Callable[[], Any] | None = None,
+        required: bool = True) -> Any:
+    """A dataclass field with ``rule`` in its metadata (the schema's way of saying what a key may
+    be). ``required`` fields default to OmegaConf's ``???`` (the yaml gives the value)."""
+    from omegaconf import MISSING
+
+    metadata = {"rule": rule} if rule is not None else {}
+    if factory is not None:
+        return field(default_factory=factory, metadata=metadata)
+    return field(default=MISSING if required else default, metadata=metadata)
+
+
+def rule_of(schema: type, name: str) -> Rule | None:
+    """The rule of field ``name`` of the dataclass ``schema`` (None if it has none)."""
+    return schema.__dataclass_fields__[name].metadata.get("rule")
+
+
+def same_as(schema: type, name: str, default: Any = None, required: bool = True) -> Any:
+    """A field with the rule of ``schema.name``: a top-level key that feeds a group key is held
+    to that key's rule, stated there once."""
+    return key(rule_of(schema, name), default, required=required)
+
+
+def check_args(schema: type, **values: Any) -> None:
+    """Check a constructor's arguments against the fields of the same name in ``schema``.
+
+    Siblings a rule needs are taken from ``values``; a rule whose siblings were not passed is
+    checked without them only if it needs none.
+    """
+    for name, value in values.items():
+        rule = rule_of(schema, name)
+        if rule is None:
+            continue
+        if any(n not in values for n in rule.needs):
+            raise TypeError(f"check_args({schema.__name__}, {name}=...) needs "
+                            f"{', '.join(rule.needs)} too")
+        rule.check(name, value, **{n: values[n] for n in rule.needs})

@@ -14,10 +14,14 @@ class PlanOrder(str, Enum):
     """``sequential``: Alg. 1's order, each predecessor's update seen by the next (the default,
     and the definition). ``parallel``: all predecessors of a popped feature from the same
     ``theta`` at once, an approximation with fewer sequential steps (on a CPU with 25 runs it is
-    slower: it gathers every unit's column per pop; see the README's benchmark)."""
+    slower: it gathers every unit's column per pop; see the README's benchmark).
+    ``reference``: Alg. 1's sequential order written out as the algorithm reads it (pop, then
+    for each ``j`` in increasing order the backup and the queue put), the plain twin of
+    ``sequential``: equal to it up to float round-off, slow, for reading and testing."""
 
     sequential = "sequential"
     parallel = "parallel"
+    reference = "reference"
 
 
 class UpdateRule(str, Enum):

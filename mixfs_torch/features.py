@@ -76,6 +76,17 @@ class NGnet(nn.Module):
 
         With ``runs`` (a ``[B]`` index tensor), ``x`` is ``[B, ..., D]`` and row ``b`` uses the
         basis of run ``runs[b]``; the transition matrix needs that for a few (run, action) pairs.
+
+        The quadratic form expanded in monomials of ``x``, with ``P_k = Sigma_k^-1``::
+
+            log G(x; mu_k, Sigma_k) = -0.5 (x - mu_k)' P_k (x - mu_k) - 0.5 log|Sigma_k| + c
+                = sum_de (-0.5 P_k[d, e]) x_d x_e + sum_d (P_k mu_k)_d x_d
+                  + (-0.5 mu_k' P_k mu_k - 0.5 log|Sigma_k|) + c
+
+        so ``log G[r, n, k] = monomials[r, n, :] . coefficients[r, :, k]`` with
+        ``monomials[r, n, :] = (x_d x_e for d, e; x_d for d; 1)`` of the ``n``-th state,
+        ``[R, N, D*D + D + 1]``, and ``coefficients [R, D*D + D + 1, K]`` made in ``__init__``
+        in the same order (``log|Sigma_k|`` from the Cholesky factor's diagonal).
         """
         coefficients = (self.coefficients if runs is None
                         else self.coefficients.index_select(0, runs))

@@ -66,7 +66,13 @@ class DynaMG(nn.Module):
         self.queue.scatter_reduce_(1, index, priority, reduce="amax")
 
     def put_features(self, phi: torch.Tensor, delta: torch.Tensor, active: torch.Tensor) -> None:
-        """Alg. 1 lines 15-17: every ``i`` with ``phi[i] > th1`` gets ``|delta phi[i]|``."""
+        """Alg. 1 lines 15-17: every ``i`` with ``phi[i] > th1`` gets ``|delta phi[i]|``.
+
+        All ``i`` of all runs in one ``maximum``:
+        ``queue[r, i] = max(queue[r, i], |delta_n phi_n[i]|)`` where ``phi_n[i] > th1`` and the
+        run is active, with ``phi [R, K] = phi_n``, ``delta [R] = delta_n`` (the TD error of
+        line 10) and ``active [R]``; elsewhere the put is of priority 0, which changes nothing.
+        """
         priority = (delta.unsqueeze(-1) * phi).abs()
         keep = (phi > self.th1) & active.unsqueeze(-1)
         torch.maximum(self.queue, torch.where(keep, priority, 0.0), out=self.queue)
@@ -83,6 +89,19 @@ class DynaMG(nn.Module):
         increasing order) with ``max_a F_a[i, j] > th2`` and ``a = argmax_a F_a[i, j]``:
         ``delta = b_a[j] + gamma max_a' theta_a' . F_a[:, j] - theta_a[j]``,
         ``theta_a[j] += alpha delta``, and ``j`` is queued with ``|delta F_a[i, j]|``.
+
+        The pop (lines 19-20) and ``pred(i)`` (eqs. 6-7) are shared by every order; the sweep
+        over ``pred(i)`` (lines 21-24) is ``_sweep_sequential``, ``_sweep_parallel`` or
+        ``_sweep_reference``. Per pop, for every run at once:
+
+        - ``i [R]``: ``i_r = argmax_k queue[r, k]``, ``priority [R]`` its priority;
+          ``live [R]``: the run is active and ``priority > 0`` (its queue is not empty);
+        - ``rows``: ``F`` as ``[R A K(i), K(j)]``, row ``(r A + a) K + i`` is ``F_a[i, :]``;
+          ``columns``: ``F^T`` as ``[R A K(j), K(i)]``, row ``(r A + a) K + j`` is
+          ``F_a e_j = F_a[:, j]``; ``first_row [R, A] = (r A + a) K``;
+        - ``F_i [R, K(j)] = max_a F_a[i, j]`` and ``a_best [R, K(j)]`` its ``argmax_a``;
+        - ``pred [R, K(j)]``: ``(j, a_best[r, j]) in pred(i_r)``, i.e. ``j != i_r`` and
+          ``F_i[r, j] > th2``, and only where the run is live.
         """
         (r, n_actions, k), queue = theta.shape, self.queue
         rows = None
@@ -93,7 +112,8 @@ class DynaMG(nn.Module):
                 if not bool(live.any()):
                     break
                 # F as [R * A * K(i), K(j)] and F^T as [R * A * K(j), K(i)]: one row per gather
-                rows = transition_matrix().reshape(-1, k)
+                F = transition_matrix()
+                rows = F.reshape(-1, k)
                 columns = transition_matrix(transposed=True).reshape(-1, k)
                 first_row, run_offset, units = self._offsets(r, n_actions, k)
             # pop: the popped priority becomes 0 where the run is live, and stays where it waits
@@ -108,7 +128,10 @@ class DynaMG(nn.Module):
                 swept = self._sweep_sequential(theta, columns, b, pred, F_i, a_best,
                                                run_offset, units)
             else:
-                self._sweep_parallel(theta, columns, b, pred, F_i, a_best, run_offset, units)
+                if self.order is PlanOrder.parallel:
+                    self._sweep_parallel(theta, columns, b, pred, F_i, a_best, run_offset, units)
+                else:
+                    self._sweep_reference(theta, F, b, i, pred, a_best)
                 swept = False  # it does not know without a sync; the check below makes one
             if not swept and not bool(live.any()):
                 break  # nothing live now means nothing live in the pops left either
@@ -126,6 +149,30 @@ class DynaMG(nn.Module):
 
     def _sweep_sequential(self, theta, columns, b, pred, F_i, a_best, run_offset,
                           units) -> bool:
+        """Alg. 1 lines 21-24 in Alg. 1's order, one short loop of small steps per pop.
+
+        Each run's predecessors ``j_1 < j_2 < ... < j_n``, with ``a_n = a_best[j_n]``, are
+        distinct, so ``theta_{a_n}[j_n]`` changes only at its own update, and an update before
+        ``n`` moves ``theta_a' . F_{a_n} e_{j_n}`` only through that one entry::
+
+            gamma theta_a' . F_{a_n} e_{j_n} (seen by n)
+                = gamma theta_a' . F_{a_n} e_{j_n} (before the sweep)
+                  + sum over m < n with a_m = a' of  alpha gamma delta_m F_{a_n}[j_m, j_n]
+            delta_n = b_{a_n}[j_n] - theta_{a_n}[j_n] + max_a' (the line above)
+
+        and the updates ``theta_{a_n}[j_n] += alpha delta_n`` and the puts
+        ``|delta_n F_{a_n}[i, j_n]|`` are made at the end, all at once. Variables (``n``, ``m``
+        index predecessors, padded to the largest count ``n_max`` of any run):
+
+        - ``order[r, n] = j_n``, ``a[r, n] = a_n``, ``padding [R, n]``: past the run's last;
+        - ``flat[r, n]``: the place of ``theta_{a_n}[j_n]`` in ``theta.view(-1)``;
+        - ``col[r, n, :] = F_{a_n}[:, j_n] = F_{a_n} e_{j_n}``;
+        - ``q[r, n, a'] = gamma theta_a' . F_{a_n} e_{j_n}``, kept current by the loop;
+        - ``coupling[r, n, m] = alpha gamma F_{a_n}[j_m, j_n]``;
+        - ``base[r, n] = b_{a_n}[j_n] - theta_{a_n}[j_n]``; ``delta [R, n] = delta_n``.
+
+        Returns whether some run had a predecessor. ``_sweep_reference`` is its plain twin.
+        """
         count = pred.sum(1)
         n_max = int(count.max())
         if n_max == 0:
@@ -162,6 +209,15 @@ class DynaMG(nn.Module):
         return True
 
     def _sweep_parallel(self, theta, columns, b, pred, F_i, a_best, run_offset, units) -> None:
+        """Lines 21-24 for all of ``pred(i)`` at once, from the ``theta`` before the pop (an
+        approximation of Alg. 1's order): for every ``j`` with ``a = a_best[j]``,
+        ``delta_j = b_a[j] + gamma max_a' theta_a' . F_a e_j - theta_a[j]`` (0 where ``j`` is
+        not a predecessor), ``theta_a[j] += alpha delta_j``, put ``|delta_j F_a[i, j]|``.
+
+        - ``flat[r, j]``: the place of ``theta_{a_j}[j]`` (and ``b_{a_j}[j]``) in ``.view(-1)``;
+        - ``col[r, j, :] = F_{a_j}[:, j] = F_{a_j} e_j``, ``[R, K(j), K]``;
+        - ``q_next[r, j] = max_a' theta_a' . F_{a_j} e_j``; ``delta [R, K(j)] = delta_j``.
+        """
         (r, _, k) = theta.shape
         flat = a_best * k + units + run_offset  # (r, a_j, j) in theta.view(-1), b.view(-1)
         col = columns.index_select(0, flat.view(-1)).view(r, k, k)  # F_a e_j, [R, j, K]
@@ -170,3 +226,30 @@ class DynaMG(nn.Module):
         theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))
         torch.maximum(self.queue, (delta * F_i).abs() * pred, out=self.queue)
         self.updates += pred.sum(1)
+
+    def _sweep_reference(self, theta, F, b, i, pred, a_best) -> None:
+        """Alg. 1 lines 21-24 as they read, the plain twin of ``_sweep_sequential`` (slow).
+
+        For ``j = 0, 1, .., K-1`` in increasing order, in every run where ``(j, a)`` is in
+        ``pred(i)`` with ``a = a_best[j]``::
+
+            delta = b_a[j] + gamma max_a' theta_a' . F_a e_j - theta_a[j]
+            theta_a[j] += alpha delta
+            put j with priority |delta F_a[i, j]|     (keeping the larger one)
+
+        so each update is seen by the next ``j``. The runs go together, ``j`` by ``j``; where
+        ``pred[r, j]`` is false (every ``j`` of a run that is not live) nothing changes.
+        ``theta [R, A, K]``, ``F [R, A, K, K]``, ``b [R, A, K]``; ``i [R]``, ``pred [R, K]``
+        and ``a_best [R, K]`` from the pop.
+        """
+        runs, queue = self._runs, self.queue
+        for j in range(theta.shape[-1]):
+            is_pred, a = pred[:, j], a_best[:, j]  # [R] each
+            F_a_e_j = F[runs, a, :, j]  # [R, K]
+            q_next = (theta @ F_a_e_j.unsqueeze(-1)).squeeze(-1).amax(-1)  # max over a', [R]
+            theta_a_j = theta[runs, a, j]
+            delta = b[runs, a, j] + self.gamma * q_next - theta_a_j
+            theta[runs, a, j] = torch.where(is_pred, theta_a_j + self.alpha * delta, theta_a_j)
+            priority = (delta * F[runs, a, i, j]).abs()
+            queue[:, j] = torch.where(is_pred, torch.maximum(queue[:, j], priority), queue[:, j])
+            self.updates += is_pred

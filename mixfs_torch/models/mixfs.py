@@ -109,6 +109,15 @@ class MixFS(DynamicsModel):
         return grads[0], grads[1], grads[2]
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Eq. (9) with eqs. (10-11) at ``phi = e_i``, ``x = mu_i``, all ``i`` of a pair at once::
+
+            F_a[j, i] = f_a(e_i, mu_i)[j] = dF_a[j, i] + phi(mu_i + W_a[:, i] + d_a)[j]
+
+        ``pairs [B] = runs A + actions``; ``W [B, D, K(i)] = W_a``, ``d [B, D] = d_a``;
+        ``points[b, i, :] = mu_i + W_a[:, i] + d_a``, ``[B, K(i), D]``; ``phi[b, i, j]`` the
+        features of ``points[b, i]``, ``[B, K(i), K(j)]``; the result is ``[B, K(j), K(i)]``:
+        ``dF_a`` plus ``phi`` transposed.
+        """
         # column i of eq. (9): dF_a[:, i] + phi(mu_i + W_a[:, i] + d_a)
         pairs = runs * self.n_actions + actions
         k, dim = self.n_units, self.features.state_dim

@@ -36,6 +36,14 @@ class SimpleDynamics(DynamicsModel):
         return matvec(gather_actions(self.F, action, phi.dim() - 2), phi)
 
     def update(self, transition: Transition) -> None:
+        """Alg. 1 line 13, ``F_a += alpha (phi' - F_a phi) phi^T``, for every active run.
+
+        ``pairs [R]``: the block ``r A + a_n`` of ``F`` seen as ``[R A, K, K]``; ``step [R, 1]``:
+        ``alpha``, or 0 for a run that waits; ``error [R, K] = alpha (phi' - F_a phi)``. ``F_a``
+        takes ``error phi^T`` and, unconstrained, the planner's ``F_a^T`` takes the transposed
+        outer product ``phi error^T``: the same products ``error[j] phi[i]`` added to the same
+        entries, so ``F^T`` stays the transpose of ``F`` exactly.
+        """
         tr, k = transition, self.n_units
         pairs = pair_index(tr.action, self.n_actions)
         F = self.F.view(-1, k, k)

@@ -1,6 +1,32 @@
-"""Figures and tables from finished jobs and sweeps, run as ``python -m mixfs_torch.analysis.<name>``.
+"""Figures and tables from finished jobs and sweeps.
+
+Each module with a figure or a table runs as ``python -m mixfs_torch.analysis.<name>``.
 
 Jobs say what they are in ``metrics.json`` (``agent``, ``task``, ``config``); every module here
-reads identity from those fields, and makes display labels from them for figures only
+reads identity from those fields, and makes display labels from them for figures and tables only
 (``style.label``).
+
+Modules:
+
+- ``style``: labels, colours and line styles per agent (from its identity fields), the tables'
+  row order, Markdown tables, and the mean-with-bootstrap-band plot every figure uses.
+- ``sweeps``: jobs loaded from sweep directories, grouped into agents by identity, and the
+  pairing of two agents' runs by seed and run index.
+- ``fig2``: Fig. 2, the models' accuracy on the 1-D system::
+
+      python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out docs/fig2.png
+
+- ``navigation``: Figs. 4 and 5, learning curves, their table and the value-function figure::
+
+      python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out docs/fig4.png \\
+          --maze docs/maze_fig4.png
+
+- ``compare``: two navigation sweeps run by run (Fig. 5 against Fig. 4)::
+
+      python -m mixfs_torch.analysis.compare outputs/multirun/fig4 outputs/multirun/fig5
+
+- ``ablation``: the update-rule ablation, two-step (Alg. 2) against autograd::
+
+      python -m mixfs_torch.analysis.ablation outputs/multirun/abl_acc outputs/multirun/abl_nav \\
+          --out docs/ablation.png
 """

@@ -1,25 +1,27 @@
 """Figs. 4 and 5: learning curves of the 2-D navigation task (paper section 5).
 
-    python tools/plot_navigation.py multirun/fig4 --out fig4.png --title "Fig. 4" --maze maze4.png
+    python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out docs/fig4.png \\
+        --maze docs/maze_fig4.png
 
 Plots the mean return per episode over runs per agent with its 95% percentile-bootstrap band and
 prints a Markdown table of the area under the curve (the mean return over all episodes) and the
-mean return over the last episodes, each with its interval. ``--maze`` also draws, per agent,
-run 0's value function ``max_a Q(x, a)`` over the area and its greedy path from the start.
+mean return over the last episodes (the jobs' ``config.last_episodes``, or ``--last``), each with
+its interval. ``--maze`` also draws, per agent, run 0's value function ``max_a Q(x, a)`` over the
+area and its greedy path from the start.
 """
 
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 
 import numpy as np
 
-sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
-import runs  # noqa: E402
+from mixfs_torch.analysis import style, sweeps
 
-LAST = 20  # episodes at the end of training that the table's last column averages
+log = logging.getLogger(__name__)
+
 MAX_PATH = 10_000  # actions; the environment truncates long before, this only guards the loop
 
 
@@ -32,72 +34,73 @@ def moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return c / np.minimum(np.arange(1, x.shape[-1] + 1), n)
 
 
-def learning_curves(agents: list[runs.Agent], smooth: int = 0) -> list[dict]:
-    """Per agent: ``returns [R, E]``, the summaries of the table and the curve to draw.
-
-    ``mean, lo, hi [E]`` are the mean over runs and its interval of the (smoothed) curves; the
-    table's numbers never use the smoothing.
-    """
+def learning_curves(agents: list[sweeps.Agent], last: int) -> list[dict]:
+    """Per agent: its ``agent``, ``returns [R, E]`` and the table's summaries, each
+    ``(mean, lo, hi)`` over runs: ``auc`` (a run's mean return over all episodes) and ``last``
+    (over its last ``last`` episodes, or all of them if it has fewer: ``last_n``)."""
     curves = []
     for agent in agents:
         returns = agent.stack("returns")
-        r, e = returns.shape
-        shown = moving_average(returns, smooth)  # smooth each run, then summarise over runs
-        mean, lo, hi = runs.mean_ci(shown)
-        auc = returns.mean(axis=1)  # [R]: area under the curve, per episode
-        last = returns[:, -min(LAST, e):].mean(axis=1)
-        curves.append({"label": agent.label, "agent": agent, "returns": returns,
-                       "mean": mean, "lo": lo, "hi": hi,
-                       "auc": runs.mean_ci(auc), "last": runs.mean_ci(last)})
+        last_n = min(last, returns.shape[1])
+        curves.append({"agent": agent, "label": agent.label, "returns": returns,
+                       "auc": style.mean_ci(returns.mean(axis=1)),
+                       "last": style.mean_ci(returns[:, -last_n:].mean(axis=1)),
+                       "last_n": last_n})
     return curves
 
 
-def table(curves: list[dict]) -> str:
+def table(curves: list[dict], last: int) -> str:
     header = ["agent", "runs", "episodes", "AUC mean", "AUC 95% CI",
-              f"last {LAST} mean", f"last {LAST} 95% CI"]
+              f"last {last} mean", f"last {last} 95% CI"]
     rows = []
     for c in curves:
         r, e = c["returns"].shape
-        last_n = min(LAST, e)
         rows.append([c["label"], str(r), str(e),
                      f"{c['auc'][0]:.4f}", f"[{c['auc'][1]:.4f}, {c['auc'][2]:.4f}]",
-                     f"{c['last'][0]:.4f}" + ("" if last_n == LAST else f" (last {last_n})"),
+                     f"{c['last'][0]:.4f}"
+                     + ("" if c["last_n"] == last else f" (last {c['last_n']})"),
                      f"[{c['last'][1]:.4f}, {c['last'][2]:.4f}]"])
-    return runs.markdown_table(header, rows, right={1, 2, 3, 5})
+    return style.markdown_table(header, rows, right={1, 2, 3, 5})
+
+
+def draw_returns(ax, curves: list[dict], smooth: int, names: list[str] | None = None,
+                 lw: float = 1.5) -> None:
+    """The learning curves on ``ax``, each run smoothed over ``smooth`` episodes before the mean
+    over runs, with their legend entries ``names`` (default: label and runs)."""
+    names = names or [f"{c['label']} ({len(c['returns'])} runs)" for c in curves]
+    for c, name in zip(curves, names, strict=True):
+        e = c["returns"].shape[1]
+        style.band(ax, np.arange(1, e + 1), moving_average(c["returns"], smooth),
+                   style.agent_style(c["agent"].identity), name, lw=lw)
+    ax.set_xlim(1, max(c["returns"].shape[1] for c in curves))
+    ax.set_xlabel("episode")
+    ax.grid(True, alpha=0.3)
 
 
 def plot_curves(curves: list[dict], out: Path, title: str, smooth: int) -> None:
-    runs.use_agg()
+    style.use_agg()
     import matplotlib.pyplot as plt
 
     longest = max(len(c["label"]) for c in curves)
     ncols = min(len(curves), 3 if longest <= 18 else 2 if longest <= 34 else 1)
     legend_rows = -(-len(curves) // ncols) + (2 if smooth > 1 else 1)  # entries and title
     fig, ax = plt.subplots(figsize=(7.2, 4.3 + 0.25 * legend_rows), layout="constrained")
-    for c in curves:
-        style = runs.agent_style(c["label"])
-        r, e = c["returns"].shape
-        episode = np.arange(1, e + 1)
-        ax.plot(episode, c["mean"], lw=1.5, label=f"{c['label']} ({r} runs)", **style)
-        ax.fill_between(episode, c["lo"], c["hi"], color=style["color"], alpha=0.2, lw=0)
-    ax.set_xlim(1, max(c["returns"].shape[1] for c in curves))
-    ax.set_xlabel("episode")
+    draw_returns(ax, curves, smooth)
     ax.set_ylabel("return per episode")
     ax.set_title(title)
-    ax.grid(True, alpha=0.3)
-    legend_title = "mean over runs, 95% bootstrap band"
+    legend_title = style.BAND_TITLE
     if smooth > 1:
         legend_title += f"\neach run a moving average over its last {smooth} episodes"
     # below the axes: a learning curve fills its panel somewhere, whatever the agents did
     fig.legend(title=legend_title, loc="outside lower center", ncols=ncols, fontsize=9,
                title_fontsize=9)
-    fig.savefig(out, dpi=runs.DPI)
+    fig.savefig(out, dpi=style.DPI)
     plt.close(fig)
 
 
 # --- the maze figure -------------------------------------------------------------------------
 
-def load_final_state(job: runs.Job, run: int = 0):
+def load_final_state(job: sweeps.Job, run: int = 0):
     """``(theta [A, K], features)`` of one run of ``job``: its Q(x, a) = theta[a] . phi(x)."""
     import torch
 
@@ -105,11 +108,11 @@ def load_final_state(job: runs.Job, run: int = 0):
 
     path = job.path / "final_state.pt"
     if not path.is_file():
-        raise runs.RunsError(f"{path}: missing; the maze figure needs the agents' final state")
+        raise sweeps.SweepError(f"{path}: missing; the maze figure needs the agents' final state")
     state = torch.load(path, weights_only=True)
     missing = {"theta", "centres", "covariances"} - set(state)
     if missing:
-        raise runs.RunsError(f"{path}: no {', '.join(sorted(missing))}")
+        raise sweeps.SweepError(f"{path}: no {', '.join(sorted(missing))}")
     theta = state["theta"][run].to(torch.float64)  # [A, K]
     features = NGnet(state["centres"][run:run + 1].to(torch.float64),
                      state["covariances"][run:run + 1].to(torch.float64))
@@ -126,31 +129,33 @@ def q_values(theta, features, x: np.ndarray) -> np.ndarray:
         return (phi @ theta.T).numpy()
 
 
-# the task constants that the job's env config holds beside the maze (mixfs_torch.envs.maze2d)
-TASK_KEYS = ("bound", "substep", "n_substeps", "max_steps", "goal_reward", "out_reward",
-             "action_cost")
+MAZE_KEYS = ("walls", "start", "goal", "goal_radius")  # what the figure draws from ``task``
 
 
-def maze_task(job: runs.Job) -> dict:
-    """The job's maze (``metrics["maze"]``) with the task constants of its env config."""
-    maze = job.metrics.get("maze")
-    if not maze:
-        raise runs.RunsError(f"{job.path / 'metrics.json'}: no 'maze'")
-    env_cfg = job.config.get("env") or {}
-    return {**{k: env_cfg[k] for k in TASK_KEYS if k in env_cfg}, **maze}
+def maze_task(job: sweeps.Job) -> dict:
+    """The job's task (``metrics["task"]``), which must be a maze: its walls, start, goal and
+    every constant of the environment."""
+    task = job.metrics.get("task")
+    if not isinstance(task, dict):
+        raise sweeps.SweepError(f"{job.file}: no 'task'")
+    if task.get("env") != "maze2d":
+        raise sweeps.SweepError(f"{job.file}: the task is {task.get('env')!r}; the maze figure "
+                                "draws 'maze2d' tasks only")
+    missing = [k for k in MAZE_KEYS if k not in task]
+    if missing:
+        raise sweeps.SweepError(f"{job.file}: the task has no {', '.join(missing)}")
+    return task
 
 
 def maze_env(task: dict):
-    """The reference environment on a job's maze (``maze_task``)."""
+    """The reference environment (``Maze2DEnv``) on a job's task (``maze_task``)."""
     try:
         from mixfs_torch.envs.maze2d import Maze2DEnv
     except ImportError as e:
-        raise runs.RunsError("the maze figure rolls out the greedy path in "
-                             "mixfs_torch.envs.maze2d.Maze2DEnv, which cannot be imported: "
-                             f"{e}") from e
-    return Maze2DEnv(walls=[list(w) for w in task["walls"]], start=tuple(task["start"]),
-                     goal=tuple(task["goal"]), goal_radius=float(task["goal_radius"]),
-                     **{k: task[k] for k in TASK_KEYS if k in task})
+        raise sweeps.SweepError("the maze figure rolls out the greedy path in "
+                                "mixfs_torch.envs.maze2d.Maze2DEnv, which cannot be imported: "
+                                f"{e}") from e
+    return Maze2DEnv(**{k: v for k, v in task.items() if k != "env"})
 
 
 def greedy_path(theta, features, maze: dict, env_factory=None) -> tuple[np.ndarray, str]:
@@ -185,7 +190,7 @@ def greedy_path(theta, features, maze: dict, env_factory=None) -> tuple[np.ndarr
 def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
               env_factory=None) -> None:
     """One panel per agent: run 0's ``max_a Q`` on a ``grid x grid`` map, the maze, its path."""
-    runs.use_agg()
+    style.use_agg()
     import matplotlib.patheffects as pe
     import matplotlib.pyplot as plt
     from matplotlib.patches import Circle, Rectangle
@@ -200,7 +205,7 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
         xx, yy = np.meshgrid(axis, axis, indexing="xy")  # row i is x2 = axis[i]
         value = q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
         path, how = greedy_path(theta, features, maze, env_factory)
-        panels.append((c["label"], maze, b, value, path, how))
+        panels.append((c, maze, b, value, path, how))
 
     n = len(panels)
     cols = n if n <= 4 else min(4, -(-n // 2))
@@ -208,7 +213,7 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
     fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.0 * rows), layout="constrained",
                              squeeze=False)
     outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
-    for ax, (label, maze, b, value, path, how) in zip(axes.flat, panels, strict=False):
+    for ax, (c, maze, b, value, path, how) in zip(axes.flat, panels, strict=False):
         # a colour scale per panel: reward sources lift an agent's values well above the others'
         vmin, vmax = float(value.min()), float(value.max())
         if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
@@ -233,21 +238,23 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
         ax.set_aspect("equal")
         ax.set_xlabel("$x_1$")
         ax.set_ylabel("$x_2$")
-        ax.set_title(f"{label}\ngreedy path: {how}", fontsize=8.5,
-                     color=runs.agent_style(label)["color"])
+        ax.set_title(f"{c['label']}\ngreedy path: {how}", fontsize=8.5,
+                     color=style.agent_style(c["agent"].identity)["color"])
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     axes.flat[0].legend(loc="lower left", fontsize=7, framealpha=0.8)
     fig.suptitle(title)
-    fig.savefig(out, dpi=runs.DPI)
+    fig.savefig(out, dpi=style.DPI)
     plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
+        prog="python -m mixfs_torch.analysis.navigation",
         description="Figs. 4 and 5 (paper section 5): mean return per episode per agent with "
                     "95% bootstrap bands over runs; prints a Markdown table of the area under "
-                    f"the curve and the mean return over the last {LAST} episodes.")
+                    "the curve and the mean return over the last episodes (the jobs' "
+                    "config.last_episodes, or --last).")
     parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
                         help="Hydra multirun directories of navigation jobs (or job directories)")
     parser.add_argument("--out", type=Path, default=Path("fig4.png"),
@@ -260,31 +267,36 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--smooth", type=int, default=0, metavar="N",
                         help="show a trailing moving average over N episodes of each curve "
                              "(default: off; the table is never smoothed)")
+    parser.add_argument("--last", type=int, metavar="N",
+                        help="episodes at the end that the table's last columns average "
+                             "(default: the jobs' config.last_episodes)")
     parser.add_argument("--table-only", action="store_true", help="print the table, no figures")
     args = parser.parse_args(argv)
     if args.smooth < 0:
         parser.error(f"--smooth must be >= 0, got {args.smooth}")
-    runs.setup_logging()
+    if args.last is not None and args.last < 1:
+        parser.error(f"--last must be >= 1, got {args.last}")
+    sweeps.setup_logging()
     try:
-        agents = runs.group_agents(runs.load_jobs(args.dirs, runs.NAVIGATION))
-        curves = learning_curves(agents, args.smooth)
-    except runs.RunsError as e:
+        jobs = sweeps.load_jobs(args.dirs, sweeps.NAVIGATION)
+        last = sweeps.last_episodes(jobs, args.last)
+        curves = learning_curves(sweeps.group_agents(jobs), last)
+    except sweeps.SweepError as e:
         parser.error(str(e))
-    print(table(curves))
+    print(table(curves, last))
     if args.table_only:
         return
     for out in (args.out, args.maze):
         if out is not None:
             out.parent.mkdir(parents=True, exist_ok=True)
     plot_curves(curves, args.out, args.title, args.smooth)
-    runs.log.info("wrote %s", args.out)
+    log.info("wrote %s", args.out)
     if args.maze is not None:
         try:
-            plot_maze(curves, args.maze,
-                      f"{args.title}: value function and greedy path of run 0")
-        except runs.RunsError as e:
+            plot_maze(curves, args.maze, f"{args.title}: value function and greedy path of run 0")
+        except sweeps.SweepError as e:
             parser.error(str(e))
-        runs.log.info("wrote %s", args.maze)
+        log.info("wrote %s", args.maze)
 
 
 if __name__ == "__main__":

@@ -1,6 +1,6 @@
 """Fig. 2: RMS of the predicted next feature vector against N_smp1 (1-D task, paper section 4).
 
-    python tools/plot_fig2.py multirun/2024-01-01/12-00-00 --out fig2.png
+    python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out docs/fig2.png
 
 Plots the mean RMS over runs per model with its 95% percentile-bootstrap band, and prints a
 Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval.
@@ -9,31 +9,34 @@ Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval.
 from __future__ import annotations
 
 import argparse
-import sys
+import logging
 from pathlib import Path
 
 import numpy as np
 
-sys.path[:0] = [str(Path(__file__).resolve().parent), str(Path(__file__).resolve().parents[1])]
-import runs  # noqa: E402
+from mixfs_torch.analysis import style, sweeps
+
+log = logging.getLogger(__name__)
 
 TABLE_N = (10, 100, 500, 2000)
 
 
-def accuracy_curves(agents: list[runs.Agent]) -> list[dict]:
-    """Per model: ``n [N]``, the RMS of every run ``rms [R, N]`` and ``mean, lo, hi [N]``."""
+def accuracy_curves(agents: list[sweeps.Agent]) -> list[dict]:
+    """Per model: its ``agent``, ``n [N]``, the RMS of every run ``rms [R, N]`` and the mean
+    over runs with its interval, ``mean, lo, hi [N]``."""
     curves = []
     for agent in agents:
         n = [np.asarray(j.metrics["n_samples"], dtype=np.float64) for j in agent.jobs]
         if any(m.shape != n[0].shape or not np.array_equal(m, n[0]) for m in n):
-            raise runs.RunsError(f"{agent.label}: the jobs were evaluated at different n_samples")
+            raise sweeps.SweepError(f"{agent.label}: the jobs were evaluated at different "
+                                    "n_samples")
         rms = agent.stack("rms_runs")
         if rms.shape[1] != n[0].size:
-            raise runs.RunsError(f"{agent.label}: rms_runs has {rms.shape[1]} entries per run but "
-                                 f"n_samples has {n[0].size}")
-        mean, lo, hi = runs.mean_ci(rms)
-        curves.append({"label": agent.label, "n": n[0], "rms": rms, "mean": mean, "lo": lo,
-                       "hi": hi})
+            raise sweeps.SweepError(f"{agent.label}: rms_runs has {rms.shape[1]} entries per run "
+                                    f"but n_samples has {n[0].size}")
+        mean, lo, hi = style.mean_ci(rms)
+        curves.append({"agent": agent, "label": agent.label, "n": n[0], "rms": rms,
+                       "mean": mean, "lo": lo, "hi": hi})
     return curves
 
 
@@ -47,45 +50,50 @@ def table(curves: list[dict], at: tuple[int, ...] = TABLE_N) -> str:
         row = [c["label"], str(c["rms"].shape[0])]
         for n in at:
             i = int(np.argmin(np.abs(c["n"] - n)))
-            cell = runs.mean_interval(c["mean"][i], c["lo"][i], c["hi"][i], fmt)
+            cell = style.mean_interval(c["mean"][i], c["lo"][i], c["hi"][i], fmt)
             if c["n"][i] != n:  # not evaluated there: say which N the cell is from
                 cell += f" (N={c['n'][i]:g})"
             row.append(cell)
         rows.append(row)
-    return runs.markdown_table(header, rows, right={1})
+    return style.markdown_table(header, rows, right={1})
 
 
-def plot(curves: list[dict], out: Path, title: str, log_x: bool = True,
-         log_y: bool = True) -> None:
-    runs.use_agg()
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
-    for c in curves:
-        style = runs.agent_style(c["label"])
-        r = c["rms"].shape[0]
-        ax.plot(c["n"], c["mean"], lw=1.8, label=f"{c['label']} ({r} runs)", **style)
-        ax.fill_between(c["n"], c["lo"], c["hi"], color=style["color"], alpha=0.2, lw=0)
+def draw_accuracy(ax, curves: list[dict], names: list[str] | None = None,
+                  log_x: bool = True, log_y: bool = True) -> None:
+    """The RMS curves on ``ax``, with their legend entries ``names`` (default: label and runs)."""
+    names = names or [f"{c['label']} ({c['rms'].shape[0]} runs)" for c in curves]
+    for c, name in zip(curves, names, strict=True):
+        style.band(ax, c["n"], c["rms"], style.agent_style(c["agent"].identity), name, lw=1.8)
     if log_x:
         ax.set_xscale("log")
-        runs.plain_log_ticks(ax.xaxis)
+        style.plain_log_ticks(ax.xaxis)
     else:
         ax.set_xlim(0, max(c["n"].max() for c in curves))
     if log_y:
         ax.set_yscale("log")
-        runs.plain_log_ticks(ax.yaxis)
+        style.plain_log_ticks(ax.yaxis)
     ax.set_xlabel(r"number of samples $N_{smp1}$")
-    ax.set_ylabel("RMS of predicted next feature vector")
-    ax.set_title(title)
     ax.grid(True, which="major", alpha=0.3)
     ax.grid(True, which="minor", alpha=0.1)
-    ax.legend(title="mean over runs, 95% bootstrap band")
-    fig.savefig(out, dpi=runs.DPI)
+
+
+def plot(curves: list[dict], out: Path, title: str, log_x: bool = True,
+         log_y: bool = True) -> None:
+    style.use_agg()
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4), layout="constrained")
+    draw_accuracy(ax, curves, log_x=log_x, log_y=log_y)
+    ax.set_ylabel("RMS of predicted next feature vector")
+    ax.set_title(title)
+    ax.legend(title=style.BAND_TITLE)
+    fig.savefig(out, dpi=style.DPI)
     plt.close(fig)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
+        prog="python -m mixfs_torch.analysis.fig2",
         description="Fig. 2 (paper section 4): mean RMS of the predicted next feature vector "
                     "per model against N_smp1, with 95% bootstrap bands over runs; prints a "
                     "Markdown table of the mean RMS at N_smp1 = "
@@ -103,18 +111,16 @@ def main(argv: list[str] | None = None) -> None:
                         help="linear RMS axis instead of the default logarithmic one")
     parser.add_argument("--table-only", action="store_true", help="print the table, no figure")
     args = parser.parse_args(argv)
-    runs.setup_logging()
+    sweeps.setup_logging()
     try:
-        agents = runs.group_agents(runs.load_jobs(args.dirs, runs.ACCURACY))
-        curves = accuracy_curves(agents)
-    except runs.RunsError as e:
+        curves = accuracy_curves(sweeps.group_agents(sweeps.load_jobs(args.dirs, sweeps.ACCURACY)))
+    except sweeps.SweepError as e:
         parser.error(str(e))
     print(table(curves))
     if not args.table_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        plot(curves, args.out, args.title, log_x=not args.linear_x,
-             log_y=not args.linear_y)
-        runs.log.info("wrote %s", args.out)
+        plot(curves, args.out, args.title, log_x=not args.linear_x, log_y=not args.linear_y)
+        log.info("wrote %s", args.out)
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import CompactHydraException
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
@@ -20,6 +21,11 @@ log = logging.getLogger(__name__)
 #: the primary configs, the groups and the presets (an absolute path, so that the console
 #: scripts, which import the apps instead of running them as ``-m``, find them too)
 CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+
+class BadConfig(CompactHydraException):
+    """A sweep's job whose config has a bad value: Hydra marks that job failed, runs the others,
+    and at the end shows this message alone (no traceback)."""
 
 
 class JobStopped(RuntimeError):
@@ -36,7 +42,9 @@ def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any]]) -> dict[str, 
     directory Hydra made for the job is removed again when it holds nothing but Hydra's own
     record. A single job then exits with status 2, and a job that stops on purpose with its
     ``exit_code`` (130 for SIGINT, 143 for SIGTERM). In a sweep the error is raised instead, so
-    that Hydra marks this one job failed and the other jobs of the sweep still run.
+    that Hydra marks this one job failed and the other jobs of the sweep still run; a bad value
+    is raised as ``BadConfig``, whose message Hydra prints without a traceback when the sweep
+    ends (with its own status, 1).
     """
     hydra_cfg = HydraConfig.get()
     output_dir = Path(hydra_cfg.runtime.output_dir)
@@ -48,7 +56,8 @@ def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any]]) -> dict[str, 
             log.error("%s", line)
         _remove_if_empty(output_dir, Path(hydra_cfg.sweep.dir) if sweep else output_dir.parent)
         if sweep:
-            raise
+            raise BadConfig(f"job {hydra_cfg.job.num} ({hydra_cfg.job.override_dirname}): "
+                            f"{err}") from None
         sys.exit(2)
     except JobStopped as err:
         log.error("%s", err)

@@ -89,7 +89,7 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str]) -> None
             if child is not None and child._is_interpolation():
                 match = _INTERPOLATION.match(str(child._value()))
                 source = match.group(1) if match else str(child._value())
-            found.append(refusal(full, plain, rule.words(**siblings), source))
+            found.append(refusal(full, plain, rule.words(plain, **siblings), source))
 
 
 def validate(cfg: DictConfig, schema: type | None = None) -> None:

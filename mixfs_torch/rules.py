@@ -46,13 +46,15 @@ class Rule:
     ``needs`` names sibling keys the test reads (``start`` must lie inside ``bound``); they are
     passed as keywords and may appear in ``allowed`` as ``{bound}``. ``outside`` holds values the
     rule refuses, in the config's own spelling (as on the command line), at the defaults of its
-    siblings: the tests give each key each of them.
+    siblings: the tests give each key each of them. ``explain(value)``, where given, says which
+    part of a refused value is wrong (``walls[1] = 0.5``).
     """
 
     allowed: str
     test: Callable[..., bool]
     outside: tuple[str, ...] = ()
     needs: tuple[str, ...] = ()
+    explain: Callable[[Any], str | None] | None = None
 
     def ok(self, value: Any, **siblings: Any) -> bool:
         try:
@@ -61,13 +63,16 @@ class Rule:
                 RuntimeError):
             return False
 
-    def words(self, **siblings: Any) -> str:
-        return self.allowed.format(**siblings) if self.needs else self.allowed
+    def words(self, value: Any = None, **siblings: Any) -> str:
+        """What the rule allows; with a refused ``value``, also what is wrong with it."""
+        words = self.allowed.format(**siblings) if self.needs else self.allowed
+        detail = self.explain(value) if self.explain is not None else None
+        return f"{words} ({detail})" if detail else words
 
     def check(self, name: str, value: Any, **siblings: Any) -> Any:
         """``value``, or ``BadValue`` naming ``name`` where the rule refuses it."""
         if not self.ok(value, **siblings):
-            raise BadValue(name, value, self.words(**siblings))
+            raise BadValue(name, value, self.words(value, **siblings))
         return value
 
 
@@ -160,7 +165,8 @@ def point_inside(bound: str, dim: int) -> Rule:
 
 def points(dim: int | None = None) -> Rule:
     """A non-empty list of points of one dimension (``dim``, where given)."""
-    what = "[x1, x2, ...]" if dim is None else "[" + ", ".join(f"x{d + 1}" for d in range(dim)) + "]"
+    coordinates = ["x1", "x2", "..."] if dim is None else [f"x{d + 1}" for d in range(dim)]
+    what = "[" + ", ".join(coordinates) + "]"
     return Rule(f"a non-empty list of points {what} of finite numbers, all of one length",
                 lambda v: (len(v) >= 1 and all(_is_point(p, dim) for p in v)
                            and len({len(p) for p in v}) == 1),
@@ -187,10 +193,17 @@ def _is_segment(s: Any) -> bool:
 
 def segments() -> Rule:
     """``null`` or a list of wall segments ``[x1, y1, x2, y2]`` of non-zero length."""
+    def explain(v: Any) -> str | None:
+        try:
+            bad = next(i for i, s in enumerate(v) if not _is_segment(s))
+        except (TypeError, StopIteration):
+            return None
+        return f"walls[{bad}] = {v[bad]!r}"
+
     return Rule("null, or a list of [x1, y1, x2, y2] segments of 4 finite numbers each, of "
                 "non-zero length",
                 lambda v: v is None or all(_is_segment(s) for s in v),
-                ("[[0,0,0,0]]", "[[0,0,1]]", "[[0,0,1,nan]]"))
+                ("[[0,0,0,0]]", "[[0,0,1]]", "[[0,0,1,nan]]"), explain=explain)
 
 
 def below(sibling: str) -> Rule:

@@ -183,7 +183,7 @@ def test_bad_walls_raise(walls, index, env_class):
 
 
 def test_bad_map_and_start_raise():
-    with pytest.raises(ValueError, match="map must be one of"):
+    with pytest.raises(ValueError, match="map = .spiral. is not allowed: wall or open"):
         Maze2DEnv(map="spiral")
     with pytest.raises(ValueError, match="start"):
         BatchedMaze2D(2, start=(1.5, 0.0))

@@ -11,39 +11,26 @@ import helpers
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.errors import HydraException
-from omegaconf import open_dict
 from omegaconf.errors import OmegaConfBaseException
 
 from mixfs_torch.agent import DynaMG, PlanOrder
+from mixfs_torch.analysis.style import label
 from mixfs_torch.config import ConfigError
 from mixfs_torch.envs.maze2d import MAPS
-from mixfs_torch.experiments.navigation import Navigation, train
+from mixfs_torch.experiments.control import train
 from mixfs_torch.models import MixFS, SimpleDynamics, UpdateRule
 
 F64 = torch.float64
-CPU = torch.device("cpu")
-KEYS = {"returns", "lengths", "auc_mean", "auc_ci95", "config", "label", "maze"}
+KEYS = {"status", "agent", "task", "returns", "lengths", "auc_mean", "auc_ci95", "runs_kept",
+        "dropped_runs", "config"}
 GOAL, OUT, COST = 1.0, -0.5, -0.003  # SPEC 3
 
 
-@pytest.fixture
-def compose_cfg(conf_dir):
-    """``compose_cfg(*overrides, runs=2, episodes=2, tensorboard=False)``: the real config,
-    shrunk inside ``open_dict`` where the overrides do not set the key themselves."""
-    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
-        def _compose(*overrides: str, runs=2, episodes=2, tensorboard=False):
-            cfg = compose("navigate", overrides=list(overrides))
-            given = {o.split("=", 1)[0] for o in overrides}
-            with open_dict(cfg):
-                for key, value in (("runs", runs), ("episodes", episodes),
-                                   ("tensorboard", tensorboard)):
-                    if key not in given:
-                        cfg[key] = value
-            return cfg
-
-        yield _compose
+def compose_cfg(*overrides: str, runs=2, episodes=2, tensorboard=False):
+    """The real navigation config, shrunk where the overrides do not set the key themselves."""
+    return helpers.compose("navigate", *overrides, runs=runs, episodes=episodes,
+                           tensorboard=tensorboard)
 
 
 def run_job(cfg, out: Path) -> tuple[dict, dict]:
@@ -91,19 +78,20 @@ OPTIONS = [
     (["env.walls=[[0.0,-0.5,0.0,0.5],[0.3,0.3,0.6,0.3]]"], "Dyna-MG(MixFS)", MixFS,
      UpdateRule.two_step, "sequential"),
     (["experiment=fig4"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "sequential"),
-    (["experiment=fig5"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "sequential"),
-    (["experiment=fig4", "agent=q0"], "Q(0)", None, None, None),
-    (["experiment=fig5", "agent=dyna_simple"], "Dyna-MG(Simple)", SimpleDynamics, None,
+    (["experiment=fig5"], "Dyna-MG(MixFS) + reward sources", MixFS, UpdateRule.two_step,
      "sequential"),
+    (["experiment=fig4", "agent=q0"], "Q(0)", None, None, None),
+    (["experiment=fig5", "agent=dyna_simple"], "Dyna-MG(Simple) + reward sources",
+     SimpleDynamics, None, "sequential"),
 ]
 
 
 @pytest.mark.parametrize("overrides, name, model, rule, order", OPTIONS,
                          ids=[",".join(o[0]) for o in OPTIONS])
-def test_every_option_composes_builds_and_runs(compose_cfg, tmp_path, overrides, name, model,
+def test_every_option_composes_builds_and_runs(tmp_path, overrides, name, model,
                                                rule, order):
     cfg = compose_cfg(*overrides, tensorboard=True)
-    agent = Navigation(cfg, CPU, F64).agent
+    agent = helpers.rollout(cfg).agent
     if model is None:
         assert not agent.plans and agent.model is None and agent.reward is None
     else:
@@ -119,9 +107,15 @@ def test_every_option_composes_builds_and_runs(compose_cfg, tmp_path, overrides,
 
     out = tmp_path / "job"
     returned, metrics = run_job(cfg, out)
-    assert KEYS <= metrics.keys() and metrics["label"] == name == returned["label"]
+    assert KEYS <= metrics.keys() and label(metrics["agent"]) == name
+    assert returned["agent"] == metrics["agent"] == {
+        "planner": "none" if model is None else "dyna_mg",
+        "model": None if model is None else model.name,
+        "update_rule": None if rule is None else rule.value,
+        "reward_sources": model is not None and "experiment=fig5" in overrides}
+    assert metrics["task"]["env"] == "maze2d" and metrics["task"]["map"] == cfg.env.map
     walls = MAPS[cfg.env.map] if cfg.env.walls is None else cfg.env.walls
-    np.testing.assert_allclose(np.reshape(metrics["maze"]["walls"], (-1, 4)),
+    np.testing.assert_allclose(np.reshape(metrics["task"]["walls"], (-1, 4)),
                                np.reshape(np.array(walls, dtype=float), (-1, 4)))
     assert metrics["config"]["runs"] == 2 and metrics["config"]["episodes"] == 2
     returns, lengths = metrics["returns"], metrics["lengths"]
@@ -136,8 +130,8 @@ def test_every_option_composes_builds_and_runs(compose_cfg, tmp_path, overrides,
     assert list(out.glob("events.out.tfevents.*"))
 
 
-def test_defaults_are_the_papers(compose_cfg):
-    cfg = compose("navigate")  # inside the fixture's Hydra context, not shrunk
+def test_defaults_are_the_papers():
+    cfg = helpers.compose("navigate")
     assert (cfg.runs, cfg.episodes, cfg.gamma, cfg.alpha, cfg.tau) == (25, 300, 0.9, 0.1, 0.1)
     assert (cfg.n_plan, cfg.th1, cfg.th2, cfg.reward_sources) == (5, 0.2, 0.3, False)
     assert cfg.env.map == "wall" and list(cfg.env.start) == [-0.8, 0.1]
@@ -151,7 +145,7 @@ def test_defaults_are_the_papers(compose_cfg):
 
 # --- what a job reports --------------------------------------------------------------------------
 
-def test_auc_is_the_mean_over_runs_of_each_runs_mean_return(compose_cfg, tmp_path):
+def test_auc_is_the_mean_over_runs_of_each_runs_mean_return(tmp_path):
     returned, metrics = run_job(compose_cfg("env.map=open", runs=4, episodes=5), tmp_path / "j")
     returns = metrics["returns"]
     assert len(returns) == 4 and all(len(row) == 5 for row in returns)
@@ -168,7 +162,7 @@ def test_auc_is_the_mean_over_runs_of_each_runs_mean_return(compose_cfg, tmp_pat
     # short episodes: truncations beside the episodes that leave the area
     (["agent=q0", "env.max_steps=5"], 3, 10, 5, {"truncated", "out"}),
 ])
-def test_returns_are_consistent_with_lengths(compose_cfg, tmp_path, overrides, runs, episodes,
+def test_returns_are_consistent_with_lengths(tmp_path, overrides, runs, episodes,
                                              max_steps, kinds):
     _, metrics = run_job(compose_cfg(*overrides, runs=runs, episodes=episodes), tmp_path / "j")
     seen = set()
@@ -191,7 +185,7 @@ BATCH_AGENTS = {
 
 
 @pytest.mark.parametrize("agent", list(BATCH_AGENTS))
-def test_a_batch_of_runs_equals_single_run_jobs(compose_cfg, tmp_path, agent):
+def test_a_batch_of_runs_equals_single_run_jobs(tmp_path, agent):
     overrides = [*BATCH_AGENTS[agent], "dtype=float64", "seed=2"]
     _, batched = run_job(compose_cfg(*overrides, runs=3, episodes=6), tmp_path / "batch")
     theta = final_theta(tmp_path / "batch")
@@ -212,17 +206,16 @@ def test_a_batch_of_runs_equals_single_run_jobs(compose_cfg, tmp_path, agent):
         assert all(bitwise)
 
 
-def test_the_planner_does_sweep_in_the_batched_jobs(compose_cfg):
+def test_the_planner_does_sweep_in_the_batched_jobs():
     # the point of the Dyna variants of the test above: planning changed theta there
     for agent in ("dyna_simple", "dyna_mixfs"):
-        nav = Navigation(compose_cfg(*BATCH_AGENTS[agent], "seed=2", runs=3, episodes=6), CPU,
-                         F64)
+        nav = helpers.rollout(compose_cfg(*BATCH_AGENTS[agent], "seed=2", runs=3, episodes=6))
         while not nav.finished:
             nav.step()
         assert (nav.agent.planner.updates > 0).all(), agent
 
 
-def test_same_seed_same_metrics_json(compose_cfg, tmp_path):
+def test_same_seed_same_metrics_json(tmp_path):
     overrides = ["agent=dyna_mixfs", "seed=3"]
     _, a = run_job(compose_cfg(*overrides, episodes=4), tmp_path / "a")
     _, b = run_job(compose_cfg(*overrides, episodes=4), tmp_path / "b")
@@ -234,14 +227,14 @@ def test_same_seed_same_metrics_json(compose_cfg, tmp_path):
 
 # --- reward sources (section 5.3, eqs. 13-14) ---------------------------------------------------
 
-def goal_features(nav: Navigation, states) -> torch.Tensor:
-    x = torch.tensor(states, dtype=F64).expand(nav.cfg.runs, len(states), 2)
+def goal_features(nav, states) -> torch.Tensor:
+    x = torch.tensor(states, dtype=F64).expand(nav.runs, len(states), 2)
     return nav.features(x)  # [R, N, K]
 
 
 @pytest.mark.parametrize("agent", ["dyna_simple", "dyna_mixfs"])
-def test_reward_sources_embed_the_goal_and_seed_the_queue(compose_cfg, agent):
-    nav = Navigation(compose_cfg(f"agent={agent}", "reward_sources=true", runs=3), CPU, F64)
+def test_reward_sources_embed_the_goal_and_seed_the_queue(agent):
+    nav = helpers.rollout(compose_cfg(f"agent={agent}", "reward_sources=true", runs=3))
     b, queue = nav.agent.reward.b, nav.agent.planner.queue  # [R, A, K], [R, K]
     phi = goal_features(nav, [[0.75, 0.0]])[:, 0]  # [R, K]
     np.testing.assert_allclose((b * phi.unsqueeze(1)).sum(-1).numpy(), np.ones((3, 4)),
@@ -250,15 +243,15 @@ def test_reward_sources_embed_the_goal_and_seed_the_queue(compose_cfg, agent):
         top = int(phi[r].argmax())
         assert queue[r].nonzero().flatten().tolist() == [top]
         assert float(queue[r, top]) == 1.0  # |R_1|
-    plain = Navigation(compose_cfg(f"agent={agent}", runs=3), CPU, F64).agent
+    plain = helpers.rollout(compose_cfg(f"agent={agent}", runs=3)).agent
     assert not plain.reward.b.any() and not plain.planner.queue.any()
 
 
-def test_several_reward_sources_and_their_priority(compose_cfg):
+def test_several_reward_sources_and_their_priority():
     states, rewards = [[0.75, 0.0], [-0.6, -0.7]], [1.0, -0.5]
-    nav = Navigation(compose_cfg("agent=dyna_mixfs", "reward_sources=true",
+    nav = helpers.rollout(compose_cfg("agent=dyna_mixfs", "reward_sources=true",
                                  f"sources.states={states}", f"sources.rewards={rewards}",
-                                 "sources.priority=0.25", runs=2), CPU, F64)
+                                 "sources.priority=0.25", runs=2))
     phi = goal_features(nav, states)  # [R, 2, K]
     b = nav.agent.reward.b
     for r in range(2):
@@ -267,18 +260,20 @@ def test_several_reward_sources_and_their_priority(compose_cfg):
         tops = sorted(phi[r].argmax(-1).tolist())
         assert nav.agent.planner.queue[r].nonzero().flatten().tolist() == tops
         np.testing.assert_array_equal(nav.agent.planner.queue[r, tops].numpy(), [0.25, 0.25])
-    quiet = Navigation(compose_cfg("agent=dyna_mixfs", "reward_sources=true",
-                                   "sources.seed_queue=false", runs=2), CPU, F64)
+    quiet = helpers.rollout(compose_cfg("agent=dyna_mixfs", "reward_sources=true",
+                                   "sources.seed_queue=false", runs=2))
     assert quiet.agent.reward.b.any() and not quiet.agent.planner.queue.any()
 
 
-def test_q0_ignores_reward_sources(compose_cfg, tmp_path):
-    nav = Navigation(compose_cfg("agent=q0", "reward_sources=true"), CPU, F64)
+def test_q0_ignores_reward_sources(tmp_path):
+    nav = helpers.rollout(compose_cfg("agent=q0", "reward_sources=true"))
     assert nav.agent.reward is None and nav.agent.planner is None
     _, with_sources = run_job(compose_cfg("agent=q0", "reward_sources=true", episodes=4),
                               tmp_path / "a")
     _, without = run_job(compose_cfg("agent=q0", episodes=4), tmp_path / "b")
-    assert with_sources["returns"] == without["returns"] and with_sources["label"] == "Q(0)"
+    assert with_sources["returns"] == without["returns"]
+    assert with_sources["agent"] == without["agent"] == {
+        "planner": "none", "model": None, "update_rule": None, "reward_sources": False}
     assert torch.equal(final_theta(tmp_path / "a"), final_theta(tmp_path / "b"))
 
 
@@ -291,7 +286,7 @@ BAD = [("alpha=-1", "alpha"), ("gamma=1", "gamma"), ("th1=1.5", "th1"), ("th2=-0
 
 
 @pytest.mark.parametrize("override, key", BAD, ids=[b[0] for b in BAD])
-def test_a_bad_value_fails_before_any_work_naming_the_key(compose_cfg, tmp_path, override, key):
+def test_a_bad_value_fails_before_any_work_naming_the_key(tmp_path, override, key):
     out = tmp_path / "job"
     try:
         cfg = compose_cfg(override, tensorboard=True)
@@ -304,23 +299,23 @@ def test_a_bad_value_fails_before_any_work_naming_the_key(compose_cfg, tmp_path,
     assert not out.exists()  # not even a TensorBoard file
 
 
-def test_an_unknown_planner_is_refused_by_hydra(compose_cfg):
+def test_an_unknown_planner_is_refused_by_hydra():
     with pytest.raises(HydraException, match="planner"):
         compose_cfg("planner=foo")
 
 
-def test_a_job_without_tensorboard_creates_its_output_dir(compose_cfg, tmp_path):
+def test_a_job_without_tensorboard_creates_its_output_dir(tmp_path):
     out = tmp_path / "not_yet"
     train(compose_cfg(tensorboard=False), output_dir=out)
     assert (out / "metrics.json").exists() and (out / "final_state.pt").exists()
 
 
-def test_walls_and_sources_with_integer_coordinates_are_accepted(compose_cfg, tmp_path):
+def test_walls_and_sources_with_integer_coordinates_are_accepted(tmp_path):
     # SPEC 3: any list of segments can be given; validate() itself accepts ints as numbers
     cfg = compose_cfg("env.walls=[[0,-1,0,0.5]]", "reward_sources=true",
                       "sources.states=[[0.75,0]]")
-    nav = Navigation(cfg, CPU, F64)
-    assert nav.env.walls.tolist() == [[0.0, -1.0, 0.0, 0.5]]
+    nav = helpers.rollout(cfg)
+    assert nav.task.walls.tolist() == [[0.0, -1.0, 0.0, 0.5]]
 
 
 # --- the app ------------------------------------------------------------------------------------
@@ -353,7 +348,7 @@ def test_the_app_refuses_a_bad_value(tmp_path):
 # --- the agent learns (section 5.2): Dyna-MG(MixFS) reaches the goal on the open map ----------
 
 @pytest.mark.slow
-def test_dyna_mg_mixfs_learns_to_reach_the_goal(compose_cfg, full):
+def test_dyna_mg_mixfs_learns_to_reach_the_goal(full):
     # full: 25 runs x 100 episodes, the goal in most of the last 20 (about 6 s here);
     # reduced: 3 runs x 60 episodes, the goal in most of the last 10 (about 2 s here)
     runs, episodes, tail = (25, 100, 20) if full else (3, 60, 10)
@@ -368,7 +363,7 @@ def test_dyna_mg_mixfs_learns_to_reach_the_goal(compose_cfg, full):
     assert np.median(goal[:, -tail:].mean(axis=1)) > 0.5  # and most runs did, not a few
 
 
-def test_tensorboard_has_each_episode_per_run_and_the_mean(compose_cfg, tmp_path):
+def test_tensorboard_has_each_episode_per_run_and_the_mean(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     out = tmp_path / "job"

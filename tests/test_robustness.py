@@ -15,30 +15,22 @@ import sys
 import time
 from pathlib import Path
 
+import helpers
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
-from mixfs_torch.experiments.navigation import (
-    CHECKPOINT,
-    Navigation,
-    NonFiniteError,
-    Stopped,
-    summary,
-    train,
-    validate,
-)
+from mixfs_torch.config import ConfigError, validate
+from mixfs_torch.experiments.control import Rollout, summary, train
+from mixfs_torch.experiments.hooks import CHECKPOINT, NonFiniteError, Stopped
 from mixfs_torch.logging import load_checkpoint, save_checkpoint, write_json
 
-ROOT = Path(__file__).resolve().parents[1]
-CONF = ROOT / "conf"
+ROOT = helpers.ROOT
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
 APP = [sys.executable, "-m", "mixfs_torch.navigate"]
 
 
 def compose_cfg(*overrides: str):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose("navigate", overrides=list(overrides))
+    return helpers.compose("navigate", *overrides)
 
 
 def app(*overrides: str, timeout: float = 120) -> subprocess.CompletedProcess:
@@ -50,18 +42,18 @@ def read_json(path: Path):
     return json.loads(path.read_text())
 
 
-STEP = Navigation.step
+STEP = Rollout.step
 
 
 def patch_step(monkeypatch, after_step):
-    """``Navigation.step`` that calls ``after_step(nav)`` once each batched step is done (a later
+    """``Rollout.step`` that calls ``after_step(nav)`` once each batched step is done (a later
     call replaces an earlier one)."""
     def step(self):
         done = STEP(self)
         after_step(self)
         return done
 
-    monkeypatch.setattr(Navigation, "step", step)
+    monkeypatch.setattr(Rollout, "step", step)
 
 
 # --- SIGTERM, checkpoint and resume ------------------------------------------------------------
@@ -100,7 +92,7 @@ def test_sigterm_then_resume_gives_the_uninterrupted_job(tmp_path):
     assert at_stop["auc_mean"] is None
     done = [len(run) for run in at_stop["returns"]]
     assert min(done) >= 5 and sum(done) < 2 * 60, done  # stopped after a checkpoint, unfinished
-    steps_at_stop = load_checkpoint(a / CHECKPOINT)["navigation"]["steps"]
+    steps_at_stop = load_checkpoint(a / CHECKPOINT)["rollout"]["steps"]
     assert steps_at_stop > 0
     assert f"resume={a}" in (tmp_path / "a.err").read_text()
 
@@ -118,17 +110,17 @@ def test_sigterm_then_resume_gives_the_uninterrupted_job(tmp_path):
 @pytest.mark.parametrize("agent", ["q0", "dyna_simple", "dyna_mixfs"])
 def test_navigation_state_round_trip_continues_bit_for_bit(tmp_path, agent):
     cfg = compose_cfg("runs=2", "episodes=6", f"agent={agent}")
-    device, dtype = validate(cfg)
-    nav = Navigation(cfg, device, dtype)
+    validate(cfg)
+    nav = helpers.rollout(cfg)
     for _ in range(40):
         nav.step()
     assert not nav.finished
-    save_checkpoint(tmp_path / CHECKPOINT, {"navigation": nav.state_dict()})
+    save_checkpoint(tmp_path / CHECKPOINT, {"rollout": nav.state_dict()})
 
-    fresh = Navigation(cfg, device, dtype)
+    fresh = helpers.rollout(cfg)
     for _ in range(7):  # whatever state it had is overwritten by the load
         fresh.step()
-    fresh.load_state_dict(load_checkpoint(tmp_path / CHECKPOINT)["navigation"])
+    fresh.load_state_dict(load_checkpoint(tmp_path / CHECKPOINT)["rollout"])
     assert fresh.steps == 40
 
     taken = {id(nav): 0, id(fresh): 0}
@@ -171,7 +163,7 @@ def test_sigterm_in_process_saves_and_resume_continues(tmp_path, monkeypatch):
     assert f"resume={tmp_path / 'a'}" in str(err.value)
     assert signal.getsignal(signal.SIGTERM) == sigterm_before  # handler given back
     assert read_json(tmp_path / "a" / "metrics.json")["status"] == "stopped by SIGTERM"
-    assert load_checkpoint(tmp_path / "a" / CHECKPOINT)["navigation"]["steps"] == k
+    assert load_checkpoint(tmp_path / "a" / CHECKPOINT)["rollout"]["steps"] == k
 
     steps.clear()
     patch_step(monkeypatch, lambda nav: steps.append(nav.steps))
@@ -268,7 +260,8 @@ def test_resume_refuses_a_crafted_checkpoint(tmp_path):
     assert not marker.exists()
     assert sorted(p.name for p in job.iterdir()) == [CHECKPOINT]  # nothing written there
 
-    with pytest.raises(FileNotFoundError, match=str(tmp_path / "empty")):
+    # a directory without a checkpoint is a bad value of resume, refused by name
+    with pytest.raises(ConfigError, match=f"'resume' = '{tmp_path / 'empty'}'"):
         train(compose_cfg(f"resume={tmp_path / 'empty'}"))
 
 
@@ -349,7 +342,7 @@ NAN_AT = 30  # the batched step after which a NaN is injected into run 1
 
 def poison(tensors: list[str]):
     """Set entry 0 of run 1 of each named agent tensor to NaN after step ``NAN_AT``."""
-    def after_step(nav: Navigation) -> None:
+    def after_step(nav: Rollout) -> None:
         if nav.steps == NAN_AT:
             state = nav.agent.state_dict(keep_vars=True)
             for name in tensors:
@@ -367,7 +360,7 @@ def test_guard_stop_names_run_step_and_tensor(tmp_path, monkeypatch, agent, tens
     message = str(err.value)
     assert isinstance(err.value, FloatingPointError)
     assert read_json(tmp_path / "metrics.json")["status"] == "stopped: non-finite"
-    state = load_checkpoint(tmp_path / CHECKPOINT)["navigation"]
+    state = load_checkpoint(tmp_path / CHECKPOINT)["rollout"]
     assert not bool(torch.isfinite(state["agent"][tensor][1]).all())
     assert "run 1 " in message and tensor in message, message
     assert "run 0 " not in message and "run 2 " not in message, message
@@ -378,18 +371,16 @@ def test_guard_stop_names_run_step_and_tensor(tmp_path, monkeypatch, agent, tens
 
 @pytest.mark.parametrize("mode", ["stop", "drop"])
 def test_a_hit_between_two_checks_is_replayed_to_its_exact_step(tmp_path, monkeypatch, mode):
-    # the guard looks only every GUARD_EVERY steps (and before anything is written); a NaN
+    # the guard looks only every guard_every steps (and before anything is written); a NaN
     # that appears in between is found later, and the job goes back and steps to it again
-    import mixfs_torch.experiments.navigation as navigation
-
-    monkeypatch.setattr(navigation, "GUARD_EVERY", 10_000)
     cfg = compose_cfg("runs=3", "episodes=6", "agent=dyna_mixfs", f"on_nonfinite={mode}",
-                      "tensorboard=false", "log_every=10000", "checkpoint_every=100")
+                      "tensorboard=false", "log_every=10000", "checkpoint_every=100",
+                      "guard_every=10000")
     clean = train(cfg)
     taken: list[int] = []
     inject = poison(["model.dF"])
 
-    def after_step(nav: Navigation) -> None:
+    def after_step(nav: Rollout) -> None:
         taken.append(nav.steps)
         inject(nav)
 
@@ -398,7 +389,7 @@ def test_a_hit_between_two_checks_is_replayed_to_its_exact_step(tmp_path, monkey
         with pytest.raises(NonFiniteError) as err:
             train(cfg, tmp_path)
         assert f"batched step {NAN_AT} " in str(err.value)
-        assert load_checkpoint(tmp_path / CHECKPOINT)["navigation"]["steps"] == NAN_AT
+        assert load_checkpoint(tmp_path / CHECKPOINT)["rollout"]["steps"] == NAN_AT
     else:
         metrics = train(cfg, tmp_path)
         [dropped] = metrics["dropped_runs"]
@@ -436,7 +427,7 @@ def test_guard_drop_keeps_the_other_runs(tmp_path, monkeypatch, agent, tensors):
 def test_guard_drop_of_every_run_still_writes_its_metrics(tmp_path, monkeypatch):
     cfg = compose_cfg("runs=2", "episodes=4", "agent=q0", "on_nonfinite=drop")
 
-    def poison_all(nav: Navigation) -> None:
+    def poison_all(nav: Rollout) -> None:
         if nav.steps == 10:
             nav.agent.q.theta[:, 0, 0] = math.nan
 

@@ -48,7 +48,7 @@ def bench_agents(repeats: int, episodes: int, overrides: list[str],
     import torch
     from hydra import compose, initialize_config_dir
 
-    from mixfs_torch.experiments.navigation import Navigation
+    from mixfs_torch.experiments.control import rollout_from_config
 
     torch.set_num_threads(1)
     rows = []
@@ -60,7 +60,7 @@ def bench_agents(repeats: int, episodes: int, overrides: list[str],
                                                       f"episodes={episodes}", *overrides])
             samples = []
             for _ in range(repeats):
-                nav = Navigation(cfg, torch.device("cpu"), torch.float64)
+                nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
                 t0 = time.perf_counter()
                 while not nav.finished:
                     nav.step()

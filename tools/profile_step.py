@@ -6,7 +6,8 @@
 
 Each part is timed where it is called (a part called inside another, like the transition
 matrix inside the planner, counts in both). The numerical guard runs every ``GUARD_EVERY``
-steps, as in a job. Timings on a shared machine vary by 10 to 20%; compare parts of one run.
+steps (``guard_every``), as in a job. Timings on a shared machine vary by 10 to 20%; compare parts
+of one run.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def profile(agent: str, episodes: int, runs: int) -> None:
 
     from mixfs_torch.agent import DynaMG, LinearQ
     from mixfs_torch.envs.maze2d import BatchedMaze2D
-    from mixfs_torch.experiments import navigation
+    from mixfs_torch.experiments.control import Rollout, rollout_from_config
     from mixfs_torch.features import NGnet
     from mixfs_torch.models import DynamicsModel, MixFS, RewardModel, SimpleDynamics
 
@@ -36,7 +37,7 @@ def profile(agent: str, episodes: int, runs: int) -> None:
     parts = [(DynaMG, "plan"), (DynaMG, "_sweep_sequential"), (DynaMG, "put_features"),
              (DynamicsModel, "transition_matrix"), (SimpleDynamics, "update"), (MixFS, "update"),
              (RewardModel, "update"), (LinearQ, "update"), (LinearQ, "act"), (NGnet, "forward"),
-             (BatchedMaze2D, "step"), (navigation.Navigation, "nonfinite")]
+             (BatchedMaze2D, "step"), (Rollout, "nonfinite")]
     originals = []
     for cls, name in parts:
         original = getattr(cls, name)
@@ -55,11 +56,11 @@ def profile(agent: str, episodes: int, runs: int) -> None:
         with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
             cfg = compose("navigate", overrides=[f"agent={agent}", f"episodes={episodes}",
                                                  f"runs={runs}"])
-        nav = navigation.Navigation(cfg, torch.device("cpu"), torch.float64)
+        nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
         t0 = time.perf_counter()
         while not nav.finished:
             nav.step()
-            if nav.steps % navigation.GUARD_EVERY == 0:
+            if nav.steps % cfg.guard_every == 0:
                 nav.nonfinite()
         total = time.perf_counter() - t0
     finally:

@@ -1,0 +1,236 @@
+"""One validation layer: every key of every config group, given a value its rule refuses through
+the command line, ends the job cleanly (status 2, one line naming the full key, no traceback,
+no job directory), and the rules themselves say what they say.
+
+The cases are made from the schema (``mixfs_torch.schema``): every key that has a rule, with
+each value the rule gives as refused (``Rule.outside``), under every option of every group.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+import textwrap
+import typing
+
+import helpers
+import pytest
+from omegaconf import OmegaConf
+
+from mixfs_torch import rules, schema
+from mixfs_torch.config import ConfigError, keys, validate
+
+# the options of each group under each app, and what shrinks a job that would wrongly start
+APPS = {
+    "navigate": (schema.NavigateConfig, {"model": ["simple", "mixfs"],
+                                         "planner": ["dyna_mg", "none"], "env": ["maze2d"]},
+                 {"runs": "1", "episodes": "1", "tensorboard": "false"}),
+    "accuracy": (schema.AccuracyConfig, {"model": ["simple", "mixfs"], "env": ["line1d"]},
+                 {"runs": "1", "n_samples": "[10]", "tensorboard": "false"}),
+}
+
+
+def keyed_rules(cls: type, prefix: str = "", groups: dict | None = None):
+    """``(group choices, full key, rule)`` of every ruled key under ``cls``."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        kind, full = hints[f.name], prefix + f.name
+        if dataclasses.is_dataclass(kind):
+            yield from keyed_rules(kind, f"{full}.", groups)
+        elif groups and f.name in groups:
+            for option in groups[f.name]:
+                sub = schema.GROUPS[f.name][f"{option}_schema"]
+                for choice, key, rule in keyed_rules(sub, f"{full}."):
+                    yield [f"{f.name}={option}", *choice], key, rule
+        if f.metadata.get("rule") is not None:
+            yield [], full, f.metadata["rule"]
+
+
+CASES = [(app, choice, key, value)
+         for app, (primary, groups, _) in APPS.items()
+         for choice, key, rule in keyed_rules(primary, groups=groups)
+         for value in rule.outside]
+
+
+def case_id(case) -> str:
+    app, choice, key, value = case
+    return " ".join([app, *choice, f"{key}={value}"])
+
+
+def test_the_cases_cover_every_group_and_the_keys_that_were_missed():
+    keys_seen = {(app, key) for app, _, key, _ in CASES}
+    for group_key in ("planner.th1", "planner.n_plan", "model.alpha", "env.start", "env.walls",
+                      "env.max_steps", "env.goal_radius", "sources.priority", "th1",
+                      "planner.order", "model.update_rule", "guard_every", "last_episodes"):
+        assert ("navigate", group_key) in keys_seen, group_key
+    for group_key in ("model.lambda_x", "env.system.grid_step", "env.features.sigma",
+                      "n_samples"):
+        assert ("accuracy", group_key) in keys_seen, group_key
+    assert len(CASES) > 100
+
+
+# --- through the command line, as a user runs it --------------------------------------------------
+
+RUNNER = textwrap.dedent("""
+    import contextlib, io, json, os, sys
+    from hydra.core.global_hydra import GlobalHydra
+    import mixfs_torch.accuracy, mixfs_torch.navigate
+    mains = {"navigate": mixfs_torch.navigate.main, "accuracy": mixfs_torch.accuracy.main}
+    results = []
+    for case in json.load(sys.stdin):
+        sys.argv = [case["app"], *case["overrides"]]
+        err, out, code = io.StringIO(), io.StringIO(), 0
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+            try:
+                mains[case["app"]]()
+            except SystemExit as stop:
+                code = stop.code
+        GlobalHydra.instance().clear()
+        results.append({"code": code, "stderr": err.getvalue(), "stdout": out.getvalue(),
+                        "job_dir_left": os.path.exists(case["dir"])})
+    print(json.dumps(results))
+""")
+
+
+@pytest.fixture(scope="module")
+def app_results(tmp_path_factory):
+    """Every case run by the apps' own ``main`` with its command line, all in one process (a
+    process per case would cost a torch import each)."""
+    base = tmp_path_factory.mktemp("cases")
+    jobs = []
+    for n, (app, choice, key, value) in enumerate(CASES):
+        shrink = [f"{k}={v}" for k, v in APPS[app][2].items() if k != key]
+        job_dir = base / f"job{n}"
+        jobs.append({"app": app, "dir": str(job_dir),
+                     "overrides": [*choice, f"{key}={value}", *shrink,
+                                   f"hydra.run.dir={job_dir}"]})
+    done = subprocess.run([sys.executable, "-c", RUNNER], input=json.dumps(jobs), cwd=base,
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return dict(zip(map(case_id, CASES), json.loads(done.stdout.splitlines()[-1]), strict=True))
+
+
+@pytest.mark.parametrize("case", CASES, ids=map(case_id, CASES))
+def test_every_refused_value_ends_the_job_cleanly_naming_its_key(app_results, case):
+    _, _, key, value = case
+    result = app_results[case_id(case)]
+    assert result["code"] == 2, result["stderr"]
+    lines = [line for line in result["stderr"].splitlines() if f"config key '{key}' = " in line]
+    assert lines and "is not allowed: " in lines[0], result["stderr"]
+    assert "Traceback" not in result["stderr"]
+    assert result["stdout"] == ""
+    assert not result["job_dir_left"]
+
+
+# --- the same rule however the value arrives -----------------------------------------------------
+
+def test_a_top_level_key_and_the_group_key_it_feeds_are_both_named():
+    with pytest.raises(ConfigError) as err:
+        validate(helpers.compose("navigate", "th1=5"))
+    assert str(err.value).splitlines() == [
+        "config key 'th1' = 5.0 is not allowed: a number in [0, 1]",
+        "config key 'planner.th1' = 5.0 (set by 'th1') is not allowed: a number in [0, 1]"]
+    with pytest.raises(ConfigError) as err:
+        validate(helpers.compose("navigate", "planner.th1=5"))
+    assert str(err.value) == "config key 'planner.th1' = 5.0 is not allowed: a number in [0, 1]"
+
+
+def test_a_preset_value_is_checked_like_a_command_line_one(tmp_path):
+    preset = tmp_path / "conf"
+    (preset / "experiment").mkdir(parents=True)
+    (preset / "experiment" / "bad.yaml").write_text("# @package _global_\nsources:\n"
+                                                    "  priority: -3\n")
+    cfg = helpers.compose("navigate", f"hydra.searchpath=[file://{preset}]", "experiment=bad")
+    with pytest.raises(ConfigError, match="'sources.priority' = -3.0 is not allowed: null, or "
+                                          "a number > 0"):
+        validate(cfg)
+
+
+def test_the_constructors_refuse_in_the_same_words():
+    from mixfs_torch.agent import DynaMG
+
+    with pytest.raises(rules.BadValue, match=r"^th1 = 5 is not allowed: a number in \[0, 1\]$"):
+        DynaMG(1, 4, 5, th1=5, th2=0.3, gamma=0.9, alpha=0.1)
+    with pytest.raises(ConfigError, match="^config key 'planner.th1' = 5 is not allowed: "
+                                          r"a number in \[0, 1\]$"):
+        with keys("planner."):
+            DynaMG(1, 4, 5, th1=5, th2=0.3, gamma=0.9, alpha=0.1)
+
+
+def test_a_value_only_the_task_can_judge_is_refused_by_its_key(tmp_path):
+    # the source points' dimension is the task's: refused while the job is built, before a step
+    from mixfs_torch.experiments.control import train
+
+    cfg = helpers.compose("navigate", "reward_sources=true", "sources.states=[[0.5,0,1]]",
+                          runs=1, episodes=1)
+    with pytest.raises(ConfigError, match="'sources.states' = .* the task's 2 coordinates"):
+        train(cfg, tmp_path / "job")
+    assert not (tmp_path / "job").exists()
+
+
+def test_a_sweep_fails_only_the_bad_job_without_a_traceback(tmp_path):
+    sweep = tmp_path / "sweep"
+    done = subprocess.run([sys.executable, "-m", "mixfs_torch.navigate", "-m",
+                           "hydra/launcher=basic", "th2=7,0.3", "runs=1", "episodes=1",
+                           f"hydra.sweep.dir={sweep}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode != 0
+    assert "config key 'th2' = 7.0 is not allowed" in done.stderr
+    assert "Traceback" not in done.stderr
+    jobs = sorted(p.parent.parent.name for p in sweep.rglob("metrics.json"))
+    assert jobs == ["episodes=1,runs=1,th2=0.3"]
+    assert not (sweep / "episodes=1,runs=1,th2=7").exists()
+
+
+# --- the rules -----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("rule, good, bad", [
+    (rules.number(0, 1), [0, 0.5, 1], [-0.1, 1.1, float("nan"), True, "0.5"]),
+    (rules.number(0, 1, high_open=True), [0, 0.99], [1, -1e-9]),
+    (rules.number(0, low_open=True), [1e-12, 3], [0, -1, float("inf")]),
+    (rules.integer(1), [1, 7], [0, -1, 1.0, True]),
+    (rules.one_of(["a", "b"]), ["a", "b"], ["c", None]),
+    (rules.optional(rules.integer(1)), [None, 2], [0]),
+    (rules.segments(), [None, [], [[0, 0, 1, 1]]], [[[0, 0, 0, 0]], [[0, 0, 1]], [0.5]]),
+    (rules.points(), [[[1.0, 2.0]], [[0, 0], [1, 1]]], [[], [[0, 0], [1]], [[float("nan")]]]),
+])
+def test_rules_pass_what_they_allow_and_refuse_the_rest(rule, good, bad):
+    for value in good:
+        assert rule.ok(value), value
+    for value in bad:
+        assert not rule.ok(value), value
+
+
+def test_rules_with_siblings_read_them():
+    inside = rules.point_inside("bound", 2)
+    assert inside.ok([0.5, -0.5], bound=1.0) and not inside.ok([0.5, -1.5], bound=1.0)
+    assert inside.words(bound=2.0) == "a point of 2 numbers, each in [-2.0, 2.0]"
+    with pytest.raises(rules.BadValue, match=r"walls\[1\] = \[0, 0, 0, 0\]"):
+        rules.segments().check("walls", [[0, 0, 1, 1], [0, 0, 0, 0]])
+
+
+def test_every_choice_rule_is_its_table():
+    from mixfs_torch.choices import DTYPES, OnNonFinite, PlanOrder, UpdateRule
+    from mixfs_torch.envs.maps import MAPS
+
+    def allowed(cls, name):
+        return rules.rule_of(cls, name)
+
+    for cls, name, table in ((schema.DynaMGConfig, "order", [o.value for o in PlanOrder]),
+                             (schema.MixFSConfig, "update_rule", [u.value for u in UpdateRule]),
+                             (schema.Maze2DConfig, "map", list(MAPS)),
+                             (schema.CommonConfig, "dtype", list(DTYPES)),
+                             (schema.NavigateConfig, "on_nonfinite",
+                              [o.value for o in OnNonFinite])):
+        rule = allowed(cls, name)
+        assert all(rule.ok(choice) for choice in table) and not rule.ok("no_such_choice")
+
+
+def test_a_resumed_config_is_checked_against_the_schema():
+    plain = OmegaConf.create(OmegaConf.to_container(helpers.compose("navigate", "runs=0")))
+    with pytest.raises(ConfigError, match="'runs' = 0"):
+        validate(plain, schema.NavigateConfig)
+    with pytest.raises(TypeError, match="structured config"):
+        validate(plain)

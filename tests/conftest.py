@@ -2,12 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
 from hydra.core.global_hydra import GlobalHydra
-
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 
 def pytest_addoption(parser: pytest.Parser) -> None:
@@ -19,11 +15,6 @@ def pytest_addoption(parser: pytest.Parser) -> None:
 def full(request: pytest.FixtureRequest) -> bool:
     """True under ``pytest --full``: slow tests use the paper's sizes, not a reduced form."""
     return bool(request.config.getoption("--full"))
-
-
-@pytest.fixture
-def conf_dir() -> str:
-    return CONF_DIR
 
 
 @pytest.fixture(autouse=True)

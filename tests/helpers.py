@@ -18,13 +18,14 @@ CONF_DIR = str(ROOT / "conf")
 CPU, F64 = torch.device("cpu"), torch.float64
 
 
-def compose(app: str, *overrides: str, **values: Any) -> DictConfig:
+def compose(app: str, *overrides: str, hydra: bool = False, **values: Any) -> DictConfig:
     """The real config of ``app`` (``conf/<app>.yaml``) with ``overrides``, as the command line
     gives them. ``values`` shrink it (``runs=2, tensorboard=False``): each is set inside
-    ``open_dict`` unless an override sets that key itself."""
+    ``open_dict`` unless an override sets that key itself. ``hydra=True`` gives Hydra's own
+    config (``hydra.*``) beside the app's."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = hydra_compose(app, overrides=list(overrides))
+        cfg = hydra_compose(app, overrides=list(overrides), return_hydra_config=hydra)
     given = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
     with open_dict(cfg):
         for key, value in values.items():

@@ -11,11 +11,8 @@ import helpers
 import numpy as np
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
-from hydra.core.global_hydra import GlobalHydra
 from hydra.errors import ConfigCompositionException, HydraException
 from hydra.utils import instantiate
-from omegaconf import open_dict
 
 from mixfs_torch.config import ConfigError
 from mixfs_torch.envs.line1d import Line1D
@@ -25,7 +22,6 @@ from mixfs_torch.models import MixFS, SimpleDynamics, UpdateRule
 from mixfs_torch.seeding import run_generators
 
 F64 = torch.float64
-CONF = Path(__file__).resolve().parents[1] / "conf"
 MUS = [-2.0, -1.0, 0.0, 1.0, 2.0]
 VAR = 1 / 9
 GRID = [-2.5 + 0.02 * i for i in range(251)]
@@ -130,21 +126,13 @@ def reference_rms(kind: str, xs: np.ndarray, checkpoints: list[int], alpha: floa
 
 @pytest.fixture
 def compose_cfg():
-    """``compose_cfg(*overrides, **shrink)``: the real config, shrunk inside ``open_dict``."""
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        def _compose(*overrides: str, runs=2, n_samples=(10, 20), tensorboard=False):
-            cfg = compose("accuracy", overrides=list(overrides))
-            given = {o.split("=", 1)[0] for o in overrides}
-            with open_dict(cfg):
-                for key, value in (("runs", runs), ("n_samples", list(n_samples)),
-                                   ("tensorboard", tensorboard)):
-                    if key not in given:
-                        cfg[key] = value
-            return cfg
+    """``compose_cfg(*overrides, **shrink)``: the real config, shrunk where the overrides do not
+    set the key themselves."""
+    def _compose(*overrides: str, runs=2, n_samples=(10, 20), tensorboard=False):
+        return helpers.compose("accuracy", *overrides, runs=runs, n_samples=list(n_samples),
+                               tensorboard=tensorboard)
 
-        yield _compose
-    GlobalHydra.instance().clear()
+    return _compose
 
 
 @pytest.mark.parametrize("model", ["simple", "mixfs"])
@@ -169,10 +157,12 @@ def test_evaluating_a_stream_at_n_is_a_run_with_n_samples(compose_cfg):
 
 MODELS = {"simple": (SimpleDynamics, None), "mixfs": (MixFS, UpdateRule.two_step),
           "mixfs_autograd": (MixFS, UpdateRule.autograd)}
+IDENTITY = {"simple": ("simple", None), "mixfs": ("mixfs", "two_step"),
+            "mixfs_autograd": ("mixfs", "autograd")}  # metrics.json's model, update_rule
 
 
 def test_defaults_are_the_papers(compose_cfg):
-    cfg = compose("accuracy")  # inside the fixture's Hydra context, not shrunk
+    cfg = helpers.compose("accuracy")
     assert cfg.runs == 10 and cfg.alpha == 0.1 and cfg.dtype == "float64"
     assert list(cfg.n_samples) == list(range(10, 2001, 10))
     assert [c[0] for c in cfg.env.features.centres] == MUS
@@ -201,7 +191,11 @@ def test_every_option_composes_instantiates_and_trains(compose_cfg, tmp_path, mo
     out = tmp_path / "job"
     returned = train(cfg, output_dir=out)
     metrics = json.loads((out / "metrics.json").read_text())
-    assert {"n_samples", "rms_mean", "rms_runs", "config"} <= metrics.keys()
+    assert {"model", "update_rule", "task", "n_samples", "rms_mean", "rms_runs",
+            "config"} <= metrics.keys()
+    # what the model is, from the fields alone
+    assert (metrics["model"], metrics["update_rule"]) == IDENTITY[model]
+    assert metrics["task"]["env"] == "line1d" and metrics["task"]["slope"] == 1.2
     assert metrics["n_samples"] == [10, 20]
     rms_runs = np.array(metrics["rms_runs"])
     assert rms_runs.shape == (2, 2) and np.all(np.isfinite(rms_runs)) and np.all(rms_runs > 0)

@@ -9,7 +9,10 @@ slides by (0.03 * 0.2 / 1.48) w = (0.0012, -0.0072) / 1.48, an up sub-step (0, 0
 from __future__ import annotations
 
 import importlib
+import json
 import math
+import subprocess
+import sys
 import warnings
 
 import gymnasium
@@ -289,3 +292,20 @@ def test_batched_float32_follows_float64():
         assert out32[0].dtype == out32[1].dtype == torch.float32
         _assert_close(out32[0], out64[0], atol=1e-5)
         assert torch.equal(out32[2], out64[2]) and torch.equal(out32[3], out64[3])
+
+
+def test_importing_the_package_registers_the_maze_in_a_fresh_interpreter():
+    # Gymnasium's convention: import the package, then make its env by id
+    code = ("import json, sys, mixfs_torch, gymnasium\n"
+            "torch_loaded = 'torch' in sys.modules\n"  # a sweep's launching process starts fast
+            "env = gymnasium.make('mixfs_torch/Maze2D-v0', map='open')\n"
+            "obs, _ = env.reset(seed=0)\n"
+            "print(json.dumps({'torch': torch_loaded, 'env': type(env.unwrapped).__name__,\n"
+            "                  'walls': env.unwrapped.task.walls, 'obs': obs.tolist()}))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr
+    made = json.loads(done.stdout)
+    assert made["torch"] is False
+    assert made["env"] == "Maze2DEnv" and made["walls"] == []
+    np.testing.assert_allclose(made["obs"], [-0.8, 0.1], rtol=1e-7)

@@ -70,6 +70,7 @@ OPTIONS = [
     (["model=mixfs_autograd"], "Dyna-MG(MixFS, autograd)", MixFS, UpdateRule.autograd,
      "sequential"),
     (["planner.order=parallel"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "parallel"),
+    (["planner.order=reference"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step, "reference"),
     (["n_plan=0"], "Q(0)", None, None, None),
     (["env=maze2d", "env.map=wall"], "Dyna-MG(MixFS)", MixFS, UpdateRule.two_step,
      "sequential"),

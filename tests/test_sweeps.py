@@ -13,8 +13,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import helpers
 import pytest
-from hydra import compose, initialize_config_dir
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
 
@@ -128,9 +128,8 @@ def test_joblib_jobs_run_in_processes_of_their_own(sweep, app):
 
 # --- the configs alone: no job runs ---------------------------------------------------------
 
-def _hydra_cfg(conf_dir: str, app: str, overrides: list[str]):
-    with initialize_config_dir(config_dir=conf_dir, version_base="1.3"):
-        return compose(app, overrides=overrides, return_hydra_config=True).hydra
+def _hydra_cfg(app: str, overrides: list[str]):
+    return helpers.compose(app, *overrides, hydra=True).hydra
 
 
 @pytest.mark.parametrize(("app", "overrides", "subdir"), [
@@ -143,23 +142,23 @@ def _hydra_cfg(conf_dir: str, app: str, overrides: list[str]):
     ("accuracy", ["experiment=fig2", "seed=1"], "experiment=fig2/seed=1"),
     ("navigate", ["experiment=fig4", "seed=1"], "experiment=fig4/seed=1"),
 ])
-def test_job_folder_is_named_after_its_overrides_then_the_seed(conf_dir, tmp_path, app,
+def test_job_folder_is_named_after_its_overrides_then_the_seed(tmp_path, app,
                                                                 overrides, subdir):
-    hydra_cfg = _hydra_cfg(conf_dir, app, overrides)
+    hydra_cfg = _hydra_cfg(app, overrides)
     # how Hydra's run_job makes a job's output dir from the sweep dir and subdir
     job_dir = os.path.abspath(os.path.join(tmp_path, str(hydra_cfg.sweep.subdir)))
     assert job_dir == str(tmp_path / subdir)
 
 
 @apps
-def test_launcher_presets_compose(conf_dir, app):
-    local = _hydra_cfg(conf_dir, app, ["hydra/launcher=local"]).launcher
+def test_launcher_presets_compose(app):
+    local = _hydra_cfg(app, ["hydra/launcher=local"]).launcher
     assert local._target_.endswith("JoblibLauncher")
     assert (local.n_jobs, local.backend) == (2, "loky")
-    slurm = _hydra_cfg(conf_dir, app, ["hydra/launcher=slurm", "hydra.sweep.dir=/sweep"]).launcher
+    slurm = _hydra_cfg(app, ["hydra/launcher=slurm", "hydra.sweep.dir=/sweep"]).launcher
     assert slurm._target_.endswith("SlurmLauncher")
     assert slurm.partition is None and (slurm.cpus_per_task, slurm.nodes) == (1, 1)
     assert slurm.submitit_folder == "/sweep/.submitit/%j"
-    here = _hydra_cfg(conf_dir, app, ["hydra/launcher=local_submitit"]).launcher
+    here = _hydra_cfg(app, ["hydra/launcher=local_submitit"]).launcher
     assert here._target_.endswith("submitit_launcher.LocalLauncher")
     assert here.cpus_per_task == 1

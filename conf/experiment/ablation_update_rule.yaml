@@ -7,7 +7,7 @@
 #   python -m mixfs_torch.accuracy -m experiment=ablation_update_rule             # Fig. 2: 2 jobs
 #   python -m mixfs_torch.navigate -m experiment=ablation_update_rule reward_sources=false,true
 #                                                                                 # Figs. 4, 5: 4 jobs
-#   python tools/plot_ablation.py ACCURACY_SWEEP_DIR NAVIGATION_SWEEP_DIR --out docs/ablation.png
+#   python -m mixfs_torch.analysis.ablation ACCURACY_SWEEP_DIR NAVIGATION_SWEEP_DIR --out docs/ablation.png
 # Runs with the same seed and run index share their basis and random streams whatever the rule,
 # so the plot script also reports the per-run paired difference autograd - two-step.
 hydra:

@@ -10,3 +10,4 @@ th2: ${th2}
 gamma: ${gamma}
 alpha: ${alpha}
 order: sequential   # sequential (Alg. 1, the definition) | parallel (all at once, approximate)
+                    # | reference (Alg. 1 written out j by j: the plain twin of sequential, slow)

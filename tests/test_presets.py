@@ -1,0 +1,91 @@
+"""What the presets are: every agent preset says in metrics.json what it is, and every experiment
+preset runs, tiny, through its app as a user starts it."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import helpers
+import pytest
+
+from mixfs_torch.experiments.control import train
+
+AGENT_DIR, EXPERIMENT_DIR = helpers.ROOT / "conf" / "agent", helpers.ROOT / "conf" / "experiment"
+
+# what each agent preset is (SPEC 7 and the README), written out: metrics.json's "agent"
+AGENTS = {
+    "q0": {"planner": "none", "model": None, "update_rule": None},
+    "dyna_simple": {"planner": "dyna_mg", "model": "simple", "update_rule": None},
+    "dyna_mixfs": {"planner": "dyna_mg", "model": "mixfs", "update_rule": "two_step"},
+    "dyna_mixfs_autograd": {"planner": "dyna_mg", "model": "mixfs", "update_rule": "autograd"},
+}
+
+
+def test_every_agent_preset_is_in_the_table():
+    assert sorted(p.stem for p in AGENT_DIR.glob("*.yaml")) == sorted(AGENTS)
+
+
+@pytest.mark.parametrize("sources", [False, True], ids=["plain", "reward_sources"])
+@pytest.mark.parametrize("agent", sorted(AGENTS))
+def test_metrics_say_what_the_agent_and_the_task_are(tmp_path, agent, sources):
+    cfg = helpers.compose("navigate", f"agent={agent}", f"reward_sources={str(sources).lower()}",
+                          runs=2, episodes=1, tensorboard=False)
+    train(cfg, tmp_path)
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    # Q(0) has no reward model for sources to set: it is the same agent either way
+    expected = {**AGENTS[agent], "reward_sources": sources and agent != "q0"}
+    assert metrics["agent"] == expected
+    assert metrics["task"] == {
+        "env": "maze2d", "map": "wall", "walls": [[-0.1, 1.0, 0.1, -0.2]], "start": [-0.8, 0.1],
+        "goal": [0.75, 0.0], "goal_radius": 0.15, "bound": 1.0, "substep": 0.03,
+        "n_substeps": 10, "max_steps": 100, "goal_reward": 1.0, "out_reward": -0.5,
+        "action_cost": -0.003}
+    assert "label" not in metrics  # names are made from these fields, for figures only
+
+
+def test_a_custom_maze_is_recorded_as_drawn(tmp_path):
+    cfg = helpers.compose("navigate", "agent=q0", "env.map=open",
+                          "env.walls=[[0,-1,0,0.5],[0.3,0.3,0.6,0.3]]", runs=1, episodes=1,
+                          tensorboard=False)
+    metrics = train(cfg, tmp_path)
+    assert metrics["task"]["walls"] == [[0.0, -1.0, 0.0, 0.5], [0.3, 0.3, 0.6, 0.3]]
+
+
+# every experiment preset, the apps it is for, and the agents its sweep makes
+PRESETS = {
+    "fig2": {"accuracy": [("simple", None), ("mixfs", "two_step"), ("mixfs", "autograd")]},
+    "fig4": {"navigate": ["q0", "dyna_simple", "dyna_mixfs"]},
+    "fig5": {"navigate": ["q0", "dyna_simple", "dyna_mixfs"]},
+    "ablation_update_rule": {"accuracy": [("mixfs", "two_step"), ("mixfs", "autograd")],
+                             "navigate": ["dyna_mixfs", "dyna_mixfs_autograd"]},
+}
+TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"]}
+
+
+def test_every_experiment_preset_is_in_the_table():
+    assert sorted(p.stem for p in EXPERIMENT_DIR.glob("*.yaml")) == sorted(PRESETS)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset, app", [(p, a) for p, apps in PRESETS.items() for a in apps])
+def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
+    sweep = tmp_path / "sweep"
+    done = subprocess.run([sys.executable, "-m", f"mixfs_torch.{app}", "-m",
+                           f"experiment={preset}", "hydra/launcher=basic", *TINY[app],
+                           f"hydra.sweep.dir={sweep}"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    jobs = [json.loads(p.read_text()) for p in sorted(sweep.rglob("metrics.json"))]
+    if app == "accuracy":
+        found = sorted((m["model"], m["update_rule"]) for m in jobs)
+        expected = sorted(PRESETS[preset][app])
+    else:
+        found = sorted((m["agent"]["planner"], m["agent"]["model"], m["agent"]["update_rule"])
+                       for m in jobs)
+        expected = sorted((AGENTS[a]["planner"], AGENTS[a]["model"], AGENTS[a]["update_rule"])
+                          for a in PRESETS[preset][app])
+        assert {m["agent"]["reward_sources"] for m in jobs if m["agent"]["model"]} == {
+            preset == "fig5"}
+    assert found == expected

@@ -251,18 +251,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="PNG to write (default: %(default)s)")
     parser.add_argument("--title", default="MixFS update rule: two-step (Alg. 2) vs autograd",
                         help="figure title (default: %(default)s)")
-    parser.add_argument("--smooth", type=int, default=0, metavar="N",
-                        help="show a trailing moving average over N episodes of each learning "
-                             "curve (default: off; the table is never smoothed)")
-    parser.add_argument("--last", type=int, metavar="N",
-                        help="episodes at the end that the table's 'last episodes' rows average "
-                             "(default: the jobs' config.last_episodes)")
+    navigation.add_episode_options(parser)
     parser.add_argument("--table-only", action="store_true", help="print the table, no figure")
-    args = parser.parse_args(argv)
-    if args.smooth < 0:
-        parser.error(f"--smooth must be >= 0, got {args.smooth}")
-    if args.last is not None and args.last < 1:
-        parser.error(f"--last must be >= 1, got {args.last}")
+    args = navigation.check_episode_options(parser, parser.parse_args(argv))
     sweeps.setup_logging()
     try:
         accuracy = accuracy_panel(args.accuracy)

@@ -248,6 +248,25 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
     plt.close(fig)
 
 
+def add_episode_options(parser: argparse.ArgumentParser) -> None:
+    """``--smooth N`` and ``--last N``, which every tool that draws learning curves takes."""
+    parser.add_argument("--smooth", type=int, default=0, metavar="N",
+                        help="show a trailing moving average over N episodes of each learning "
+                             "curve (default: off; the table is never smoothed)")
+    parser.add_argument("--last", type=int, metavar="N",
+                        help="episodes at the end that the table's 'last episodes' numbers "
+                             "average (default: the jobs' config.last_episodes)")
+
+
+def check_episode_options(parser: argparse.ArgumentParser,
+                          args: argparse.Namespace) -> argparse.Namespace:
+    if args.smooth < 0:
+        parser.error(f"--smooth must be >= 0, got {args.smooth}")
+    if args.last is not None and args.last < 1:
+        parser.error(f"--last must be >= 1, got {args.last}")
+    return args
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m mixfs_torch.analysis.navigation",
@@ -264,18 +283,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--maze", type=Path, metavar="PNG",
                         help="also draw each agent's value function and greedy path (run 0) "
                              "on the maze into this PNG")
-    parser.add_argument("--smooth", type=int, default=0, metavar="N",
-                        help="show a trailing moving average over N episodes of each curve "
-                             "(default: off; the table is never smoothed)")
-    parser.add_argument("--last", type=int, metavar="N",
-                        help="episodes at the end that the table's last columns average "
-                             "(default: the jobs' config.last_episodes)")
+    add_episode_options(parser)
     parser.add_argument("--table-only", action="store_true", help="print the table, no figures")
-    args = parser.parse_args(argv)
-    if args.smooth < 0:
-        parser.error(f"--smooth must be >= 0, got {args.smooth}")
-    if args.last is not None and args.last < 1:
-        parser.error(f"--last must be >= 1, got {args.last}")
+    args = check_episode_options(parser, parser.parse_args(argv))
     sweeps.setup_logging()
     try:
         jobs = sweeps.load_jobs(args.dirs, sweeps.NAVIGATION)

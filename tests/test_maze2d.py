@@ -137,11 +137,12 @@ def test_truncation_after_max_steps(max_steps):
     assert env.t == max_steps and batched.t.tolist() == [max_steps] * 2
 
 
+@pytest.mark.parametrize("render_mode", [None, "rgb_array"])
 @pytest.mark.parametrize("map", ["wall", "open"])
-def test_env_checker_without_warnings(map):
+def test_env_checker_without_warnings(map, render_mode):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        env = gymnasium.make(MAZE2D_ID, map=map)
+        env = gymnasium.make(MAZE2D_ID, map=map, render_mode=render_mode)
         check_env(env.unwrapped)
         check_env(env)
         env.close()
@@ -309,3 +310,126 @@ def test_importing_the_package_registers_the_maze_in_a_fresh_interpreter():
     assert made["torch"] is False
     assert made["env"] == "Maze2DEnv" and made["walls"] == []
     np.testing.assert_allclose(made["obs"], [-0.8, 0.1], rtol=1e-7)
+
+
+# --- render() ------------------------------------------------------------------------------------
+# The image of side S leaves a margin of m = round(S / 40) pixels and spans the area [-1, 1]^2 with
+# the rest, (S - 2m) / 2 pixels per unit: at S = 400, m = 10 and 190 px per unit, so the point
+# (x, y) lies in the pixel [row, column] = [floor(10 + 190 (1 - y)), floor(10 + 190 (x + 1))].
+GOLD, GOAL_EDGE, BLACK = (255, 215, 0), (51, 51, 51), (0, 0, 0)
+WHITE, RED, BACKGROUND = (255, 255, 255), (214, 39, 40), (235, 235, 235)
+
+
+def _pixel(x: float, y: float, size: int = 400) -> tuple[int, int]:
+    """``[row, column]`` of the pixel that holds ``(x, y)`` in an image of side ``size``."""
+    margin = round(size / 40)
+    scale = (size - 2 * margin) / 2
+    return math.floor(margin + (1 - y) * scale), math.floor(margin + (x + 1) * scale)
+
+
+def _colour(image: np.ndarray, row: int, column: int) -> tuple[int, ...]:
+    return tuple(int(c) for c in image[row, column])
+
+
+def test_render_draws_the_maze_where_its_parts_are():
+    env = Maze2DEnv(render_mode="rgb_array")
+    env.reset(seed=0)
+    image = env.render()
+    assert image.shape == (400, 400, 3) and image.dtype == np.uint8
+    # The goal's centre (0.75, 0): column 10 + 190 x 1.75 = 342.5, row 10 + 190 = 200; its edge
+    # (2 px wide) at x = 0.9 is column 371, half a pixel from pixel 370's centre.
+    assert _colour(image, 200, 342) == GOLD
+    assert _colour(image, 200, 370) == GOAL_EDGE
+    # The wall stands at x = 0 at y = 0.4 (row 124, column 200), 8 px thick; 15 px to its right,
+    # background. Its lower end b = (0.1, -0.2) is row 238, column 219; at y = -0.3, below it,
+    # row 257: background.
+    assert _colour(image, 124, 200) == BLACK
+    assert _colour(image, 124, 215) == BACKGROUND
+    assert _colour(image, 238, 219) == BLACK
+    assert _colour(image, 257, 219) == BACKGROUND
+    # The start (-0.8, 0.1): row 181, column 48, white before a step; the robot there shows as a
+    # red ring around it (8.5 px from its centre: beyond the start's 7.2 px, inside the robot's
+    # 11.2 px).
+    assert _colour(image, 181, 48) == WHITE
+    assert _colour(image, 181, 56) == RED
+    # Far from everything, (0.5, -0.8): row 352, column 295. The border x1 = -1 is column 10,
+    # the margin left of it white.
+    assert _colour(image, 352, 295) == BACKGROUND
+    assert _colour(image, 300, 10) == BLACK
+    assert _colour(image, 300, 13) == BACKGROUND
+    assert _colour(image, 300, 3) == WHITE
+    assert _pixel(0.75, 0.0) == (200, 342) and _pixel(-0.8, 0.1)[0] == 181
+    assert env.pixel(0.75, 0.0) == pytest.approx((342.5, 200.0))  # (column, row)
+
+
+def test_render_follows_the_robot():
+    env = Maze2DEnv(render_mode="rgb_array")
+    before_reset = env.render()  # the robot at the start
+    env.reset()
+    at_start = env.render()
+    assert np.array_equal(before_reset, at_start)
+    for _ in range(3):
+        env.step(DOWN)
+    x, y = env.position  # (-0.8, -0.8)
+    np.testing.assert_allclose((x, y), (-0.8, -0.8), atol=1e-12)
+    image = env.render()
+    assert _colour(image, *_pixel(x, y)) == RED
+    assert _colour(image, 181, 48) == WHITE  # the start stays
+    assert _colour(image, 181, 56) == BACKGROUND  # and the robot has left it
+    image[:] = 0  # a fresh array each time: writing into one leaves the next alone
+    assert _colour(env.render(), 352, 295) == BACKGROUND
+    # Leaving the area: the robot is drawn in the margin, partly off the area.
+    env.reset()
+    env.step(LEFT)
+    x, y = env.position  # (-1.01, 0.1): column 10 - 1.9 = 8.1
+    assert _colour(env.render(), *_pixel(x, y)) == RED
+
+
+def test_render_a_custom_maze_and_size():
+    # The README's maze at S = 200: m = 5, 95 px per unit, walls 4 px thick.
+    walls = [[-0.5, 1.0, -0.5, -0.5], [0.3, -1.0, 0.3, 0.4]]
+    env = gymnasium.make(MAZE2D_ID, walls=walls, render_mode="rgb_array", render_size=200)
+    env.reset()
+    image = env.render()
+    assert image.shape == (200, 200, 3) and image.dtype == np.uint8
+    # x = -0.5 is column 52.5; at y = 0, row 100; below its end, at y = -0.7, row 166.
+    assert _pixel(-0.5, 0.0, 200) == (100, 52)
+    assert _colour(image, 100, 52) == BLACK
+    assert _colour(image, 166, 52) == BACKGROUND
+    # x = 0.3 is column 128.5; at y = -0.5, row 147; above its end, at y = 0.6, row 43.
+    assert _colour(image, 147, 128) == BLACK
+    assert _colour(image, 43, 128) == BACKGROUND
+    # Where the default map's wall would be (x = 0 at y = 0.4): background.
+    assert _colour(image, *_pixel(0.0, 0.4, 200)) == BACKGROUND
+    assert _colour(image, *_pixel(0.75, 0.0, 200)) == GOLD
+    env.close()
+
+
+@pytest.mark.parametrize("size", [32, 201])
+def test_render_size(size):
+    env = Maze2DEnv(render_mode="rgb_array", render_size=size)
+    env.reset()
+    image = env.render()
+    assert image.shape == (size, size, 3) and image.dtype == np.uint8
+    assert _colour(image, *_pixel(0.75, 0.0, size)) == GOLD
+
+
+def test_render_modes_and_sizes_refused():
+    with pytest.raises(ValueError, match=r"render_mode = 'human' is not allowed: "
+                                         r"None \(no rendering\) or 'rgb_array'"):
+        Maze2DEnv(render_mode="human")
+    with pytest.raises(ValueError, match="render_size = 8 is not allowed: an integer >= 32"):
+        Maze2DEnv(render_mode="rgb_array", render_size=8)
+    env = Maze2DEnv()  # no render mode: render() warns, as Gymnasium's envs do, and draws nothing
+    env.reset()
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+
+
+def test_check_env_with_rgb_array_without_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        env = gymnasium.make(MAZE2D_ID, walls=MAZE, render_mode="rgb_array")
+        assert env.unwrapped.render_mode == "rgb_array"
+        check_env(env)
+        env.close()

@@ -10,6 +10,9 @@ collinear overlap count) slides instead: ``dx`` becomes its projection on the fi
 direction, and if that projected segment touches any wall the sub-step does not move. After every
 sub-step, a robot outside ``[-bound, bound]^2`` or inside the closed goal disc ends the episode;
 the sub-steps left in that action are not executed.
+
+``Maze2DEnv(render_mode="rgb_array")`` draws the maze with NumPy alone (``render``), to look at a
+maze before training on it.
 """
 
 from __future__ import annotations
@@ -22,13 +25,50 @@ import numpy as np
 import torch
 
 from mixfs_torch.envs.maps import MAPS
-from mixfs_torch.rules import check_args
+from mixfs_torch.rules import BadValue, check_args, integer
 
 #: Unit directions of the actions, in the paper's order: up, left, down, right.
 DIRECTIONS: tuple[tuple[float, float], ...] = ((0.0, 1.0), (-1.0, 0.0), (0.0, -1.0), (1.0, 0.0))
 
 # A wall, precomputed: a = (ax, ay), b = (bx, by), w = b - a, |w|^2, then its box.
 Wall = tuple[float, float, float, float, float, float, float, float, float, float, float]
+
+#: The colours of ``Maze2DEnv.render`` (RGB), those of the README's maze figures.
+RENDER_COLOURS: dict[str, tuple[int, int, int]] = {
+    "outside": (255, 255, 255),  # the margin around the area
+    "background": (235, 235, 235),  # the area [-bound, bound]^2
+    "border": (0, 0, 0),
+    "wall": (0, 0, 0),
+    "goal": (255, 215, 0),  # matplotlib's "gold"
+    "goal_edge": (51, 51, 51),
+    "start": (255, 255, 255),
+    "start_edge": (0, 0, 0),
+    "robot": (214, 39, 40),  # matplotlib's "tab:red"
+}
+
+# The sizes of what render() draws, as fractions of the image's side (400 px: margin 10 px, walls
+# 8 px thick, the border 2.4 px, the goal's edge 2 px, the start a dot of radius 7.2 px with a
+# 2 px edge, the robot a dot of radius 11.2 px).
+_MARGIN, _WALL, _BORDER, _GOAL_EDGE = 1 / 40, 0.02, 0.006, 0.005
+_START, _START_EDGE, _ROBOT = 0.018, 0.005, 0.028
+
+
+def _blend(image: np.ndarray, sd: np.ndarray, colour: tuple[int, int, int]) -> None:
+    """Paint ``colour`` over ``image [h, w, 3]`` by a shape's signed distance ``sd [h, w]`` (in
+    pixels, negative inside): a pixel takes the share ``0.5 - sd`` clipped to ``[0, 1]``, so a
+    pixel whose centre is half a pixel inside is painted over and the edges are anti-aliased."""
+    alpha = np.clip(0.5 - sd, 0.0, 1.0)[..., None]
+    image *= 1.0 - alpha
+    image += alpha * np.asarray(colour, dtype=image.dtype)
+
+
+def _segment_distance(px: np.ndarray, py: np.ndarray, a: tuple[float, float],
+                      b: tuple[float, float]) -> np.ndarray:
+    """Distance of the points ``(px, py)`` to the segment ``a -> b``."""
+    wx, wy = b[0] - a[0], b[1] - a[1]
+    ww = wx * wx + wy * wy
+    k = np.clip(((px - a[0]) * wx + (py - a[1]) * wy) / ww, 0.0, 1.0) if ww > 0 else 0.0
+    return np.hypot(px - a[0] - k * wx, py - a[1] - k * wy)
 
 
 def _touches(x: float, y: float, dx: float, dy: float, wall: Wall) -> bool:
@@ -163,13 +203,23 @@ class Maze2DEnv(gym.Env[np.ndarray, np.int64]):
     after ``max_steps`` actions it is *truncated* (the env does this itself, so it is registered
     without a ``TimeLimit``). The env is deterministic; ``reset(seed=...)`` only seeds
     ``np_random``. Keywords as in ``Maze2DTask``.
+
+    ``render_mode="rgb_array"`` makes ``render()`` return the maze as an image (see ``render``);
+    ``render_size`` is its side in pixels. The default ``None`` renders nothing.
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
-    def __init__(self, *, render_mode: str | None = None, **task: Any) -> None:
-        if render_mode is not None:
-            raise ValueError(f"render_mode must be None (no rendering), got {render_mode!r}")
+    def __init__(
+        self, *, render_mode: str | None = None, render_size: int = 400, **task: Any
+    ) -> None:
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            allowed = ", ".join(repr(m) for m in self.metadata["render_modes"])
+            raise BadValue("render_mode", render_mode, f"None (no rendering) or {allowed}")
+        integer(32).check("render_size", render_size)
+        self.render_mode = render_mode
+        self.render_size = int(render_size)
+        self._canvas: np.ndarray | None = None  # the maze without the robot and the start
         self.task = Maze2DTask(**task)
         pad = self.task.bound + self.task.substep
         self.observation_space = gym.spaces.Box(-pad, pad, shape=(2,), dtype=np.float32)
@@ -209,6 +259,88 @@ class Maze2DEnv(gym.Env[np.ndarray, np.int64]):
         self._t += 1
         truncated = not terminated and self._t >= self.task.max_steps
         return self._position.astype(np.float32), reward, terminated, truncated, {}
+
+    def pixel(self, x: float, y: float) -> tuple[float, float]:
+        """Where the point ``(x, y)`` lies in ``render()``'s image: ``(column, row)`` in pixels,
+        ``(0, 0)`` the top left corner of the image; the pixel ``[row, column]`` holding the point
+        is ``(floor(row), floor(column))``. The area ``[-bound, bound]^2`` spans the image less a
+        margin of ``render_size / 40`` pixels (rounded) on each side, with ``x2 = +bound`` on top.
+        """
+        size, bound = self.render_size, self.task.bound
+        margin = round(_MARGIN * size)
+        scale = (size - 2 * margin) / (2 * bound)
+        return margin + (x + bound) * scale, margin + (bound - y) * scale
+
+    def render(self) -> np.ndarray | None:
+        """The maze as an image ``[render_size, render_size, 3]`` of ``np.uint8`` (``rgb_array``).
+
+        The area ``[-bound, bound]^2`` on a light grey, with a black border and a white margin
+        around it; every wall a thick black line; the goal disc gold with a dark edge; the robot's
+        position a red dot; the start a white dot with a black edge, drawn last, so that the robot
+        at the start is a red ring around it. Before ``reset()`` the robot is at the start.
+        Colours: ``RENDER_COLOURS``; positions: ``pixel``. Drawn by each pixel's distance to
+        each shape (edges anti-aliased), with NumPy alone. Without a render mode: a warning and
+        ``None``, as Gymnasium's own environments do.
+        """
+        if self.render_mode is None:
+            gym.logger.warn(
+                "render() was called without a render mode: make the env with "
+                'render_mode="rgb_array", e.g. gymnasium.make("mixfs_torch/Maze2D-v0", '
+                'render_mode="rgb_array")'
+            )
+            return None
+        if self._canvas is None:
+            self._canvas = self._draw_maze()
+        image = self._canvas.copy()
+        task, size = self.task, self.render_size
+        x, y = task.start if self._position is None else self._position
+        self._disc(image, *self.pixel(float(x), float(y)), _ROBOT * size, RENDER_COLOURS["robot"])
+        start = self.pixel(*task.start)
+        self._disc(image, *start, _START * size, RENDER_COLOURS["start_edge"])
+        self._disc(image, *start, (_START - _START_EDGE) * size, RENDER_COLOURS["start"])
+        return np.rint(image).astype(np.uint8)
+
+    def _draw_maze(self) -> np.ndarray:
+        """The still part of ``render()``'s image, in float32: the area, the goal, the walls."""
+        task, size = self.task, self.render_size
+        colours = RENDER_COLOURS
+        image = np.empty((size, size, 3), dtype=np.float32)
+        image[:] = colours["outside"]
+        centres = np.arange(size, dtype=np.float64) + 0.5
+        px, py = np.meshgrid(centres, centres)  # [row, column] each
+
+        # The area: a box's signed distance, then its outline as a line.
+        low, _ = self.pixel(-task.bound, task.bound)
+        high, _ = self.pixel(task.bound, -task.bound)
+        half, mid = (high - low) / 2, (high + low) / 2
+        qx, qy = np.abs(px - mid) - half, np.abs(py - mid) - half
+        box = np.hypot(np.maximum(qx, 0), np.maximum(qy, 0)) + np.minimum(np.maximum(qx, qy), 0)
+        _blend(image, box, colours["background"])
+
+        gx, gy = self.pixel(*task.goal)
+        radius = task.goal_radius * (high - low) / (2 * task.bound)
+        to_goal = np.hypot(px - gx, py - gy)
+        _blend(image, to_goal - radius, colours["goal"])
+        _blend(image, np.abs(to_goal - radius) - _GOAL_EDGE * size / 2, colours["goal_edge"])
+
+        for x1, y1, x2, y2 in task.walls:
+            d = _segment_distance(px, py, self.pixel(x1, y1), self.pixel(x2, y2))
+            _blend(image, d - _WALL * size / 2, colours["wall"])
+        _blend(image, np.abs(box) - _BORDER * size / 2, colours["border"])
+        return image
+
+    @staticmethod
+    def _disc(image: np.ndarray, cx: float, cy: float, radius: float,
+              colour: tuple[int, int, int]) -> None:
+        """Paint a disc of ``radius`` pixels around ``(cx, cy)`` (column, row) onto ``image``."""
+        size = image.shape[0]
+        r0, r1 = max(int(cy - radius) - 1, 0), min(int(cy + radius) + 2, size)
+        c0, c1 = max(int(cx - radius) - 1, 0), min(int(cx + radius) + 2, size)
+        if r0 >= r1 or c0 >= c1:
+            return  # off the image
+        rows = np.arange(r0, r1, dtype=np.float64)[:, None] + 0.5
+        cols = np.arange(c0, c1, dtype=np.float64)[None, :] + 0.5
+        _blend(image[r0:r1, c0:c1], np.hypot(cols - cx, rows - cy) - radius, colour)
 
 
 class BatchedMaze2D:

@@ -48,5 +48,9 @@ checkpoint_every: 50   # episodes (of the slowest run) between checkpoints; also
 guard_every: 32        # batched steps between two looks of the numerical guard (it also looks
                        # before anything is written, and a hit is replayed to its exact step)
 last_episodes: 20      # the window of the "last episodes" summaries (the app's, the analysis')
+progress_every: 50     # without a terminal (nohup, Slurm, joblib): a log line every this many
+                       # episodes (of the slowest run); on a terminal, a progress bar
+keep_checkpoint: true  # a finished job keeps checkpoint.pt (false: removes it at the end)
 on_nonfinite: stop     # a run's parameters became NaN/inf: stop (after saving) | drop that run
-resume: null           # a run directory: continue that job from its checkpoint, in that directory
+resume: null           # auto: continue (or skip, or start) each job in its own folder;
+                       # a job folder: continue that job from its checkpoint, in that folder

@@ -9,12 +9,12 @@ from mixfs_torch.app import CONFIG_DIR, run_job
 
 
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="accuracy")
-def main(cfg: DictConfig) -> float:
+def main(cfg: DictConfig) -> float | None:
     # imported by the job, not by the process that launches a sweep's jobs (torch is slow to load)
     from mixfs_torch.experiments.accuracy import train
 
     metrics = run_job(cfg, train)
-    return metrics["rms_mean"][-1]
+    return None if metrics is None else metrics["rms_mean"][-1]
 
 
 if __name__ == "__main__":

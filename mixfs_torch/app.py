@@ -1,18 +1,34 @@
-"""What the Hydra entry points share: the config directory, clean exits, clean directories."""
+"""What the Hydra entry points share: the config directory, what a job knows of how it was
+started, clean exits, clean directories, and stopping a whole sweep.
+
+A single job that gets a bad value exits with status 2, one that is stopped by SIGINT or
+SIGTERM with 130 or 143, after saving a checkpoint; the message says how to continue. In a
+sweep, a bad value fails only its job; a signal stops the whole sweep: the running jobs save a
+checkpoint and stop, no further job starts, and the launching process exits with 130 or 143 and
+one message with the command that continues the sweep (``resume=auto``). The jobs of a sweep
+learn of a stop through a file in the sweep's folder (``STOP_FILE``), so that it reaches jobs in
+other processes (joblib) or on other machines (submitit) as well.
+
+Nothing here imports torch: the launching process of a sweep runs this module's callback.
+"""
 
 from __future__ import annotations
 
 import logging
+import shlex
 import shutil
+import signal
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import CompactHydraException
+from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from mixfs_torch.config import ConfigError
 
@@ -21,6 +37,9 @@ log = logging.getLogger(__name__)
 #: the primary configs, the groups and the presets (an absolute path, so that the console
 #: scripts, which import the apps instead of running them as ``-m``, find them too)
 CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+#: in a sweep's folder while the sweep is being stopped; it holds the signal's name
+STOP_FILE = ".stop"
 
 
 class BadConfig(CompactHydraException):
@@ -35,41 +54,185 @@ class JobStopped(RuntimeError):
     exit_code = 1
 
 
-def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any]]) -> dict[str, Any]:
-    """``train(cfg, output_dir)``, which checks every value before any work.
+def hydra_value(value: Any) -> str:
+    """``value`` as an override's value that Hydra's parser reads back as the same string
+    (``=``, ``,``, brackets and blanks escaped)."""
+    text = str(value)
+    for char in "\\()[]{}:=, ":
+        text = text.replace(char, "\\" + char)
+    return text
+
+
+def override(key: str, value: Any) -> str:
+    """One ``key=value`` argument, safe to paste into a shell and for Hydra to parse."""
+    return shlex.quote(f"{key}={hydra_value(value)}")
+
+
+def _program(argv: list[str]) -> tuple[list[str], list[str]]:
+    """``argv`` as the person typed it, split into the program and its arguments:
+    ``python -m mixfs_torch.navigate`` for a module run, the console script's name for a
+    script."""
+    program = Path(argv[0])
+    if program.parent.name == "mixfs_torch" and program.suffix == ".py":
+        return ["python", "-m", f"mixfs_torch.{program.stem}"], list(argv[1:])
+    return [program.name], list(argv[1:])
+
+
+def continue_command(argv: list[str], where: dict[str, Path]) -> str:
+    """The command that continues a stopped sweep: ``argv`` with ``resume=auto`` and its folder
+    pinned (``where``: ``{"hydra.sweep.dir": ...}``), ready to paste."""
+    program, args = _program(argv)
+    dropped = ("resume=", *(f"{key}=" for key in where))
+    args = [a for a in args if not a.startswith(dropped)]
+    return " ".join([*program, *map(shlex.quote, args), "resume=auto",
+                     *(override(key, path) for key, path in where.items())])
+
+
+@dataclass
+class Job:
+    """What a job knows of how it was started.
+
+    Attributes:
+        output_dir: where Hydra put the job (None: a job called from Python without one).
+        overrides: Hydra's list of the job's overrides (``["alpha=0.1", "seed=1"]``), which
+            ``metrics.json`` records.
+        sweep_dir: the sweep's folder, in a sweep.
+        pinned: whether the command named the job's folder (``hydra.run.dir`` or
+            ``hydra.sweep.dir``); a job whose folder has a fresh timestamp looks for its earlier
+            folder on ``resume=auto``.
+        argv: the command line, for the message that says how to continue.
+    """
+
+    output_dir: Path | None = None
+    overrides: list[str] = field(default_factory=list)
+    sweep_dir: Path | None = None
+    pinned: bool = True
+    argv: list[str] = field(default_factory=lambda: list(sys.argv))
+    _log_moved: bool = False
+
+    @classmethod
+    def from_hydra(cls) -> Job:
+        hydra_cfg = HydraConfig.get()
+        sweep = hydra_cfg.mode == RunMode.MULTIRUN
+        pin = "hydra.sweep.dir=" if sweep else "hydra.run.dir="
+        return cls(output_dir=Path(hydra_cfg.runtime.output_dir),
+                   overrides=list(hydra_cfg.overrides.task),
+                   sweep_dir=Path(hydra_cfg.sweep.dir) if sweep else None,
+                   pinned=any(o.startswith(pin) for o in hydra_cfg.overrides.hydra))
+
+    @property
+    def stop_file(self) -> Path | None:
+        return None if self.sweep_dir is None else self.sweep_dir / STOP_FILE
+
+    def stopping(self) -> str | None:
+        """The signal's name when the job's sweep is being stopped, else None."""
+        stop = self.stop_file
+        if stop is None or not stop.is_file():
+            return None
+        return stop.read_text().strip() or "SIGTERM"
+
+    def continue_hint(self, run_dir: Path) -> str:
+        """The command that continues this job (or its sweep) after a stop."""
+        if self.sweep_dir is not None:
+            return continue_command(self.argv, {"hydra.sweep.dir": self.sweep_dir})
+        program, _ = _program(self.argv)
+        return " ".join([*program, override("resume", run_dir)])
+
+    def previous_dir(self) -> Path | None:
+        """The folder this job had in an earlier run of the same command, for ``resume=auto``
+        when the command did not name one: the newest sibling of Hydra's timestamped folder
+        whose job had the same overrides (``resume`` aside)."""
+        if self.output_dir is None or self.pinned:
+            return None
+        wanted = sorted(_without_resume(self.overrides))
+        if self.sweep_dir is not None:
+            here, inside = self.sweep_dir, self.output_dir.relative_to(self.sweep_dir)
+        else:
+            here, inside = self.output_dir, Path()
+        if not here.parent.is_dir():
+            return None
+        for sibling in sorted(here.parent.iterdir(), reverse=True):
+            candidate = sibling / inside
+            recorded = candidate / ".hydra" / "overrides.yaml"
+            if sibling == here or not recorded.is_file():
+                continue
+            if sorted(_without_resume(OmegaConf.load(recorded))) == wanted:
+                return candidate
+        return None
+
+    def use_dir(self, run_dir: Path) -> None:
+        """The job runs in ``run_dir``, not where Hydra put it: its log goes to that job's own
+        log, and Hydra's fresh folder is removed at the end (``leave``)."""
+        if self.output_dir is None or run_dir.resolve() == self.output_dir.resolve():
+            return
+        root = logging.getLogger()
+        for handler in list(root.handlers):
+            if isinstance(handler, logging.FileHandler) and \
+                    Path(handler.baseFilename).parent.resolve() == self.output_dir.resolve():
+                root.removeHandler(handler)
+                handler.close()
+                moved = logging.FileHandler(run_dir / Path(handler.baseFilename).name, mode="a")
+                moved.setFormatter(handler.formatter)
+                moved.setLevel(handler.level)
+                root.addHandler(moved)
+        self._log_moved = True
+
+    def leave(self) -> None:
+        """Remove Hydra's folder for this run where the job ran elsewhere."""
+        if self._log_moved and self.output_dir is not None:
+            top = self.sweep_dir if self.sweep_dir is not None else self.output_dir.parent
+            remove_if_empty(self.output_dir, top)
+
+
+def _without_resume(overrides: Any) -> list[str]:
+    return [str(o) for o in overrides if not str(o).startswith("resume=")]
+
+
+def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any] | None]) -> dict[str, Any] | None:
+    """``train(cfg, job=...)``, which checks every value before any work.
 
     A bad value logs one line per bad key, naming it, its value and what is allowed; the output
     directory Hydra made for the job is removed again when it holds nothing but Hydra's own
     record. A single job then exits with status 2, and a job that stops on purpose with its
-    ``exit_code`` (130 for SIGINT, 143 for SIGTERM). In a sweep the error is raised instead, so
-    that Hydra marks this one job failed and the other jobs of the sweep still run; a bad value
-    is raised as ``BadConfig``, whose message Hydra prints without a traceback when the sweep
-    ends (with its own status, 1).
+    ``exit_code`` (130 for SIGINT, 143 for SIGTERM). In a sweep, a bad value is raised as
+    ``BadConfig``: Hydra marks that one job failed, runs the others, and prints the message
+    without a traceback at the end (with its own status, 1). A sweep's job that a signal stopped
+    returns None, and so does one that would start while its sweep is being stopped: the
+    launching process then exits (``SweepStop``).
     """
     hydra_cfg = HydraConfig.get()
-    output_dir = Path(hydra_cfg.runtime.output_dir)
-    sweep = hydra_cfg.mode == RunMode.MULTIRUN
+    job = Job.from_hydra()
+    sweep = job.sweep_dir is not None
+    if sweep and job.stopping():
+        log.info("the sweep is being stopped: job %d does not start", hydra_cfg.job.num)
+        remove_if_empty(job.output_dir, job.sweep_dir)
+        return None
     try:
-        return train(cfg, output_dir=output_dir)
+        return train(cfg, job=job)
     except ConfigError as err:
         for line in str(err).splitlines():
             log.error("%s", line)
-        _remove_if_empty(output_dir, Path(hydra_cfg.sweep.dir) if sweep else output_dir.parent)
+        remove_if_empty(job.output_dir, job.sweep_dir if sweep else job.output_dir.parent)
         if sweep:
             raise BadConfig(f"job {hydra_cfg.job.num} ({hydra_cfg.job.override_dirname}): "
                             f"{err}") from None
         sys.exit(2)
     except JobStopped as err:
+        if sweep and job.stopping():
+            log.warning("job %d %s; its checkpoint is saved", hydra_cfg.job.num, err)
+            return None  # the launching process says how to continue (SweepStop)
         log.error("%s", err)
         if sweep:
             raise
         sys.exit(err.exit_code)
+    finally:
+        job.leave()
 
 
-def _remove_if_empty(output_dir: Path, top: Path) -> None:
+def remove_if_empty(output_dir: Path | None, top: Path) -> None:
     """Remove a job directory that holds only ``.hydra/`` and the job's log, and the folders
     above it, up to ``top``, that this leaves empty."""
-    if not output_dir.is_dir():
+    if output_dir is None or not output_dir.is_dir():
         return
     logging.shutdown()  # release the log file before it goes
     leftovers = [p for p in output_dir.iterdir()
@@ -81,3 +244,54 @@ def _remove_if_empty(output_dir: Path, top: Path) -> None:
     while parent != top and top in parent.parents and not any(parent.iterdir()):
         parent.rmdir()
         parent = parent.parent
+
+
+class SweepStop(Callback):
+    """Stops a whole sweep on SIGINT or SIGTERM (a Hydra callback; conf/hydra/default.yaml).
+
+    In the launching process, from the sweep's start to its end, a signal writes the sweep's
+    stop file: the running jobs see it (or the signal itself), save a checkpoint and stop, and
+    no job starts after it. When the launcher is done, the process exits with ``128 + signal``
+    and one message: how many jobs are complete and the command that continues the sweep.
+    """
+
+    def __init__(self) -> None:
+        self._previous: dict[int, Any] = {}
+        self._stop: Path | None = None
+
+    def on_multirun_start(self, config: DictConfig, **kwargs: Any) -> None:
+        sweep_dir = Path(config.hydra.sweep.dir)
+        self._stop = sweep_dir / STOP_FILE
+        self._stop.unlink(missing_ok=True)  # from a sweep stopped before, now resumed
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._previous[sig] = signal.signal(sig, self._handler)
+            except ValueError:  # not the main thread: no graceful stop there
+                pass
+
+    def _handler(self, signum: int, _frame: Any) -> None:
+        request_stop(self._stop, signal.Signals(signum).name)
+
+    def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
+        for sig, old in self._previous.items():
+            signal.signal(sig, old)
+        if self._stop is None or not self._stop.is_file():
+            return
+        name = self._stop.read_text().strip() or "SIGTERM"
+        self._stop.unlink(missing_ok=True)
+        sweep_dir = self._stop.parent
+        done = sum(1 for p in sweep_dir.rglob("metrics.json")
+                   if '"status": "complete"' in p.read_text())
+        message = (f"sweep stopped by {name}: complete jobs {done}; the running ones saved a "
+                   f"checkpoint, and no job started after. Continue with:\n  "
+                   f"{continue_command(sys.argv, {'hydra.sweep.dir': sweep_dir})}")
+        log.error("%s", message)
+        sys.stderr.write(message + "\n")
+        sys.exit(128 + signal.Signals[name].value)
+
+
+def request_stop(stop_file: Path | None, name: str) -> None:
+    """Ask the sweep whose stop file this is to stop (a no-op outside a sweep)."""
+    if stop_file is not None and not stop_file.is_file():
+        stop_file.parent.mkdir(parents=True, exist_ok=True)
+        stop_file.write_text(name)

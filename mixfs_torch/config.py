@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import re
 import typing
 from collections.abc import Iterator
@@ -61,7 +62,8 @@ def _schema_of(node: Any) -> type | None:
     return kind if kind is not None and dataclasses.is_dataclass(kind) else None
 
 
-def _walk(node: DictConfig, schema: type, prefix: str, found: list[str]) -> None:
+def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
+          root: DictConfig) -> None:
     hints = typing.get_type_hints(schema)
     for f in dataclasses.fields(schema):
         name, full = f.name, prefix + f.name
@@ -74,7 +76,15 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str]) -> None
             continue
         sub = hints[name] if dataclasses.is_dataclass(hints[name]) else _schema_of(value)
         if sub is not None and isinstance(value, DictConfig):
-            _walk(value, sub, f"{full}.", found)
+            _walk(value, sub, f"{full}.", found, root)
+        mirrored = f.metadata.get("mirrors")
+        if mirrored is not None and prefix and mirrored in root:
+            source = _plain(root[mirrored])
+            if _plain(value) != source:
+                found.append(refusal(full, value, f"it is set by '{mirrored}' (= {source!r}): "
+                                     f"one value, one key; give {mirrored}={_plain(value)} "
+                                     "instead"))
+                continue
         rule = f.metadata.get("rule")
         if rule is None:
             continue
@@ -103,7 +113,7 @@ def validate(cfg: DictConfig, schema: type | None = None) -> None:
         raise TypeError("validate() needs a structured config (composed with its schema) or "
                         "the schema to check it against")
     found: list[str] = []
-    _walk(cfg, schema, "", found)
+    _walk(cfg, schema, "", found, cfg)
     if found:
         raise ConfigError("\n".join(found))
 
@@ -123,6 +133,26 @@ def keys(prefix: str = "") -> Iterator[None]:
             raise
         bad = err.__cause__
         raise ConfigError(refusal(prefix + bad.name, bad.value, bad.allowed)) from None
+
+
+def scalar(value: Any) -> Any:
+    """A config value as one scalar for a table or TensorBoard's HParams: a bool, a number or a
+    string as it is, anything else (a list, a dict, null) as its JSON."""
+    value = _plain(value)
+    return value if isinstance(value, (bool, int, float, str)) else json.dumps(value)
+
+
+def overridden(cfg: DictConfig, overrides: list[str]) -> dict[str, Any]:
+    """The keys a job's overrides set, with the values they have in ``cfg`` (``scalar``); a group
+    choice (``model=simple``, ``agent=q0``) by the option's name. Hydra's own keys are left out."""
+    values: dict[str, Any] = {}
+    for item in overrides:
+        key, _, text = item.lstrip("+~").partition("=")
+        if key.startswith(("hydra.", "hydra/")) or key == "resume":
+            continue
+        node = OmegaConf.select(cfg, key, default=None) if "/" not in key else None
+        values[key] = scalar(node) if node is not None and not OmegaConf.is_dict(node) else text
+    return values
 
 
 def runtime(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:

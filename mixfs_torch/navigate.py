@@ -14,6 +14,8 @@ def main(cfg: DictConfig) -> float | None:
     from mixfs_torch.experiments.control import summary, train
 
     metrics = run_job(cfg, train)
+    if metrics is None:  # a sweep's job that was stopped, or never started
+        return None
     print(summary(metrics))  # noqa: T201  (the app's answer to the person who ran it)
     return metrics["auc_mean"]
 

@@ -215,12 +215,16 @@ def below(sibling: str) -> Rule:
 # --- rules on dataclass fields -------------------------------------------------------------------
 
 def key(rule: Rule | None = None, default: Any = None, *, factory: Callable[[], Any] | None = None,
-        required: bool = True) -> Any:
+        required: bool = True, mirrors: str | None = None) -> Any:
     """A dataclass field with ``rule`` in its metadata (the schema's way of saying what a key may
-    be). ``required`` fields default to OmegaConf's ``???`` (the yaml gives the value)."""
+    be). ``required`` fields default to OmegaConf's ``???`` (the yaml gives the value).
+    ``mirrors`` names the top-level key a group key copies (``planner.th1`` copies ``th1``):
+    one value, one key, so the copy must keep the top-level value."""
     from omegaconf import MISSING
 
-    metadata = {"rule": rule} if rule is not None else {}
+    metadata: dict[str, Any] = {"rule": rule} if rule is not None else {}
+    if mirrors is not None:
+        metadata["mirrors"] = mirrors
     if factory is not None:
         return field(default_factory=factory, metadata=metadata)
     return field(default=MISSING if required else default, metadata=metadata)

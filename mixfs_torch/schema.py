@@ -6,6 +6,9 @@ number belongs fails there); every value is then checked against its rule before
 (``mixfs_torch.config.validate``), and the components check their own arguments against the
 same fields (``rules.check_args``). A rule is stated here once; a top-level key that feeds a
 group key (``th1`` feeds ``planner.th1``) takes that key's rule with ``same_as``.
+
+One value, one key: a group key that copies a top-level one (``mirrors``) must keep its value,
+so ``planner.th2=0.9`` is refused, naming ``th2`` as the key to set.
 """
 
 from __future__ import annotations
@@ -45,14 +48,14 @@ CLASS = importable()
 @dataclass
 class SimpleConfig:
     _target_: str = key(CLASS)
-    alpha: float = key(STEP_SIZE)
+    alpha: float = key(STEP_SIZE, mirrors="alpha")
     constrain: bool = key()
 
 
 @dataclass
 class MixFSConfig:
     _target_: str = key(CLASS)
-    alpha: float = key(STEP_SIZE)
+    alpha: float = key(STEP_SIZE, mirrors="alpha")
     update_rule: str = key(one_of(UpdateRule))
     lambda_x: float = key(number(0))
     constrain: bool = key()
@@ -61,11 +64,11 @@ class MixFSConfig:
 @dataclass
 class DynaMGConfig:
     _target_: str = key(CLASS)
-    n_plan: int = key(integer(0))
-    th1: float = key(number(0, 1))
-    th2: float = key(number(0, 1))
-    gamma: float = key(number(0, 1, high_open=True))
-    alpha: float = key(STEP_SIZE)
+    n_plan: int = key(integer(0), mirrors="n_plan")
+    th1: float = key(number(0, 1), mirrors="th1")
+    th2: float = key(number(0, 1), mirrors="th2")
+    gamma: float = key(number(0, 1, high_open=True), mirrors="gamma")
+    alpha: float = key(STEP_SIZE, mirrors="alpha")
     order: str = key(one_of(PlanOrder))
 
 
@@ -171,8 +174,10 @@ class NavigateConfig(CommonConfig):
     checkpoint_every: int = key(integer(1))
     guard_every: int = key(integer(1))
     last_episodes: int = key(integer(1))
+    progress_every: int = key(integer(1))
+    keep_checkpoint: bool = key()
     on_nonfinite: str = key(one_of(OnNonFinite))
-    resume: Optional[str] = None
+    resume: Optional[str] = None  # auto, or a job's folder (checked when the job starts)
 
 
 #: the schema of each config group's options, by the name its yaml files give in their defaults

@@ -167,13 +167,14 @@ class CopyFirstCheckpoint(H.Hook):
 
 def test_a_checkpoint_resumes_bit_for_bit(tmp_path):
     cfg = tiny("agent=dyna_mixfs", episodes=8)
-    config = {"episodes": 8}
+    record = {"overrides": ["episodes=8"], "config": {"episodes": 8}}
     path = tmp_path / H.CHECKPOINT
     whole = helpers.rollout(cfg)
     keep = CopyFirstCheckpoint(path)
-    Loop(whole, [H.Checkpoint(path, 3, config), keep], H.NumericalGuard(32), config).fit()
+    Loop(whole, [H.Checkpoint(path, 3), keep], H.NumericalGuard(32), record).fit()
     first = keep.first
-    assert first["config"] == config and first["progress"]["next_checkpoint"] == 6
+    assert first["config"] == record["config"] and first["overrides"] == record["overrides"]
+    assert first["progress"]["next_checkpoint"] == 6
     at = first["rollout"]["steps"]
     assert 0 < at < whole.steps and int(first["rollout"]["episode"].min()) == 3
 
@@ -181,7 +182,7 @@ def test_a_checkpoint_resumes_bit_for_bit(tmp_path):
     again.load_state_dict(first["rollout"])
     progress = H.Progress.from_state(first["progress"])
     seen = Recorder()
-    result = Loop(again, [seen], H.NumericalGuard(32), config, progress).fit()
+    result = Loop(again, [seen], H.NumericalGuard(32), record, progress).fit()
     assert seen.calls[0] == ("start", at)
     assert again.steps == whole.steps
     assert torch.equal(again.returns, whole.returns) and torch.equal(again.lengths, whole.lengths)
@@ -236,7 +237,8 @@ def test_the_logger_writes_each_finished_episode_and_the_speed_tags():
     loop = fake_loop(steps=150, slowest=0, returns=returns, lengths=lengths,
                      updates=[3, 100, 5], real_steps=0)
     writer = FakeWriter()
-    hook = H.TensorBoard(writer, log_every=100, hparams={"alpha": 0.1})
+    hook = H.TensorBoard(writer, log_every=100, hparams={"alpha": 0.1},
+                         metrics=lambda result: {"hparams/auc": result["auc_mean"]})
     hook.on_fit_start(loop)
     assert not hook.due(loop)
     loop.rollout.steps, loop.rollout.slowest = 200, 2  # two episodes done by every kept run
@@ -309,7 +311,7 @@ def test_a_stop_writes_partial_metrics_and_a_checkpoint(tmp_path, monkeypatch):
             if loop.rollout.steps == 40:
                 stopper.caught.append(signal.SIGINT)
 
-    hooks = [SignalAt(), H.Checkpoint(tmp_path / H.CHECKPOINT, 1000, {}), H.Results(tmp_path),
+    hooks = [SignalAt(), H.Checkpoint(tmp_path / H.CHECKPOINT, 1000), H.Results(tmp_path),
              stopper]
     with pytest.raises(H.Stopped) as stop:
         Loop(nav, hooks, H.NumericalGuard(32)).fit()

@@ -20,10 +20,10 @@ from tensorboard.plugins.hparams import plugin_data_pb2
 
 import mixfs_torch  # noqa: F401  (registers the config resolver and schemas, as the apps do)
 
-# app -> (overrides of a tiny job, the metric its HParams log)
+# app -> (overrides of a tiny job, the metrics its HParams log)
 APPS = {
-    "accuracy": (["runs=2", "n_samples=[10,20]"], "hparams/final_rms"),
-    "navigate": (["runs=1", "episodes=2"], "hparams/auc"),
+    "accuracy": (["runs=2", "n_samples=[10,20]"], ["hparams/final_rms"]),
+    "navigate": (["runs=1", "episodes=2"], ["hparams/auc", "hparams/last20_return"]),
 }
 SEEDS = (0, 1)
 LAUNCHERS = ("local", "local_submitit")
@@ -105,10 +105,11 @@ def test_each_job_logs_hparams_with_a_metric(sweep, app, launcher):
         data = {tag: plugin_data_pb2.HParamsPluginData.FromString(raw)
                 for tag, raw in content.items()}
         experiment = data["_hparams_/experiment"].experiment
-        assert [m.name.tag for m in experiment.metric_infos] == [s.metric], name
+        assert [m.name.tag for m in experiment.metric_infos] == s.metric, name
         assert data["_hparams_/session_start_info"].session_start_info.hparams, name
-        (value,) = events.Scalars(s.metric)
-        assert math.isfinite(value.value), f"{name}: {s.metric} = {value.value}"
+        for metric in s.metric:
+            (value,) = events.Scalars(metric)
+            assert math.isfinite(value.value), f"{name}: {metric} = {value.value}"
 
 
 def _pid(event_file: Path) -> int:

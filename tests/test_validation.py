@@ -132,9 +132,11 @@ def test_a_top_level_key_and_the_group_key_it_feeds_are_both_named():
     assert str(err.value).splitlines() == [
         "config key 'th1' = 5.0 is not allowed: a number in [0, 1]",
         "config key 'planner.th1' = 5.0 (set by 'th1') is not allowed: a number in [0, 1]"]
+    # the copy of a top-level key is refused as such: one value, one key
     with pytest.raises(ConfigError) as err:
         validate(helpers.compose("navigate", "planner.th1=5"))
-    assert str(err.value) == "config key 'planner.th1' = 5.0 is not allowed: a number in [0, 1]"
+    assert str(err.value) == ("config key 'planner.th1' = 5.0 is not allowed: it is set by 'th1' "
+                              "(= 0.2): one value, one key; give th1=5.0 instead")
 
 
 def test_a_preset_value_is_checked_like_a_command_line_one(tmp_path):

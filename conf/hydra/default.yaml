@@ -12,10 +12,16 @@ job:
     override_dirname:
       kv_sep: "="
       item_sep: ","
-      # only the seed, which the subdir adds itself: a key left out here would make
-      # two jobs that differ only in it (experiment=fig4,fig5) share one folder
-      exclude_keys: [seed]
+      # only the seed, which the subdir adds itself, and resume, which continues a job in
+      # its own folder: a key left out here would make two jobs that differ only in it
+      # (experiment=fig4,fig5) share one folder
+      exclude_keys: [seed, resume]
 job_logging:
   handlers:
     console:
       stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary
+callbacks:
+  # SIGINT / SIGTERM stop a whole sweep: the running jobs checkpoint, none starts after, and the
+  # launching process prints the command that continues it (resume=auto)
+  sweep_stop:
+    _target_: mixfs_torch.app.SweepStop

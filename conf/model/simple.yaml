@@ -5,5 +5,5 @@ defaults:
   - _self_
 
 _target_: mixfs_torch.models.SimpleDynamics
-alpha: ${alpha}
+alpha: ${alpha}      # set it as alpha=... (one value, one key)
 constrain: false    # use F_a as learned (SPEC 5); true applies section 3.3.2

@@ -1,4 +1,5 @@
-# MG prioritized sweeping (Alg. 1 lines 15-24); its values are the top-level keys.
+# MG prioritized sweeping (Alg. 1 lines 15-24); its values are the top-level keys (n_plan, th1,
+# th2, gamma, alpha: set those, not these copies; one value, one key).
 defaults:
   - dyna_mg_schema
   - _self_

@@ -10,8 +10,12 @@ Modules:
 
 - ``style``: labels, colours and line styles per agent (from its identity fields), the tables'
   row order, Markdown tables, and the mean-with-bootstrap-band plot every figure uses.
-- ``sweeps``: jobs loaded from sweep directories, grouped into agents by identity, and the
-  pairing of two agents' runs by seed and run index.
+- ``sweeps``: jobs loaded from sweep directories (their overrides, the keys that vary), grouped
+  into settings (an agent and the values of the grouping keys, ``--group-by``), what was left
+  out and why, and the pairing of two agents' runs by seed and run index.
+- ``sweep``: any sweep as a table, one row per setting, best first, and its curves::
+
+      python -m mixfs_torch.analysis.sweep outputs/multirun/alpha --plot alpha.png
 - ``fig2``: Fig. 2, the models' accuracy on the 1-D system::
 
       python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out docs/fig2.png

@@ -3,7 +3,9 @@
     python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out docs/fig2.png
 
 Plots the mean RMS over runs per model with its 95% percentile-bootstrap band, and prints a
-Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval.
+Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval. A curve and a
+row stand for a setting: a model with one value of each key the sweep varies (``--group-by``
+names the keys; ``sweeps.settings``).
 """
 
 from __future__ import annotations
@@ -40,21 +42,34 @@ def accuracy_curves(agents: list[sweeps.Agent]) -> list[dict]:
     return curves
 
 
+def number_format(curves: list[dict]) -> str:
+    """Four decimals, or scientific notation where an interval reaches below 1e-3."""
+    smallest = min(float(np.abs(c["lo"]).min()) for c in curves)
+    return "{:.4f}" if smallest >= 1e-3 else "{:.3e}"
+
+
+def nearest(curve: dict, n: int) -> int:
+    """The index of the N closest to ``n`` at which ``curve`` was evaluated."""
+    return int(np.argmin(np.abs(curve["n"] - n)))
+
+
+def rms_cells(curve: dict, at: tuple[int, ...], fmt: str) -> list[str]:
+    """Mean RMS ``mean [lo, hi]`` at each N of ``at``, or at the nearest N it has."""
+    cells = []
+    for n in at:
+        i = nearest(curve, n)
+        cell = style.mean_interval(curve["mean"][i], curve["lo"][i], curve["hi"][i], fmt)
+        if curve["n"][i] != n:  # not evaluated there: say which N the cell is from
+            cell += f" (N={curve['n'][i]:g})"
+        cells.append(cell)
+    return cells
+
+
 def table(curves: list[dict], at: tuple[int, ...] = TABLE_N) -> str:
     """Mean RMS ``mean [lo, hi]`` per model at each N of ``at``, or at the nearest N it has."""
     header = ["model", "runs", *(f"N_smp1 = {n}" for n in at)]
-    smallest = min(float(np.abs(c["lo"]).min()) for c in curves)
-    fmt = "{:.4f}" if smallest >= 1e-3 else "{:.3e}"
-    rows = []
-    for c in curves:
-        row = [c["label"], str(c["rms"].shape[0])]
-        for n in at:
-            i = int(np.argmin(np.abs(c["n"] - n)))
-            cell = style.mean_interval(c["mean"][i], c["lo"][i], c["hi"][i], fmt)
-            if c["n"][i] != n:  # not evaluated there: say which N the cell is from
-                cell += f" (N={c['n'][i]:g})"
-            row.append(cell)
-        rows.append(row)
+    fmt = number_format(curves)
+    rows = [[c["label"], str(c["rms"].shape[0]), *rms_cells(c, at, fmt)] for c in curves]
     return style.markdown_table(header, rows, right={1})
 
 
@@ -63,7 +78,7 @@ def draw_accuracy(ax, curves: list[dict], names: list[str] | None = None,
     """The RMS curves on ``ax``, with their legend entries ``names`` (default: label and runs)."""
     names = names or [f"{c['label']} ({c['rms'].shape[0]} runs)" for c in curves]
     for c, name in zip(curves, names, strict=True):
-        style.band(ax, c["n"], c["rms"], style.agent_style(c["agent"].identity), name, lw=1.8)
+        style.band(ax, c["n"], c["rms"], c["agent"].look, name, lw=1.8)
     if log_x:
         ax.set_xscale("log")
         style.plain_log_ticks(ax.xaxis)
@@ -109,11 +124,13 @@ def main(argv: list[str] | None = None) -> None:
                              "gives the few-sample end its share of the width")
     parser.add_argument("--linear-y", action="store_true",
                         help="linear RMS axis instead of the default logarithmic one")
+    sweeps.add_group_by_option(parser)
     parser.add_argument("--table-only", action="store_true", help="print the table, no figure")
     args = parser.parse_args(argv)
     sweeps.setup_logging()
     try:
-        curves = accuracy_curves(sweeps.group_agents(sweeps.load_jobs(args.dirs, sweeps.ACCURACY)))
+        jobs = sweeps.load_jobs(args.dirs, sweeps.ACCURACY)
+        curves = accuracy_curves(sweeps.settings(jobs, args.group_by)[1])
     except sweeps.SweepError as e:
         parser.error(str(e))
     print(table(curves))

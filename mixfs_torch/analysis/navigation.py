@@ -7,7 +7,8 @@ Plots the mean return per episode over runs per agent with its 95% percentile-bo
 prints a Markdown table of the area under the curve (the mean return over all episodes) and the
 mean return over the last episodes (the jobs' ``config.last_episodes``, or ``--last``), each with
 its interval. ``--maze`` also draws, per agent, run 0's value function ``max_a Q(x, a)`` over the
-area and its greedy path from the start.
+area and its greedy path from the start. A curve and a row stand for a setting: an agent with
+one value of each key the sweep varies (``--group-by`` names the keys; ``sweeps.settings``).
 """
 
 from __future__ import annotations
@@ -71,7 +72,7 @@ def draw_returns(ax, curves: list[dict], smooth: int, names: list[str] | None = 
     for c, name in zip(curves, names, strict=True):
         e = c["returns"].shape[1]
         style.band(ax, np.arange(1, e + 1), moving_average(c["returns"], smooth),
-                   style.agent_style(c["agent"].identity), name, lw=lw)
+                   c["agent"].look, name, lw=lw)
     ax.set_xlim(1, max(c["returns"].shape[1] for c in curves))
     ax.set_xlabel("episode")
     ax.grid(True, alpha=0.3)
@@ -239,7 +240,7 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
         ax.set_xlabel("$x_1$")
         ax.set_ylabel("$x_2$")
         ax.set_title(f"{c['label']}\ngreedy path: {how}", fontsize=8.5,
-                     color=style.agent_style(c["agent"].identity)["color"])
+                     color=c["agent"].look["color"])
     for ax in axes.flat[n:]:
         ax.set_visible(False)
     axes.flat[0].legend(loc="lower left", fontsize=7, framealpha=0.8)
@@ -284,13 +285,14 @@ def main(argv: list[str] | None = None) -> None:
                         help="also draw each agent's value function and greedy path (run 0) "
                              "on the maze into this PNG")
     add_episode_options(parser)
+    sweeps.add_group_by_option(parser)
     parser.add_argument("--table-only", action="store_true", help="print the table, no figures")
     args = check_episode_options(parser, parser.parse_args(argv))
     sweeps.setup_logging()
     try:
         jobs = sweeps.load_jobs(args.dirs, sweeps.NAVIGATION)
         last = sweeps.last_episodes(jobs, args.last)
-        curves = learning_curves(sweeps.group_agents(jobs), last)
+        curves = learning_curves(sweeps.settings(jobs, args.group_by)[1], last)
     except sweeps.SweepError as e:
         parser.error(str(e))
     print(table(curves, last))

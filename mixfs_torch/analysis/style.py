@@ -62,14 +62,24 @@ _ORDER = list(_KNOWN)
 _OTHER_COLOURS = ["tab:green", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"]
 
 
-def agent_style(identity: Mapping[str, Any]) -> dict[str, str]:
+def agent_style(identity: Mapping[str, Any], shade: int = 0, of: int = 1) -> dict[str, str]:
     """``{"color", "linestyle"}`` of an agent: the model and its update rule fix the colour,
-    reward sources dash the line."""
+    reward sources dash the line. Where a figure holds ``of`` settings of the same agent (a
+    sweep over alpha), setting ``shade`` of them gets that colour from darker (0) to lighter."""
     key = model_key(identity)
     colour = _KNOWN.get(key)
     if colour is None:  # a model the project does not know: a stable colour from its name
         colour = _OTHER_COLOURS[sum(map(ord, f"{key[0]}/{key[1]}")) % len(_OTHER_COLOURS)]
+    if of > 1:
+        from matplotlib.colors import to_hex, to_rgb
+
+        base = np.array(to_rgb(colour))
+        t = np.linspace(-SHADE, SHADE, of)[shade]  # < 0: towards black, > 0: towards white
+        colour = to_hex(base * (1 + t) if t < 0 else base + (1 - base) * t)
     return {"color": colour, "linestyle": "--" if identity.get("reward_sources") else "-"}
+
+
+SHADE = 0.5  # how far the darkest and the lightest setting of one agent move from its colour
 
 
 def order(identity: Mapping[str, Any]) -> tuple:

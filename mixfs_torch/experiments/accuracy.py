@@ -18,7 +18,8 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from mixfs_torch.analysis.style import label
-from mixfs_torch.config import keys, runtime, validate
+from mixfs_torch.app import Job
+from mixfs_torch.config import keys, overridden, runtime, validate
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, write_json
 from mixfs_torch.models.base import DynamicsModel, Transition
@@ -35,11 +36,16 @@ def rms_error(model: DynamicsModel, x: torch.Tensor, phi: torch.Tensor,
     return (pred - target).square().mean(dim=(-2, -1)).sqrt()
 
 
-def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, Any]:
+def train(cfg: DictConfig, output_dir: str | Path | None = None,
+          job: Job | None = None) -> dict[str, Any]:
     """Train ``cfg.runs`` models at once and return the metrics (also written to
     ``output_dir/metrics.json`` with the TensorBoard curves, when ``output_dir`` is given).
 
-    Every value is checked first (``ConfigError`` before any work)."""
+    Every value is checked first (``ConfigError`` before any work). ``job`` (from the app) gives
+    the folder and the overrides, which ``metrics.json`` records."""
+    if job is not None:
+        output_dir = job.output_dir
+    overrides = [] if job is None else list(job.overrides)
     validate(cfg)
     device, dtype = runtime(cfg)
     runs = cfg.runs
@@ -87,12 +93,15 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None) -> dict[str, An
         "rms_mean": rms_runs.mean(0).tolist(),
         "rms_ci95": [lo.tolist(), hi.tolist()],
         "rms_runs": rms_runs.tolist(),
+        "overrides": overrides,
         "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
     }
     log.info("%s: mean RMS %.4g after %d samples, %.4g after %d", name,
              metrics["rms_mean"][0], n_samples[0], metrics["rms_mean"][-1], n_samples[-1])
     if output_dir is not None:
-        writer.hparams(_flat_hparams(cfg), {"hparams/final_rms": metrics["rms_mean"][-1]})
+        writer.hparams({**_flat_hparams(cfg), **overridden(cfg, overrides),
+                        "model": name, **{f"task.{k}": v for k, v in metrics["task"].items()}},
+                       {"hparams/final_rms": metrics["rms_mean"][-1]})
         write_json(Path(output_dir) / "metrics.json", metrics)
     writer.close()
     return metrics

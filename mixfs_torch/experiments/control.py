@@ -19,19 +19,31 @@ masked, until the others are done. Every run does exactly ``cfg.episodes`` episo
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import torch
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mixfs_torch.agent import DynaAgent, LinearQ
 from mixfs_torch.analysis.style import label
-from mixfs_torch.config import ConfigError, keys, refusal, runtime, validate
+from mixfs_torch.app import Job
+from mixfs_torch.config import (
+    ConfigError,
+    keys,
+    overridden,
+    refusal,
+    runtime,
+    scalar,
+    validate,
+)
 from mixfs_torch.experiments import hooks as H
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, load_checkpoint
@@ -275,15 +287,16 @@ class Loop:
 
     Before any hook writes, the numerical guard looks at the learner (and may take the job back
     to an earlier step, from which it steps again); see ``mixfs_torch.experiments.hooks``.
-    ``fit()`` returns the metrics (``Rollout.metrics`` with ``config`` added) and leaves them
-    in ``result``.
+    ``record`` is what the job was asked (``{"overrides": [...], "config": {...}}``): it goes
+    into the metrics and the checkpoints. ``fit()`` returns the metrics (``Rollout.metrics``
+    with the record) and leaves them in ``result``.
     """
 
     def __init__(self, rollout: Rollout, hooks: Sequence[H.Hook] = (),
-                 guard: H.NumericalGuard | None = None, config: dict[str, Any] | None = None,
+                 guard: H.NumericalGuard | None = None, record: dict[str, Any] | None = None,
                  progress: H.Progress | None = None) -> None:
         self.rollout, self.hooks, self.guard = rollout, list(hooks), guard
-        self.config = config if config is not None else {}
+        self.record = record if record is not None else {}
         self.progress = progress if progress is not None else H.Progress()
         self.result: dict[str, Any] | None = None
 
@@ -314,8 +327,7 @@ class Loop:
         return self.result
 
     def _metrics(self, status: str) -> dict[str, Any]:
-        return {**self.rollout.metrics(status, self.progress.dropped_runs),
-                "config": self.config}
+        return {**self.rollout.metrics(status, self.progress.dropped_runs), **self.record}
 
 
 def rollout_from_config(cfg: DictConfig, device: torch.device, dtype: torch.dtype,
@@ -326,47 +338,142 @@ def rollout_from_config(cfg: DictConfig, device: torch.device, dtype: torch.dtyp
     return Rollout(builder(cfg, device, dtype), cfg.episodes, streams)
 
 
-def train(cfg: DictConfig, output_dir: str | Path | None = None,
-          builder: Builder = build) -> dict[str, Any]:
+@dataclass
+class Start:
+    """Where a job starts: the config that runs, its folder and overrides, and either a
+    checkpoint to continue from or, for a job that is already complete, its metrics."""
+
+    cfg: DictConfig
+    out: Path | None
+    overrides: list[str]
+    checkpoint: dict[str, Any] | None = None
+    done: dict[str, Any] | None = None
+
+
+def starting_point(cfg: DictConfig, job: Job) -> Start:
+    """The job's start, as ``cfg.resume`` says (SPEC-free: the project's own convention).
+
+    - no ``resume``: a new job in Hydra's folder.
+    - ``resume=<dir>``: that job continues from its checkpoint, with its own config and
+      overrides, in its folder; a complete job is left as it is (a notice). Refused: a folder
+      without a checkpoint, and an override that would change the job.
+    - ``resume=auto``: the job's own folder (Hydra's, or, where the command did not name one,
+      the folder the same command gave it before): complete, it is left as it is; stopped, it
+      continues; not there yet, it starts. Refused: a stopped job that ran with other overrides.
+    """
+    resume = cfg.get("resume")
+    overrides = [o for o in job.overrides if not o.startswith("resume=")]
+    if not resume:
+        return Start(cfg, job.output_dir, overrides)
+    if resume == "auto":
+        run_dir = job.previous_dir() or job.output_dir
+        if run_dir is None:
+            raise ConfigError(refusal("resume", resume, "auto only where the job has a folder "
+                                      "(through the app), or the folder of a job"))
+    else:
+        run_dir = Path(resume)
+    done = _complete_metrics(run_dir / H.METRICS)
+    checkpoint = None
+    if done is None and (run_dir / H.CHECKPOINT).is_file():
+        checkpoint = load_checkpoint(run_dir / H.CHECKPOINT, map_location="cpu")
+    if done is None and checkpoint is None:
+        if resume != "auto":
+            raise ConfigError(refusal("resume", resume, "the folder of a stopped job, one that "
+                                      f"holds {H.CHECKPOINT}"))
+        fresh = cfg.copy()
+        with open_dict(fresh):
+            fresh.resume = None
+        return Start(fresh, run_dir, overrides)
+    before = done if done is not None else checkpoint
+    ran_with = before.get("overrides")
+    _unchanged(cfg, OmegaConf.create(before["config"]), overrides, ran_with, resume, run_dir)
+    saved = OmegaConf.create(before["config"])
+    return Start(saved, run_dir, list(ran_with) if ran_with is not None else overrides,
+                 checkpoint, done)
+
+
+def _complete_metrics(path: Path) -> dict[str, Any] | None:
+    if not path.is_file():
+        return None
+    metrics = json.loads(path.read_text())
+    return metrics if metrics.get("status") == "complete" else None
+
+
+def _unchanged(cfg: DictConfig, saved: DictConfig, overrides: list[str],
+               ran_with: list[str] | None, resume: str, run_dir: Path) -> None:
+    """Refuse an override that would change the job being continued."""
+    changed = []
+    for item in overrides:
+        key, _, value = item.lstrip("+~").partition("=")
+        if key.startswith("hydra.") or key.startswith("hydra/") or \
+                (ran_with is not None and item in ran_with):
+            continue
+        node_now, node_then = OmegaConf.select(cfg, key), OmegaConf.select(saved, key)
+        if node_now is None or _plain(node_now) != _plain(node_then):
+            shown = value if node_now is None else _plain(node_now)
+            changed.append(refusal(key, shown, f"resume continues the job in {run_dir} as it "
+                                   f"ran ({key} = {_plain(node_then)!r}); start a new job to "
+                                   "change it"))
+    if resume == "auto" and ran_with is not None and sorted(ran_with) != sorted(overrides):
+        missing = sorted(set(ran_with) - set(overrides))
+        if missing:
+            changed.append(refusal("resume", resume, f"the same command as the job in {run_dir}"
+                                   f", which also had {' '.join(missing)}"))
+    if changed:
+        raise ConfigError("\n".join(changed))
+
+
+def _plain(node: Any) -> Any:
+    return OmegaConf.to_container(node, resolve=True) if OmegaConf.is_config(node) else node
+
+
+def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builder = build,
+          job: Job | None = None) -> dict[str, Any]:
     """Run ``cfg.runs`` agents for ``cfg.episodes`` episodes each and return the metrics.
 
-    Every value is checked first (``ConfigError`` before any work). With ``output_dir`` the job
-    writes there: ``metrics.json``, TensorBoard curves, ``final_state.pt`` and
-    ``checkpoint.pt`` (every ``checkpoint_every`` episodes of the slowest run, and on SIGINT /
-    SIGTERM). With ``cfg.resume = <run dir>``, the job of that directory continues from its
-    checkpoint, with that job's config, and finishes in that directory.
+    Every value is checked first (``ConfigError`` before any work). The job writes into its
+    folder (``output_dir``, or ``job.output_dir`` when the app starts it): ``metrics.json``,
+    TensorBoard curves, ``final_state.pt`` and ``checkpoint.pt`` (every ``checkpoint_every``
+    episodes of the slowest run, on SIGINT / SIGTERM, and at the end unless
+    ``keep_checkpoint`` is false). ``cfg.resume`` continues a stopped job (``starting_point``).
     """
-    resumed = None
-    if cfg.get("resume"):
-        run_dir = Path(cfg.resume)
-        if not (run_dir / H.CHECKPOINT).is_file():
-            raise ConfigError(refusal("resume", cfg.resume, "the directory of a job that holds "
-                                      f"{H.CHECKPOINT}"))
-        resumed = load_checkpoint(run_dir / H.CHECKPOINT, map_location="cpu")
-        schema = OmegaConf.get_type(cfg)
-        cfg, output_dir = OmegaConf.create(resumed["config"]), run_dir
-        validate(cfg, schema)
-        log.info("resuming %s at batched step %d", run_dir, _rollout_state(resumed)["steps"])
-    else:
-        validate(cfg)
+    job = job if job is not None else Job(Path(output_dir) if output_dir is not None else None)
+    schema = OmegaConf.get_type(cfg)  # the resumed config is plain: check it against this
+    schema = schema if dataclasses.is_dataclass(schema) else None
+    start = starting_point(cfg, job)
+    cfg, out = start.cfg, start.out
+    if out is not None and job.output_dir is not None:
+        job.use_dir(out)
+    if start.done is not None:
+        log.info("the job in %s is complete: nothing to do (its metrics are kept)", out)
+        return start.done
+    validate(cfg, schema)
     device, dtype = runtime(cfg)
     rollout = rollout_from_config(cfg, device, dtype, builder)
     progress = H.Progress()
-    if resumed is not None:
-        rollout.load_state_dict(_rollout_state(resumed))
-        progress = H.Progress.from_state(resumed["progress"])
-    config = OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)
-    name = label(rollout.agent.identity())
+    if start.checkpoint is not None:
+        rollout.load_state_dict(_rollout_state(start.checkpoint))
+        progress = H.Progress.from_state(start.checkpoint["progress"])
+        log.info("resuming %s at batched step %d", out, rollout.steps)
+    record = {"overrides": start.overrides,
+              "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)}
+    identity, task = rollout.agent.identity(), rollout.task.settings()
+    name = label(identity)
     hooks: list[H.Hook] = []
-    out = Path(output_dir) if output_dir is not None else None
     if out is not None:
         if cfg.tensorboard:
             hooks.append(H.TensorBoard(Writer(out, per_run=cfg.per_run_curves), cfg.log_every,
-                                       hparams=_flat_hparams(cfg, name)))
-        hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, config),
+                                       hparams=hparams(cfg, start.overrides, identity, task),
+                                       metrics=partial(hparams_metrics,
+                                                       last=cfg.last_episodes)))
+        hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
                   H.Results(out)]
-    hooks += [H.ProgressBar(name), H.StopOnSignal(resume_from=out)]
-    loop = Loop(rollout, hooks, H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite), config,
+    what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else "")
+    hooks += [H.ProgressBar(name, what, start.overrides, out, cfg.progress_every),
+              # in a sweep the launching process says how to continue (app.SweepStop)
+              H.StopOnSignal(hint=job.continue_hint(out) if out is not None and
+                             job.sweep_dir is None else None, stop_file=job.stop_file)]
+    loop = Loop(rollout, hooks, H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite), record,
                 progress)
     return loop.fit()
 
@@ -376,12 +483,24 @@ def _rollout_state(checkpoint: dict[str, Any]) -> dict[str, Any]:
     return checkpoint["rollout"] if "rollout" in checkpoint else checkpoint["navigation"]
 
 
-def _flat_hparams(cfg: DictConfig, name: str) -> dict[str, Any]:
-    flat = {"agent": name, "runs": cfg.runs, "episodes": cfg.episodes, "seed": cfg.seed}
-    for key in ("gamma", "alpha", "tau", "n_plan", "th1", "th2", "reward_sources"):
-        flat[key] = cfg[key]
-    flat["env.map"] = cfg.env.map
-    return flat
+def hparams(cfg: DictConfig, overrides: Sequence[str], identity: dict[str, Any],
+            task: dict[str, Any]) -> dict[str, Any]:
+    """What TensorBoard's HParams tab shows of a job: every key its overrides set (the keys a
+    sweep varies), the agent's identity fields, the task, and the seed and sizes."""
+    return {"agent": label(identity), **overridden(cfg, list(overrides)), "seed": cfg.seed,
+            "runs": cfg.runs, "episodes": cfg.episodes,
+            **{f"agent.{k}": scalar(v) for k, v in identity.items()},
+            **{f"task.{k}": scalar(v) for k, v in task.items()}}
+
+
+def hparams_metrics(result: dict[str, Any], last: int) -> dict[str, float]:
+    """``hparams/auc`` and ``hparams/last20_return`` (the mean return of every kept run's last
+    ``last`` episodes), for a job where some run completed."""
+    if result.get("auc_mean") is None:
+        return {}
+    tail = [sum(r[-last:]) / len(r[-last:]) for r in result["returns"]]
+    return {"hparams/auc": result["auc_mean"],
+            f"hparams/last{last}_return": sum(tail) / len(tail)}
 
 
 def summary(metrics: dict[str, Any]) -> str:
@@ -389,6 +508,8 @@ def summary(metrics: dict[str, Any]) -> str:
     lines = [f"{label(metrics['agent'])}: {len(metrics['returns'])} runs x "
              f"{metrics['config']['episodes']} episodes",
              f"  AUC (mean return over all episodes): {H.auc_text(metrics)}"]
+    if metrics.get("overrides"):
+        lines.append(f"  overrides: {' '.join(metrics['overrides'])}")
     if metrics["dropped_runs"]:
         lines.append(f"  dropped (non-finite): runs {[d['run'] for d in metrics['dropped_runs']]}")
     if metrics["returns"]:

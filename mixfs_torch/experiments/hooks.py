@@ -22,13 +22,14 @@ from __future__ import annotations
 import logging
 import signal
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
 
-from mixfs_torch.app import JobStopped
+from mixfs_torch.app import JobStopped, request_stop
 from mixfs_torch.choices import OnNonFinite
 from mixfs_torch.logging import Writer, save_checkpoint, write_json
 
@@ -184,13 +185,14 @@ class TensorBoard(Hook):
     length over runs (``charts/episodic_return``, ``charts/episodic_length``) and, with the
     writer's ``per_run``, each run's (``.../run_XX``). Every ``log_every`` batched steps:
     ``time/steps_per_second`` (real steps summed over runs) and ``planner/updates``. At the end,
-    ``hparams`` with the metric ``metric_tag`` (the result's ``metric``).
+    ``hparams`` with the metrics ``metrics(result)`` gives (``{"hparams/auc": ...}``; none where
+    no run completed, and then no HParams).
     """
 
     def __init__(self, writer: Writer, log_every: int, hparams: dict[str, Any] | None = None,
-                 metric: str = "auc_mean", metric_tag: str = "hparams/auc") -> None:
+                 metrics: Callable[[dict[str, Any]], dict[str, float]] | None = None) -> None:
         self.writer, self.log_every = writer, int(log_every)
-        self.hparams, self.metric, self.metric_tag = hparams, metric, metric_tag
+        self.hparams, self.metrics = hparams, metrics
         self._time, self._real = 0.0, 0
 
     def on_fit_start(self, loop: Loop) -> None:
@@ -233,20 +235,24 @@ class TensorBoard(Hook):
         loop.progress.episodes_logged = ready
 
     def on_fit_end(self, loop: Loop) -> None:
-        value = loop.result.get(self.metric) if loop.result else None
-        if self.hparams is not None and value is not None:  # None: every run was dropped
-            self.writer.hparams(self.hparams, {self.metric_tag: value})
+        if self.hparams is None or self.metrics is None or not loop.result:
+            return
+        values = self.metrics(loop.result)
+        if values:
+            self.writer.hparams(self.hparams, values)
 
     def teardown(self, loop: Loop) -> None:
         self.writer.close()
 
 
 class Checkpoint(Hook):
-    """``checkpoint.pt`` every ``every`` episodes (of the slowest kept run), at the end, and when
-    the job stops early: the job's config, the learner's whole state and the job's progress."""
+    """``checkpoint.pt`` every ``every`` episodes (of the slowest kept run), when the job stops
+    early, and at the end unless ``keep`` is false (then a finished job removes it): the job's
+    record (its config and overrides, ``loop.record``), the learner's whole state and the job's
+    progress."""
 
-    def __init__(self, path: str | Path, every: int, config: dict[str, Any]) -> None:
-        self.path, self.every, self.config = Path(path), int(every), config
+    def __init__(self, path: str | Path, every: int, keep: bool = True) -> None:
+        self.path, self.every, self.keep = Path(path), int(every), bool(keep)
 
     def on_fit_start(self, loop: Loop) -> None:
         if loop.progress.next_checkpoint <= 0:
@@ -261,13 +267,16 @@ class Checkpoint(Hook):
             self.save(loop)
 
     def on_fit_end(self, loop: Loop) -> None:
-        self.save(loop)
+        if self.keep:
+            self.save(loop)
+        else:
+            self.path.unlink(missing_ok=True)
 
     def on_stop(self, loop: Loop, stop: JobStopped) -> None:
         self.save(loop)
 
     def save(self, loop: Loop) -> None:
-        save_checkpoint(self.path, {"config": self.config, "rollout": loop.rollout.state_dict(),
+        save_checkpoint(self.path, {**loop.record, "rollout": loop.rollout.state_dict(),
                                     "progress": asdict(loop.progress)})
 
 
@@ -291,17 +300,24 @@ class Results(Hook):
 
 class StopOnSignal(Hook):
     """SIGINT and SIGTERM become a stop between two steps: the job saves what it has (every
-    hook's ``on_stop``) and raises ``Stopped``, whose message says how to resume."""
+    hook's ``on_stop``) and raises ``Stopped``, whose message says how to continue (``hint``).
+
+    In a sweep (``stop_file``), a signal also asks the whole sweep to stop (``app.request_stop``),
+    and a stop that another process asked for (its file exists) stops this job too; the file is
+    looked for every ``LOOK_EVERY`` steps.
+    """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
+    LOOK_EVERY = 16
 
-    def __init__(self, resume_from: str | Path | None = None) -> None:
-        self.resume_from = resume_from
+    def __init__(self, hint: str | None = None, stop_file: Path | None = None) -> None:
+        self.hint, self.stop_file = hint, stop_file
         self.caught: list[signal.Signals] = []
         self._previous: dict[signal.Signals, Any] = {}
 
     def _handler(self, signum: int, _frame: Any) -> None:
         self.caught.append(signal.Signals(signum))
+        request_stop(self.stop_file, signal.Signals(signum).name)
 
     def on_fit_start(self, loop: Loop) -> None:
         for sig in self.SIGNALS:
@@ -311,12 +327,15 @@ class StopOnSignal(Hook):
                 pass
 
     def due(self, loop: Loop) -> bool:
+        if not self.caught and self.stop_file is not None and \
+                loop.rollout.steps % self.LOOK_EVERY == 0 and self.stop_file.is_file():
+            self.caught.append(signal.Signals[self.stop_file.read_text().strip() or "SIGTERM"])
         return bool(self.caught)
 
     def on_step_end(self, loop: Loop) -> None:
         if self.caught:
             sig = self.caught[0]
-            hint = f"; continue with resume={self.resume_from}" if self.resume_from else ""
+            hint = f"; continue with:\n  {self.hint}" if self.hint else ""
             raise Stopped(f"stopped by {sig.name} at batched step {loop.rollout.steps}{hint}",
                           sig.value)
 
@@ -327,34 +346,58 @@ class StopOnSignal(Hook):
 
 
 class ProgressBar(Hook):
-    """A bar of the episodes done over all runs (on a terminal only), and the line the job's log
-    gets at the end: the AUC, the runs kept and the real steps per second."""
+    """What the job is doing, for the person waiting on it.
 
-    def __init__(self, name: str) -> None:
-        self.name = name
+    A start line (``what``, the overrides, the folder) and an end line (the AUC, the runs kept,
+    the real steps per second, the folder) in the log; between them a bar of the episodes done
+    over all runs on a terminal, and where stderr is not one (nohup, Slurm, a joblib worker) a
+    log line each time every kept run has done another ``every`` episodes.
+    """
+
+    def __init__(self, name: str, what: str = "", overrides: Sequence[str] = (),
+                 out: Path | None = None, every: int = 50) -> None:
+        self.name, self.what, self.overrides, self.out = name, what, list(overrides), out
+        self.every = int(every)
         self._bar = None
-        self._time, self._real = 0.0, 0
+        self._time, self._real, self._said = 0.0, 0, 0
 
     def on_fit_start(self, loop: Loop) -> None:
         from tqdm.auto import tqdm
 
         run = loop.rollout
+        where = f", in {self.out}" if self.out is not None else ""
+        again = (f", continuing at batched step {run.steps} ({run.slowest} episodes done by "
+                 f"every run)") if run.steps else ""
+        log.info("start: %s%s, %d runs x %d episodes, overrides [%s]%s%s", self.name, self.what,
+                 run.runs, run.episodes, " ".join(self.overrides), where, again)
         self._bar = tqdm(total=run.runs * run.episodes, initial=run.episodes_done,
                          desc=f"{self.name} x{run.runs} runs", unit="ep", disable=None,
                          leave=False)
         self._time, self._real = time.perf_counter(), int(run.real_steps)
+        self._said = run.slowest // self.every
 
     def on_step_end(self, loop: Loop) -> None:
-        if loop.rollout.ended:
-            self._bar.update(loop.rollout.episodes_done - self._bar.n)
+        run = loop.rollout
+        if not run.ended:
+            return
+        if not self._bar.disable:
+            self._bar.update(run.episodes_done - self._bar.n)
+        elif run.slowest // self.every > self._said:
+            self._said = run.slowest // self.every
+            elapsed = time.perf_counter() - self._time
+            log.info("%s: %d of %d episodes done by every run, %.0f real steps per second, "
+                     "%.0f s", self.name, run.slowest, run.episodes,
+                     (int(run.real_steps) - self._real) / max(elapsed, 1e-9), elapsed)
 
     def on_fit_end(self, loop: Loop) -> None:
         run, result = loop.rollout, loop.result
         elapsed = time.perf_counter() - self._time
         real = int(run.real_steps)
-        log.info("%s: AUC %s over %d of %d runs x %d episodes; %d real steps in %.1f s "
-                 "(%.0f per second)", self.name, auc_text(result), len(result["runs_kept"]),
-                 run.runs, run.episodes, real, elapsed, (real - self._real) / max(elapsed, 1e-9))
+        where = f", in {self.out}" if self.out is not None else ""
+        log.info("end: %s: AUC %s over %d of %d runs x %d episodes; %d real steps in %.1f s "
+                 "(%.0f per second)%s", self.name, auc_text(result), len(result["runs_kept"]),
+                 run.runs, run.episodes, real, elapsed, (real - self._real) / max(elapsed, 1e-9),
+                 where)
 
     def teardown(self, loop: Loop) -> None:
         if self._bar is not None:

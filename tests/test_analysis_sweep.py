@@ -28,10 +28,11 @@ EPISODES = 30
 PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def planner_config(identity: dict) -> dict:
+def planner_config(identity: dict, alpha: float) -> dict:
     if identity["planner"] == "none":
         return {"_target_": None}
-    return {"_target_": "mixfs_torch.agent.DynaMG", "n_plan": 5, "th1": 0.2, "th2": 0.3}
+    return {"_target_": "mixfs_torch.agent.DynaMG", "n_plan": 5, "th1": 0.2, "th2": 0.3,
+            "alpha": alpha}
 
 
 def model_config(identity: dict, alpha: float, lambda_x: float) -> dict:
@@ -60,7 +61,7 @@ def navigation_job(job: Path, returns, overrides: list[str] | None, agent: dict 
                          for k in range(runs) if k not in kept],
         "config": {"seed": seed, "first_run": 0, "runs": runs, "episodes": episodes,
                    "last_episodes": 20, "alpha": alpha, "reward_sources": reward_sources,
-                   "planner": planner_config(agent),
+                   "planner": planner_config(agent, alpha),
                    "model": model_config(agent if agent["model"] else MIXFS, alpha, lambda_x),
                    "device": "cpu", "tensorboard": True}}
     if overrides is not None:
@@ -261,8 +262,9 @@ def test_labels_leave_out_what_the_agent_says_and_shades_tell_settings_apart(tmp
     jobs = sweeps.load_jobs([tmp_path / "m"])
     keys, settings = sweeps.settings(jobs)
     assert keys == ["agent", "alpha"]
-    assert [s.label for s in settings] == ["Q(0), alpha=0.05", "Q(0), alpha=0.1",
-                                           "Dyna-MG(MixFS), alpha=0.05", "Dyna-MG(MixFS), alpha=0.1"]
+    assert [s.label for s in settings] == [
+        "Q(0), alpha=0.05", "Q(0), alpha=0.1", "Dyna-MG(MixFS), alpha=0.05",
+        "Dyna-MG(MixFS), alpha=0.1"]
     looks = [s.look["color"] for s in settings]
     assert len(set(looks)) == 4
     assert settings[0].look != style.agent_style(Q0)  # a shade of Q(0)'s grey
@@ -337,16 +339,37 @@ def test_fig4_and_fig5_together_hold_q0_once(tmp_path, capsys, fig4_overrides):
 
 
 def test_jobs_without_overrides_fall_back_to_their_configs(tmp_path, capsys, caplog):
-    for alpha in (0.05, 0.1):
-        for seed in (0, 1):
-            navigation_job(tmp_path / "old" / f"alpha={alpha}" / f"seed={seed}",
-                           np.full((2, 10), alpha), None, seed=seed, alpha=alpha)
+    for agent in ("q0", "dyna_mixfs"):
+        for alpha in (0.05, 0.1):
+            for seed in (0, 1):
+                navigation_job(tmp_path / "old" / f"agent={agent},alpha={alpha}" / f"seed={seed}",
+                               np.full((2, 10), alpha + (agent == "q0")), None,
+                               agent=AGENTS[agent], seed=seed, alpha=alpha)
     with caplog.at_level(logging.WARNING):
         header, rows, _ = run(capsys, tmp_path / "old")
     assert "no 'overrides'" in caplog.text
-    # model.alpha (which is ${alpha}) varies with it, and is left out as the same column
+    # model.alpha and planner.alpha (${alpha}) vary with it and say no more; planner.* and
+    # model.* say what the agent is, which its label says
     assert header[:2] == ["alpha", "agent"]
-    assert [(r[0], r[2]) for r in rows] == [("0.1", "4"), ("0.05", "4")]
+    assert [(r[0], r[1], r[2]) for r in rows] == [
+        ("0.1", "Q(0)", "4"), ("0.05", "Q(0)", "4"),
+        ("0.1", "Dyna-MG(MixFS)", "4"), ("0.05", "Dyna-MG(MixFS)", "4")]
+    navigation.main([str(tmp_path / "old"), "--table-only"])
+    labels = [line.split("|")[1].strip() for line in capsys.readouterr().out.splitlines()[2:]]
+    assert labels == ["Q(0), alpha=0.05", "Q(0), alpha=0.1", "Dyna-MG(MixFS), alpha=0.05",
+                      "Dyna-MG(MixFS), alpha=0.1"]
+
+
+def test_the_figure_tools_leave_a_stopped_job_out_with_a_warning(alpha_sweep, capsys, caplog):
+    root, returns = alpha_sweep
+    navigation_job(root / "alpha=0.05" / "seed=2", [[0.0] * 4, [0.0] * 5], ["alpha=0.05",
+                   "seed=2"], seed=2, alpha=0.05, status="stopped by SIGINT")
+    with caplog.at_level(logging.WARNING):
+        navigation.main([str(root), "--table-only"])
+    rows = [line.split("|") for line in capsys.readouterr().out.splitlines()[2:]]
+    assert [(r[1].strip(), r[2].strip()) for r in rows] == [
+        ("Dyna-MG(MixFS), alpha=0.05", "6"), ("Dyna-MG(MixFS), alpha=0.1", "6")]
+    assert "stopped by SIGINT after 4 to 5 of 30 episodes, skipped" in caplog.text
 
 
 # --- accuracy sweeps -------------------------------------------------------------------------

@@ -91,7 +91,8 @@ def _leave_out(found: list[LeftOut], left_out: list[LeftOut] | None) -> None:
     """Hand ``found`` to the caller's ``left_out`` list, or log each as a warning."""
     if left_out is not None:
         left_out.extend(found)
-    for item in found if left_out is None else ():
+        return
+    for item in found:
         log.warning("%s", item)
 
 
@@ -195,7 +196,7 @@ class Job:
             f"run {d.get('run')}: non-finite {', '.join(d.get('tensors') or ['values'])} at "
             f"step {d.get('step')}" if isinstance(d, dict) else str(d) for d in dropped)
         return LeftOut(self.path, f"{len(dropped)}{of} runs dropped by the job itself "
-                                  f"(on_nonfinite=drop; {what}); the others are in its row")
+                                  f"(on_nonfinite=drop; {what}); the others are kept")
 
     def stopped(self) -> LeftOut:
         """Why a job that did not complete is left out: its status and the episodes it did."""
@@ -206,8 +207,8 @@ class Job:
         else:
             what = "after " + (f"{done[0]}" if len(done) == 1 else f"{done[0]} to {done[-1]}")
             what += f" of {episodes} episodes" if isinstance(episodes, int) else " episodes"
-        return LeftOut(self.path, f"{self.status} {what}, skipped: its runs are cut short "
-                                  "(resume=auto continues it)")
+        return LeftOut(self.path, f"{self.status} {what}, skipped: its runs are cut short; "
+                                  "resume=<this folder> continues it")
 
     @property
     def kind(self) -> str:
@@ -371,7 +372,7 @@ def _job_dirs(root: Path) -> tuple[list[Path], list[Path]]:
 def _unfinished(path: Path) -> LeftOut:
     why = "no metrics.json, skipped: the job failed or has not finished"
     if (path / "checkpoint.pt").is_file():
-        why += f" (its checkpoint.pt can continue it: resume={path})"
+        why += "; a checkpoint.pt is there, so resume=<this folder> continues it"
     return LeftOut(path, why)
 
 
@@ -475,8 +476,8 @@ def varying_keys(jobs: list[Job]) -> list[str]:
     are the dotted config keys whose values differ (with a warning), less those that the label
     says already: the keys the identity is read from (``IDENTITY_KEYS``) and any that is the
     same in all jobs of one identity (``agent=dyna_simple`` changes ``model.*`` and
-    ``planner.*`` together), and any whose value follows a shorter key's in every job
-    (``model.alpha`` is ``${alpha}``).
+    ``planner.*`` together), and any whose value is a shorter key's wherever it is set
+    (``model.alpha`` and ``planner.alpha`` are ``${alpha}``).
     """
     keys: dict[str, None] = {}
     for job in jobs:
@@ -490,14 +491,17 @@ def varying_keys(jobs: list[Job]) -> list[str]:
                     "differences of their configs", len(old), len(jobs), old[0].path,
                     ", ..." if len(old) > 1 else "")
         said = IDENTITY_KEYS[old[0].kind]
-        seen = {tuple(_freeze(j.value(k)) for j in jobs) for k in keys}
+        columns = [[_freeze(j.value(k)) for j in jobs] for k in keys]
+        unset = _freeze(UNSET)
         differ = _config_differences([j.config for j in jobs])
         for key in sorted(differ, key=lambda k: k.count(".")):  # alpha before model.alpha
-            column = tuple(_freeze(j.value(key)) for j in jobs)
-            # a key that follows another in every job is its interpolation (${alpha})
-            if key not in said and not _fixed_by_identity(jobs, key) and column not in seen:
+            column = [_freeze(j.value(key)) for j in jobs]
+            # a key that follows another wherever it is set is its interpolation (${alpha})
+            follows = any(all(v in (w, unset) for v, w in zip(column, other, strict=True))
+                          for other in columns)
+            if key not in said and not _fixed_by_identity(jobs, key) and not follows:
                 keys.setdefault(key)
-                seen.add(column)
+                columns.append(column)
     return [k for k in keys if len({_freeze(j.value(k)) for j in jobs}) > 1]
 
 
@@ -552,9 +556,10 @@ def group_settings(jobs: list[Job], keys: Sequence[str] = (),
     for job in jobs:
         point = (_freeze(job.identity), tuple(_freeze(job.value(k)) for k in keys))
         buckets.setdefault(point, []).append(job)
+    ran = {id(j): j.what_ran(keys) for j in jobs}
     alike: dict[tuple, list[Job]] = {}
     for (identity, _), part in buckets.items():
-        alike.setdefault((identity, frozenset(j.what_ran(keys) for j in part)), []).extend(part)
+        alike.setdefault((identity, frozenset(ran[id(j)] for j in part)), []).extend(part)
     settings = []
     for part in alike.values():
         values = {k: tuple({_freeze(v): v for v in (j.value(k) for j in part)}.values())
@@ -574,9 +579,9 @@ def group_settings(jobs: list[Job], keys: Sequence[str] = (),
         for job in part:
             # the same runs of the same config; pooled over a key left out of --group-by, runs
             # with the same seed and run index are different runs
-            ids, ran = job.ran(), job.what_ran(keys)
+            ids = job.ran()
             other = next((j for j in s.jobs if ids is not None and ids & (j.ran() or set())
-                          and j.what_ran(keys) == ran), None)
+                          and ran[id(j)] == ran[id(job)]), None)
             if other is not None:
                 notes.append(LeftOut(job.path, (
                     f"left out: {s.label} has its runs (same seed and run index: "

@@ -46,15 +46,15 @@ class Rule:
     ``needs`` names sibling keys the test reads (``start`` must lie inside ``bound``); they are
     passed as keywords and may appear in ``allowed`` as ``{bound}``. ``outside`` holds values the
     rule refuses, in the config's own spelling (as on the command line), at the defaults of its
-    siblings: the tests give each key each of them. ``explain(value)``, where given, says which
-    part of a refused value is wrong (``walls[1] = 0.5``).
+    siblings: the tests give each key each of them. ``explain(value, **siblings)``, where given,
+    says which part of a refused value is wrong (``walls[1] = 0.5``).
     """
 
     allowed: str
     test: Callable[..., bool]
     outside: tuple[str, ...] = ()
     needs: tuple[str, ...] = ()
-    explain: Callable[[Any], str | None] | None = None
+    explain: Callable[..., str | None] | None = None
 
     def ok(self, value: Any, **siblings: Any) -> bool:
         try:
@@ -66,7 +66,12 @@ class Rule:
     def words(self, value: Any = None, **siblings: Any) -> str:
         """What the rule allows; with a refused ``value``, also what is wrong with it."""
         words = self.allowed.format(**siblings) if self.needs else self.allowed
-        detail = self.explain(value) if self.explain is not None else None
+        detail = None
+        if self.explain is not None:
+            try:
+                detail = self.explain(value, **siblings)
+            except (TypeError, ValueError, KeyError, IndexError):
+                detail = None
         return f"{words} ({detail})" if detail else words
 
     def check(self, name: str, value: Any, **siblings: Any) -> Any:
@@ -191,19 +196,49 @@ def _is_segment(s: Any) -> bool:
     return _is_point(s, 4) and (s[0], s[1]) != (s[2], s[3])
 
 
-def segments() -> Rule:
-    """``null`` or a list of wall segments ``[x1, y1, x2, y2]`` of non-zero length."""
-    def explain(v: Any) -> str | None:
-        try:
-            bad = next(i for i, s in enumerate(v) if not _is_segment(s))
-        except (TypeError, StopIteration):
-            return None
-        return f"walls[{bad}] = {v[bad]!r}"
+def _through(segment: Sequence[float], point: Sequence[float]) -> bool:
+    """Whether ``point`` lies on the segment ``[x1, y1, x2, y2]`` (within round-off)."""
+    (ax, ay, bx, by), (px, py) = segment, point
+    wx, wy = bx - ax, by - ay
+    t = min(1.0, max(0.0, ((px - ax) * wx + (py - ay) * wy) / (wx * wx + wy * wy)))
+    return math.hypot(ax + t * wx - px, ay + t * wy - py) <= 1e-9
 
-    return Rule("null, or a list of [x1, y1, x2, y2] segments of 4 finite numbers each, of "
-                "non-zero length",
-                lambda v: v is None or all(_is_segment(s) for s in v),
-                ("[[0,0,0,0]]", "[[0,0,1]]", "[[0,0,1,nan]]"), explain=explain)
+
+def segments(maps: dict[str, Any] | None = None) -> Rule:
+    """``null`` or a list of wall segments ``[x1, y1, x2, y2]`` of non-zero length; with
+    ``maps`` (the named maps), also no wall through the start or the goal's centre, of the walls
+    given or, for ``null``, of the sibling ``map``'s (a robot could not leave such a start, nor
+    reach such a goal's centre)."""
+    needs = ("map", "start", "goal") if maps is not None else ()
+
+    def walls(v: Any, **s: Any) -> Any:
+        return maps[s["map"]] if v is None and maps is not None else v
+
+    def test(v: Any, **s: Any) -> bool:
+        if v is not None and not all(_is_segment(w) for w in v):
+            return False
+        points = [s[p] for p in ("start", "goal") if needs and _is_point(s[p], 2)]
+        return not points or not any(_through(w, p) for w in walls(v, **s) for p in points)
+
+    def explain(v: Any, **s: Any) -> str | None:
+        if v is not None:
+            bad = next((i for i, w in enumerate(v) if not _is_segment(w)), None)
+            if bad is not None:
+                return f"walls[{bad}] = {v[bad]!r}"
+        for i, w in enumerate(walls(v, **s) if needs else ()):
+            for p, what in (("start", "the start"), ("goal", "the goal's centre")):
+                if _is_point(s[p], 2) and _through(w, s[p]):
+                    where = f"walls[{i}]" if v is not None else f"map {s['map']!r}'s wall {i}"
+                    return f"{where} = {list(w)} passes through {what} {list(s[p])}"
+        return None
+
+    words = "null, or a list of [x1, y1, x2, y2] segments of 4 finite numbers each, of " \
+            "non-zero length"
+    outside = ("[[0,0,0,0]]", "[[0,0,1]]", "[[0,0,1,nan]]")
+    if needs:
+        words += ", none through the start or the goal's centre"
+        outside += ("[[-0.8,-1,-0.8,1]]", "[[0.75,-1,0.75,1]]")  # the default start, goal
+    return Rule(words, test, outside, needs, explain)
 
 
 def below(sibling: str) -> Rule:

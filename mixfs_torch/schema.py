@@ -115,7 +115,7 @@ class GridFeaturesConfig:
 class Maze2DConfig:
     _target_: str = key(CLASS)
     map: str = key(one_of(MAPS))
-    walls: Optional[list[Any]] = key(segments(), None, required=False)
+    walls: Optional[list[Any]] = key(segments(MAPS), None, required=False)
     start: list[float] = key(point_inside("bound", 2))
     goal: list[float] = key(point(2))
     goal_radius: float = key(number(0))

@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 
 from mixfs_torch.analysis import style
+from mixfs_torch.app import override
 
 log = logging.getLogger(__name__)
 
@@ -208,7 +209,8 @@ class Job:
             what = "after " + (f"{done[0]}" if len(done) == 1 else f"{done[0]} to {done[-1]}")
             what += f" of {episodes} episodes" if isinstance(episodes, int) else " episodes"
         return LeftOut(self.path, f"{self.status} {what}, skipped: its runs are cut short; "
-                                  "resume=<this folder> continues it")
+                                  f"{override('resume', self.path)} continues it (or "
+                                  "resume=auto with the sweep's command)")
 
     @property
     def kind(self) -> str:
@@ -372,7 +374,7 @@ def _job_dirs(root: Path) -> tuple[list[Path], list[Path]]:
 def _unfinished(path: Path) -> LeftOut:
     why = "no metrics.json, skipped: the job failed or has not finished"
     if (path / "checkpoint.pt").is_file():
-        why += "; a checkpoint.pt is there, so resume=<this folder> continues it"
+        why += f"; a checkpoint.pt is there, so {override('resume', path)} continues it"
     return LeftOut(path, why)
 
 

@@ -286,7 +286,7 @@ def test_tensorboard_in_a_job_matches_its_metrics(tmp_path):
 
 def test_a_signal_stops_between_two_steps_and_hands_the_handler_back(tmp_path):
     before = signal.getsignal(signal.SIGTERM)
-    hook = H.StopOnSignal(resume_from=tmp_path)
+    hook = H.StopOnSignal(hint=f"python -m mixfs_torch.navigate resume={tmp_path}")
     loop = SimpleNamespace(rollout=SimpleNamespace(steps=17))
     hook.on_fit_start(loop)
     assert not hook.due(loop)
@@ -295,16 +295,34 @@ def test_a_signal_stops_between_two_steps_and_hands_the_handler_back(tmp_path):
     with pytest.raises(H.Stopped) as stop:
         hook.on_step_end(loop)
     assert stop.value.exit_code == 143 and stop.value.status == "stopped by SIGTERM"
-    assert str(stop.value) == f"stopped by SIGTERM at batched step 17; continue with " \
-                              f"resume={tmp_path}"
+    assert str(stop.value) == ("stopped by SIGTERM at batched step 17; continue with:\n  "
+                               f"python -m mixfs_torch.navigate resume={tmp_path}")
     hook.teardown(loop)
     assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_in_a_sweep_a_signal_asks_every_job_to_stop_through_the_stop_file(tmp_path):
+    stop_file = tmp_path / ".stop"
+    first, second = H.StopOnSignal(stop_file=stop_file), H.StopOnSignal(stop_file=stop_file)
+    loop = SimpleNamespace(rollout=SimpleNamespace(steps=16 * 3))
+    first.on_fit_start(loop)
+    signal.getsignal(signal.SIGINT)(signal.SIGINT, None)  # this job's process gets the signal
+    first.teardown(loop)
+    assert stop_file.read_text() == "SIGINT"
+    # another job (another process, another machine) sees the file at its next look
+    loop.rollout.steps = 16 * 3 + 1
+    assert not second.due(loop)  # it looks every LOOK_EVERY steps
+    loop.rollout.steps = 16 * 4
+    assert second.due(loop)
+    with pytest.raises(H.Stopped) as stop:
+        second.on_step_end(loop)
+    assert stop.value.exit_code == 130 and stop.value.status == "stopped by SIGINT"
 
 
 def test_a_stop_writes_partial_metrics_and_a_checkpoint(tmp_path, monkeypatch):
     cfg = tiny("agent=q0", runs=2, episodes=50)
     nav = helpers.rollout(cfg)
-    stopper = H.StopOnSignal(resume_from=tmp_path)
+    stopper = H.StopOnSignal()
 
     class SignalAt(H.Hook):
         def on_step_end(self, loop):

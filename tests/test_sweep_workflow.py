@@ -34,7 +34,7 @@ def tiny(*overrides: str, **values):
     return helpers.compose("navigate", *overrides, **values)
 
 
-# --- one value, one key ------------------------------------------------------------------------------
+# --- one value, one key --------------------------------------------------------------------------
 
 def test_the_top_level_key_is_the_value_everywhere(tmp_path):
     metrics = train(tiny("th2=0.9", "alpha=0.05"), tmp_path)
@@ -55,7 +55,7 @@ def test_overriding_a_copy_is_refused_naming_the_key_to_use(tmp_path, copy, key)
     assert not (tmp_path / "job").exists()
 
 
-# --- what a job was asked ----------------------------------------------------------------------------
+# --- what a job was asked ------------------------------------------------------------------------
 
 def test_metrics_and_checkpoint_record_the_overrides(tmp_path):
     overrides = ["alpha=0.05", "seed=1", "env.walls=[[0,-1,0,0.5]]"]
@@ -91,7 +91,7 @@ def test_keep_checkpoint_false_removes_it_from_a_finished_job(tmp_path):
     assert (tmp_path / "metrics.json").is_file() and not (tmp_path / "checkpoint.pt").exists()
 
 
-# --- stopping and continuing a whole sweep ----------------------------------------------------------
+# --- stopping and continuing a whole sweep -------------------------------------------------------
 
 def start_sweep(tmp_path: Path, sweep: Path, *args: str) -> subprocess.Popen:
     err = open(tmp_path / f"{sweep.name}.err", "a")  # noqa: SIM115 (closed by the test's end)
@@ -159,7 +159,7 @@ def test_resume_auto_of_a_finished_sweep_keeps_every_job(tmp_path):
     assert {p: p.stat().st_mtime_ns for p in sweep.rglob("metrics.json")} == before
 
 
-# --- resume=<dir> -------------------------------------------------------------------------------------
+# --- resume=<dir> --------------------------------------------------------------------------------
 
 def app(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
     return subprocess.run([*APP, *overrides], cwd=tmp_path, env=ENV, capture_output=True,
@@ -208,7 +208,7 @@ def test_resume_auto_finds_the_folder_of_the_same_command(tmp_path):
     assert len(list((tmp_path / "outputs" / "navigate").iterdir())) == 2
 
 
-# --- what a job says ------------------------------------------------------------------------------------
+# --- what a job says -----------------------------------------------------------------------------
 
 def test_without_a_terminal_the_job_logs_start_progress_and_end(tmp_path):
     done = app(tmp_path, "runs=2", "episodes=6", "progress_every=2", "agent=q0",

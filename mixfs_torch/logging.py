@@ -90,16 +90,21 @@ class Writer:
             self._tb.add_text(tag, text)
 
     def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
-        """HParams into this job's own run (so a sweep compares in the HParams tab)."""
+        """HParams into this job's own run (so a sweep compares in the HParams tab), each metric
+        as a scalar too, and the whole table as text (``hyperparameters``).
+
+        ``hparams`` come in order of importance: the keys a sweep varies first. Every job of a
+        sweep writes its own experiment summary and TensorBoard takes one of them for the whole
+        tab; its table starts with five hparam columns (those marked as differing between jobs,
+        then by name) and every metric. So the first ``SHOWN_HPARAMS`` keys are the ones marked,
+        and no hparam has a domain: one job's values as the domain would leave the tab's filters
+        only that job's values to choose from.
+        """
         if self._tb is None:
             return
-        from torch.utils.tensorboard.summary import hparams as hparams_summary
-
-        clean = {k: v if isinstance(v, (int, float, str, bool)) else str(v)
-                 for k, v in hparams.items()}
-        exp, ssi, sei = hparams_summary(clean, dict(metrics))
+        clean = {k: _hparam_value(v) for k, v in hparams.items()}
         writer = self._tb._get_file_writer()
-        for summary in (exp, ssi, sei):
+        for summary in _hparams_summaries(clean, list(metrics)):
             writer.add_summary(summary)
         for k, v in metrics.items():
             self._tb.add_scalar(k, v)
@@ -109,6 +114,50 @@ class Writer:
     def close(self) -> None:
         if self._tb is not None:
             self._tb.close()
+
+
+#: how many hparam columns TensorBoard's HParams table shows before any is ticked by hand
+SHOWN_HPARAMS = 5
+
+
+def _hparam_value(value: Any) -> bool | int | float | str:
+    """A value as HParams takes it: a bool, a number or a string (anything else as its text)."""
+    return value if isinstance(value, (bool, int, float, str)) else str(value)
+
+
+def _hparams_summaries(hparams: Mapping[str, bool | int | float | str],
+                       metrics: list[str]) -> list:
+    """The experiment (the first ``SHOWN_HPARAMS`` keys marked ``differs``, no domains), the
+    session's start (its values) and its end (success), as TensorBoard's HParams plugin reads
+    them."""
+    import time
+
+    from tensorboard.compat.proto.summary_pb2 import Summary
+    from tensorboard.plugins.hparams import api_pb2, metadata, plugin_data_pb2
+
+    def kind(value: bool | int | float | str) -> str:
+        return ("bool" if isinstance(value, bool) else
+                "string" if isinstance(value, str) else "number")
+
+    types = {"bool": api_pb2.DATA_TYPE_BOOL, "number": api_pb2.DATA_TYPE_FLOAT64,
+             "string": api_pb2.DATA_TYPE_STRING}
+    experiment = api_pb2.Experiment(
+        hparam_infos=[api_pb2.HParamInfo(name=k, type=types[kind(v)], differs=i < SHOWN_HPARAMS)
+                      for i, (k, v) in enumerate(hparams.items())],
+        metric_infos=[api_pb2.MetricInfo(name=api_pb2.MetricName(tag=tag)) for tag in metrics],
+        time_created_secs=time.time())
+    start = plugin_data_pb2.SessionStartInfo(start_time_secs=time.time())
+    for k, v in hparams.items():
+        setattr(start.hparams[k], f"{kind(v)}_value", v)
+    end = plugin_data_pb2.SessionEndInfo(status=api_pb2.STATUS_SUCCESS, end_time_secs=time.time())
+    data = [(metadata.EXPERIMENT_TAG, plugin_data_pb2.HParamsPluginData(experiment=experiment)),
+            (metadata.SESSION_START_INFO_TAG,
+             plugin_data_pb2.HParamsPluginData(session_start_info=start)),
+            (metadata.SESSION_END_INFO_TAG,
+             plugin_data_pb2.HParamsPluginData(session_end_info=end))]
+    return [Summary(value=[Summary.Value(tag=tag,
+                                         metadata=metadata.create_summary_metadata(content))])
+            for tag, content in data]
 
 
 def save_checkpoint(path: str | os.PathLike, state: Mapping[str, Any]) -> None:

@@ -83,9 +83,9 @@ def test_the_first_keys_are_marked_to_show_and_none_has_a_domain(sweep, name):
     root, _ = sweep
     _, data = hparams_data(root / name)
     infos = data["_hparams_/experiment"].experiment.hparam_infos
-    # the order control.hparams gives: the label, the overrides, the seed and sizes, the rest
+    # the order control.hparams gives: the seed, the other overrides, the label, the sizes, ...
     assert [info.name for info in infos[:SHOWN_HPARAMS]] == [
-        "agent", "alpha", "seed", "runs", "episodes"]
+        "seed", "alpha", "agent", "runs", "episodes"]
     assert [info.differs for info in infos] == [i < SHOWN_HPARAMS for i in range(len(infos))]
     # a job's own values as the domain would be the only ones the tab's filters offer
     for info in infos:

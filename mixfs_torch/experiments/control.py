@@ -485,9 +485,10 @@ def _rollout_state(checkpoint: dict[str, Any]) -> dict[str, Any]:
 
 def hparams(cfg: DictConfig, overrides: Sequence[str], identity: dict[str, Any],
             task: dict[str, Any]) -> dict[str, Any]:
-    """What TensorBoard's HParams tab shows of a job: every key its overrides set (the keys a
-    sweep varies), the agent's identity fields, the task, and the seed and sizes."""
-    return {"agent": label(identity), **overridden(cfg, list(overrides)), "seed": cfg.seed,
+    """What TensorBoard's HParams tab shows of a job: the seed, every key its overrides set (the
+    keys a sweep varies), the agent, the sizes, the identity fields and the task, in that order
+    (the tab's table shows the first five at first: ``logging.SHOWN_HPARAMS``)."""
+    return {"seed": cfg.seed, **overridden(cfg, list(overrides)), "agent": label(identity),
             "runs": cfg.runs, "episodes": cfg.episodes,
             **{f"agent.{k}": scalar(v) for k, v in identity.items()},
             **{f"task.{k}": scalar(v) for k, v in task.items()}}

@@ -156,6 +156,7 @@ class NGnet(nn.Module):
         noise: float = 1.0,
         centre_noise: float = 0.1,
         std_noise: float = 0.3,
+        max_units: int | None = None,
         generators: Sequence[torch.Generator] | None = None,
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
@@ -173,11 +174,18 @@ class NGnet(nn.Module):
         from mixfs_torch.rules import BadValue, check_args
         from mixfs_torch.schema import GridFeaturesConfig  # the rule of every argument
 
-        n_per_axis = list(n_per_axis)
         check_args(GridFeaturesConfig, n_per_axis=n_per_axis, std_scale=std_scale, noise=noise)
+        if isinstance(n_per_axis, int):
+            n_per_axis = [n_per_axis] * len(low)  # one count for every axis (SPEC 8.2)
+        n_per_axis = list(n_per_axis)
         if not (len(n_per_axis) == len(low) == len(high)):
             raise BadValue("n_per_axis", n_per_axis,
                            f"one count per state axis ({len(low)}), as low and high have")
+        if max_units is not None and math.prod(n_per_axis) > max_units:
+            raise BadValue("n_per_axis", n_per_axis,
+                           f"at most max_units = {max_units} units in all, but "
+                           f"{' x '.join(map(str, n_per_axis))} = {math.prod(n_per_axis)} "
+                           "(each model holds K x K matrices per run and action)")
         axes = [torch.linspace(lo, hi, n, dtype=torch.float64) for n, lo, hi in
                 zip(n_per_axis, low, high, strict=True)]
         spacing = torch.tensor([(hi - lo) / (n - 1) for n, lo, hi in

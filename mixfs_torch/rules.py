@@ -185,6 +185,27 @@ def one_per(sibling: str, what: str) -> Rule:
                 ("[1,2,3]", "[nan]"), (sibling,))
 
 
+def count_or_counts(low: int) -> Rule:
+    """An integer ``>= low`` (one for every axis) or a non-empty list of them (one per axis)."""
+    return Rule(f"an integer >= {low} (every axis) or a list of them, one per axis",
+                lambda v: (is_int(v) and v >= low) or (
+                    not isinstance(v, (str, bytes)) and len(v) >= 1
+                    and all(is_int(n) and n >= low for n in v)),
+                (f"{low - 1}", "[]", f"[{low - 1}]"))
+
+
+def text() -> Rule:
+    """A non-empty string."""
+    return Rule("a non-empty string", lambda v: isinstance(v, str) and v.strip() != "",
+                ("''",))
+
+
+def number_list() -> Rule:
+    """``null`` or a non-empty list of finite numbers."""
+    return Rule("null, or a non-empty list of finite numbers",
+                lambda v: v is None or _is_point(v), ("[]", "[nan]"))
+
+
 def counts(low: int) -> Rule:
     """A non-empty list of integers ``>= low``."""
     return Rule(f"a non-empty list of integers >= {low}",

@@ -22,12 +22,14 @@ from mixfs_torch.choices import DTYPES, OnNonFinite, PlanOrder, UpdateRule
 from mixfs_torch.envs.maps import MAPS
 from mixfs_torch.rules import (
     below,
+    count_or_counts,
     counts,
     device,
     importable,
     integer,
     key,
     number,
+    number_list,
     one_of,
     one_per,
     optional,
@@ -36,6 +38,7 @@ from mixfs_torch.rules import (
     points,
     same_as,
     segments,
+    text,
 )
 
 STEP_SIZE = number(0, low_open=True)  # alpha of every on-line update
@@ -106,9 +109,10 @@ class Line1DConfig:
 
 @dataclass
 class GridFeaturesConfig:
-    n_per_axis: list[int] = key(counts(2))
+    n_per_axis: Any = key(count_or_counts(2))
     std_scale: float = key(POSITIVE)
     noise: float = key(number(0))
+    max_units: int = key(integer(1))  # n_per_axis^D at most: the K x K matrices must fit
 
 
 @dataclass
@@ -126,6 +130,25 @@ class Maze2DConfig:
     out_reward: float = key(number())
     action_cost: float = key(number())
     bound: float = key(POSITIVE)
+    features: GridFeaturesConfig = key(factory=GridFeaturesConfig)
+
+
+@dataclass
+class MountainCarConfig:
+    _target_: str = key(CLASS)
+    action_repeat: int = key(integer(1))
+    max_steps: int = key(integer(1))
+    features: GridFeaturesConfig = key(factory=GridFeaturesConfig)
+
+
+@dataclass
+class GymConfig:
+    _target_: str = key(CLASS)
+    id: str = key(text())
+    kwargs: Any = key()
+    action_repeat: int = key(integer(1))
+    low: Optional[list[Any]] = key(number_list(), None, required=False)
+    high: Optional[list[Any]] = key(number_list(), None, required=False)
     features: GridFeaturesConfig = key(factory=GridFeaturesConfig)
 
 
@@ -160,7 +183,7 @@ class SourcesConfig:
 
 
 @dataclass
-class NavigateConfig(CommonConfig):
+class ControlConfig(CommonConfig):
     episodes: int = key(integer(1))
     gamma: float = same_as(DynaMGConfig, "gamma")
     tau: float = key(POSITIVE)
@@ -184,10 +207,11 @@ class NavigateConfig(CommonConfig):
 GROUPS: dict[str, dict[str, type]] = {
     "model": {"simple_schema": SimpleConfig, "mixfs_schema": MixFSConfig},
     "planner": {"dyna_mg_schema": DynaMGConfig, "none_schema": NoPlannerConfig},
-    "env": {"line1d_schema": Line1DConfig, "maze2d_schema": Maze2DConfig},
+    "env": {"line1d_schema": Line1DConfig, "maze2d_schema": Maze2DConfig,
+            "mountain_car_schema": MountainCarConfig, "gym_schema": GymConfig},
 }
 PRIMARY: dict[str, type] = {"accuracy_schema": AccuracyConfig,
-                            "navigate_schema": NavigateConfig}
+                            "control_schema": ControlConfig}
 
 
 def register() -> None:

@@ -24,8 +24,9 @@ from mixfs_torch.config import ConfigError, keys, validate
 
 # the options of each group under each app, and what shrinks a job that would wrongly start
 APPS = {
-    "navigate": (schema.NavigateConfig, {"model": ["simple", "mixfs"],
-                                         "planner": ["dyna_mg", "none"], "env": ["maze2d"]},
+    "navigate": (schema.ControlConfig, {"model": ["simple", "mixfs"],
+                                        "planner": ["dyna_mg", "none"],
+                                        "env": ["maze2d", "mountain_car", "gym"]},
                  {"runs": "1", "episodes": "1", "tensorboard": "false"}),
     "accuracy": (schema.AccuracyConfig, {"model": ["simple", "mixfs"], "env": ["line1d"]},
                  {"runs": "1", "n_samples": "[10]", "tensorboard": "false"}),
@@ -224,7 +225,7 @@ def test_every_choice_rule_is_its_table():
                              (schema.MixFSConfig, "update_rule", [u.value for u in UpdateRule]),
                              (schema.Maze2DConfig, "map", list(MAPS)),
                              (schema.CommonConfig, "dtype", list(DTYPES)),
-                             (schema.NavigateConfig, "on_nonfinite",
+                             (schema.ControlConfig, "on_nonfinite",
                               [o.value for o in OnNonFinite])):
         rule = allowed(cls, name)
         assert all(rule.ok(choice) for choice in table) and not rule.ok("no_such_choice")
@@ -233,6 +234,6 @@ def test_every_choice_rule_is_its_table():
 def test_a_resumed_config_is_checked_against_the_schema():
     plain = OmegaConf.create(OmegaConf.to_container(helpers.compose("navigate", "runs=0")))
     with pytest.raises(ConfigError, match="'runs' = 0"):
-        validate(plain, schema.NavigateConfig)
+        validate(plain, schema.ControlConfig)
     with pytest.raises(TypeError, match="structured config"):
         validate(plain)

@@ -20,3 +20,4 @@ features:
   n_per_axis: [8, 8]
   std_scale: 0.4    # base standard deviation, in grid spacings
   noise: 1.0        # 1: the noise of SPEC 1; 0: the clean grid
+  max_units: 1024   # at most this many units (n_per_axis^D): the K x K matrices must fit

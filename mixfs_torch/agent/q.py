@@ -24,9 +24,9 @@ class LinearQ(nn.Module):
     def __init__(self, runs: int, n_actions: int, n_units: int, alpha: float, gamma: float,
                  tau: float, dtype: torch.dtype = torch.float64,
                  device: torch.device | str = "cpu") -> None:
-        from mixfs_torch.schema import NavigateConfig  # the rule of every argument
+        from mixfs_torch.schema import ControlConfig  # the rule of every argument
 
-        check_args(NavigateConfig, alpha=alpha, gamma=gamma, tau=tau)
+        check_args(ControlConfig, alpha=alpha, gamma=gamma, tau=tau)
         super().__init__()
         self.alpha, self.gamma, self.tau = float(alpha), float(gamma), float(tau)
         self.register_buffer("theta", torch.zeros(runs, n_actions, n_units, dtype=dtype,

@@ -361,6 +361,7 @@ class BatchedMaze2D:
 
     Args:
         runs: ``R``.
+        seed, first_run: the protocol's (``envs.base``); the maze has no randomness.
         dtype, device: of all tensors; ``action`` and masks must be on ``device``.
         **task: the keywords of ``Maze2DTask`` (``map``, ``walls``, ``start``, ...).
     """
@@ -373,13 +374,16 @@ class BatchedMaze2D:
         self,
         runs: int,
         *,
+        seed: int = 0,
+        first_run: int = 0,
         dtype: torch.dtype = torch.float64,
         device: str | torch.device = "cpu",
         **task: Any,
     ) -> None:
         from mixfs_torch.schema import CommonConfig
 
-        check_args(CommonConfig, runs=runs)
+        # the maze draws nothing at random: seed and first_run are the protocol's, unused here
+        check_args(CommonConfig, runs=runs, seed=seed, first_run=first_run)
         self.task = Maze2DTask(**task)
         self.runs = runs
         self.dtype = dtype
@@ -427,8 +431,9 @@ class BatchedMaze2D:
         """The task's name and settings, as plain values (``metrics.json``'s ``task``)."""
         return {"env": self.name, **self.task.settings()}
 
-    def reset(self, mask: torch.Tensor | None = None) -> torch.Tensor:
-        """Send the runs in ``mask [R]`` (all if ``None``) back to the start; returns ``[R, 2]``."""
+    def reset(self, done: torch.Tensor | None = None) -> torch.Tensor:
+        """Send the runs in ``done [R]`` (all if ``None``) back to the start; returns ``[R, 2]``."""
+        mask = done
         if mask is None:
             self.position = self._start.expand(self.runs, 2).clone()
             self.t = torch.zeros_like(self.t)

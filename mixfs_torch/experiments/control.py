@@ -71,7 +71,8 @@ Builder = Callable[[DictConfig, torch.device, torch.dtype], Setup]
 
 
 def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
-    """The task of ``cfg.env``, an NGnet grid over its box (SPEC 8.2) and the agent.
+    """The task of ``cfg.env`` (any class of the batched task protocol, ``envs.base``), an NGnet
+    grid over its box (SPEC 8.2) and the agent.
 
     A component that refuses one of its arguments is refused as the config key that gave it
     (``keys``), before any step.
@@ -80,13 +81,16 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
     task_cfg = OmegaConf.to_container(cfg.env, resolve=True)
     grid = task_cfg.pop("features")
     with keys("env."):
-        task = instantiate(task_cfg, runs=runs, dtype=dtype, device=device)
+        # a task draws its own randomness from the runs' TASK_STREAM (envs.base)
+        task = instantiate(task_cfg, runs=runs, seed=cfg.seed, first_run=cfg.first_run,
+                           dtype=dtype, device=device, _convert_="all")
     with keys("env.features."):
         features = NGnet.grid(runs, grid["n_per_axis"], low=task.low.tolist(),
                               high=task.high.tolist(), std_scale=grid["std_scale"],
-                              noise=grid["noise"], dtype=dtype, device=device,
-                              generators=run_generators(cfg.seed, runs, cfg.first_run,
-                                                        stream=BASIS_STREAM))
+                              noise=grid["noise"], max_units=grid["max_units"], dtype=dtype,
+                              device=device, generators=run_generators(cfg.seed, runs,
+                                                                       cfg.first_run,
+                                                                       stream=BASIS_STREAM))
     n_actions, n_units = task.n_actions, features.n_units
     with keys():
         q = LinearQ(runs, n_actions, n_units, cfg.alpha, cfg.gamma, cfg.tau, dtype, device)
@@ -124,7 +128,7 @@ class Rollout:
     """
 
     _STATE = ("x", "phi", "episode", "episode_return", "episode_length", "returns", "lengths",
-              "active", "dropped", "real_steps")
+              "terminations", "active", "dropped", "real_steps")
 
     def __init__(self, setup: Setup, episodes: int, streams: RunStreams) -> None:
         self.task, self.features, self.agent = setup.task, setup.features, setup.agent
@@ -139,6 +143,10 @@ class Rollout:
         self.episode_length = torch.zeros_like(self.episode)
         self.returns = torch.zeros(self.runs, self.episodes, dtype=dtype, device=device)
         self.lengths = torch.zeros(self.runs, self.episodes, dtype=torch.long, device=device)
+        # whether each episode ended by termination (the goal, or leaving the maze's area), not
+        # by truncation
+        self.terminations = torch.zeros(self.runs, self.episodes, dtype=torch.bool,
+                                        device=device)
         self.active = torch.ones(self.runs, dtype=torch.bool, device=device)
         self.dropped = torch.zeros(self.runs, dtype=torch.bool, device=device)
         self.real_steps = torch.zeros((), dtype=torch.long, device=device)  # summed over runs
@@ -174,7 +182,8 @@ class Rollout:
             # each ended episode into its run's slot (the other runs write their slot back)
             slot = self._slots + self.episode.clamp(max=self.episodes - 1)
             for record, value in ((self.returns, self.episode_return),
-                                  (self.lengths, self.episode_length)):
+                                  (self.lengths, self.episode_length),
+                                  (self.terminations, terminated)):
                 flat = record.view(-1)
                 flat.scatter_(0, slot, torch.where(done, value, flat.take(slot)))
             self.episode_return.masked_fill_(done, 0.0)
@@ -213,6 +222,8 @@ class Rollout:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for name in self._STATE:
+            if name == "terminations" and name not in state:
+                continue  # checkpoints of earlier versions have none
             setattr(self, name, state[name].to(getattr(self, name).device))
         self.steps = int(state["steps"])
         self.agent.load_state_dict(state["agent"])
@@ -275,6 +286,7 @@ class Rollout:
             "task": self.task.settings(),
             "returns": [returns[r, :episodes[r]].tolist() for r in kept],
             "lengths": [self.lengths[r, :episodes[r]].tolist() for r in kept],
+            "terminated": [self.terminations[r, :episodes[r]].tolist() for r in kept],
             "auc_mean": auc_mean,
             "auc_ci95": ci,
             "runs_kept": kept,
@@ -518,7 +530,11 @@ def summary(metrics: dict[str, Any]) -> str:
         lengths = torch.tensor(metrics["lengths"], dtype=torch.float64)
         tail = min(metrics["config"]["last_episodes"], returns.shape[1])
         last = returns[:, -tail:]
+        if metrics["task"].get("env") == "maze2d":  # only the goal's +1 makes a return positive
+            ends = f"goal reached in {(last > 0).double().mean():.0%}"
+        else:
+            ended = torch.tensor(metrics["terminated"], dtype=torch.float64)[:, -tail:]
+            ends = f"terminated (not truncated) in {ended.mean():.0%}"
         lines.append(f"  last {tail} episodes: mean return {last.mean():.4f}, mean length "
-                     f"{lengths[:, -tail:].mean():.1f}, goal reached in "
-                     f"{(last > 0).double().mean():.0%}")
+                     f"{lengths[:, -tail:].mean():.1f}, {ends}")
     return "\n".join(lines)

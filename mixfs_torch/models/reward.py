@@ -19,9 +19,9 @@ class RewardModel(nn.Module):
     b: torch.Tensor
 
     def __init__(self, features: NGnet, n_actions: int, alpha: float) -> None:
-        from mixfs_torch.schema import NavigateConfig
+        from mixfs_torch.schema import ControlConfig
 
-        check_args(NavigateConfig, alpha=alpha)
+        check_args(ControlConfig, alpha=alpha)
         super().__init__()
         self.features = features
         self.alpha = float(alpha)

@@ -1,0 +1,58 @@
+"""The batched task protocol (SPEC 8.1): what the learner's loop knows of a task.
+
+A task holds all ``R`` runs' environments at once. The loop (``mixfs_torch.experiments.control``)
+and the features (an NGnet grid over the task's box, SPEC 8.2) use nothing else, so any class
+with these members is a task: the maze (``BatchedMaze2D``), Mountain Car
+(``BatchedMountainCar``), any Gymnasium env through the bridge (``GymBridge``), or your own.
+
+A builder makes one from the config as ``Task(runs=R, seed=s, first_run=f, dtype=..., device=...,
+**env_config)``; run ``r`` draws everything random it needs (its start states, its noise) from
+its own stream, ``run_generators(s, R, f, stream=TASK_STREAM)[r]``, so that a run's trajectory
+does not depend on how many other runs share the batch.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol, runtime_checkable
+
+import torch
+
+#: the stream (``mixfs_torch.seeding.run_generators``) a task draws its randomness from; the
+#: basis uses 0 and the agent's actions 1
+TASK_STREAM = 2
+
+
+@runtime_checkable
+class BatchedTask(Protocol):
+    """All runs' environments at once (SPEC 8.1).
+
+    Attributes:
+        n_actions: the number of discrete actions ``A``.
+        state_dim: ``D``.
+        low, high: ``[D]`` each, finite: the box the features cover.
+    """
+
+    n_actions: int
+    state_dim: int
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def reset(self, done: torch.Tensor | None = None) -> torch.Tensor:
+        """Send the runs where ``done [R]`` (all for ``None``) to a start state; returns every
+        run's state ``[R, D]``."""
+
+    def step(self, action: torch.Tensor, active: torch.Tensor
+             ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One decision of every run: ``action [R]`` (long) -> ``x_next [R, D]``, ``reward [R]``,
+        ``terminated [R]`` and ``truncated [R]`` (bool). A run that is not ``active`` does not
+        move and gets reward 0 and no flag."""
+
+    def settings(self) -> dict[str, Any]:
+        """The task's name (``"env"``) and settings, plain values (``metrics.json``'s
+        ``task``)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue bit for bit (states, step counters, random streams)."""
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        ...

@@ -1,4 +1,6 @@
-"""The tasks: the 2-D navigation maze (SPEC 3), registered with Gymnasium on import.
+"""The tasks: the batched task protocol (``base``), the 2-D maze (SPEC 3), Mountain Car
+(SPEC 8.3) and the bridge to any Gymnasium env (SPEC 8.4). The maze is registered with
+Gymnasium on import.
 
 ``import mixfs_torch`` registers ``mixfs_torch/Maze2D-v0``, so that
 ``gymnasium.make("mixfs_torch/Maze2D-v0", map="open")`` builds a ``Maze2DEnv``. The env
@@ -23,12 +25,16 @@ if MAZE2D_ID not in gymnasium.registry:  # registering twice would warn
         disable_env_checker=True,
     )
 
-__all__ = ["DIRECTIONS", "MAPS", "MAZE2D_ID", "BatchedMaze2D", "Maze2DEnv", "Maze2DTask"]
+#: where each public name lives (loaded on first use)
+_MODULES = {"DIRECTIONS": "maze2d", "BatchedMaze2D": "maze2d", "Maze2DEnv": "maze2d",
+            "Maze2DTask": "maze2d", "BatchedMountainCar": "mountain_car",
+            "GymBridge": "gym_bridge", "BatchedTask": "base", "TASK_STREAM": "base"}
+__all__ = ["MAPS", "MAZE2D_ID", *_MODULES]
 
 
 def __getattr__(name: str):
-    if name in __all__:
-        from mixfs_torch.envs import maze2d
+    if name in _MODULES:
+        import importlib
 
-        return getattr(maze2d, name)
+        return getattr(importlib.import_module(f"mixfs_torch.envs.{_MODULES[name]}"), name)
     raise AttributeError(f"module 'mixfs_torch.envs' has no attribute {name!r}")

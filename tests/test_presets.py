@@ -60,8 +60,12 @@ PRESETS = {
     "fig5": {"navigate": ["q0", "dyna_simple", "dyna_mixfs"]},
     "ablation_update_rule": {"accuracy": [("mixfs", "two_step"), ("mixfs", "autograd")],
                              "navigate": ["dyna_mixfs", "dyna_mixfs_autograd"]},
+    "mountain_car": {"control": ["q0", "dyna_simple", "dyna_mixfs"]},
+    "mountain_car_bridge": {"control": ["q0", "dyna_simple", "dyna_mixfs"]},
 }
-TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"]}
+TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"],
+        "control": ["runs=2", "episodes=2"]}
+TASKS = {"mountain_car": "mountain_car", "mountain_car_bridge": "gym"}  # the rest: their app's
 
 
 def test_every_experiment_preset_is_in_the_table():
@@ -88,4 +92,8 @@ def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
                           for a in PRESETS[preset][app])
         assert {m["agent"]["reward_sources"] for m in jobs if m["agent"]["model"]} == {
             preset == "fig5"}
+        assert {m["task"]["env"] for m in jobs} == {TASKS.get(preset, "maze2d")}
+        if preset.startswith("mountain_car"):
+            assert {m["config"]["gamma"] for m in jobs} == {0.99}  # SPEC 8.3
+            assert {m["task"]["action_repeat"] for m in jobs} == {4}
     assert found == expected

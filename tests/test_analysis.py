@@ -338,13 +338,15 @@ def test_maze_figure_with_the_reference_environment(tmp_path):
     assert out_png.stat().st_size > 10_000
 
 
-def test_maze_figure_needs_a_maze_task(tmp_path, capsys):
+def test_maze_figure_needs_a_task_with_a_value_figure(tmp_path, capsys):
     job = navigation_job(tmp_path / "m" / "0", MIXFS, np.zeros((1, 5)))
     edit_metrics(job, task={"env": "line1d"})
     with pytest.raises(SystemExit):
         navigation.main([str(tmp_path / "m"), "--out", str(tmp_path / "fig.png"),
                          "--maze", str(tmp_path / "maze.png")])
-    assert "'maze2d' tasks only" in capsys.readouterr().err
+    assert "the task is 'line1d'; the value figure draws 'maze2d', 'mountain_car' and 'gym' " \
+           "tasks" in capsys.readouterr().err
+    assert not (tmp_path / "fig.png").exists()  # it fails before anything is drawn
 
 
 # --- errors ------------------------------------------------------------------------------------

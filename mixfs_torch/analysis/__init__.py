@@ -20,10 +20,13 @@ Modules:
 
       python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out docs/fig2.png
 
-- ``navigation``: Figs. 4 and 5, learning curves, their table and the value-function figure::
+- ``navigation``: Figs. 4 and 5, learning curves, their table and the value-function figure,
+  for the maze and for any control task with a 2-D state box (Mountain Car, a Gymnasium env)::
 
       python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out docs/fig4.png \\
           --maze docs/maze_fig4.png
+      python -m mixfs_torch.analysis.navigation outputs/multirun/mountain_car \\
+          --out mountain_car.png --values mountain_car_values.png
 
 - ``compare``: two navigation sweeps run by run (Fig. 5 against Fig. 4)::
 

@@ -1,20 +1,29 @@
-"""Figs. 4 and 5: learning curves of the 2-D navigation task (paper section 5).
+"""Figs. 4 and 5: learning curves of the 2-D navigation task (paper section 5), and of any
+other control task (Mountain Car, a Gymnasium env; SPEC 8).
 
     python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out docs/fig4.png \\
         --maze docs/maze_fig4.png
+    python -m mixfs_torch.analysis.navigation outputs/multirun/mountain_car \\
+        --out mountain_car.png --values mountain_car_values.png
 
 Plots the mean return per episode over runs per agent with its 95% percentile-bootstrap band and
 prints a Markdown table of the area under the curve (the mean return over all episodes) and the
 mean return over the last episodes (the jobs' ``config.last_episodes``, or ``--last``), each with
-its interval. ``--maze`` also draws, per agent, run 0's value function ``max_a Q(x, a)`` over the
-area and its greedy path from the start. A curve and a row stand for a setting: an agent with
-one value of each key the sweep varies (``--group-by`` names the keys; ``sweeps.settings``).
+its interval. ``--values`` (``--maze``, its name for the maze) also draws, per agent, run 0's
+value function ``max_a Q(x, a)`` over the task's state box and its greedy path from a start
+state: in the maze from the maze's start, on Mountain Car from ``p = -0.5, v = 0``, in a
+Gymnasium env from its ``reset(seed=0)``; the task's state box must be 2-D. A curve and a row
+stand for a setting: an agent with one value of each key the sweep varies (``--group-by`` names
+the keys; ``sweeps.settings``).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
+import textwrap
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,6 +33,76 @@ from mixfs_torch.analysis import style, sweeps
 log = logging.getLogger(__name__)
 
 MAX_PATH = 10_000  # actions; the environment truncates long before, this only guards the loop
+
+
+# --- what the jobs ran on ---------------------------------------------------------------------
+
+MAZE_TITLE = "Learning curves of the navigation task"  # the curves' title for the maze
+# where Gymnasium's MountainCar-v0 lives: a gym task made from it is Mountain Car
+GYM_MOUNTAIN_CAR = "gymnasium.envs.classic_control.mountain_car:MountainCarEnv"
+
+
+def tasks(curves: list[dict]) -> list[dict]:
+    """The distinct ``task``s (``metrics["task"]``) of every job of ``curves``, in order."""
+    found: dict[str, dict] = {}
+    for c in curves:
+        for job in c["agent"].jobs:
+            task = job.metrics.get("task")
+            task = task if isinstance(task, dict) else {}
+            found.setdefault(json.dumps(task, sort_keys=True, default=str), task)
+    return list(found.values())
+
+
+def is_mountain_car(task: dict) -> bool:
+    """Whether ``task`` is Mountain Car: the batched twin, or Gymnasium's own through the
+    bridge (an id whose entry point is ``MountainCarEnv``, whatever its kwargs)."""
+    if task.get("env") == "mountain_car":
+        return True
+    if task.get("env") != "gym":
+        return False
+    import gymnasium
+
+    try:
+        return gymnasium.spec(str(task.get("id"))).entry_point == GYM_MOUNTAIN_CAR
+    except (gymnasium.error.Error, ImportError, AttributeError):
+        return False
+
+
+def step_limit(task: dict) -> int | None:
+    """The Gymnasium steps after which a Mountain Car episode is truncated, None for other
+    tasks (a return of ``-step_limit`` is an episode that never reached the goal)."""
+    if not is_mountain_car(task):
+        return None
+    if task.get("env") == "mountain_car":
+        return task.get("max_steps")
+    import gymnasium
+
+    limit = (task.get("kwargs") or {}).get("max_episode_steps")
+    return limit if limit is not None else gymnasium.spec(task["id"]).max_episode_steps
+
+
+def task_name(task: dict) -> str:
+    """A task as titles name it: ``Mountain Car (action repeat 4)``, ``Acrobot-v1``."""
+    env = task.get("env")
+    name = ("the navigation task" if env == "maze2d" else "Mountain Car" if env == "mountain_car"
+            else str(task.get("id")) if env == "gym" else str(env))
+    repeat = task.get("action_repeat", 1)
+    return name + (f" (action repeat {repeat})" if repeat != 1 else "")
+
+
+def curves_title(curves: list[dict]) -> str:
+    """The curves' default title: the maze's (``MAZE_TITLE``) or the task's name."""
+    found = tasks(curves)
+    if all(t.get("env") == "maze2d" for t in found):
+        return MAZE_TITLE
+    return f"Learning curves on {task_name(found[0])}" if len(found) == 1 else "Learning curves"
+
+
+def return_format(curves: list[dict]) -> str:
+    """Four decimals; two where returns reach 100 in size (Mountain Car counts whole Gymnasium
+    steps, -200 to about -100, and four decimals would only add noise)."""
+    largest = max(float(np.abs(c["returns"]).max()) for c in curves)
+    return "{:.4f}" if largest < 100 else "{:.2f}"
 
 
 def moving_average(x: np.ndarray, n: int) -> np.ndarray:
@@ -53,14 +132,16 @@ def learning_curves(agents: list[sweeps.Agent], last: int) -> list[dict]:
 def table(curves: list[dict], last: int) -> str:
     header = ["agent", "runs", "episodes", "AUC mean", "AUC 95% CI",
               f"last {last} mean", f"last {last} 95% CI"]
+    fmt = return_format(curves)
     rows = []
     for c in curves:
         r, e = c["returns"].shape
+        (auc, auc_lo, auc_hi), (end, end_lo, end_hi) = c["auc"], c["last"]
         rows.append([c["label"], str(r), str(e),
-                     f"{c['auc'][0]:.4f}", f"[{c['auc'][1]:.4f}, {c['auc'][2]:.4f}]",
-                     f"{c['last'][0]:.4f}"
+                     fmt.format(auc), f"[{fmt.format(auc_lo)}, {fmt.format(auc_hi)}]",
+                     fmt.format(end)
                      + ("" if c["last_n"] == last else f" (last {c['last_n']})"),
-                     f"[{c['last'][1]:.4f}, {c['last'][2]:.4f}]"])
+                     f"[{fmt.format(end_lo)}, {fmt.format(end_hi)}]"])
     return style.markdown_table(header, rows, right={1, 2, 3, 5})
 
 
@@ -82,12 +163,21 @@ def plot_curves(curves: list[dict], out: Path, title: str, smooth: int) -> None:
     style.use_agg()
     import matplotlib.pyplot as plt
 
-    longest = max(len(c["label"]) for c in curves)
-    ncols = min(len(curves), 3 if longest <= 18 else 2 if longest <= 34 else 1)
-    legend_rows = -(-len(curves) // ncols) + (2 if smooth > 1 else 1)  # entries and title
+    found = tasks(curves)
+    mountain_car = all(map(is_mountain_car, found))
+    limits = {step_limit(t) for t in found} if mountain_car else set()
+    floor = limits.pop() if len(limits) == 1 and None not in limits else None
+    floor_label = "" if floor is None else f"−{floor}: no goal within {floor} steps"
+    longest = max(len(floor_label), *(len(c["label"]) for c in curves))
+    entries = len(curves) + (floor is not None)
+    ncols = min(entries, 3 if longest <= 18 else 2 if longest <= 34 else 1)
+    legend_rows = -(-entries // ncols) + (2 if smooth > 1 else 1)  # entries and title
     fig, ax = plt.subplots(figsize=(7.2, 4.3 + 0.25 * legend_rows), layout="constrained")
     draw_returns(ax, curves, smooth)
-    ax.set_ylabel("return per episode")
+    if floor is not None:  # where a curve sits when no run reached the goal
+        ax.axhline(-floor, color="0.35", ls=":", lw=1.2, label=floor_label)
+    ax.set_ylabel("return per episode = −(Gymnasium steps)" if mountain_car
+                  else "return per episode")
     ax.set_title(title)
     legend_title = style.BAND_TITLE
     if smooth > 1:
@@ -109,7 +199,7 @@ def load_final_state(job: sweeps.Job, run: int = 0):
 
     path = job.path / "final_state.pt"
     if not path.is_file():
-        raise sweeps.SweepError(f"{path}: missing; the maze figure needs the agents' final state")
+        raise sweeps.SweepError(f"{path}: missing; the value figure needs the agents' final state")
     state = torch.load(path, weights_only=True)
     missing = {"theta", "centres", "covariances"} - set(state)
     if missing:
@@ -249,6 +339,271 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
     plt.close(fig)
 
 
+# --- the value figure of any task with a 2-D state box ---------------------------------------
+
+MOUNTAIN_CAR_START = (-0.5, 0.0)  # (p, v) of the greedy trajectory: mid start range, at rest
+MOUNTAIN_CAR_ACTIONS = ("push left", "no push", "push right")
+ACTION_MARKERS = ("<", "o", ">")  # Mountain Car's actions on the trajectory, as their push points
+
+
+def box_task(job: sweeps.Job) -> dict:
+    """The job's task, which must be one the value figure can roll out (``mountain_car``,
+    ``gym``) on a 2-D state box ``[low, high]``."""
+    task = job.metrics.get("task")
+    if not isinstance(task, dict):
+        raise sweeps.SweepError(f"{job.file}: no 'task'")
+    env = task.get("env")
+    if env not in ("mountain_car", "gym"):
+        raise sweeps.SweepError(f"{job.file}: the task is {env!r}; the value figure draws "
+                                "'maze2d', 'mountain_car' and 'gym' tasks")
+    need = ("action_repeat", "max_steps") if env == "mountain_car" else ("id", "action_repeat")
+    missing = [k for k in ("low", "high", *need) if k not in task]
+    if missing:
+        raise sweeps.SweepError(f"{job.file}: the task has no {', '.join(missing)}")
+    dims = {len(task["low"]), len(task["high"])}
+    if dims != {2}:
+        raise sweeps.SweepError(
+            f"{job.file}: the task {task_name(task)} has a {'/'.join(map(str, sorted(dims)))}-D "
+            "state box; the value figure maps max_a Q over a 2-D box only (the maze, Mountain "
+            "Car, a Gymnasium env with 2 observations): leave out --values for this sweep")
+    return task
+
+
+def value_figure(curves: list[dict]) -> str:
+    """Which value figure the agents' tasks get: ``"maze"`` (``plot_maze``) or ``"box"``
+    (``plot_box_values``); fails, naming the file, where a task has neither (checked before
+    anything is drawn)."""
+    kinds = {}
+    for c in curves:
+        job = c["agent"].jobs[0]
+        if (job.metrics.get("task") or {}).get("env") == "maze2d":
+            maze_task(job)
+            kinds.setdefault("maze", job)
+        else:
+            box_task(job)
+            kinds.setdefault("box", job)
+    if len(kinds) > 1:
+        raise sweeps.SweepError(f"{kinds['maze'].file} is a maze job and {kinds['box'].file} "
+                                "is not: draw the value figure of each task on its own")
+    return next(iter(kinds))
+
+
+class MountainCarRollout:
+    """``BatchedMountainCar`` with one run, sent to a fixed start (``MOUNTAIN_CAR_START``) by
+    ``reset``; what the greedy trajectory of a ``mountain_car`` job steps."""
+
+    def __init__(self, task: dict, start: tuple[float, float] = MOUNTAIN_CAR_START) -> None:
+        from mixfs_torch.envs.mountain_car import BatchedMountainCar
+
+        self.env = BatchedMountainCar(runs=1, action_repeat=task["action_repeat"],
+                                      max_steps=task["max_steps"])
+        self.start = start
+
+    def reset(self) -> np.ndarray:
+        import torch
+
+        # not the env's own reset: that draws the start from run 0's stream
+        self.env.position = torch.tensor([self.start[0]], dtype=torch.float64)
+        self.env.velocity = torch.tensor([self.start[1]], dtype=torch.float64)
+        self.env.t = torch.zeros(1, dtype=torch.long)
+        return self.env.observation()[0].numpy()
+
+    def step(self, action: int) -> tuple[np.ndarray, bool, bool]:
+        """One decision: ``(x [2], terminated, truncated)``."""
+        import torch
+
+        x, _, terminated, truncated = self.env.step(torch.tensor([action]))
+        return x[0].numpy(), bool(terminated[0]), bool(truncated[0])
+
+    @property
+    def steps(self) -> int:
+        """Gymnasium steps since ``reset``."""
+        return int(self.env.t[0])
+
+    def close(self) -> None:
+        pass
+
+
+class GymRollout:
+    """``gymnasium.make(id, **kwargs)`` of a ``gym`` job, reset with seed 0, each decision
+    applied for ``action_repeat`` Gymnasium steps or until one ends the episode (SPEC 8.3)."""
+
+    def __init__(self, task: dict) -> None:
+        import gymnasium
+
+        self.env = gymnasium.make(task["id"], **(task.get("kwargs") or {}))
+        self.repeat = int(task["action_repeat"])
+        self.first_action = int(self.env.action_space.start)
+        self.steps = 0
+
+    def reset(self) -> np.ndarray:
+        obs, _ = self.env.reset(seed=0)
+        self.steps = 0
+        return np.asarray(obs, dtype=np.float64)
+
+    def step(self, action: int) -> tuple[np.ndarray, bool, bool]:
+        terminated = truncated = False
+        for _ in range(self.repeat):
+            obs, _, terminated, truncated, _ = self.env.step(action + self.first_action)
+            self.steps += 1
+            if terminated or truncated:
+                break
+        return np.asarray(obs, dtype=np.float64), bool(terminated), bool(truncated)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def rollout_env(task: dict):
+    """The environment a greedy trajectory on ``task`` (``box_task``) steps."""
+    return MountainCarRollout(task) if task["env"] == "mountain_car" else GymRollout(task)
+
+
+@dataclass
+class Trajectory:
+    """A greedy rollout: the states before each decision and after the last ``[T + 1, D]``,
+    the actions ``[T]``, the Gymnasium steps they took and how the episode ended; ``goal``:
+    termination is reaching the goal (Mountain Car)."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    steps: int
+    terminated: bool
+    truncated: bool
+    goal: bool
+
+    @property
+    def how(self) -> str:
+        # MountainCar-v0 truncates on the 200th step even where that step reaches the goal
+        if self.terminated:
+            return (f"reached the goal in {self.steps} Gymnasium steps" if self.goal
+                    else f"terminated after {self.steps} Gymnasium steps")
+        if self.truncated:
+            return f"truncated after {self.steps} Gymnasium steps"
+        return f"stopped after {len(self.actions)} decisions"
+
+
+def greedy_trajectory(theta, features, task: dict, env_factory=None) -> Trajectory:
+    """Roll out ``argmax_a Q(x, a)`` on ``task`` (``box_task``) from its start state.
+
+    ``env_factory(task)`` builds the environment (default: ``rollout_env``).
+    """
+    env = (env_factory or rollout_env)(task)
+    states, actions = [np.asarray(env.reset(), dtype=np.float64)], []
+    terminated = truncated = False
+    for _ in range(MAX_PATH):
+        if terminated or truncated:
+            break
+        actions.append(int(np.argmax(q_values(theta, features, states[-1]))))
+        x, terminated, truncated = env.step(actions[-1])
+        states.append(np.asarray(x, dtype=np.float64))
+    env.close()
+    return Trajectory(np.stack(states), np.asarray(actions, dtype=np.int64), env.steps,
+                      terminated, truncated, goal=is_mountain_car(task))
+
+
+def value_map(theta, features, low: np.ndarray, high: np.ndarray, grid: int) -> np.ndarray:
+    """``max_a Q(x, a)`` on a ``grid x grid`` map of the box ``[low, high]`` (``[2]`` each):
+    ``[grid, grid]``, row ``i`` at ``x2 = linspace(low[1], high[1], grid)[i]``, column ``j`` at
+    ``x1 = linspace(low[0], high[0], grid)[j]`` (``imshow(origin="lower")``'s order)."""
+    xx, yy = np.meshgrid(np.linspace(low[0], high[0], grid), np.linspace(low[1], high[1], grid),
+                         indexing="xy")
+    return q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
+
+
+def fit_title(title: str, chars: int) -> str:
+    """``title`` in lines of at most ``chars`` characters, broken after its first colon where
+    that is enough."""
+    if len(title) <= chars:
+        return title
+    head, sep, tail = title.partition(": ")
+    if sep and max(len(head) + 1, len(tail)) <= chars:
+        return f"{head}:\n{tail}"
+    return textwrap.fill(title, chars)
+
+
+def plot_box_values(curves: list[dict], out: Path, title: str, grid: int = 101,
+                    env_factory=None) -> None:
+    """One panel per agent: run 0's ``max_a Q`` on a ``grid x grid`` map of the task's state
+    box and its greedy trajectory; Mountain Car's goal line ``p = 0.5``, its pushes marked."""
+    style.use_agg()
+    import matplotlib.patheffects as pe
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    from mixfs_torch.envs.mountain_car import GOAL_POSITION  # MountainCar-v0's goal_position
+
+    panels = []
+    for c in curves:
+        job = c["agent"].jobs[0]
+        task = box_task(job)
+        theta, features = load_final_state(job)
+        low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
+        value = value_map(theta, features, low, high, grid)
+        trajectory = greedy_trajectory(theta, features, task, env_factory)
+        panels.append((c, task, low, high, value, trajectory))
+
+    n = len(panels)
+    cols = n if n <= 4 else min(4, -(-n // 2))
+    rows = -(-n // cols)
+    width = max(4.6 * cols, 7.0)  # one panel still needs room for the legend and the title
+    fig, axes = plt.subplots(rows, cols, figsize=(width, 3.7 * rows + 0.6),
+                             layout="constrained", squeeze=False)
+    outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
+    for ax, (c, task, low, high, value, trajectory) in zip(axes.flat, panels, strict=False):
+        mountain_car = is_mountain_car(task)
+        vmin, vmax = float(value.min()), float(value.max())
+        if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
+            vmin, vmax = vmin - 0.5, vmax + 0.5
+        image = ax.imshow(value, origin="lower", extent=(low[0], high[0], low[1], high[1]),
+                          cmap="viridis", vmin=vmin, vmax=vmax, interpolation="nearest",
+                          aspect="auto")
+        fig.colorbar(image, ax=ax, shrink=0.9, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
+        if mountain_car:
+            ax.axvline(GOAL_POSITION, color="gold", lw=2.2, path_effects=outline,
+                       label=f"goal: position {GOAL_POSITION:g}")
+        x = trajectory.states
+        ax.plot(x[:, 0], x[:, 1], color="white", lw=1.6, path_effects=outline,
+                label="greedy trajectory")
+        if mountain_car:  # the state at each decision, shaped as its push
+            for a, (name, marker) in enumerate(zip(MOUNTAIN_CAR_ACTIONS, ACTION_MARKERS,
+                                                   strict=True)):
+                at = x[:-1][trajectory.actions == a]
+                ax.plot(at[:, 0], at[:, 1], marker=marker, ms=4.5 if a == 1 else 5.5,
+                        color="white", mec="black", mew=0.7, ls="none", label=name)
+        ax.plot(*x[0], marker="o", ms=8, color="white", mec="black", ls="none",
+                label="start ({:.3g}, {:.3g})".format(*x[0]).replace("-", "−"))
+        ax.plot(*x[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
+                label="trajectory's end")
+        span = high - low
+        ax.add_patch(Rectangle(tuple(low), *span, fill=False, edgecolor="black", lw=1.5))
+        margin = 0.03 * span  # the end of a trajectory may lie on the box's edge
+        ax.set_xlim(low[0] - margin[0], high[0] + margin[0])
+        ax.set_ylim(low[1] - margin[1], high[1] + margin[1])
+        names = ("position", "velocity") if mountain_car else ("$x_1$", "$x_2$")
+        ax.set_xlabel(names[0])
+        ax.set_ylabel(names[1])
+        ax.set_title(f"{c['label']}\ngreedy trajectory: {trajectory.how}", fontsize=8.5,
+                     color=c["agent"].look["color"])
+    for ax in axes.flat[n:]:
+        ax.set_visible(False)
+    # below the panels: a value map fills its panel, and a legend would hide part of it
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncols=4 if width > 9 else 3,
+               fontsize=8, framealpha=0.8)
+    fig.suptitle(fit_title(title, int(11 * width)))  # about 11 characters an inch
+    fig.savefig(out, dpi=style.DPI)
+    plt.close(fig)
+
+
+def plot_values(curves: list[dict], out: Path, title: str, grid: int = 101,
+                env_factory=None) -> None:
+    """The value figure of the agents' task: ``plot_maze`` for the maze, ``plot_box_values``
+    for any other task with a 2-D state box (``value_figure``)."""
+    draw = plot_maze if value_figure(curves) == "maze" else plot_box_values
+    draw(curves, out, title, grid=grid, env_factory=env_factory)
+
+
 def add_episode_options(parser: argparse.ArgumentParser) -> None:
     """``--smooth N`` and ``--last N``, which every tool that draws learning curves takes."""
     parser.add_argument("--smooth", type=int, default=0, metavar="N",
@@ -271,19 +626,25 @@ def check_episode_options(parser: argparse.ArgumentParser,
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(
         prog="python -m mixfs_torch.analysis.navigation",
-        description="Figs. 4 and 5 (paper section 5): mean return per episode per agent with "
-                    "95% bootstrap bands over runs; prints a Markdown table of the area under "
-                    "the curve and the mean return over the last episodes (the jobs' "
-                    "config.last_episodes, or --last).")
+        description="Figs. 4 and 5 (paper section 5), or any control task: mean return per "
+                    "episode per agent with 95% bootstrap bands over runs; prints a Markdown "
+                    "table of the area under the curve and the mean return over the last "
+                    "episodes (the jobs' config.last_episodes, or --last).")
     parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
-                        help="Hydra multirun directories of navigation jobs (or job directories)")
+                        help="Hydra multirun directories of the control app's jobs "
+                             "(python -m mixfs_torch.control, or .navigate), or job "
+                             "directories")
     parser.add_argument("--out", type=Path, default=Path("fig4.png"),
                         help="PNG of the learning curves (default: %(default)s)")
-    parser.add_argument("--title", default="Learning curves of the navigation task",
-                        help="figure title, e.g. \"Fig. 4: map wall\" (default: %(default)s)")
-    parser.add_argument("--maze", type=Path, metavar="PNG",
-                        help="also draw each agent's value function and greedy path (run 0) "
-                             "on the maze into this PNG")
+    parser.add_argument("--title",
+                        help="figure title, e.g. \"Fig. 4: map wall\" (default: from the task, "
+                             f"\"{MAZE_TITLE}\" for the maze)")
+    parser.add_argument("--values", "--maze", type=Path, metavar="PNG", dest="values",
+                        help="also draw each agent's value function max_a Q and greedy path "
+                             "(run 0) over the task's 2-D state box into this PNG: the maze "
+                             "with its walls (--maze is this option's name for the maze), "
+                             "Mountain Car from p = -0.5, v = 0 with its goal line, a "
+                             "Gymnasium env from reset(seed=0)")
     add_episode_options(parser)
     sweeps.add_group_by_option(parser)
     parser.add_argument("--table-only", action="store_true", help="print the table, no figures")
@@ -293,22 +654,31 @@ def main(argv: list[str] | None = None) -> None:
         jobs = sweeps.load_jobs(args.dirs, sweeps.NAVIGATION)
         last = sweeps.last_episodes(jobs, args.last)
         curves = learning_curves(sweeps.settings(jobs, args.group_by)[1], last)
+        # before anything is drawn: a task without a value figure fails here
+        kind = None if args.values is None or args.table_only else value_figure(curves)
     except sweeps.SweepError as e:
         parser.error(str(e))
     print(table(curves, last))
     if args.table_only:
         return
-    for out in (args.out, args.maze):
+    for out in (args.out, args.values):
         if out is not None:
             out.parent.mkdir(parents=True, exist_ok=True)
-    plot_curves(curves, args.out, args.title, args.smooth)
+    title = args.title or curves_title(curves)
+    plot_curves(curves, args.out, title, args.smooth)
     log.info("wrote %s", args.out)
-    if args.maze is not None:
+    if args.values is not None:
+        if kind == "maze":
+            values_title = f"{title}: value function and greedy path of run 0"
+        else:
+            found = tasks(curves)
+            name = args.title or (task_name(found[0]) if len(found) == 1 else "the tasks")
+            values_title = f"{name}: value function and greedy trajectory of run 0"
         try:
-            plot_maze(curves, args.maze, f"{args.title}: value function and greedy path of run 0")
+            plot_values(curves, args.values, values_title)
         except sweeps.SweepError as e:
             parser.error(str(e))
-        log.info("wrote %s", args.maze)
+        log.info("wrote %s", args.values)
 
 
 if __name__ == "__main__":

@@ -37,14 +37,15 @@ def navigation_table(curves: list[dict], keys: list[str], last: int) -> str:
     runs, its AUC and its mean return over the last ``last`` episodes; best AUC first."""
     header = [*keys, _label_header("agent", keys), "runs", "AUC [95% CI]",
               f"last {last} episodes [95% CI]"]
+    fmt = navigation.return_format(curves)
     rows = []
     for c in sorted(curves, key=lambda c: -c["auc"][0]):
-        last_cell = style.mean_interval(*c["last"])
+        last_cell = style.mean_interval(*c["last"], fmt=fmt)
         if c["last_n"] != last:  # fewer episodes than the window: all of them
             last_cell += f" (last {c['last_n']})"
         rows.append([*(sweeps.format_values(c["agent"].values[k]) for k in keys),
                      style.label(c["agent"].identity), str(len(c["returns"])),
-                     style.mean_interval(*c["auc"]), last_cell])
+                     style.mean_interval(*c["auc"], fmt=fmt), last_cell])
     return style.markdown_table(header, rows, right={len(keys) + 1})
 
 

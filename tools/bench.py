@@ -5,6 +5,7 @@
     python tools/bench.py fig4            # the Fig. 4 multirun, its jobs in parallel and in turn
     python tools/bench.py agents          # real steps per second per agent, R = 1 and R = 25
     python tools/bench.py agents --agents dyna_simple dyna_mixfs --set planner.order=parallel
+    python tools/bench.py tasks           # Mountain Car: the torch twin against the bridge
 
 Each figure is the median over ``--repeats`` runs; ratios are taken within one invocation, since
 the machines this runs on are shared and noisy.
@@ -76,17 +77,56 @@ def bench_agents(repeats: int, episodes: int, overrides: list[str],
         print(f"| {agent} | {r1:,.0f} | {r25:,.0f} | {r25 / r1:.1f}x |")
 
 
+#: Mountain Car as the twin (SPEC 8.3) and through the bridge (SPEC 8.4), with the same
+#: action repeat and discount
+TASKS = {"twin (env=mountain_car)": ["env=mountain_car"],
+         "bridge (env=gym env.id=MountainCar-v0)": ["env=gym", "env.id=MountainCar-v0",
+                                                    "env.action_repeat=4", "gamma=0.99"]}
+
+
+def bench_tasks(repeats: int, episodes: int, overrides: list[str], runs: int = 25) -> None:
+    """Real steps per second summed over runs of Dyna-MG(MixFS) on Mountain Car, the batched
+    twin against the bridge's one Gymnasium env per run."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from mixfs_torch.experiments.control import rollout_from_config
+
+    torch.set_num_threads(1)
+    rates = {}
+    for name, task in TASKS.items():
+        with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+            cfg = compose("control", overrides=[*task, "agent=dyna_mixfs", f"runs={runs}",
+                                                f"episodes={episodes}", *overrides])
+        samples = []
+        for _ in range(repeats):
+            rollout = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
+            t0 = time.perf_counter()
+            while not rollout.finished:
+                rollout.step()
+            samples.append(int(rollout.real_steps) / (time.perf_counter() - t0))
+        rates[name] = statistics.median(samples)
+    extra = f", {' '.join(overrides)}" if overrides else ""
+    print(f"Dyna-MG(MixFS) on Mountain Car, real steps (decisions) per second summed over "
+          f"R = {runs} runs ({episodes} episodes, median of {repeats}{extra}):")
+    print("| task | steps per second | ratio to the twin |")
+    print("| --- | ---: | ---: |")
+    twin = next(iter(rates.values()))
+    for name, rate in rates.items():
+        print(f"| {name} | {rate:,.0f} | {rate / twin:.2f}x |")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", nargs="*", default=["fig2", "fig4", "agents"],
-                        choices=["fig2", "fig4", "agents"])
+    parser.add_argument("what", nargs="*", default=["fig2", "fig4", "agents", "tasks"],
+                        choices=["fig2", "fig4", "agents", "tasks"])
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=50,
-                        help="episodes per run for the steps-per-second table")
+                        help="episodes per run for the steps-per-second tables")
     parser.add_argument("--agents", nargs="+", default=["q0", "dyna_simple", "dyna_mixfs"],
                         help="the agents of the steps-per-second table")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a config override for the steps-per-second table (repeatable)")
+                        help="a config override for the steps-per-second tables (repeatable)")
     args = parser.parse_args(argv)
     if "fig2" in args.what:
         bench_multirun("fig2", "mixfs_torch.accuracy", args.repeats)
@@ -98,6 +138,8 @@ def main(argv: list[str] | None = None) -> None:
                        ("hydra/launcher=basic",), " (jobs one after the other)")
     if "agents" in args.what:
         bench_agents(args.repeats, args.episodes, args.set, args.agents)
+    if "tasks" in args.what:
+        bench_tasks(args.repeats, args.episodes, args.set)
 
 
 if __name__ == "__main__":

@@ -33,8 +33,12 @@ def _make(id: str, kwargs: dict[str, Any]):
 
     try:
         return gymnasium.make(id, **kwargs)
+    except TypeError as err:
+        if kwargs:  # the env's constructor refused an argument it was given
+            raise BadValue("kwargs", kwargs, f"keyword arguments {id} takes ({err})") from None
+        raise BadValue("id", id, f"an id Gymnasium can make ({err})") from None
     except (gymnasium.error.Error, ModuleNotFoundError, ImportError, AttributeError,
-            TypeError, ValueError) as err:
+            ValueError) as err:
         raise BadValue("id", id, f"an id Gymnasium can make with env.kwargs ({err})") from None
 
 

@@ -290,9 +290,6 @@ def test_an_env_whose_state_the_bridge_cannot_read_continues_from_its_own(tmp_pa
     torch.testing.assert_close(x_b - own, x_a - a_before, rtol=0, atol=1e-12)
 
 
-@pytest.mark.xfail(strict=True, reason="Rollout starts every episode from the features of the "
-                                       "first start state (Rollout._phi_start), not those of "
-                                       "the episode's own start")
 def test_a_rollout_through_the_bridge_resumes_bit_for_bit(tmp_path):
     cfg = helpers.compose("control", "env=gym", "env.id=MountainCar-v0", "env.action_repeat=4",
                           "gamma=0.99", "agent=dyna_mixfs", runs=2, episodes=4,

@@ -35,10 +35,6 @@ RUNS = len(PUMP)
 #: (``Rollout._phi_start``): right for a task with one start state (the maze), wrong for
 #: Mountain Car's random starts; a loaded rollout also computes it from a later start than the
 #: original did, so a resumed job parts from the uninterrupted one at its next episode
-PHI_START = ("Rollout starts every episode from the features of the first start state "
-             "(Rollout._phi_start), not those of the episode's own start")
-
-
 def gymnasium_copies(task: BatchedMountainCar) -> list[gymnasium.Env]:
     """One ``MountainCar-v0`` per run, each put at the twin's start."""
     envs = [gymnasium.make("MountainCar-v0") for _ in range(task.runs)]
@@ -228,7 +224,6 @@ def mountain_car(*overrides: str, runs: int = 2, episodes: int = 5):
                            runs=runs, episodes=episodes, tensorboard=False)
 
 
-@pytest.mark.xfail(strict=True, reason=PHI_START)
 def test_every_episode_starts_from_its_own_features():
     rollout = helpers.rollout(mountain_car())
     while not rollout.finished:
@@ -236,7 +231,6 @@ def test_every_episode_starts_from_its_own_features():
             assert torch.equal(rollout.phi, rollout.features(rollout.x))
 
 
-@pytest.mark.xfail(strict=True, reason=PHI_START)
 def test_a_mountain_car_rollout_resumes_bit_for_bit(tmp_path):
     cfg = mountain_car()
     validate(cfg)
@@ -263,7 +257,6 @@ def test_a_mountain_car_rollout_resumes_bit_for_bit(tmp_path):
             assert torch.equal(again.task.state_dict()[key], value), key
 
 
-@pytest.mark.xfail(strict=True, reason=PHI_START)
 def test_a_stopped_mountain_car_job_resumes_to_the_same_end(tmp_path, monkeypatch):
     overrides = ("checkpoint_every=1",)
     steps = []

@@ -30,6 +30,9 @@ class BatchedTask(Protocol):
         n_actions: the number of discrete actions ``A``.
         state_dim: ``D``.
         low, high: ``[D]`` each, finite: the box the features cover.
+
+    Optional: ``fixed_start = True`` says that every episode starts from the same state, so the
+    loop computes that state's features once instead of at every episode's start.
     """
 
     n_actions: int

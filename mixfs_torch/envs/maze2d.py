@@ -369,6 +369,7 @@ class BatchedMaze2D:
     name = "maze2d"
     n_actions = len(DIRECTIONS)
     state_dim = 2
+    fixed_start = True  # every episode starts at ``start`` (the protocol's optional hint)
 
     def __init__(
         self,

@@ -137,7 +137,10 @@ class Rollout:
         device, dtype = setup.features.centres.device, setup.features.centres.dtype
         self.x = self.task.reset()
         self.phi = self.features(self.x)
-        self._phi_start = self.phi.clone()  # every episode starts here
+        # a task whose episodes all start from one state (the maze) says so: its features are
+        # then computed once, not at every episode's start
+        self._fixed_start = bool(getattr(self.task, "fixed_start", False))
+        self._phi_start = self.phi.clone()
         self.episode = torch.zeros(self.runs, dtype=torch.long, device=device)
         self.episode_return = torch.zeros(self.runs, dtype=dtype, device=device)
         self.episode_length = torch.zeros_like(self.episode)
@@ -193,7 +196,8 @@ class Rollout:
             self.episodes_done += self.ended
             self._count_slowest()
             x_next = torch.where(done.unsqueeze(-1), self.task.reset(done), x_next)
-            phi_next = torch.where(done.unsqueeze(-1), self._phi_start, phi_next)
+            start = self._phi_start if self._fixed_start else self.features(x_next)
+            phi_next = torch.where(done.unsqueeze(-1), start, phi_next)
         self.x, self.phi = x_next, phi_next
         return done
 

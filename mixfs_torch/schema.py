@@ -145,7 +145,7 @@ class MountainCarConfig:
 class GymConfig:
     _target_: str = key(CLASS)
     id: str = key(text())
-    kwargs: Any = key()
+    kwargs: Any = key()  # add keys as +env.kwargs.size=5 (Hydra adds new keys with +)
     action_repeat: int = key(integer(1))
     low: Optional[list[Any]] = key(number_list(), None, required=False)
     high: Optional[list[Any]] = key(number_list(), None, required=False)

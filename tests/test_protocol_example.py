@@ -84,6 +84,5 @@ def readme_example() -> str | None:
 
 def test_the_readme_shows_the_example_as_it_is():
     shown = readme_example()
-    if shown is None:
-        pytest.skip(f"README.md has no protocol example yet (between {BEGIN} and {END})")
+    assert shown is not None, f"README.md has no protocol example between {BEGIN} and {END}"
     assert shown == EXAMPLE.read_text().strip()

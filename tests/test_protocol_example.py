@@ -8,7 +8,6 @@ import re
 import helpers
 import numpy as np
 import protocol_example
-import pytest
 import torch
 
 from mixfs_torch.envs import BatchedTask

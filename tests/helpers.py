@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +41,37 @@ def rollout(cfg: DictConfig):
     from mixfs_torch.experiments.control import rollout_from_config
 
     return rollout_from_config(cfg, CPU, F64)
+
+
+_RUNNER = textwrap.dedent("""
+    import contextlib, importlib, io, json, os, sys
+    from hydra.core.global_hydra import GlobalHydra
+    results = []
+    for case in json.load(sys.stdin):
+        main = importlib.import_module("mixfs_torch." + case["app"]).main
+        sys.argv = [case["app"], *case["overrides"]]
+        err, out, code = io.StringIO(), io.StringIO(), 0
+        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+            try:
+                main()
+            except SystemExit as stop:
+                code = stop.code
+        GlobalHydra.instance().clear()
+        results.append({"code": code, "stderr": err.getvalue(), "stdout": out.getvalue(),
+                        "job_dir_left": os.path.exists(case["dir"])})
+    print(json.dumps(results))
+""")
+
+
+def run_app_cases(cases: list[dict[str, Any]], cwd: Path, env: dict[str, str] | None = None,
+                  timeout: float = 600) -> list[dict[str, Any]]:
+    """Each case (``{"app", "overrides", "dir"}``) run by the app's own ``main`` with its command
+    line, all in one process (a process per case would cost a torch import each): its exit
+    status, stderr, stdout and whether its job folder is left."""
+    done = subprocess.run([sys.executable, "-c", _RUNNER], input=json.dumps(cases), cwd=cwd,
+                          env=env, capture_output=True, text=True, timeout=timeout)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.splitlines()[-1])
 
 
 def run_app(app: str, tmp_path: Path, *overrides: str,

@@ -13,7 +13,6 @@ import json
 import os
 import subprocess
 import sys
-import textwrap
 import warnings
 
 import corridor_env
@@ -166,26 +165,6 @@ REFUSALS = {
                                                           "+env.kwargs={width: 2}"]),
 }
 
-RUNNER = textwrap.dedent("""
-    import contextlib, io, json, os, sys
-    from hydra.core.global_hydra import GlobalHydra
-    import mixfs_torch.control
-    results = []
-    for case in json.load(sys.stdin):
-        sys.argv = ["control", *case["overrides"]]
-        err, out, code = io.StringIO(), io.StringIO(), 0
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-            try:
-                mixfs_torch.control.main()
-            except SystemExit as stop:
-                code = stop.code
-        GlobalHydra.instance().clear()
-        results.append({"code": code, "stderr": err.getvalue(), "stdout": out.getvalue(),
-                        "job_dir_left": os.path.exists(case["dir"])})
-    print(json.dumps(results))
-""")
-
-
 def with_tests_on_path() -> dict[str, str]:
     """The environment of a user whose own env module is importable (here: ``corridor_env``)."""
     path = os.pathsep.join(p for p in (str(TESTS), os.environ.get("PYTHONPATH")) if p)
@@ -197,14 +176,12 @@ def refused(tmp_path_factory):
     """Every case of ``REFUSALS`` run by the app's own ``main`` with its command line, all in
     one process (a process per case would cost a torch import each)."""
     base = tmp_path_factory.mktemp("refusals")
-    jobs = [{"dir": str(base / f"job{n}"),
+    jobs = [{"app": "control", "dir": str(base / f"job{n}"),
              "overrides": ["env=gym", *overrides, "runs=1", "episodes=1", "tensorboard=false",
                            f"hydra.run.dir={base / f'job{n}'}"]}
             for n, (_, _, overrides) in enumerate(REFUSALS.values())]
-    done = subprocess.run([sys.executable, "-c", RUNNER], input=json.dumps(jobs), cwd=base,
-                          env=with_tests_on_path(), capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return dict(zip(REFUSALS, json.loads(done.stdout.splitlines()[-1]), strict=True))
+    results = helpers.run_app_cases(jobs, base, env=with_tests_on_path(), timeout=300)
+    return dict(zip(REFUSALS, results, strict=True))
 
 
 @pytest.mark.parametrize("case", list(REFUSALS))

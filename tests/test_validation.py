@@ -9,10 +9,8 @@ each value the rule gives as refused (``Rule.outside``), under every option of e
 from __future__ import annotations
 
 import dataclasses
-import json
 import subprocess
 import sys
-import textwrap
 import typing
 
 import helpers
@@ -74,31 +72,9 @@ def test_the_cases_cover_every_group_and_the_keys_that_were_missed():
 
 # --- through the command line, as a user runs it --------------------------------------------------
 
-RUNNER = textwrap.dedent("""
-    import contextlib, io, json, os, sys
-    from hydra.core.global_hydra import GlobalHydra
-    import mixfs_torch.accuracy, mixfs_torch.navigate
-    mains = {"navigate": mixfs_torch.navigate.main, "accuracy": mixfs_torch.accuracy.main}
-    results = []
-    for case in json.load(sys.stdin):
-        sys.argv = [case["app"], *case["overrides"]]
-        err, out, code = io.StringIO(), io.StringIO(), 0
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
-            try:
-                mains[case["app"]]()
-            except SystemExit as stop:
-                code = stop.code
-        GlobalHydra.instance().clear()
-        results.append({"code": code, "stderr": err.getvalue(), "stdout": out.getvalue(),
-                        "job_dir_left": os.path.exists(case["dir"])})
-    print(json.dumps(results))
-""")
-
-
 @pytest.fixture(scope="module")
 def app_results(tmp_path_factory):
-    """Every case run by the apps' own ``main`` with its command line, all in one process (a
-    process per case would cost a torch import each)."""
+    """Every case run by the apps' own ``main`` with its command line, in one process."""
     base = tmp_path_factory.mktemp("cases")
     jobs = []
     for n, (app, choice, key, value) in enumerate(CASES):
@@ -107,10 +83,8 @@ def app_results(tmp_path_factory):
         jobs.append({"app": app, "dir": str(job_dir),
                      "overrides": [*choice, f"{key}={value}", *shrink,
                                    f"hydra.run.dir={job_dir}"]})
-    done = subprocess.run([sys.executable, "-c", RUNNER], input=json.dumps(jobs), cwd=base,
-                          capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return dict(zip(map(case_id, CASES), json.loads(done.stdout.splitlines()[-1]), strict=True))
+    results = helpers.run_app_cases(jobs, base)
+    return dict(zip(map(case_id, CASES), results, strict=True))
 
 
 @pytest.mark.parametrize("case", CASES, ids=map(case_id, CASES))

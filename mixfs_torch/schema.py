@@ -65,6 +65,11 @@ class MixFSConfig:
 
 
 @dataclass
+class MixFS3Config(MixFSConfig):
+    a_rate: float = key(number(0))  # A learns at a_rate * alpha (SPEC 9)
+
+
+@dataclass
 class DynaMGConfig:
     _target_: str = key(CLASS)
     n_plan: int = key(integer(0), mirrors="n_plan")
@@ -73,6 +78,16 @@ class DynaMGConfig:
     gamma: float = key(number(0, 1, high_open=True), mirrors="gamma")
     alpha: float = key(STEP_SIZE, mirrors="alpha")
     order: str = key(one_of(PlanOrder))
+
+
+@dataclass
+class DynaRandomConfig:
+    _target_: str = key(CLASS)
+    n_plan: int = key(integer(0), mirrors="n_plan")
+    gamma: float = key(number(0, 1, high_open=True), mirrors="gamma")
+    alpha: float = key(STEP_SIZE, mirrors="alpha")
+    seed: int = key(integer(0), mirrors="seed")  # its draws come from the run's own stream
+    first_run: int = key(integer(0), mirrors="first_run")
 
 
 @dataclass
@@ -205,8 +220,10 @@ class ControlConfig(CommonConfig):
 
 #: the schema of each config group's options, by the name its yaml files give in their defaults
 GROUPS: dict[str, dict[str, type]] = {
-    "model": {"simple_schema": SimpleConfig, "mixfs_schema": MixFSConfig},
-    "planner": {"dyna_mg_schema": DynaMGConfig, "none_schema": NoPlannerConfig},
+    "model": {"simple_schema": SimpleConfig, "mixfs_schema": MixFSConfig,
+              "mixfs3_schema": MixFS3Config},
+    "planner": {"dyna_mg_schema": DynaMGConfig, "dyna_random_schema": DynaRandomConfig,
+                "none_schema": NoPlannerConfig},
     "env": {"line1d_schema": Line1DConfig, "maze2d_schema": Maze2DConfig,
             "mountain_car_schema": MountainCarConfig, "gym_schema": GymConfig},
 }

@@ -24,10 +24,26 @@ class DynaAgent(nn.Module):
         if planner is not None and (model is None or reward is None):
             raise ValueError("a planner needs a dynamics model and a reward model")
         self.q, self.model, self.reward, self.planner = q, model, reward, planner
+        runs, like = q.theta.shape[0], {"dtype": q.theta.dtype, "device": q.theta.device}
+        # the model's squared one-step feature errors on the real transitions, summed per run
+        # since the logs last read them (feature_rms); diagnostics, not learner state
+        self.register_buffer("_feature_sq", torch.zeros(runs, **like), persistent=False)
+        self.register_buffer("_feature_steps", torch.zeros(runs, **like), persistent=False)
 
     @property
     def plans(self) -> bool:
         return self.planner is not None and self.planner.n_plan > 0
+
+    def feature_rms(self) -> torch.Tensor | None:
+        """The model's one-step feature-prediction error on the real transitions since the last
+        call, per run (Fig. 2's RMS: over steps and feature components), ``[R]`` (NaN for a run
+        without a step); None without a model. Starts the next window."""
+        if not self.plans:
+            return None
+        rms = (self._feature_sq / (self._feature_steps * self.model.n_units)).sqrt()
+        self._feature_sq.zero_()
+        self._feature_steps.zero_()
+        return rms
 
     def identity(self) -> dict[str, str | bool | None]:
         """What the agent is, as ``metrics.json``'s ``agent`` says it: the planner
@@ -49,7 +65,8 @@ class DynaAgent(nn.Module):
         """
         delta = self.q.update(tr.phi, tr.action, tr.reward, tr.phi_next, tr.active)
         if self.plans:
-            self.model.update(tr)
+            self._feature_sq += self.model.update(tr)
+            self._feature_steps += tr.active
             self.reward.update(tr)
             self.planner.put_features(tr.phi, delta, tr.active)
             self.planner.plan(self.q.theta, self.model.transition_matrix, self.reward.b,

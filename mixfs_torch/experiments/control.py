@@ -264,6 +264,8 @@ class Rollout:
                 return {}
         found: dict[int, list[str]] = {}
         for name, tensor in self.agent.state_dict().items():
+            if not isinstance(tensor, torch.Tensor):
+                continue  # a module's extra state (a planner's random streams)
             if tensor.is_floating_point() and tensor.dim() > 0 and tensor.shape[0] == runs:
                 bad = ~torch.isfinite(tensor.reshape(runs, -1)).all(dim=1)
                 for r in bad.nonzero().flatten().tolist():

@@ -184,7 +184,10 @@ class TensorBoard(Hook):
     Every episode that all kept runs have finished goes out as one event: the mean return and
     length over runs (``charts/episodic_return``, ``charts/episodic_length``) and, with the
     writer's ``per_run``, each run's (``.../run_XX``). Every ``log_every`` batched steps:
-    ``time/steps_per_second`` (real steps summed over runs) and ``planner/updates``. At the end,
+    ``time/steps_per_second`` (real steps summed over runs), ``planner/updates`` (backups of
+    ``theta`` per run so far), ``planner/queue_size`` (features queued, Dyna-MG) and
+    ``model/feature_rms`` (the model's one-step feature-prediction error on the real transitions
+    of those steps, Fig. 2's RMS; mean over runs and, with ``per_run``, each run's). At the end,
     ``hparams`` with the metrics ``metrics(result)`` gives (``{"hparams/auc": ...}``; none where
     no run completed, and then no HParams).
     """
@@ -212,8 +215,23 @@ class TensorBoard(Hook):
                                run.steps)
             self._time, self._real = now, real
             if run.agent.plans:
-                self.writer.scalar("planner/updates", run.agent.planner.updates.double().mean(),
-                                   run.steps)
+                self._learner(run)
+
+    def _learner(self, run: Any) -> None:
+        """What the planner and the model are doing, every ``log_every`` steps."""
+        planner, kept = run.agent.planner, ~run.dropped
+        self.writer.scalar("planner/updates", planner.updates[kept].double().mean(), run.steps)
+        queue = getattr(planner, "queue", None)
+        if queue is not None:
+            self.writer.scalar("planner/queue_size", (queue[kept] > 0).sum(-1).double().mean(),
+                               run.steps)
+        rms = run.agent.feature_rms().double().cpu()
+        seen = (kept.cpu() & rms.isfinite()).nonzero().flatten().tolist()
+        if seen:
+            values = {"model/feature_rms": float(rms[seen].mean())}
+            if self.writer.per_run:
+                values.update({f"model/feature_rms/run_{r:02d}": float(rms[r]) for r in seen})
+            self.writer.scalars(values, run.steps)
 
     def _episodes(self, loop: Loop) -> None:
         run, first, ready = loop.rollout, loop.progress.episodes_logged, loop.rollout.slowest

@@ -139,8 +139,10 @@ class DynamicsModel(nn.Module, ABC):
         ``action [R, ...]`` or an int -> ``[R, ..., K]``."""
 
     @abstractmethod
-    def update(self, transition: Transition) -> None:
-        """One on-line step on ``transition`` for every active run."""
+    def update(self, transition: Transition) -> torch.Tensor:
+        """One on-line step on ``transition`` for every active run; returns the squared error
+        ``|phi' - f_a(phi, x)|^2`` of the prediction made before the step, ``[R]`` (0 where a run
+        waits), which the logs turn into ``model/feature_rms``."""
 
     @abstractmethod
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

@@ -27,11 +27,17 @@ class MixFS(DynamicsModel):
             step; they differ in what ``W_a, d_a`` learn from.
         lambda_x: weight of the state-error term of the autograd loss (0: the feature loss only).
         constrain: apply section 3.3.2 to the transition matrix (the paper does).
+
+    The state-space part (``_next_state``, what its parameters learn from the state error,
+    ``_state_steps``, and the transition matrix's points, ``_points``) is all that MixFS3 changes.
     """
 
     dF: torch.Tensor
     W: torch.Tensor
     d: torch.Tensor
+    name = "mixfs"
+    #: the learned tensors, each ``[R, A, ...]``; updates read and write the action's slice
+    _params: tuple[str, ...] = ("dF", "W", "d")
 
     def __init__(self, features: NGnet, n_actions: int, alpha: float,
                  update_rule: UpdateRule | str = UpdateRule.two_step, lambda_x: float = 0.0,
@@ -48,82 +54,154 @@ class MixFS(DynamicsModel):
         self.register_buffer("W", torch.zeros(r, n_actions, dim, k, **opts))
         self.register_buffer("d", torch.zeros(r, n_actions, dim, **opts))
 
-    name = "mixfs"
+    # --- the state-space part ----------------------------------------------------------------
+
+    def _next_state(self, x: torch.Tensor, phi: torch.Tensor,
+                    p: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Eq. (11), ``x~' = x + W_a phi + d_a``, with the action's parameters ``p``."""
+        return x + matvec(p["W"], phi) + p["d"]
+
+    def _state_steps(self, error: torch.Tensor, tr: Transition) -> dict[str, torch.Tensor]:
+        """Alg. 2 lines 3-4: ``W_a += alpha e phi^T``, ``d_a += alpha e`` (``error = alpha e``,
+        0 where a run waits)."""
+        return {"W": error.unsqueeze(-1) * tr.phi.unsqueeze(-2), "d": error}
+
+    def _points(self, mu: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
+        """Eq. (11) at ``phi = e_i``, ``x = mu_i`` for all ``i`` at once: ``mu [B, K(i), D]`` ->
+        ``mu_i + W_a[:, i] + d_a``, ``[B, K(i), D]``."""
+        return mu + p["W"].transpose(-1, -2) + p["d"].unsqueeze(-2)
+
+    def _rate(self, name: str) -> float:
+        """The step of ``name`` relative to ``alpha`` (MixFS3's ``A`` learns slower)."""
+        return 1.0
+
+    # --- the model ---------------------------------------------------------------------------
+
+    def _gathered(self, action: torch.Tensor | int, batch_ndim: int) -> dict[str, torch.Tensor]:
+        return {n: gather_actions(getattr(self, n), action, batch_ndim) for n in self._params}
 
     def predict_state(self, phi: torch.Tensor, x: torch.Tensor,
                       action: torch.Tensor | int) -> torch.Tensor:
         """The state-space part: ``x~' = x + W_a phi + d_a`` (eq. 11), ``[R, ..., D]``."""
-        nb = phi.dim() - 2
-        return (x + matvec(gather_actions(self.W, action, nb), phi)
-                + gather_actions(self.d, action, nb))
+        return self._next_state(x, phi, self._gathered(action, phi.dim() - 2))
 
     def predict(self, phi: torch.Tensor, x: torch.Tensor,
                 action: torch.Tensor | int) -> torch.Tensor:
-        x_pred = self.predict_state(phi, x, action)
-        return matvec(gather_actions(self.dF, action, phi.dim() - 2), phi) + self.features(x_pred)
+        p = self._gathered(action, phi.dim() - 2)
+        return matvec(p["dF"], phi) + self.features(self._next_state(x, phi, p))
 
-    def update(self, transition: Transition) -> None:
+    def update(self, transition: Transition) -> torch.Tensor:
         tr = transition
         pairs = pair_index(tr.action, self.n_actions)
-        k, dim = self.n_units, self.features.state_dim
-        dF_all, W_all, d_all = self.dF.view(-1, k, k), self.W.view(-1, dim, k), self.d.view(-1, dim)
-        dF, W, d = (p.index_select(0, pairs) for p in (dF_all, W_all, d_all))
-        step = self.alpha * tr.active.unsqueeze(-1).to(dF.dtype)  # [R, 1]: 0 for the runs that wait
+        flat = {n: getattr(self, n).view(-1, *getattr(self, n).shape[2:]) for n in self._params}
+        p = {n: t.index_select(0, pairs) for n, t in flat.items()}
+        step = self.alpha * tr.active.unsqueeze(-1).to(p["dF"].dtype)  # [R, 1]: 0 for the runs that wait
         if self.update_rule is UpdateRule.two_step:
             # Alg. 2: both errors come from the predictions made before the update
-            x_pred = tr.x + matvec(W, tr.phi) + d  # line 1
-            phi_pred = matvec(dF, tr.phi) + self.features(x_pred)  # line 2
+            x_pred = self._next_state(tr.x, tr.phi, p)  # line 1
+            phi_pred = matvec(p["dF"], tr.phi) + self.features(x_pred)  # line 2
+            residual = tr.phi_next - phi_pred
             state_error = (tr.x_next - x_pred) * step
-            feature_error = (tr.phi_next - phi_pred) * step
-            W_all.index_add_(0, pairs, state_error.unsqueeze(-1) * tr.phi.unsqueeze(-2))  # line 3
-            d_all.index_add_(0, pairs, state_error)  # line 4
-            dF_all.index_add_(0, pairs, feature_error.unsqueeze(-1) * tr.phi.unsqueeze(-2))  # 5
+            feature_error = residual * step
+            for name, increment in self._state_steps(state_error, tr).items():  # lines 3-4
+                flat[name].index_add_(0, pairs, increment)
+            flat["dF"].index_add_(0, pairs,
+                                  feature_error.unsqueeze(-1) * tr.phi.unsqueeze(-2))  # line 5
+            squared = residual.square().sum(-1)
         else:
-            grad_dF, grad_W, grad_d = self.loss_gradient(tr, dF, W, d)
-            dF_all.index_add_(0, pairs, -step.unsqueeze(-1) * grad_dF)
-            W_all.index_add_(0, pairs, -step.unsqueeze(-1) * grad_W)
-            d_all.index_add_(0, pairs, -step * grad_d)
+            grads, squared = self.loss_gradient(tr, p)
+            for name in self._params:
+                grad = grads[name]
+                rate = step if self._rate(name) == 1.0 else step * self._rate(name)
+                flat[name].index_add_(0, pairs, -rate.view(-1, *[1] * (grad.dim() - 1)) * grad)
         self._mark_changed(pairs, tr.active)
+        return squared * tr.active
 
-    def loss(self, tr: Transition, dF: torch.Tensor, W: torch.Tensor,
-             d: torch.Tensor) -> torch.Tensor:
-        """The autograd rule's loss per run, ``[R]``, at the action's parameters
-        ``dF [R, K, K]``, ``W [R, D, K]``, ``d [R, D]``."""
-        x_pred = tr.x + matvec(W, tr.phi) + d
-        phi_pred = matvec(dF, tr.phi) + self.features(x_pred)
-        loss = 0.5 * (tr.phi_next - phi_pred).square().sum(-1)
+    def loss(self, tr: Transition, p: dict[str, torch.Tensor]
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The autograd rule's loss per run, ``[R]``, at the action's parameters ``p``
+        (``dF [R, K, K]``, ``W [R, D, K]``, ``d [R, D]``, ...), and the squared feature error
+        ``|phi' - f_a(phi, x)|^2`` it is made of, ``[R]``."""
+        x_pred = self._next_state(tr.x, tr.phi, p)
+        phi_pred = matvec(p["dF"], tr.phi) + self.features(x_pred)
+        squared = (tr.phi_next - phi_pred).square().sum(-1)
+        loss = 0.5 * squared
         if self.lambda_x:
             loss = loss + self.lambda_x * 0.5 * (tr.x_next - x_pred).square().sum(-1)
-        return loss
+        return loss, squared
 
-    def loss_gradient(self, tr: Transition, dF: torch.Tensor, W: torch.Tensor,
-                      d: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """``d loss / d (dF, W, d)`` per run by torch.autograd (each run's loss depends only on its
-        own parameters, so the gradient of the sum is the per-run gradient)."""
+    def loss_gradient(self, tr: Transition, p: dict[str, torch.Tensor]
+                      ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        """``d loss / d p`` per run by torch.autograd (each run's loss depends only on its own
+        parameters, so the gradient of the sum is the per-run gradient), and the squared
+        feature error before the step."""
         with torch.inference_mode(False), torch.enable_grad():
             # copies: tensors made in inference mode (the navigation loop's) cannot enter a graph
-            leaves = [p.clone().requires_grad_(True) for p in (dF, W, d)]
+            leaves = {n: t.clone().requires_grad_(True) for n, t in p.items()}
             tr = Transition(**{f.name: getattr(tr, f.name).clone() for f in fields(tr)})
-            total = self.loss(tr, *leaves).sum()
-            grads = torch.autograd.grad(total, leaves)
-        return grads[0], grads[1], grads[2]
+            loss, squared = self.loss(tr, leaves)
+            grads = torch.autograd.grad(loss.sum(), list(leaves.values()))
+        return dict(zip(leaves, grads, strict=True)), squared.detach()
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Eq. (9) with eqs. (10-11) at ``phi = e_i``, ``x = mu_i``, all ``i`` of a pair at once::
 
             F_a[j, i] = f_a(e_i, mu_i)[j] = dF_a[j, i] + phi(mu_i + W_a[:, i] + d_a)[j]
 
-        ``pairs [B] = runs A + actions``; ``W [B, D, K(i)] = W_a``, ``d [B, D] = d_a``;
-        ``points[b, i, :] = mu_i + W_a[:, i] + d_a``, ``[B, K(i), D]``; ``phi[b, i, j]`` the
-        features of ``points[b, i]``, ``[B, K(i), K(j)]``; the result is ``[B, K(j), K(i)]``:
-        ``dF_a`` plus ``phi`` transposed.
+        ``pairs [B] = runs A + actions``; the action's state parameters ``p`` (``W [B, D, K(i)]``,
+        ``d [B, D]``); ``points[b, i, :] = mu_i + W_a[:, i] + d_a``, ``[B, K(i), D]``
+        (``_points``); ``phi[b, i, j]`` the features of ``points[b, i]``, ``[B, K(i), K(j)]``;
+        the result is ``[B, K(j), K(i)]``: ``dF_a`` plus ``phi`` transposed.
         """
-        # column i of eq. (9): dF_a[:, i] + phi(mu_i + W_a[:, i] + d_a)
         pairs = runs * self.n_actions + actions
-        k, dim = self.n_units, self.features.state_dim
-        W = self.W.view(-1, dim, k).index_select(0, pairs)
-        d = self.d.view(-1, dim).index_select(0, pairs)
-        points = (self.features.centres.index_select(0, runs) + W.transpose(-1, -2)
-                  + d.unsqueeze(-2))  # [B, K(i), D]
+        p = {n: getattr(self, n).view(-1, *getattr(self, n).shape[2:]).index_select(0, pairs)
+             for n in self._params if n != "dF"}
+        points = self._points(self.features.centres.index_select(0, runs), p)  # [B, K(i), D]
         phi = self.features(points, runs=runs)  # [B, K(i), K(j)]
+        k = self.n_units
         return self.dF.view(-1, k, k).index_select(0, pairs).add_(phi.transpose(-1, -2))
+
+
+class MixFS3(MixFS):
+    """MixFS with a linear state term (SPEC 9; the authors' later ``MMixFS3DynamicsModel``):
+    ``f_a(phi, x) = dF_a phi + phi(x + A_a x + W_a phi + d_a)``.
+
+    The one difference from MixFS is the state-space part: ``A [R, A, D, D]``, zero at the
+    start, in the prediction ``x~' = x + A_a x + W_a phi + d_a``, learned from the same state error
+    at ``a_rate * alpha`` (two-step: ``A_a += a_rate alpha e x^T``; autograd: its step scaled by
+    ``a_rate``), and in the transition matrix's points ``mu_i + A_a mu_i + W_a[:, i] + d_a``.
+    With ``a_rate = 0`` it is MixFS, bit for bit.
+    """
+
+    A: torch.Tensor
+    name = "mixfs3"
+    _params = ("dF", "W", "d", "A")
+
+    def __init__(self, features: NGnet, n_actions: int, alpha: float,
+                 update_rule: UpdateRule | str = UpdateRule.two_step, lambda_x: float = 0.0,
+                 constrain: bool = True, a_rate: float = 0.1) -> None:
+        from mixfs_torch.schema import MixFS3Config
+
+        check_args(MixFS3Config, a_rate=a_rate)
+        super().__init__(features, n_actions, alpha, update_rule, lambda_x, constrain)
+        self.a_rate = float(a_rate)
+        r, _, dim = features.centres.shape
+        self.register_buffer("A", torch.zeros(r, n_actions, dim, dim,
+                                              dtype=features.centres.dtype,
+                                              device=features.centres.device))
+
+    def _next_state(self, x: torch.Tensor, phi: torch.Tensor,
+                    p: dict[str, torch.Tensor]) -> torch.Tensor:
+        return x + matvec(p["A"], x) + matvec(p["W"], phi) + p["d"]
+
+    def _state_steps(self, error: torch.Tensor, tr: Transition) -> dict[str, torch.Tensor]:
+        steps = super()._state_steps(error, tr)
+        steps["A"] = self.a_rate * error.unsqueeze(-1) * tr.x.unsqueeze(-2)  # a_rate alpha e x^T
+        return steps
+
+    def _points(self, mu: torch.Tensor, p: dict[str, torch.Tensor]) -> torch.Tensor:
+        return (mu + matvec(p["A"].unsqueeze(-3), mu) + p["W"].transpose(-1, -2)
+                + p["d"].unsqueeze(-2))
+
+    def _rate(self, name: str) -> float:
+        return self.a_rate if name == "A" else 1.0

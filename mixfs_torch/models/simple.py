@@ -35,7 +35,7 @@ class SimpleDynamics(DynamicsModel):
                 action: torch.Tensor | int) -> torch.Tensor:
         return matvec(gather_actions(self.F, action, phi.dim() - 2), phi)
 
-    def update(self, transition: Transition) -> None:
+    def update(self, transition: Transition) -> torch.Tensor:
         """Alg. 1 line 13, ``F_a += alpha (phi' - F_a phi) phi^T``, for every active run.
 
         ``pairs [R]``: the block ``r A + a_n`` of ``F`` seen as ``[R A, K, K]``; ``step [R, 1]``:
@@ -48,7 +48,8 @@ class SimpleDynamics(DynamicsModel):
         pairs = pair_index(tr.action, self.n_actions)
         F = self.F.view(-1, k, k)
         step = self.alpha * tr.active.unsqueeze(-1).to(F.dtype)  # [R, 1]: 0 for the runs that wait
-        error = (tr.phi_next - matvec(F.index_select(0, pairs), tr.phi)) * step
+        residual = tr.phi_next - matvec(F.index_select(0, pairs), tr.phi)
+        error = residual * step
         F.index_add_(0, pairs, error.unsqueeze(-1) * tr.phi.unsqueeze(-2))
         if not self.constrain:
             # F^T takes the same step, the same products transposed: it stays F^T bit for bit
@@ -56,6 +57,7 @@ class SimpleDynamics(DynamicsModel):
             self._matrix_t.view(-1, k, k).index_add_(
                 0, pairs, tr.phi.unsqueeze(-1) * error.unsqueeze(-2))
         self._mark_changed(pairs, tr.active)
+        return residual.square().sum(-1) * tr.active
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         k = self.n_units

@@ -79,7 +79,8 @@ class DynaRandom(nn.Module):
             j = (self.draws.next(active) * k).long().clamp_(max=k - 1)  # [R]
             for a in range(n_actions):
                 col = columns[self._runs, a, j]  # F_a e_j, [R, K]
-                q_next = (theta @ col.unsqueeze(-1)).squeeze(-1).amax(-1)  # max_a' theta_a' . F_a e_j
+                # max_a' theta_a' . F_a e_j
+                q_next = (theta @ col.unsqueeze(-1)).squeeze(-1).amax(-1)
                 now = theta[self._runs, a, j]
                 delta = b[self._runs, a, j] + self.gamma * q_next - now
                 theta[self._runs, a, j] = torch.where(active, now + self.alpha * delta, now)

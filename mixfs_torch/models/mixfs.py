@@ -95,7 +95,8 @@ class MixFS(DynamicsModel):
         pairs = pair_index(tr.action, self.n_actions)
         flat = {n: getattr(self, n).view(-1, *getattr(self, n).shape[2:]) for n in self._params}
         p = {n: t.index_select(0, pairs) for n, t in flat.items()}
-        step = self.alpha * tr.active.unsqueeze(-1).to(p["dF"].dtype)  # [R, 1]: 0 for the runs that wait
+        # [R, 1]: alpha, 0 for the runs that wait
+        step = self.alpha * tr.active.unsqueeze(-1).to(p["dF"].dtype)
         if self.update_rule is UpdateRule.two_step:
             # Alg. 2: both errors come from the predictions made before the update
             x_pred = self._next_state(tr.x, tr.phi, p)  # line 1

@@ -27,7 +27,10 @@ def phi_hand(x: float) -> np.ndarray:
 
 def one_run(x, x_next, action=0, active=True) -> Transition:
     phi, target = phi_hand(x), phi_hand(x_next)
-    t = (lambda v: torch.tensor(np.array([v]), dtype=F64))
+
+    def t(v):
+        return torch.tensor(np.array([v]), dtype=F64)
+
     return Transition(x=t([x]), phi=t(phi), action=torch.tensor([action]),
                       reward=torch.zeros(1, dtype=F64), x_next=t([x_next]), phi_next=t(target),
                       active=torch.tensor([active]))
@@ -103,7 +106,8 @@ def test_mixfs3_transition_matrix_columns_are_direct_predictions():
     for r in range(2):
         for a in range(3):
             for i in range(k):
-                # column i of eq. (9): f_a(e_i, mu_i) = dF_a e_i + phi(mu_i + A_a mu_i + W_a e_i + d_a)
+                # column i of eq. (9): f_a(e_i, mu_i)
+                #   = dF_a e_i + phi(mu_i + A_a mu_i + W_a e_i + d_a)
                 mu = features.centres[r, i]
                 point = (mu + model.A[r, a] @ mu + model.W[r, a, :, i] + model.d[r, a])
                 phi = features(point.expand(2, 1, 2), runs=torch.tensor([r, r]))[0, 0]

@@ -164,9 +164,9 @@ def test_one_random_backup_by_hand():
     theta = np.array([[0.2, -0.1, 0.4, 0.3], [0.5, 0.1, -0.2, 0.6]])
     b = np.array([[0.0, 0.1, 0.2, 0.0], [0.3, 0.0, 0.1, 0.2]])
     planner = DynaRandom(1, 4, 1, gamma, alpha, seed=7)
-    th = torch.tensor([theta], dtype=F64)
-    planner.plan(th, fixed_transition_matrix(torch.tensor([F], dtype=F64)),
-                 torch.tensor([b], dtype=F64), torch.tensor([True]))
+    th = torch.tensor(theta[None], dtype=F64)
+    planner.plan(th, fixed_transition_matrix(torch.tensor(F[None], dtype=F64)),
+                 torch.tensor(b[None], dtype=F64), torch.tensor([True]))
     # the run's draw, from its own stream (SPEC 10): j = floor(u K)
     u = torch.rand(1, generator=torch.Generator().manual_seed(run_seed(7, 0, PLANNER_STREAM)),
                    dtype=F64)

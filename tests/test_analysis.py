@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from mixfs_torch.analysis import ablation, compare, fig2, navigation, style, sweeps
+from mixfs_torch.analysis import ablation, compare, fig2, navigation, paired, style, sweeps
 
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
 SIMPLE = {"planner": "dyna_mg", "model": "simple", "update_rule": None, "reward_sources": False}
@@ -309,6 +309,62 @@ def test_the_rows_keep_the_papers_order():
         "Dyna-MG(MixFS, autograd) + reward sources"]
 
 
+# the agents of a comparison of search control (SPEC 10) and of MixFS3 (SPEC 9)
+MIXFS3 = {**MIXFS, "model": "mixfs3"}
+MIXFS3_AUTOGRAD = {**MIXFS3, "update_rule": "autograd"}
+RANDOM_SIMPLE = {**SIMPLE, "planner": "dyna_random"}
+RANDOM_MIXFS = {**MIXFS, "planner": "dyna_random"}
+
+
+def test_labels_of_dyna_random_and_mixfs3():
+    assert [style.label(i) for i in (RANDOM_SIMPLE, RANDOM_MIXFS, MIXFS3, MIXFS3_AUTOGRAD,
+                                     sources(RANDOM_MIXFS))] == [
+        "Dyna-Random(Simple)", "Dyna-Random(MixFS)", "Dyna-MG(MixFS3)",
+        "Dyna-MG(MixFS3, autograd)", "Dyna-Random(MixFS) + reward sources"]
+    # an accuracy job's model
+    assert style.label({"model": "mixfs3", "update_rule": "two_step"}) == "MixFS3"
+    assert style.label({"model": "mixfs3", "update_rule": "autograd"}) == "MixFS3 (autograd)"
+
+
+def test_the_models_colour_and_the_planners_line_tell_every_agent_apart():
+    plain = [Q0, SIMPLE, MIXFS, MIXFS3, RANDOM_SIMPLE, RANDOM_MIXFS]
+    agents = plain + [sources(i) for i in plain[1:]]
+    looks = [tuple(style.agent_style(i).values()) for i in agents]
+    assert len(set(looks)) == len(agents)
+    # what the figures drew before keeps its look
+    assert {style.label(i): style.agent_style(i) for i in (Q0, SIMPLE, sources(MIXFS))} == {
+        "Q(0)": {"color": "0.45", "linestyle": "-"},
+        "Dyna-MG(Simple)": {"color": "tab:blue", "linestyle": "-"},
+        "Dyna-MG(MixFS) + reward sources": {"color": "tab:red", "linestyle": "--"}}
+    # the model keeps fixing the colour, whichever planner; Dyna-Random dots the line, and
+    # reward sources still dash it
+    for dyna_mg, random in ((SIMPLE, RANDOM_SIMPLE), (MIXFS, RANDOM_MIXFS)):
+        assert style.agent_style(random)["color"] == style.agent_style(dyna_mg)["color"]
+        assert style.agent_style(random)["linestyle"] == ":"
+        assert style.agent_style(sources(random))["linestyle"] == "-."
+    colours = {style.agent_style(i)["color"] for i in (Q0, SIMPLE, MIXFS, AUTOGRAD)}
+    for model in (MIXFS3, MIXFS3_AUTOGRAD):  # colours of their own, the same with any planner
+        assert style.agent_style(model)["color"] not in colours
+        colours.add(style.agent_style(model)["color"])
+        assert (style.agent_style({"model": model["model"], "update_rule": model["update_rule"]})
+                == style.agent_style(model))
+    # a model the project does not know never takes a known model's colour
+    assert style.agent_style({**SIMPLE, "model": "linear"})["color"] not in colours
+
+
+def test_the_rows_order_planner_then_model_then_reward_sources():
+    expected = [Q0, SIMPLE, sources(SIMPLE), MIXFS, sources(MIXFS), AUTOGRAD, MIXFS3,
+                sources(MIXFS3), MIXFS3_AUTOGRAD, RANDOM_SIMPLE, sources(RANDOM_SIMPLE),
+                RANDOM_MIXFS, sources(RANDOM_MIXFS)]
+    shuffled = [expected[k] for k in np.random.default_rng(0).permutation(len(expected))]
+    assert ([style.label(i) for i in sorted(shuffled, key=style.order)]
+            == [style.label(i) for i in expected])
+    models = [{"model": m, "update_rule": r} for m, r in (
+        ("simple", None), ("mixfs", "two_step"), ("mixfs", "autograd"), ("mixfs3", "two_step"),
+        ("mixfs3", "autograd"))]
+    assert sorted(reversed(models), key=style.order) == models
+
+
 def test_maze_figure_with_a_stand_in_environment(tmp_path):
     for i, agent in enumerate([Q0, SIMPLE, MIXFS]):
         navigation_job(tmp_path / "m" / str(i), agent, np.zeros((2, 10)), theta_seed=i)
@@ -411,7 +467,7 @@ def test_ragged_returns_are_an_error(tmp_path):
         navigation.learning_curves(agents, last=20)
 
 
-@pytest.mark.parametrize("tool", [fig2, navigation])
+@pytest.mark.parametrize("tool", [fig2, navigation, paired])
 def test_help(tool, capsys):
     with pytest.raises(SystemExit) as exit_info:
         tool.main(["--help"])

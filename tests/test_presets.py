@@ -17,6 +17,9 @@ AGENT_DIR, EXPERIMENT_DIR = helpers.ROOT / "conf" / "agent", helpers.ROOT / "con
 # what each agent preset is (SPEC 7 and the README), written out: metrics.json's "agent"
 AGENTS = {
     "q0": {"planner": "none", "model": None, "update_rule": None},
+    "dyna_mixfs3": {"planner": "dyna_mg", "model": "mixfs3", "update_rule": "two_step"},
+    "dyna_random_simple": {"planner": "dyna_random", "model": "simple", "update_rule": None},
+    "dyna_random_mixfs": {"planner": "dyna_random", "model": "mixfs", "update_rule": "two_step"},
     "dyna_simple": {"planner": "dyna_mg", "model": "simple", "update_rule": None},
     "dyna_mixfs": {"planner": "dyna_mg", "model": "mixfs", "update_rule": "two_step"},
     "dyna_mixfs_autograd": {"planner": "dyna_mg", "model": "mixfs", "update_rule": "autograd"},
@@ -53,6 +56,8 @@ def test_a_custom_maze_is_recorded_as_drawn(tmp_path):
     assert metrics["task"]["walls"] == [[0.0, -1.0, 0.0, 0.5], [0.3, 0.3, 0.6, 0.3]]
 
 
+BEYOND = ["q0", "dyna_simple", "dyna_mixfs", "dyna_mixfs3", "dyna_random_simple",
+          "dyna_random_mixfs"]
 # every experiment preset, the apps it is for, and the agents its sweep makes
 PRESETS = {
     "fig2": {"accuracy": [("simple", None), ("mixfs", "two_step"), ("mixfs", "autograd")]},
@@ -62,10 +67,16 @@ PRESETS = {
                              "navigate": ["dyna_mixfs", "dyna_mixfs_autograd"]},
     "mountain_car": {"control": ["q0", "dyna_simple", "dyna_mixfs"]},
     "mountain_car_bridge": {"control": ["q0", "dyna_simple", "dyna_mixfs"]},
+    "beyond_paper": {"control": [*BEYOND, *BEYOND]},  # without and with reward sources
+    "beyond_paper_mountain_car": {"control": BEYOND},
+    "beyond_paper_accuracy": {"accuracy": [("simple", None), ("mixfs", "two_step"),
+                                           ("mixfs", "autograd"), ("mixfs3", "two_step"),
+                                           ("mixfs3", "autograd")]},
 }
 TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"],
         "control": ["runs=2", "episodes=2"]}
-TASKS = {"mountain_car": "mountain_car", "mountain_car_bridge": "gym"}  # the rest: their app's
+TASKS = {"mountain_car": "mountain_car", "mountain_car_bridge": "gym",
+         "beyond_paper_mountain_car": "mountain_car"}  # the rest: their app's
 
 
 def test_every_experiment_preset_is_in_the_table():
@@ -90,8 +101,8 @@ def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
                        for m in jobs)
         expected = sorted((AGENTS[a]["planner"], AGENTS[a]["model"], AGENTS[a]["update_rule"])
                           for a in PRESETS[preset][app])
-        assert {m["agent"]["reward_sources"] for m in jobs if m["agent"]["model"]} == {
-            preset == "fig5"}
+        sources = {"fig5": {True}, "beyond_paper": {False, True}}.get(preset, {False})
+        assert {m["agent"]["reward_sources"] for m in jobs if m["agent"]["model"]} == sources
         assert {m["task"]["env"] for m in jobs} == {TASKS.get(preset, "maze2d")}
         if preset.startswith("mountain_car"):
             assert {m["config"]["gamma"] for m in jobs} == {0.99}  # SPEC 8.3

@@ -60,6 +60,9 @@ class DynaRandom(nn.Module):
         self.register_buffer("updates", torch.zeros(runs, dtype=torch.long, device=device))
         self.register_buffer("_runs", torch.arange(runs, device=device), persistent=False)
 
+    def put(self, index: torch.Tensor, priority: torch.Tensor) -> None:
+        """Dyna-MG's queue put (reward sources seed it); uniform search control keeps no queue."""
+
     def put_features(self, phi: torch.Tensor, delta: torch.Tensor, active: torch.Tensor) -> None:
         """Dyna-MG's queue insert (Alg. 1 lines 15-17); uniform search control keeps no queue."""
 

@@ -32,6 +32,12 @@ Modules:
 
       python -m mixfs_torch.analysis.compare outputs/multirun/fig4 outputs/multirun/fig5
 
+- ``paired``: two agents of one sweep run by run, the paired difference second - first (at each
+  value of ``--by``, e.g. without and with reward sources)::
+
+      python -m mixfs_torch.analysis.paired outputs/multirun/search_control \\
+          --pair agent=dyna_mixfs agent=dyna_random_mixfs --by reward_sources
+
 - ``ablation``: the update-rule ablation, two-step (Alg. 2) against autograd::
 
       python -m mixfs_torch.analysis.ablation outputs/multirun/abl_acc outputs/multirun/abl_nav \\

@@ -113,13 +113,6 @@ def navigation_panels(root: Path, last: int | None) -> tuple[dict[str, dict[str,
 
 # --- summaries ---------------------------------------------------------------------------------
 
-def _fmt(values) -> str:
-    """Four decimals, or scientific notation where a number is below 1e-3."""
-    nonzero = np.abs(np.asarray(values, dtype=np.float64))
-    nonzero = nonzero[nonzero > 0]
-    return "{:.4f}" if nonzero.size == 0 or nonzero.min() >= 1e-3 else "{:.3e}"
-
-
 def summary_row(task: str, quantity: str, two_step: np.ndarray, autograd: np.ndarray,
                 pairs: tuple[np.ndarray, np.ndarray] | None, lower_is_better: bool) -> dict:
     """The table's numbers for one quantity given per run (``[R]`` per rule); ``pairs`` is
@@ -168,14 +161,15 @@ def table(rows: list[dict]) -> str:
               "autograd - two-step (paired)", "autograd better in"]
     body = []
     for r in rows:
-        fmt = _fmt([*r[TWO_STEP], *r[AUTOGRAD]])
+        fmt = style.value_format([*r[TWO_STEP], *r[AUTOGRAD]])
         cells = [r["task"], r["quantity"], f"{r['runs'][0]} / {r['runs'][1]}",
                  style.mean_interval(*r[TWO_STEP], fmt), style.mean_interval(*r[AUTOGRAD], fmt)]
         if r["diff"] is None:
             cells += ["0", "n/a", "n/a"]
         else:
             better = f"{r['better']}/{r['pairs']}" + (f" ({r['ties']} ties)" if r["ties"] else "")
-            cells += [str(r["pairs"]), style.mean_interval(*r["diff"], _fmt(r["diff"])), better]
+            cells += [str(r["pairs"]),
+                      style.mean_interval(*r["diff"], style.value_format(r["diff"])), better]
         body.append(cells)
     return style.markdown_table(header, body, right={2, 5, 7})
 

@@ -3,7 +3,8 @@
 A label is for people only: it is made from ``metrics.json``'s identity fields (``agent`` of a
 navigation job, ``model`` and ``update_rule`` of an accuracy job) and never read back. Colours,
 line styles and the order of the tables' rows come from the same fields: the model (with its
-update rule) fixes an agent's colour in every figure, reward sources dash its line.
+update rule) fixes an agent's colour in every figure, the planner and reward sources its line
+(Dyna-MG solid, Dyna-Random dotted; reward sources dashed, dash-dotted with Dyna-Random).
 """
 
 from __future__ import annotations
@@ -13,8 +14,8 @@ from typing import Any
 
 import numpy as np
 
-PLANNERS = {"none": "Q(0)", "dyna_mg": "Dyna-MG"}
-MODELS = {"simple": "Simple", "mixfs": "MixFS"}
+PLANNERS = {"none": "Q(0)", "dyna_mg": "Dyna-MG", "dyna_random": "Dyna-Random"}
+MODELS = {"simple": "Simple", "mixfs": "MixFS", "mixfs3": "MixFS3"}
 
 DPI = 150  # of every PNG the package writes
 
@@ -51,21 +52,38 @@ def model_key(identity: Mapping[str, Any]) -> tuple[str | None, str | None]:
     return identity.get("model"), None if rule in (None, "two_step") else str(rule)
 
 
-# the known models in the tables' order, each with its colour
+# the known models in the tables' order, each with its colour; a rule other than two-step right
+# after its two-step twin
 _KNOWN = {
     (None, None): "0.45",  # Q(0)
     ("simple", None): "tab:blue",
     ("mixfs", None): "tab:red",
     ("mixfs", "autograd"): "tab:purple",
+    ("mixfs3", None): "tab:green",
+    ("mixfs3", "autograd"): "tab:olive",
 }
 _ORDER = list(_KNOWN)
-_OTHER_COLOURS = ["tab:green", "tab:orange", "tab:brown", "tab:pink", "tab:olive", "tab:cyan"]
+# the colours of models the project does not know: none of the known models' colours
+_OTHER_COLOURS = ["tab:orange", "tab:brown", "tab:pink", "tab:cyan"]
+# the known planners in the tables' order, each with its line (Q(0)'s "none" plans nothing)
+_PLANNER_LINES = {"none": "-", "dyna_mg": "-", "dyna_random": ":"}
+_PLANNER_ORDER = list(_PLANNER_LINES)
+# the line of an agent with reward sources, by its plain twin's line
+_WITH_SOURCES = {"-": "--", ":": "-."}
+
+
+def linestyle(identity: Mapping[str, Any]) -> str:
+    """The line of an agent: Q(0) and Dyna-MG solid, Dyna-Random dotted (a planner the project
+    does not know solid); reward sources dash it (``--``; ``-.`` on Dyna-Random's dots)."""
+    line = _PLANNER_LINES.get(str(identity.get("planner")), "-")
+    return _WITH_SOURCES[line] if identity.get("reward_sources") else line
 
 
 def agent_style(identity: Mapping[str, Any], shade: int = 0, of: int = 1) -> dict[str, str]:
     """``{"color", "linestyle"}`` of an agent: the model and its update rule fix the colour,
-    reward sources dash the line. Where a figure holds ``of`` settings of the same agent (a
-    sweep over alpha), setting ``shade`` of them gets that colour from darker (0) to lighter."""
+    the planner and reward sources the line (``linestyle``). Where a figure holds ``of``
+    settings of the same agent (a sweep over alpha), setting ``shade`` of them gets that colour
+    from darker (0) to lighter."""
     key = model_key(identity)
     colour = _KNOWN.get(key)
     if colour is None:  # a model the project does not know: a stable colour from its name
@@ -76,18 +94,24 @@ def agent_style(identity: Mapping[str, Any], shade: int = 0, of: int = 1) -> dic
         base = np.array(to_rgb(colour))
         t = np.linspace(-SHADE, SHADE, of)[shade]  # < 0: towards black, > 0: towards white
         colour = to_hex(base * (1 + t) if t < 0 else base + (1 - base) * t)
-    return {"color": colour, "linestyle": "--" if identity.get("reward_sources") else "-"}
+    return {"color": colour, "linestyle": linestyle(identity)}
 
 
 SHADE = 0.5  # how far the darkest and the lightest setting of one agent move from its colour
 
 
 def order(identity: Mapping[str, Any]) -> tuple:
-    """Sort key of the tables' rows: Q(0), Simple, MixFS, MixFS (autograd), then any other model
-    by name; an agent with reward sources right after its plain twin."""
+    """Sort key of the tables' rows: Q(0), then by planner (Dyna-MG, Dyna-Random, then any
+    other by name), then by model (Simple, MixFS, MixFS (autograd), MixFS3, MixFS3 (autograd),
+    then any other by name); an agent with reward sources right after its plain twin. An
+    accuracy job's model has no planner: by model alone."""
+    planner = identity.get("planner", "none")
+    planner_rank = (_PLANNER_ORDER.index(planner) if planner in _PLANNER_ORDER
+                    else len(_PLANNER_ORDER))
     key = model_key(identity)
     rank = _ORDER.index(key) if key in _ORDER else len(_ORDER)
-    return rank, bool(identity.get("reward_sources")), label(identity)
+    return (planner_rank, "" if planner in _PLANNER_ORDER else str(planner), rank,
+            bool(identity.get("reward_sources")), label(identity))
 
 
 # --- numbers ------------------------------------------------------------------------------------
@@ -104,6 +128,13 @@ def mean_ci(values, level: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.nda
 def mean_interval(mean: float, lo: float, hi: float, fmt: str = "{:.4f}") -> str:
     """``mean [lo, hi]``, the way the tables write a mean and its interval."""
     return f"{fmt.format(mean)} [{fmt.format(lo)}, {fmt.format(hi)}]"
+
+
+def value_format(values) -> str:
+    """Four decimals, or scientific notation where a nonzero number is below 1e-3 in size."""
+    nonzero = np.abs(np.asarray(values, dtype=np.float64))
+    nonzero = nonzero[nonzero > 0]
+    return "{:.4f}" if nonzero.size == 0 or nonzero.min() >= 1e-3 else "{:.3e}"
 
 
 def markdown_table(header: list[str], rows: list[list[str]], right: set[int] = frozenset()) -> str:

@@ -532,16 +532,32 @@ def grouping_keys(jobs: list[Job], group_by: str | None = None) -> list[str]:
     if any(not k for k in keys) or len(set(keys)) < len(keys):
         raise SweepError(f"--group-by {group_by!r}: give distinct keys separated by commas "
                          "(alpha,model.lambda_x)")
+    check_keys(jobs, keys, "--group-by")
+    return keys
+
+
+def check_keys(jobs: list[Job], keys: Iterable[str], option: str) -> None:
+    """Fail where no job has a value for one of ``keys`` (of the command-line ``option``),
+    naming the keys that can be given."""
     for key in keys:
         if all(j.value(key) is UNSET for j in jobs):
             raise SweepError(
-                f"--group-by: no job has a value for {key!r}; give a key of the jobs' "
+                f"{option}: no job has a value for {key!r}; give a key of the jobs' "
                 "overrides, a dotted config key or an identity field (agent."
                 + ", agent.".join(AGENT_FIELDS if jobs[0].kind == NAVIGATION
                                   else ("model", "update_rule"))
                 + "); the keys that vary across these jobs: "
                 + (", ".join(varying_keys(jobs)) or "none"))
-    return keys
+
+
+def split_by(jobs: list[Job], key: str) -> list[tuple[Any, list[Job]]]:
+    """The jobs split by their value of ``key`` (``Job.value``): ``(value, jobs)`` per value,
+    numbers by value, then everything else by its text."""
+    parts: dict[str, tuple[Any, list[Job]]] = {}
+    for job in jobs:
+        value = job.value(key)
+        parts.setdefault(_freeze(value), (value, []))[1].append(job)
+    return sorted(parts.values(), key=lambda part: _sort_key([part[0]]))
 
 
 def group_settings(jobs: list[Job], keys: Sequence[str] = (),

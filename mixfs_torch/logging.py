@@ -89,6 +89,12 @@ class Writer:
         if self._tb is not None:
             self._tb.add_text(tag, text)
 
+    def image(self, tag: str, image: Any, step: int) -> None:
+        """A picture ``image [H, W, 3]`` (RGB, ``np.uint8``) as ``tag`` at ``step``, in
+        TensorBoard's Images tab (encoded as PNG, which takes Pillow)."""
+        if self._tb is not None:
+            self._tb.add_image(tag, image, step, dataformats="HWC")
+
     def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
         """HParams into this job's own run (so a sweep compares in the HParams tab), each metric
         as a scalar too, and the whole table as text (``hyperparameters``).

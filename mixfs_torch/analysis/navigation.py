@@ -195,8 +195,6 @@ def load_final_state(job: sweeps.Job, run: int = 0):
     """``(theta [A, K], features)`` of one run of ``job``: its Q(x, a) = theta[a] . phi(x)."""
     import torch
 
-    from mixfs_torch.features import NGnet
-
     path = job.path / "final_state.pt"
     if not path.is_file():
         raise sweeps.SweepError(f"{path}: missing; the value figure needs the agents' final state")
@@ -204,9 +202,20 @@ def load_final_state(job: sweeps.Job, run: int = 0):
     missing = {"theta", "centres", "covariances"} - set(state)
     if missing:
         raise sweeps.SweepError(f"{path}: no {', '.join(sorted(missing))}")
-    theta = state["theta"][run].to(torch.float64)  # [A, K]
-    features = NGnet(state["centres"][run:run + 1].to(torch.float64),
-                     state["covariances"][run:run + 1].to(torch.float64))
+    return one_run(state["theta"], state["centres"], state["covariances"], run)
+
+
+def one_run(theta, centres, covariances, run: int = 0):
+    """``(theta [A, K], features)`` of run ``run`` of a learner's ``theta [R, A, K]`` and basis
+    (``centres [R, K, D]``, ``covariances [R, K, D, D]``), on the CPU in float64: what a value
+    panel draws (``draw_value_panel``)."""
+    import torch
+
+    from mixfs_torch.features import NGnet
+
+    theta = theta[run].cpu().to(torch.float64)  # [A, K]
+    features = NGnet(centres[run:run + 1].cpu().to(torch.float64),
+                     covariances[run:run + 1].cpu().to(torch.float64))
     return theta, features
 
 
@@ -278,65 +287,76 @@ def greedy_path(theta, features, maze: dict, env_factory=None) -> tuple[np.ndarr
     return np.stack(path), how
 
 
+def draw_maze_panel(ax, maze: dict, theta, features, title: str, grid: int = 101,
+                    env_factory=None, color=None) -> None:
+    """One agent's maze panel on ``ax``: ``max_a Q`` of one run (``theta [A, K]``, ``features``
+    of one run) on a ``grid x grid`` map of the area, the walls, the goal and the greedy path
+    from the start (``greedy_path``), titled ``title`` and how the path ended."""
+    import matplotlib.patheffects as pe
+    from matplotlib.patches import Circle, Rectangle
+
+    b = float(maze.get("bound", 1.0))
+    axis = np.linspace(-b, b, grid)
+    xx, yy = np.meshgrid(axis, axis, indexing="xy")  # row i is x2 = axis[i]
+    value = q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
+    path, how = greedy_path(theta, features, maze, env_factory)
+    outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
+    # a colour scale per panel: reward sources lift an agent's values well above the others'
+    vmin, vmax = float(value.min()), float(value.max())
+    if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
+        vmin, vmax = vmin - 0.5, vmax + 0.5
+    image = ax.imshow(value, origin="lower", extent=(-b, b, -b, b), cmap="viridis",
+                      vmin=vmin, vmax=vmax, interpolation="nearest")
+    ax.figure.colorbar(image, ax=ax, shrink=0.8, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
+    for x1, y1, x2, y2 in maze["walls"]:
+        ax.plot([x1, x2], [y1, y2], color="black", lw=4, solid_capstyle="round")
+    ax.add_patch(Circle(maze["goal"], maze["goal_radius"], facecolor="gold", alpha=0.6,
+                        edgecolor="black", lw=1.2, label="goal"))
+    ax.plot(path[:, 0], path[:, 1], color="white", lw=1.8, marker=".", ms=5,
+            path_effects=outline, label="greedy path")
+    ax.plot(*maze["start"], marker="o", ms=8, color="white", mec="black", ls="none",
+            label="start")
+    ax.plot(*path[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
+            label="path's end")
+    ax.add_patch(Rectangle((-b, -b), 2 * b, 2 * b, fill=False, edgecolor="black", lw=1.5))
+    margin = 0.06 * b  # a path that leaves the area ends one sub-step outside it
+    ax.set_xlim(-b - margin, b + margin)
+    ax.set_ylim(-b - margin, b + margin)
+    ax.set_aspect("equal")
+    ax.set_xlabel("$x_1$")
+    ax.set_ylabel("$x_2$")
+    shade = {} if color is None else {"color": color}  # None: matplotlib's title colour
+    ax.set_title(f"{title}\ngreedy path: {how}", fontsize=8.5, **shade)
+
+
 def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
               env_factory=None) -> None:
-    """One panel per agent: run 0's ``max_a Q`` on a ``grid x grid`` map, the maze, its path."""
+    """One panel per agent (``draw_maze_panel``): run 0's ``max_a Q`` on a ``grid x grid`` map,
+    the maze, its path."""
     style.use_agg()
-    import matplotlib.patheffects as pe
     import matplotlib.pyplot as plt
-    from matplotlib.patches import Circle, Rectangle
 
     panels = []
     for c in curves:
         job = c["agent"].jobs[0]
-        maze = maze_task(job)
-        theta, features = load_final_state(job)
-        b = float(maze.get("bound", 1.0))
-        axis = np.linspace(-b, b, grid)
-        xx, yy = np.meshgrid(axis, axis, indexing="xy")  # row i is x2 = axis[i]
-        value = q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
-        path, how = greedy_path(theta, features, maze, env_factory)
-        panels.append((c, maze, b, value, path, how))
+        panels.append((c, maze_task(job), *load_final_state(job)))
 
     n = len(panels)
     cols = n if n <= 4 else min(4, -(-n // 2))
     rows = -(-n // cols)
     fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 4.0 * rows), layout="constrained",
                              squeeze=False)
-    outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
-    for ax, (c, maze, b, value, path, how) in zip(axes.flat, panels, strict=False):
-        # a colour scale per panel: reward sources lift an agent's values well above the others'
-        vmin, vmax = float(value.min()), float(value.max())
-        if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
-            vmin, vmax = vmin - 0.5, vmax + 0.5
-        image = ax.imshow(value, origin="lower", extent=(-b, b, -b, b), cmap="viridis",
-                          vmin=vmin, vmax=vmax, interpolation="nearest")
-        fig.colorbar(image, ax=ax, shrink=0.8, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
-        for x1, y1, x2, y2 in maze["walls"]:
-            ax.plot([x1, x2], [y1, y2], color="black", lw=4, solid_capstyle="round")
-        ax.add_patch(Circle(maze["goal"], maze["goal_radius"], facecolor="gold", alpha=0.6,
-                            edgecolor="black", lw=1.2, label="goal"))
-        ax.plot(path[:, 0], path[:, 1], color="white", lw=1.8, marker=".", ms=5,
-                path_effects=outline, label="greedy path")
-        ax.plot(*maze["start"], marker="o", ms=8, color="white", mec="black", ls="none",
-                label="start")
-        ax.plot(*path[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
-                label="path's end")
-        ax.add_patch(Rectangle((-b, -b), 2 * b, 2 * b, fill=False, edgecolor="black", lw=1.5))
-        margin = 0.06 * b  # a path that leaves the area ends one sub-step outside it
-        ax.set_xlim(-b - margin, b + margin)
-        ax.set_ylim(-b - margin, b + margin)
-        ax.set_aspect("equal")
-        ax.set_xlabel("$x_1$")
-        ax.set_ylabel("$x_2$")
-        ax.set_title(f"{c['label']}\ngreedy path: {how}", fontsize=8.5,
-                     color=c["agent"].look["color"])
-    for ax in axes.flat[n:]:
-        ax.set_visible(False)
-    axes.flat[0].legend(loc="lower left", fontsize=7, framealpha=0.8)
-    fig.suptitle(title)
-    fig.savefig(out, dpi=style.DPI)
-    plt.close(fig)
+    try:
+        for ax, (c, maze, theta, features) in zip(axes.flat, panels, strict=False):
+            draw_maze_panel(ax, maze, theta, features, c["label"], grid, env_factory,
+                            color=c["agent"].look["color"])
+        for ax in axes.flat[n:]:
+            ax.set_visible(False)
+        axes.flat[0].legend(loc="lower left", fontsize=7, framealpha=0.8)
+        fig.suptitle(title)
+        fig.savefig(out, dpi=style.DPI)
+    finally:
+        plt.close(fig)
 
 
 # --- the value figure of any task with a 2-D state box ---------------------------------------
@@ -522,26 +542,82 @@ def fit_title(title: str, chars: int) -> str:
     return textwrap.fill(title, chars)
 
 
-def plot_box_values(curves: list[dict], out: Path, title: str, grid: int = 101,
-                    env_factory=None) -> None:
-    """One panel per agent: run 0's ``max_a Q`` on a ``grid x grid`` map of the task's state
-    box and its greedy trajectory; Mountain Car's goal line ``p = 0.5``, its pushes marked."""
-    style.use_agg()
+def draw_box_panel(ax, task: dict, theta, features, title: str, grid: int = 101,
+                   env_factory=None, color=None) -> None:
+    """One agent's panel of a task with a 2-D state box (``box_task``) on ``ax``: ``max_a Q`` of
+    one run (``theta [A, K]``, ``features`` of one run) on a ``grid x grid`` map of the box and
+    its greedy trajectory (``greedy_trajectory``), titled ``title`` and how the trajectory
+    ended; Mountain Car's goal line ``p = 0.5``, its pushes marked."""
     import matplotlib.patheffects as pe
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
 
     from mixfs_torch.envs.mountain_car import GOAL_POSITION  # MountainCar-v0's goal_position
 
+    low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
+    value = value_map(theta, features, low, high, grid)
+    trajectory = greedy_trajectory(theta, features, task, env_factory)
+    outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
+    mountain_car = is_mountain_car(task)
+    vmin, vmax = float(value.min()), float(value.max())
+    if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
+        vmin, vmax = vmin - 0.5, vmax + 0.5
+    image = ax.imshow(value, origin="lower", extent=(low[0], high[0], low[1], high[1]),
+                      cmap="viridis", vmin=vmin, vmax=vmax, interpolation="nearest",
+                      aspect="auto")
+    ax.figure.colorbar(image, ax=ax, shrink=0.9, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
+    if mountain_car:
+        ax.axvline(GOAL_POSITION, color="gold", lw=2.2, path_effects=outline,
+                   label=f"goal: position {GOAL_POSITION:g}")
+    x = trajectory.states
+    ax.plot(x[:, 0], x[:, 1], color="white", lw=1.6, path_effects=outline,
+            label="greedy trajectory")
+    if mountain_car:  # the state at each decision, shaped as its push
+        for a, (name, marker) in enumerate(zip(MOUNTAIN_CAR_ACTIONS, ACTION_MARKERS,
+                                               strict=True)):
+            at = x[:-1][trajectory.actions == a]
+            ax.plot(at[:, 0], at[:, 1], marker=marker, ms=4.5 if a == 1 else 5.5,
+                    color="white", mec="black", mew=0.7, ls="none", label=name)
+    ax.plot(*x[0], marker="o", ms=8, color="white", mec="black", ls="none",
+            label="start ({:.3g}, {:.3g})".format(*x[0]).replace("-", "−"))
+    ax.plot(*x[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
+            label="trajectory's end")
+    span = high - low
+    ax.add_patch(Rectangle(tuple(low), *span, fill=False, edgecolor="black", lw=1.5))
+    margin = 0.03 * span  # the end of a trajectory may lie on the box's edge
+    ax.set_xlim(low[0] - margin[0], high[0] + margin[0])
+    ax.set_ylim(low[1] - margin[1], high[1] + margin[1])
+    names = ("position", "velocity") if mountain_car else ("$x_1$", "$x_2$")
+    ax.set_xlabel(names[0])
+    ax.set_ylabel(names[1])
+    shade = {} if color is None else {"color": color}  # None: matplotlib's title colour
+    ax.set_title(f"{title}\ngreedy trajectory: {trajectory.how}", fontsize=8.5, **shade)
+
+
+def draw_value_panel(ax, task: dict, theta, features, title: str, grid: int = 101,
+                     env_factory=None, color=None) -> None:
+    """One agent's panel of the value figure on ``ax``, whatever its task: one run's
+    ``max_a Q(x, a) = theta[a] . phi(x)`` (``theta [A, K]``, ``features`` an NGnet of that run
+    alone: ``one_run``) over the task's 2-D state (``task``: ``metrics["task"]``, the task's
+    ``settings()``), with the maze's walls and goal (``draw_maze_panel``) or a box's goal line
+    (``draw_box_panel``) and one greedy path, titled ``title`` (in ``color``) and how the path
+    ended. The README's value figures (``plot_maze``, ``plot_box_values``) are these panels;
+    the job's TensorBoard picture (``experiments.images``) is one of them."""
+    draw = draw_maze_panel if task.get("env") == "maze2d" else draw_box_panel
+    draw(ax, task, theta, features, title, grid, env_factory, color)
+
+
+def plot_box_values(curves: list[dict], out: Path, title: str, grid: int = 101,
+                    env_factory=None) -> None:
+    """One panel per agent (``draw_box_panel``): run 0's ``max_a Q`` on a ``grid x grid`` map
+    of the task's state box and its greedy trajectory; Mountain Car's goal line ``p = 0.5``,
+    its pushes marked."""
+    style.use_agg()
+    import matplotlib.pyplot as plt
+
     panels = []
     for c in curves:
         job = c["agent"].jobs[0]
-        task = box_task(job)
-        theta, features = load_final_state(job)
-        low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
-        value = value_map(theta, features, low, high, grid)
-        trajectory = greedy_trajectory(theta, features, task, env_factory)
-        panels.append((c, task, low, high, value, trajectory))
+        panels.append((c, box_task(job), *load_final_state(job)))
 
     n = len(panels)
     cols = n if n <= 4 else min(4, -(-n // 2))
@@ -549,51 +625,20 @@ def plot_box_values(curves: list[dict], out: Path, title: str, grid: int = 101,
     width = max(4.6 * cols, 7.0)  # one panel still needs room for the legend and the title
     fig, axes = plt.subplots(rows, cols, figsize=(width, 3.7 * rows + 0.6),
                              layout="constrained", squeeze=False)
-    outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
-    for ax, (c, task, low, high, value, trajectory) in zip(axes.flat, panels, strict=False):
-        mountain_car = is_mountain_car(task)
-        vmin, vmax = float(value.min()), float(value.max())
-        if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
-            vmin, vmax = vmin - 0.5, vmax + 0.5
-        image = ax.imshow(value, origin="lower", extent=(low[0], high[0], low[1], high[1]),
-                          cmap="viridis", vmin=vmin, vmax=vmax, interpolation="nearest",
-                          aspect="auto")
-        fig.colorbar(image, ax=ax, shrink=0.9, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
-        if mountain_car:
-            ax.axvline(GOAL_POSITION, color="gold", lw=2.2, path_effects=outline,
-                       label=f"goal: position {GOAL_POSITION:g}")
-        x = trajectory.states
-        ax.plot(x[:, 0], x[:, 1], color="white", lw=1.6, path_effects=outline,
-                label="greedy trajectory")
-        if mountain_car:  # the state at each decision, shaped as its push
-            for a, (name, marker) in enumerate(zip(MOUNTAIN_CAR_ACTIONS, ACTION_MARKERS,
-                                                   strict=True)):
-                at = x[:-1][trajectory.actions == a]
-                ax.plot(at[:, 0], at[:, 1], marker=marker, ms=4.5 if a == 1 else 5.5,
-                        color="white", mec="black", mew=0.7, ls="none", label=name)
-        ax.plot(*x[0], marker="o", ms=8, color="white", mec="black", ls="none",
-                label="start ({:.3g}, {:.3g})".format(*x[0]).replace("-", "−"))
-        ax.plot(*x[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
-                label="trajectory's end")
-        span = high - low
-        ax.add_patch(Rectangle(tuple(low), *span, fill=False, edgecolor="black", lw=1.5))
-        margin = 0.03 * span  # the end of a trajectory may lie on the box's edge
-        ax.set_xlim(low[0] - margin[0], high[0] + margin[0])
-        ax.set_ylim(low[1] - margin[1], high[1] + margin[1])
-        names = ("position", "velocity") if mountain_car else ("$x_1$", "$x_2$")
-        ax.set_xlabel(names[0])
-        ax.set_ylabel(names[1])
-        ax.set_title(f"{c['label']}\ngreedy trajectory: {trajectory.how}", fontsize=8.5,
-                     color=c["agent"].look["color"])
-    for ax in axes.flat[n:]:
-        ax.set_visible(False)
-    # below the panels: a value map fills its panel, and a legend would hide part of it
-    handles, labels = axes.flat[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="outside lower center", ncols=4 if width > 9 else 3,
-               fontsize=8, framealpha=0.8)
-    fig.suptitle(fit_title(title, int(11 * width)))  # about 11 characters an inch
-    fig.savefig(out, dpi=style.DPI)
-    plt.close(fig)
+    try:
+        for ax, (c, task, theta, features) in zip(axes.flat, panels, strict=False):
+            draw_box_panel(ax, task, theta, features, c["label"], grid, env_factory,
+                           color=c["agent"].look["color"])
+        for ax in axes.flat[n:]:
+            ax.set_visible(False)
+        # below the panels: a value map fills its panel, and a legend would hide part of it
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        fig.legend(handles, labels, loc="outside lower center", ncols=4 if width > 9 else 3,
+                   fontsize=8, framealpha=0.8)
+        fig.suptitle(fit_title(title, int(11 * width)))  # about 11 characters an inch
+        fig.savefig(out, dpi=style.DPI)
+    finally:
+        plt.close(fig)
 
 
 def plot_values(curves: list[dict], out: Path, title: str, grid: int = 101,

@@ -1,0 +1,132 @@
+"""The job's picture ``images/value_function`` in TensorBoard: written at the expected episodes,
+the README's value panel pixel for pixel, the goal where the task has it; nothing for a task
+without a 2-D state, nor without matplotlib."""
+
+from __future__ import annotations
+
+import io
+import logging
+import sys
+
+import helpers
+import numpy as np
+import pytest
+
+from mixfs_torch.analysis import navigation
+from mixfs_torch.experiments import hooks as H
+from mixfs_torch.experiments import images
+from mixfs_torch.experiments.control import Loop
+from mixfs_torch.logging import Writer
+
+pytest.importorskip("matplotlib")
+
+GOLD = np.array([1.0, 215 / 255, 0.0])  # matplotlib's "gold", the goal's colour
+CARTPOLE = ("env=gym", "env.id=CartPole-v1", "env.low=[-2.4,-3,-0.21,-3]",
+            "env.high=[2.4,3,0.21,3]", "env.features.n_per_axis=3")
+
+
+def job(tmp_path, *overrides: str, every: int = 2, episodes: int = 4):
+    """A tiny job with the TensorBoard hooks as a job has them (one writer for the curves and
+    the picture); returns its rollout, its picture hook and its event file's reader."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    # Q(0): the picture reads only theta, and this agent learns one fastest
+    cfg = helpers.compose("control", "agent=q0", *overrides, runs=2, episodes=episodes,
+                          tensorboard=True)
+    run = helpers.rollout(cfg)
+    writer = Writer(tmp_path)
+    picture = images.ValueImage(writer, every, run.task.settings())
+    Loop(run, [H.TensorBoard(writer, cfg.log_every), picture],
+         H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite)).fit()
+    events = EventAccumulator(str(tmp_path), size_guidance={"images": 0})
+    events.Reload()
+    return run, picture, events
+
+
+def decode(event) -> np.ndarray:
+    from PIL import Image
+
+    return np.asarray(Image.open(io.BytesIO(event.encoded_image_string)).convert("RGB"))
+
+
+def pixel(fig, picture: np.ndarray, x: float, y: float) -> np.ndarray:
+    """The colour of ``picture`` (``fig`` rendered) at the data point ``(x, y)``, in [0, 1]."""
+    col, row = fig.axes[0].transData.transform((x, y))
+    return picture[int(picture.shape[0] - row), int(col)] / 255
+
+
+def final_picture(run, picture):
+    """The value figure of the job's final learner, as the hook titles it, and its pixels."""
+    theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
+                                         run.features.covariances, 0)
+    fig = images.value_figure(run.task.settings(), theta, features,
+                              f"{picture.name}, run 0, episode {run.slowest}")
+    return fig, images.render(fig)
+
+
+def is_viridis(colour: np.ndarray, tol: float = 0.03) -> bool:
+    from matplotlib import colormaps
+
+    table = colormaps["viridis"](np.linspace(0, 1, 256))[:, :3]
+    return float(np.abs(table - colour).max(axis=1).min()) < tol
+
+
+@pytest.mark.parametrize(("every", "steps"), [(2, [2, 4]), (3, [3, 4]), (0, [])])
+def test_a_maze_job_writes_run_0s_value_function(tmp_path, every, steps):
+    run, picture, events = job(tmp_path, every=every)
+    shown = events.Images(images.TAG) if steps else []
+    assert [e.step for e in shown] == steps
+    assert images.TAG in events.Tags()["images"] or not steps
+    if not steps:
+        return
+    assert {(e.width, e.height) for e in shown} == {(460, 400)}
+    # the last picture is the README's value panel of the final learner, pixel for pixel
+    fig, expected = final_picture(run, picture)
+    last = decode(shown[-1])
+    assert last.shape == (400, 460, 3)
+    np.testing.assert_array_equal(last, expected)
+    # the goal's disc: gold at alpha 0.6 over a colour of the value map
+    task = run.task.settings()
+    under = (pixel(fig, last, *task["goal"]) - 0.6 * GOLD) / 0.4
+    assert is_viridis(under), under
+    # and a corner of the area, far from the goal and the path, is the value map itself
+    assert is_viridis(pixel(fig, last, 0.9, -0.9))
+
+
+@pytest.mark.parametrize("env", [("env=mountain_car",),
+                                 ("env=gym", "env.id=MountainCar-v0", "env.action_repeat=4")],
+                         ids=["twin", "bridge"])
+def test_a_mountain_car_job_writes_its_value_function(tmp_path, env):
+    run, picture, events = job(tmp_path, *env)
+    shown = events.Images(images.TAG)
+    assert [e.step for e in shown] == [2, 4]
+    assert {(e.width, e.height) for e in shown} == {(560, 440)}
+    fig, expected = final_picture(run, picture)
+    last = decode(shown[-1])
+    np.testing.assert_array_equal(last, expected)
+    # the goal line p = 0.5 in gold, near the top of the box, away from the trajectory
+    np.testing.assert_allclose(pixel(fig, last, 0.5, 0.06), GOLD, atol=0.02)
+
+
+def test_a_task_without_a_2d_state_writes_no_picture(tmp_path, caplog):
+    with caplog.at_level(logging.INFO, logger=images.__name__):
+        _, picture, events = job(tmp_path, *CARTPOLE, episodes=2, every=1)
+    assert events.Tags()["images"] == []
+    said = [r for r in caplog.records if r.name == images.__name__]
+    assert len(said) == 1 and said[0].levelno == logging.INFO
+    assert "4-D state" in said[0].getMessage() and not picture.on
+
+
+def test_without_matplotlib_the_job_warns_once_and_writes_no_picture(tmp_path, caplog,
+                                                                      monkeypatch):
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now fails
+    with caplog.at_level(logging.INFO, logger=images.__name__):
+        _, _, events = job(tmp_path, episodes=2, every=1)
+    assert events.Tags()["images"] == []
+    said = [r for r in caplog.records if r.name == images.__name__]
+    assert [(r.levelno, r.getMessage()) for r in said] == [
+        (logging.WARNING, "images/value_function needs matplotlib: pip install -e '.[plot]'")]
+
+
+def test_a_writer_without_tensorboard_records_no_picture():
+    Writer(None).image(images.TAG, np.zeros((4, 5, 3), dtype=np.uint8), 0)  # no error, no file

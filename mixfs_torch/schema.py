@@ -209,6 +209,7 @@ class ControlConfig(CommonConfig):
     sources: SourcesConfig = key(factory=SourcesConfig)
     planner: Any = key()
     log_every: int = key(integer(1))
+    image_every: int = key(integer(0))
     checkpoint_every: int = key(integer(1))
     guard_every: int = key(integer(1))
     last_episodes: int = key(integer(1))

@@ -227,7 +227,9 @@ def fake_loop(steps, slowest, returns, lengths, updates, real_steps):
         steps=steps, slowest=slowest, returns=torch.tensor(returns, dtype=torch.float64),
         lengths=torch.tensor(lengths), dropped=torch.tensor([False, True, False]),
         real_steps=torch.tensor(real_steps),
-        agent=SimpleNamespace(plans=True, planner=SimpleNamespace(updates=torch.tensor(updates))))
+        agent=SimpleNamespace(plans=True, planner=SimpleNamespace(updates=torch.tensor(updates)),
+                              feature_rms=lambda: torch.tensor([0.1, 9.0, 0.3],
+                                                               dtype=torch.float64)))
     return SimpleNamespace(rollout=rollout, progress=H.Progress(), result=None)
 
 
@@ -253,12 +255,17 @@ def test_the_logger_writes_each_finished_episode_and_the_speed_tags():
     assert points[("charts/episodic_length/run_02", 0)] == 20
     assert not any("run_01" in tag for tag, _ in points)  # the dropped run is left out
     assert ("charts/episodic_return", 2) not in points  # not finished by every kept run yet
-    assert points[("planner/updates", 200)] == pytest.approx(36.0)  # mean of 3, 100, 5
+    assert points[("planner/updates", 200)] == pytest.approx(4.0)  # the kept runs': 3 and 5
+    assert points[("model/feature_rms", 200)] == pytest.approx((0.1 + 0.3) / 2)
+    assert points[("model/feature_rms/run_02", 200)] == pytest.approx(0.3)
+    assert ("model/feature_rms/run_01", 200) not in points
+    assert ("planner/queue_size", 200) not in points  # a planner without a queue
     assert ("time/steps_per_second", 200) in points
     assert loop.progress.episodes_logged == 2
     writer.points.clear()
-    hook.on_step_end(loop)  # nothing new: nothing written again but the step's speed
-    assert {tag for tag, *_ in writer.points} <= {"time/steps_per_second", "planner/updates"}
+    hook.on_step_end(loop)  # nothing new: nothing written again but the step's learner tags
+    assert {tag.split("/run_")[0] for tag, *_ in writer.points} <= {
+        "time/steps_per_second", "planner/updates", "model/feature_rms"}
 
     loop.result = {"auc_mean": 0.25}
     hook.on_fit_end(loop)

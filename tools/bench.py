@@ -123,7 +123,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=50,
                         help="episodes per run for the steps-per-second tables")
-    parser.add_argument("--agents", nargs="+", default=["q0", "dyna_simple", "dyna_mixfs"],
+    parser.add_argument("--agents", nargs="+",
+                        default=["q0", "dyna_simple", "dyna_mixfs", "dyna_mixfs3",
+                                 "dyna_random_mixfs"],
                         help="the agents of the steps-per-second table")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override for the steps-per-second tables (repeatable)")

@@ -45,6 +45,7 @@ from mixfs_torch.config import (
     validate,
 )
 from mixfs_torch.experiments import hooks as H
+from mixfs_torch.experiments.images import ValueImage
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, load_checkpoint
 from mixfs_torch.models import RewardModel, Transition
@@ -480,10 +481,12 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     hooks: list[H.Hook] = []
     if out is not None:
         if cfg.tensorboard:
-            hooks.append(H.TensorBoard(Writer(out, per_run=cfg.per_run_curves), cfg.log_every,
+            writer = Writer(out, per_run=cfg.per_run_curves)  # the curves' and the pictures'
+            hooks.append(H.TensorBoard(writer, cfg.log_every,
                                        hparams=hparams(cfg, start.overrides, identity, task),
                                        metrics=partial(hparams_metrics,
                                                        last=cfg.last_episodes)))
+            hooks.append(ValueImage(writer, cfg.image_every, task, name))
         hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
                   H.Results(out)]
     what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else "")

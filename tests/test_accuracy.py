@@ -18,7 +18,7 @@ from mixfs_torch.config import ConfigError
 from mixfs_torch.envs.line1d import Line1D
 from mixfs_torch.experiments.accuracy import rms_error, train
 from mixfs_torch.features import NGnet
-from mixfs_torch.models import MixFS, SimpleDynamics, UpdateRule
+from mixfs_torch.models import MixFS, MixFS3, SimpleDynamics, UpdateRule
 from mixfs_torch.seeding import run_generators
 
 F64 = torch.float64
@@ -156,9 +156,16 @@ def test_evaluating_a_stream_at_n_is_a_run_with_n_samples(compose_cfg):
 # --- the config --------------------------------------------------------------------------------
 
 MODELS = {"simple": (SimpleDynamics, None), "mixfs": (MixFS, UpdateRule.two_step),
-          "mixfs_autograd": (MixFS, UpdateRule.autograd)}
+          "mixfs_autograd": (MixFS, UpdateRule.autograd), "mixfs3": (MixFS3, UpdateRule.two_step),
+          "mixfs3_autograd": (MixFS3, UpdateRule.autograd)}
 IDENTITY = {"simple": ("simple", None), "mixfs": ("mixfs", "two_step"),
-            "mixfs_autograd": ("mixfs", "autograd")}  # metrics.json's model, update_rule
+            "mixfs_autograd": ("mixfs", "autograd"), "mixfs3": ("mixfs3", "two_step"),
+            "mixfs3_autograd": ("mixfs3", "autograd")}  # metrics.json's model, update_rule
+
+
+def test_every_model_config_is_in_the_tables():
+    names = sorted(p.stem for p in (helpers.ROOT / "conf" / "model").glob("*.yaml"))
+    assert names == sorted(MODELS) == sorted(IDENTITY)
 
 
 def test_defaults_are_the_papers(compose_cfg):

@@ -22,11 +22,12 @@ from mixfs_torch.config import ConfigError, keys, validate
 
 # the options of each group under each app, and what shrinks a job that would wrongly start
 APPS = {
-    "navigate": (schema.ControlConfig, {"model": ["simple", "mixfs"],
-                                        "planner": ["dyna_mg", "none"],
+    "navigate": (schema.ControlConfig, {"model": ["simple", "mixfs", "mixfs3"],
+                                        "planner": ["dyna_mg", "dyna_random", "none"],
                                         "env": ["maze2d", "mountain_car", "gym"]},
                  {"runs": "1", "episodes": "1", "tensorboard": "false"}),
-    "accuracy": (schema.AccuracyConfig, {"model": ["simple", "mixfs"], "env": ["line1d"]},
+    "accuracy": (schema.AccuracyConfig, {"model": ["simple", "mixfs", "mixfs3"],
+                                         "env": ["line1d"]},
                  {"runs": "1", "n_samples": "[10]", "tensorboard": "false"}),
 }
 

@@ -8,6 +8,8 @@ defaults:
   - _self_
   - model: mixfs
   - env: line1d
+  # optimizer=sgd|adam|rmsprop: the autograd rule's optimizer with its settings (into model)
+  - optimizer: null
   # the output folders, job names and logging both apps share
   - hydra: default
   # last, so that a preset overrides everything above it

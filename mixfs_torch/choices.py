@@ -35,6 +35,14 @@ class UpdateRule(str, Enum):
     autograd = "autograd"
 
 
+class Optimizer(str, Enum):
+    """The autograd rule's optimizer (torch.optim's rule, per slice: ``models.optim``)."""
+
+    sgd = "sgd"
+    adam = "adam"
+    rmsprop = "rmsprop"
+
+
 class OnNonFinite(str, Enum):
     """What a job does when a run's learned tensors become NaN or infinite."""
 

@@ -155,6 +155,13 @@ def _is_point(p: Any, dim: int | None = None) -> bool:
             and (dim is None or len(p) == dim) and all(is_number(c) for c in p))
 
 
+def number_pair(low: float, high: float) -> Rule:
+    """Two numbers in ``[low, high)`` (Adam's betas)."""
+    return Rule(f"two numbers in [{low:g}, {high:g})",
+                lambda v: _is_point(v, 2) and all(low <= c < high for c in v),
+                ("[0.9]", f"[0.9,{high:g}]"))
+
+
 def point(dim: int) -> Rule:
     """``dim`` finite numbers."""
     return Rule(f"a point of {dim} finite numbers", lambda v: _is_point(v, dim),
@@ -192,6 +199,15 @@ def count_or_counts(low: int) -> Rule:
                     not isinstance(v, (str, bytes)) and len(v) >= 1
                     and all(is_int(n) and n >= low for n in v)),
                 (f"{low - 1}", "[]", f"[{low - 1}]"))
+
+
+def optimizer_for(choices: Iterable[Any], free: str) -> Rule:
+    """One of ``choices``; any but ``free`` only with the sibling ``update_rule=autograd`` (the
+    two-step rule has no optimizer)."""
+    names = [c.value if isinstance(c, Enum) else c for c in choices]
+    return Rule(f"one of {', '.join(names)}; any but {free} only with update_rule=autograd",
+                lambda v, **s: v in names and (v == free or s["update_rule"] == "autograd"),
+                ("no_such_choice", "adam"), ("update_rule",))
 
 
 def text() -> Rule:

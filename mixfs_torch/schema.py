@@ -18,7 +18,7 @@ from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 
-from mixfs_torch.choices import DTYPES, OnNonFinite, PlanOrder, UpdateRule
+from mixfs_torch.choices import DTYPES, OnNonFinite, Optimizer, PlanOrder, UpdateRule
 from mixfs_torch.envs.maps import MAPS
 from mixfs_torch.rules import (
     below,
@@ -30,8 +30,10 @@ from mixfs_torch.rules import (
     key,
     number,
     number_list,
+    number_pair,
     one_of,
     one_per,
+    optimizer_for,
     optional,
     point,
     point_inside,
@@ -62,6 +64,12 @@ class MixFSConfig:
     update_rule: str = key(one_of(UpdateRule))
     lambda_x: float = key(number(0))
     constrain: bool = key()
+    # the autograd rule's optimizer (models.optim) and its settings
+    optimizer: str = key(optimizer_for(Optimizer, "sgd"))
+    lr: float = key(STEP_SIZE)
+    betas: list[float] = key(number_pair(0, 1))
+    eps: float = key(POSITIVE)
+    rms_decay: float = key(number(0, 1, high_open=True))
 
 
 @dataclass

@@ -85,7 +85,8 @@ def test_mixfs3_with_a_rate_zero_is_mixfs_bit_for_bit(rule):
     mixfs = MixFS(features, 4, 0.1, update_rule=rule)
     mixfs3 = MixFS3(features, 4, 0.1, update_rule=rule, a_rate=0.0)
     for tr in transitions:
-        assert torch.equal(mixfs.update(tr), mixfs3.update(tr))
+        a, b = mixfs.update(tr), mixfs3.update(tr)
+        assert torch.equal(a.feature_sq, b.feature_sq) and torch.equal(a.state, b.state)
     for name in ("dF", "W", "d"):
         assert torch.equal(getattr(mixfs, name), getattr(mixfs3, name)), name
     assert not mixfs3.A.any()

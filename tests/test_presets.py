@@ -69,6 +69,8 @@ PRESETS = {
     "mountain_car_bridge": {"control": ["q0", "dyna_simple", "dyna_mixfs"]},
     "beyond_paper": {"control": [*BEYOND, *BEYOND]},  # without and with reward sources
     "beyond_paper_mountain_car": {"control": BEYOND},
+    "ablation_autograd": {"accuracy": [("mixfs", "autograd")] * 8,
+                          "navigate": ["dyna_mixfs_autograd"] * 8},
     "beyond_paper_accuracy": {"accuracy": [("simple", None), ("mixfs", "two_step"),
                                            ("mixfs", "autograd"), ("mixfs3", "two_step"),
                                            ("mixfs3", "autograd")]},

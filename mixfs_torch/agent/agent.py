@@ -25,10 +25,13 @@ class DynaAgent(nn.Module):
             raise ValueError("a planner needs a dynamics model and a reward model")
         self.q, self.model, self.reward, self.planner = q, model, reward, planner
         runs, like = q.theta.shape[0], {"dtype": q.theta.dtype, "device": q.theta.device}
-        # the model's squared one-step feature errors on the real transitions, summed per run
-        # since the logs last read them (feature_rms); diagnostics, not learner state
-        self.register_buffer("_feature_sq", torch.zeros(runs, **like), persistent=False)
-        self.register_buffer("_feature_steps", torch.zeros(runs, **like), persistent=False)
+        # the model's errors on the real transitions, summed per run: since the logs last read
+        # them (feature_rms; not in checkpoints), and over the job (model_errors; in checkpoints,
+        # so that a resumed job reports what an uninterrupted one does)
+        for name, persistent in (("_feature_sq", False), ("_feature_steps", False),
+                                 ("_job_feature_sq", True), ("_job_state", True),
+                                 ("_job_steps", True)):
+            self.register_buffer(name, torch.zeros(runs, **like), persistent=persistent)
 
     @property
     def plans(self) -> bool:
@@ -44,6 +47,23 @@ class DynaAgent(nn.Module):
         self._feature_sq.zero_()
         self._feature_steps.zero_()
         return rms
+
+    def model_errors(self) -> dict[str, torch.Tensor | None] | None:
+        """The model's errors on all of the job's real transitions, per run ``[R]``:
+        ``feature_rms`` (Fig. 2's RMS) and ``state_error``, the mean ``|x' - x~'|`` of a model
+        with a state part (None for Simple). None without a model."""
+        if not self.plans:
+            return None
+        steps = self._job_steps
+        feature = (self._job_feature_sq / (steps * self.model.n_units)).sqrt()
+        state = self._job_state / steps if hasattr(self.model, "predict_state") else None
+        return {"feature_rms": feature, "state_error": state}
+
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints made before the job's model errors were kept have none: start them at 0
+        for name in ("_job_feature_sq", "_job_state", "_job_steps"):
+            state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def identity(self) -> dict[str, str | bool | None]:
         """What the agent is, as ``metrics.json``'s ``agent`` says it: the planner
@@ -65,8 +85,13 @@ class DynaAgent(nn.Module):
         """
         delta = self.q.update(tr.phi, tr.action, tr.reward, tr.phi_next, tr.active)
         if self.plans:
-            self._feature_sq += self.model.update(tr)
+            errors = self.model.update(tr)
+            self._feature_sq += errors.feature_sq
             self._feature_steps += tr.active
+            self._job_feature_sq += errors.feature_sq
+            self._job_steps += tr.active
+            if errors.state is not None:
+                self._job_state += errors.state
             self.reward.update(tr)
             self.planner.put_features(tr.phi, delta, tr.active)
             self.planner.plan(self.q.theta, self.model.transition_matrix, self.reward.b,

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from mixfs_torch.models.base import pair_index
+from mixfs_torch.models.base import learned, pair_index
 from mixfs_torch.rules import check_args
 
 
@@ -29,14 +29,17 @@ class LinearQ(nn.Module):
         check_args(ControlConfig, alpha=alpha, gamma=gamma, tau=tau)
         super().__init__()
         self.alpha, self.gamma, self.tau = float(alpha), float(gamma), float(tau)
-        self.register_buffer("theta", torch.zeros(runs, n_actions, n_units, dtype=dtype,
-                                                  device=device))
+        self.theta = learned(torch.zeros(runs, n_actions, n_units, dtype=dtype, device=device))
 
     def values(self, phi: torch.Tensor) -> torch.Tensor:
         """``phi [R, ..., K] -> Q [R, ..., A]``."""
         r, a, k = self.theta.shape
         flat = phi.reshape(r, -1, k)
         return (flat @ self.theta.transpose(1, 2)).reshape(*phi.shape[:-1], a)
+
+    def forward(self, phi: torch.Tensor) -> torch.Tensor:
+        """``values``: ``Q(x, a)`` for every action."""
+        return self.values(phi)
 
     def act(self, phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Boltzmann actions ``pi(a | x) ~ exp(Q(x, a) / tau)`` from one uniform per run.
@@ -52,6 +55,7 @@ class LinearQ(nn.Module):
     def greedy(self, phi: torch.Tensor) -> torch.Tensor:
         return self.values(phi).argmax(-1)
 
+    @torch.no_grad()
     def update(self, phi: torch.Tensor, action: torch.Tensor, reward: torch.Tensor,
                phi_next: torch.Tensor, active: torch.Tensor) -> torch.Tensor:
         """One Q(0) step for every active run; returns the TD error ``delta [R]``.

@@ -253,7 +253,8 @@ class Rollout:
         """
         runs = self.runs
         if self._learned is None:
-            self._learned = [t for name, t in self.agent.named_buffers()
+            named = [*self.agent.named_parameters(), *self.agent.named_buffers()]
+            self._learned = [t for name, t in named
                              if t.is_floating_point() and t.dim() > 1 and t.shape[0] == runs
                              and not name.rsplit(".", 1)[-1].startswith("_")]
         if not bool(self.dropped.any()):
@@ -287,10 +288,14 @@ class Rollout:
             auc = returns[kept].mean(dim=1).numpy()  # a run's mean return over all episodes
             lo, hi = bootstrap_ci(auc)
             auc_mean, ci = float(auc.mean()), [float(lo), float(hi)]
+        errors = self.agent.model_errors()
         return {
             "status": status,
             "agent": self.agent.identity(),
             "task": self.task.settings(),
+            "model_errors": None if errors is None else {
+                name: None if value is None else value.double().cpu()[kept].tolist()
+                for name, value in errors.items()},
             "returns": [returns[r, :episodes[r]].tolist() for r in kept],
             "lengths": [self.lengths[r, :episodes[r]].tolist() for r in kept],
             "terminated": [self.terminations[r, :episodes[r]].tolist() for r in kept],

@@ -36,6 +36,20 @@ class Transition:
     active: torch.Tensor
 
 
+@dataclass
+class Errors:
+    """A model's errors on one transition per run, of the prediction made before its step
+    (``[R]`` each, 0 where a run waits): what the logs and ``metrics.json`` report of it.
+
+    Attributes:
+        feature_sq: ``|phi' - f_a(phi, x)|^2``, summed over the feature components.
+        state: ``|x' - x~'|`` of a model with a state-space part (MixFS), else None.
+    """
+
+    feature_sq: torch.Tensor
+    state: torch.Tensor | None = None
+
+
 def gather_actions(param: torch.Tensor, action: torch.Tensor | int,
                    batch_ndim: int = 0) -> torch.Tensor:
     """``param [R, A, *S]`` at ``action [R, ...]`` -> ``[R, ..., *S]``.
@@ -58,6 +72,17 @@ def pair_index(action: torch.Tensor, n_actions: int) -> torch.Tensor:
     return torch.arange(0, runs * n_actions, n_actions, device=action.device) + action
 
 
+def learned(tensor: torch.Tensor) -> nn.Parameter:
+    """A learned tensor of a model, as an ``nn.Parameter``: in ``parameters()``, in the state
+    dict under its name, open to ``torch.func.functional_call`` and gradient hooks.
+
+    The models learn by their own rules, in place and without autograd (Alg. 1 and 2; the
+    autograd rule takes its gradient on copies), so a parameter starts without
+    ``requires_grad``; ``model.requires_grad_()`` turns it on for gradients of one's own.
+    """
+    return nn.Parameter(tensor, requires_grad=False)
+
+
 def matvec(matrix: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
     """``[..., M, N] @ [..., N] -> [..., M]``, broadcasting the leading dimensions."""
     return (matrix @ vector.unsqueeze(-1)).squeeze(-1)
@@ -77,8 +102,9 @@ def constrain_columns(F: torch.Tensor, inplace: bool = False) -> torch.Tensor:
 class DynamicsModel(nn.Module, ABC):
     """A learned model of the next feature vector, ``phi' ~ f_a(phi(x), x)``, for every run.
 
-    Subclasses keep their parameters as buffers with the run and action dimensions first
-    (``[R, A, ...]``) and implement ``predict``, ``update`` and ``_transition_columns``. The
+    Subclasses keep their learned tensors as parameters (``learned``) with the run and action
+    dimensions first (``[R, A, ...]``) and implement ``predict`` (which is ``forward``:
+    ``model(phi, x, action)``), ``update`` and ``_transition_columns``. The
     feature transition matrix (eq. 9) is computed lazily per (run, action), as in section 3.3.1:
     only when asked for, and only where the parameters changed since the last computation;
     ``recomputed [R, A]`` counts the computations.
@@ -132,6 +158,11 @@ class DynamicsModel(nn.Module, ABC):
     def n_units(self) -> int:
         return self.features.n_units
 
+    def forward(self, phi: torch.Tensor, x: torch.Tensor,
+                action: torch.Tensor | int) -> torch.Tensor:
+        """``predict``: the predicted next feature vector."""
+        return self.predict(phi, x, action)
+
     @abstractmethod
     def predict(self, phi: torch.Tensor, x: torch.Tensor,
                 action: torch.Tensor | int) -> torch.Tensor:
@@ -139,10 +170,10 @@ class DynamicsModel(nn.Module, ABC):
         ``action [R, ...]`` or an int -> ``[R, ..., K]``."""
 
     @abstractmethod
-    def update(self, transition: Transition) -> torch.Tensor:
-        """One on-line step on ``transition`` for every active run; returns the squared error
-        ``|phi' - f_a(phi, x)|^2`` of the prediction made before the step, ``[R]`` (0 where a run
-        waits), which the logs turn into ``model/feature_rms``."""
+    def update(self, transition: Transition) -> Errors:
+        """One on-line step on ``transition`` for every active run; returns the errors of the
+        prediction made before the step (``Errors``), which the logs turn into
+        ``model/feature_rms`` and ``metrics.json`` into ``model_errors``."""
 
     @abstractmethod
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -174,6 +205,7 @@ class DynamicsModel(nn.Module, ABC):
             actions = torch.full_like(actions, action)
         return runs, actions, runs * self.n_actions + actions
 
+    @torch.no_grad()
     def _refresh(self, stale: torch.Tensor, action: int | None) -> None:
         """Recompute the cache where ``stale`` (``[R, A]``, or ``[R, 1]`` for ``action``)."""
         runs, actions, pairs = self._where(stale, action)

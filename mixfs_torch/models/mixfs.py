@@ -2,13 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import fields
 
 import torch
 
-from mixfs_torch.choices import UpdateRule
+from mixfs_torch.choices import Optimizer, UpdateRule
 from mixfs_torch.features import NGnet
-from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec, pair_index
+from mixfs_torch.models.base import (
+    DynamicsModel,
+    Errors,
+    Transition,
+    gather_actions,
+    learned,
+    matvec,
+    pair_index,
+)
+from mixfs_torch.models.optim import SliceOptimizer
 from mixfs_torch.rules import check_args
 
 
@@ -27,6 +37,11 @@ class MixFS(DynamicsModel):
             step; they differ in what ``W_a, d_a`` learn from.
         lambda_x: weight of the state-error term of the autograd loss (0: the feature loss only).
         constrain: apply section 3.3.2 to the transition matrix (the paper does).
+        optimizer: the autograd rule's step, torch.optim's ``sgd``, ``adam`` or ``rmsprop``
+            applied to the taken action's slice of each run, its state kept per slice
+            (``models.optim``); ``sgd`` with ``lr = alpha`` is SPEC 5's step. The two-step rule
+            is Alg. 2 and has no optimizer.
+        lr, betas, eps, rms_decay: the optimizer's settings (``lr`` defaults to ``alpha``).
 
     The state-space part (``_next_state``, what its parameters learn from the state error,
     ``_state_steps``, and the transition matrix's points, ``_points``) is all that MixFS3 changes.
@@ -41,18 +56,31 @@ class MixFS(DynamicsModel):
 
     def __init__(self, features: NGnet, n_actions: int, alpha: float,
                  update_rule: UpdateRule | str = UpdateRule.two_step, lambda_x: float = 0.0,
-                 constrain: bool = True) -> None:
+                 constrain: bool = True, optimizer: Optimizer | str = Optimizer.sgd,
+                 lr: float | None = None, betas: Sequence[float] = (0.9, 0.999),
+                 eps: float = 1e-8, rms_decay: float = 0.99) -> None:
         from mixfs_torch.schema import MixFSConfig  # the rule of every argument
 
-        check_args(MixFSConfig, alpha=alpha, update_rule=update_rule, lambda_x=lambda_x)
+        lr = alpha if lr is None else lr
+        check_args(MixFSConfig, alpha=alpha, update_rule=update_rule, lambda_x=lambda_x,
+                   optimizer=optimizer, lr=lr, betas=list(betas), eps=eps, rms_decay=rms_decay)
         super().__init__(features, n_actions, alpha, constrain)
         self.update_rule = UpdateRule(update_rule)
         self.lambda_x = float(lambda_x)
         r, k, dim = features.centres.shape
         opts = {"dtype": features.centres.dtype, "device": features.centres.device}
-        self.register_buffer("dF", torch.zeros(r, n_actions, k, k, **opts))
-        self.register_buffer("W", torch.zeros(r, n_actions, dim, k, **opts))
-        self.register_buffer("d", torch.zeros(r, n_actions, dim, **opts))
+        self.dF = learned(torch.zeros(r, n_actions, k, k, **opts))
+        self.W = learned(torch.zeros(r, n_actions, dim, k, **opts))
+        self.d = learned(torch.zeros(r, n_actions, dim, **opts))
+        for name, tensor in self._extra_parameters(r, n_actions, dim, opts).items():
+            setattr(self, name, learned(tensor))
+        self.optimizer = SliceOptimizer(self, self._params, optimizer, lr, betas, eps, rms_decay) \
+            if self.update_rule is UpdateRule.autograd else None
+
+    def _extra_parameters(self, runs: int, n_actions: int, dim: int,
+                          opts: dict) -> dict[str, torch.Tensor]:
+        """Learned tensors beyond ``dF, W, d`` (MixFS3's ``A``), zero at the start."""
+        return {}
 
     # --- the state-space part ----------------------------------------------------------------
 
@@ -90,7 +118,8 @@ class MixFS(DynamicsModel):
         p = self._gathered(action, phi.dim() - 2)
         return matvec(p["dF"], phi) + self.features(self._next_state(x, phi, p))
 
-    def update(self, transition: Transition) -> torch.Tensor:
+    @torch.no_grad()
+    def update(self, transition: Transition) -> Errors:
         tr = transition
         pairs = pair_index(tr.action, self.n_actions)
         flat = {n: getattr(self, n).view(-1, *getattr(self, n).shape[2:]) for n in self._params}
@@ -101,8 +130,8 @@ class MixFS(DynamicsModel):
             # Alg. 2: both errors come from the predictions made before the update
             x_pred = self._next_state(tr.x, tr.phi, p)  # line 1
             phi_pred = matvec(p["dF"], tr.phi) + self.features(x_pred)  # line 2
-            residual = tr.phi_next - phi_pred
-            state_error = (tr.x_next - x_pred) * step
+            residual, state_residual = tr.phi_next - phi_pred, tr.x_next - x_pred
+            state_error = state_residual * step
             feature_error = residual * step
             for name, increment in self._state_steps(state_error, tr).items():  # lines 3-4
                 flat[name].index_add_(0, pairs, increment)
@@ -111,12 +140,11 @@ class MixFS(DynamicsModel):
             squared = residual.square().sum(-1)
         else:
             grads, squared = self.loss_gradient(tr, p)
-            for name in self._params:
-                grad = grads[name]
-                rate = step if self._rate(name) == 1.0 else step * self._rate(name)
-                flat[name].index_add_(0, pairs, -rate.view(-1, *[1] * (grad.dim() - 1)) * grad)
+            state_residual = tr.x_next - self._next_state(tr.x, tr.phi, p)
+            self.optimizer.step(pairs, grads, tr.active,
+                                {n: self._rate(n) for n in self._params if self._rate(n) != 1.0})
         self._mark_changed(pairs, tr.active)
-        return squared * tr.active
+        return Errors(squared * tr.active, state_residual.norm(dim=-1) * tr.active)
 
     def loss(self, tr: Transition, p: dict[str, torch.Tensor]
              ) -> tuple[torch.Tensor, torch.Tensor]:
@@ -180,16 +208,17 @@ class MixFS3(MixFS):
 
     def __init__(self, features: NGnet, n_actions: int, alpha: float,
                  update_rule: UpdateRule | str = UpdateRule.two_step, lambda_x: float = 0.0,
-                 constrain: bool = True, a_rate: float = 0.1) -> None:
+                 constrain: bool = True, a_rate: float = 0.1, **optimizer) -> None:
         from mixfs_torch.schema import MixFS3Config
 
         check_args(MixFS3Config, a_rate=a_rate)
-        super().__init__(features, n_actions, alpha, update_rule, lambda_x, constrain)
         self.a_rate = float(a_rate)
-        r, _, dim = features.centres.shape
-        self.register_buffer("A", torch.zeros(r, n_actions, dim, dim,
-                                              dtype=features.centres.dtype,
-                                              device=features.centres.device))
+        super().__init__(features, n_actions, alpha, update_rule, lambda_x, constrain,
+                         **optimizer)
+
+    def _extra_parameters(self, runs: int, n_actions: int, dim: int,
+                          opts: dict) -> dict[str, torch.Tensor]:
+        return {"A": torch.zeros(runs, n_actions, dim, dim, **opts)}
 
     def _next_state(self, x: torch.Tensor, phi: torch.Tensor,
                     p: dict[str, torch.Tensor]) -> torch.Tensor:

@@ -6,7 +6,7 @@ import torch
 from torch import nn
 
 from mixfs_torch.features import NGnet
-from mixfs_torch.models.base import Transition, gather_actions, pair_index
+from mixfs_torch.models.base import Transition, gather_actions, learned, pair_index
 from mixfs_torch.rules import BadValue, check_args
 
 
@@ -27,13 +27,18 @@ class RewardModel(nn.Module):
         self.alpha = float(alpha)
         self.has_sources = False  # whether b started from reward sources
         r, k, _ = features.centres.shape
-        self.register_buffer("b", torch.zeros(r, n_actions, k, dtype=features.centres.dtype,
-                                              device=features.centres.device))
+        self.b = learned(torch.zeros(r, n_actions, k, dtype=features.centres.dtype,
+                                     device=features.centres.device))
 
     def predict(self, phi: torch.Tensor, action: torch.Tensor | int) -> torch.Tensor:
         """``[R, ..., K]`` features and ``[R, ...]`` actions -> ``[R, ...]`` rewards."""
         return (gather_actions(self.b, action, phi.dim() - 2) * phi).sum(-1)
 
+    def forward(self, phi: torch.Tensor, action: torch.Tensor | int) -> torch.Tensor:
+        """``predict``: the predicted reward."""
+        return self.predict(phi, action)
+
+    @torch.no_grad()
     def update(self, transition: Transition) -> None:
         tr = transition
         pairs = pair_index(tr.action, self.b.shape[1])
@@ -42,6 +47,7 @@ class RewardModel(nn.Module):
                  * (self.alpha * tr.active.to(b.dtype)))
         b.index_add_(0, pairs, error.unsqueeze(-1) * tr.phi)
 
+    @torch.no_grad()
     def set_reward_sources(self, states: torch.Tensor, rewards: torch.Tensor) -> torch.Tensor:
         """Embed reward sources ``{(x_i, R_i)}`` as prior knowledge (eqs. 13-14).
 

@@ -5,7 +5,15 @@ from __future__ import annotations
 import torch
 
 from mixfs_torch.features import NGnet
-from mixfs_torch.models.base import DynamicsModel, Transition, gather_actions, matvec, pair_index
+from mixfs_torch.models.base import (
+    DynamicsModel,
+    Errors,
+    Transition,
+    gather_actions,
+    learned,
+    matvec,
+    pair_index,
+)
 
 
 class SimpleDynamics(DynamicsModel):
@@ -24,8 +32,8 @@ class SimpleDynamics(DynamicsModel):
                  constrain: bool = False) -> None:
         super().__init__(features, n_actions, alpha, constrain)
         r, k, _ = features.centres.shape
-        self.register_buffer("F", torch.zeros(r, n_actions, k, k, dtype=features.centres.dtype,
-                                              device=features.centres.device))
+        self.F = learned(torch.zeros(r, n_actions, k, k, dtype=features.centres.dtype,
+                                     device=features.centres.device))
         # the (run, action) pairs where the transposed cache is a copy of F kept in step
         self.register_buffer("_mirrored", torch.zeros(r, n_actions, dtype=torch.bool,
                                                       device=features.centres.device),
@@ -35,7 +43,8 @@ class SimpleDynamics(DynamicsModel):
                 action: torch.Tensor | int) -> torch.Tensor:
         return matvec(gather_actions(self.F, action, phi.dim() - 2), phi)
 
-    def update(self, transition: Transition) -> torch.Tensor:
+    @torch.no_grad()
+    def update(self, transition: Transition) -> Errors:
         """Alg. 1 line 13, ``F_a += alpha (phi' - F_a phi) phi^T``, for every active run.
 
         ``pairs [R]``: the block ``r A + a_n`` of ``F`` seen as ``[R A, K, K]``; ``step [R, 1]``:
@@ -57,7 +66,7 @@ class SimpleDynamics(DynamicsModel):
             self._matrix_t.view(-1, k, k).index_add_(
                 0, pairs, tr.phi.unsqueeze(-1) * error.unsqueeze(-2))
         self._mark_changed(pairs, tr.active)
-        return residual.square().sum(-1) * tr.active
+        return Errors(residual.square().sum(-1) * tr.active)
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         k = self.n_units

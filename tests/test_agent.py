@@ -477,14 +477,18 @@ def test_learn_is_q0_then_models_then_queue_then_plan():
     by_hand = copy.deepcopy(agent)
     delta = agent.learn(tr)
     want = by_hand.q.update(tr.phi, tr.action, tr.reward, tr.phi_next, tr.active)
-    by_hand.model.update(tr)
+    errors = by_hand.model.update(tr)
     by_hand.reward.update(tr)
     by_hand.planner.put_features(tr.phi, want, tr.active)
     by_hand.planner.plan(by_hand.q.theta, by_hand.model.transition_matrix, by_hand.reward.b,
                          tr.active)
     torch.testing.assert_close(delta, want, rtol=0, atol=0)
     for name, value in by_hand.state_dict().items():
+        if name.startswith("_job"):  # the agent's account of its model's errors, below
+            continue
         torch.testing.assert_close(agent.state_dict()[name], value, rtol=0, atol=0, msg=name)
+    assert torch.equal(agent._job_feature_sq, errors.feature_sq)
+    assert torch.equal(agent._job_steps, tr.active.to(F64))
     assert int(agent.planner.updates.sum()) > 0  # the example does plan
 
 

@@ -23,5 +23,8 @@ n_samples: ${mixfs.range:10,2000,10}   # the N_smp1 at which every run is evalua
 device: cpu         # cpu | cuda | cuda:N
 dtype: float64      # float64 | float32
 threads: 1          # torch's intra-op threads (small tensors gain nothing from more); null: torch's choice
+                    # and the compiled kernels' threads (the runs split between them)
+kernels: compiled   # compiled: the step's compiled kernels on the CPU (built on first use; without
+                    # a C compiler, or on a GPU, the torch path) | torch: the torch code alone
 tensorboard: true
 per_run_curves: true   # TensorBoard: each run's curve beside the mean

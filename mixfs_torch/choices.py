@@ -50,5 +50,14 @@ class OnNonFinite(str, Enum):
     drop = "drop"  # leave that run out and go on with the others
 
 
+class KernelPath(str, Enum):
+    """How a step is computed on the CPU (``mixfs_torch.kernels``). ``compiled``: the compiled
+    kernels, built on first use (where no C compiler is found, or on a GPU, the torch path, said
+    once). ``torch``: the torch methods alone, the definitions."""
+
+    compiled = "compiled"
+    torch = "torch"
+
+
 #: the names of torch's dtypes a config may ask for
 DTYPES = ("float32", "float64")

@@ -58,6 +58,7 @@ class NGnet(nn.Module):
         self.register_buffer("centres", centres.clone())
         self.register_buffer("covariances", covariances.clone())
         self.register_buffer("coefficients", coefficients.transpose(1, 2).contiguous())
+        self.kernels = None  # the compiled twin of forward (mixfs_torch.kernels)
 
     @property
     def runs(self) -> int:
@@ -108,6 +109,9 @@ class NGnet(nn.Module):
         float64): ``exp`` takes a slow path on the CPU there, 30 times slower, and a transition
         matrix holds thousands of such far units.
         """
+        if self.kernels is not None and runs is None and not x.requires_grad \
+                and x.dtype == self.kernels.dtype and x.device.type == "cpu":
+            return self.kernels.features(self.coefficients, x)
         logp = self.log_densities(x, runs)
         floor = math.log(torch.finfo(logp.dtype).tiny) + 8.0
         if logp.requires_grad:  # autograd records this: no in-place steps

@@ -18,7 +18,14 @@ from typing import Any, Optional
 
 from hydra.core.config_store import ConfigStore
 
-from mixfs_torch.choices import DTYPES, OnNonFinite, Optimizer, PlanOrder, UpdateRule
+from mixfs_torch.choices import (
+    DTYPES,
+    KernelPath,
+    OnNonFinite,
+    Optimizer,
+    PlanOrder,
+    UpdateRule,
+)
 from mixfs_torch.envs.maps import MAPS
 from mixfs_torch.rules import (
     below,
@@ -186,6 +193,7 @@ class CommonConfig:
     device: str = key(device())
     dtype: str = key(one_of(DTYPES))
     threads: Optional[int] = key(optional(integer(1)))
+    kernels: str = key(one_of(KernelPath))
     tensorboard: bool = key()
     per_run_curves: bool = key()
     model: Any = key()

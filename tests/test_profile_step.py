@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 
 import helpers
+import pytest
 
 
 def load_tool(name: str):
@@ -15,9 +16,11 @@ def load_tool(name: str):
     return module
 
 
-def test_profile_step_times_every_part_of_a_short_job(capsys):
+@pytest.mark.parametrize("path", ["torch", "compiled"])
+def test_profile_step_times_every_part_of_a_short_job(capsys, path):
     profile_step = load_tool("profile_step")
-    profile_step.main(["--agent", "dyna_mixfs", "--episodes", "2", "--runs", "2"])
+    profile_step.main(["--agent", "dyna_mixfs", "--episodes", "2", "--runs", "2",
+                       "--kernels", path])
     out = capsys.readouterr().out
     head, *rows = [line for line in out.splitlines() if line.startswith("| ") and "---" not in line]
     assert head == "| part | s | us per step |"
@@ -26,7 +29,8 @@ def test_profile_step_times_every_part_of_a_short_job(capsys):
     for part in ("DynaMG.plan", "MixFS.update", "BatchedMaze2D.step", "NGnet.forward",
                  "LinearQ.act", "LinearQ.update", "RewardModel.update"):
         assert part in spent, out
-    assert spent["DynaMG._sweep_sequential"] <= spent["DynaMG.plan"]
+    if path == "torch":  # the compiled plan sweeps inside its kernel
+        assert spent["DynaMG._sweep_sequential"] <= spent["DynaMG.plan"]
     total = float(out.split(": ")[1].split(" s,")[0])
     assert spent["DynaMG.plan"] <= total
     # the wrappers are removed again

@@ -6,6 +6,9 @@
     python tools/bench.py agents          # real steps per second per agent, R = 1 and R = 25
     python tools/bench.py agents --agents dyna_simple dyna_mixfs --set planner.order=parallel
     python tools/bench.py tasks           # Mountain Car: the torch twin against the bridge
+    python tools/bench.py jobs --against ../other-checkout   # whole jobs and presets, side by side
+    python tools/bench.py cores           # one job on two threads against two jobs at once
+    python tools/bench.py float32         # a job in float32 against float64: time and AUC
 
 Each figure is the median over ``--repeats`` runs; ratios are taken within one invocation, since
 the machines this runs on are shared and noisy.
@@ -14,6 +17,7 @@ the machines this runs on are shared and noisy.
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import subprocess
 import sys
@@ -24,16 +28,101 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def time_command(args: list[str], repeats: int) -> list[float]:
-    times = []
+def time_command(args: list[str], repeats: int, cwd: Path = ROOT) -> list[float]:
+    """Wall times of ``python ARGS`` run in the checkout ``cwd`` (whose package it imports)."""
+    return [run_job(args, cwd)[0] for _ in range(repeats)]
+
+
+def run_job(args: list[str], cwd: Path = ROOT) -> tuple[float, dict | None]:
+    """One ``python ARGS`` in ``cwd``: its wall time and, for a single job, its metrics."""
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        subprocess.run([sys.executable, *args, f"hydra.sweep.dir={tmp}/sweep",
+                        f"hydra.run.dir={tmp}/run"], cwd=cwd, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        seconds = time.perf_counter() - t0
+        metrics = Path(tmp) / "run" / "metrics.json"
+        return seconds, json.loads(metrics.read_text()) if metrics.exists() else None
+
+
+#: whole processes, as a user runs them: single jobs (25 runs x 300 episodes, map ``wall``)
+#: and two multirun presets, whose jobs run in parallel, one core each
+JOBS = {"Q(0) (fig4)": ["-m", "mixfs_torch.navigate", "agent=q0"],
+        "Dyna-MG(Simple) (fig4)": ["-m", "mixfs_torch.navigate", "agent=dyna_simple"],
+        "Dyna-MG(MixFS) (fig4)": ["-m", "mixfs_torch.navigate", "agent=dyna_mixfs"],
+        "Dyna-MG(MixFS3)": ["-m", "mixfs_torch.navigate", "agent=dyna_mixfs3"],
+        "Dyna-Random(MixFS)": ["-m", "mixfs_torch.navigate", "agent=dyna_random_mixfs"],
+        "experiment=fig4 (3 jobs)": ["-m", "mixfs_torch.navigate", "-m", "experiment=fig4"],
+        "experiment=mountain_car (3 jobs)": ["-m", "mixfs_torch.control", "-m",
+                                             "experiment=mountain_car"]}
+
+
+def bench_jobs(repeats: int, against: Path | None, names: list[str]) -> None:
+    """Each job's wall time here and, with ``against``, in that checkout too: the two
+    alternate, job by job, so that both see the same machine."""
+    sides = {"this": ROOT, **({"against": against} if against else {})}
+    times: dict[tuple[str, str], list[float]] = {}
     for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as tmp:
+        for name in names:
+            for side, cwd in sides.items():
+                times.setdefault((name, side), []).append(run_job(JOBS[name], cwd)[0])
+    print(f"whole-process wall time, median of {repeats} (start-up included)"
+          + (f"; against = {against}" if against else "") + ":")
+    if against:
+        print("| job | against | this | speed-up |")
+        print("| --- | ---: | ---: | ---: |")
+    else:
+        print("| job | this |")
+        print("| --- | ---: |")
+    for name in names:
+        here = statistics.median(times[name, "this"])
+        if against:
+            there = statistics.median(times[name, "against"])
+            print(f"| {name} | {there:.2f} s | {here:.2f} s | {there / here:.2f}x |")
+        else:
+            print(f"| {name} | {here:.2f} s |")
+
+
+def bench_cores(repeats: int, agents: list[str]) -> None:
+    """Both cores for one job (``threads=2``: the compiled kernels split the runs) against
+    two jobs at once, one core each: the time to finish two jobs' worth of work."""
+    print(f"two jobs' worth of work on two cores, median of {repeats} (start-up included):")
+    print("| agent | one job, threads=1 | one job, threads=2 | two jobs in turn, threads=2 | "
+          "two jobs at once, threads=1 |")
+    print("| --- | ---: | ---: | ---: | ---: |")
+    for agent in agents:
+        job = ["-m", "mixfs_torch.navigate", f"agent={agent}"]
+        one = statistics.median(time_command([*job, "threads=1"], repeats))
+        two = statistics.median(time_command([*job, "threads=2"], repeats))
+        together = []
+        for _ in range(repeats):
             t0 = time.perf_counter()
-            subprocess.run([sys.executable, *args, f"hydra.sweep.dir={tmp}/sweep",
-                            f"hydra.run.dir={tmp}/run"], cwd=ROOT, check=True,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            times.append(time.perf_counter() - t0)
-    return times
+            with tempfile.TemporaryDirectory() as tmp:
+                procs = [subprocess.Popen([sys.executable, *job, "threads=1",
+                                           f"hydra.run.dir={tmp}/{n}"], cwd=ROOT,
+                                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                         for n in range(2)]
+                if any(p.wait() for p in procs):
+                    raise RuntimeError(f"a job of {agent} failed")
+            together.append(time.perf_counter() - t0)
+        print(f"| {agent} | {one:.2f} s | {two:.2f} s | {2 * two:.2f} s | "
+              f"{statistics.median(together):.2f} s |")
+
+
+def bench_float32(repeats: int, agents: list[str]) -> None:
+    """A job in float32 against the same job in float64: wall time and the AUC it reaches."""
+    print(f"float32 against float64, median of {repeats} (start-up included):")
+    print("| agent | float64 | float32 | speed-up | AUC float64 | AUC float32 | same curves |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | --- |")
+    for agent in agents:
+        job = ["-m", "mixfs_torch.navigate", f"agent={agent}", "tensorboard=false"]
+        runs = {dtype: [run_job([*job, f"dtype={dtype}"]) for _ in range(repeats)]
+                for dtype in ("float64", "float32")}
+        t64, t32 = (statistics.median(t for t, _ in runs[d]) for d in ("float64", "float32"))
+        m64, m32 = runs["float64"][0][1], runs["float32"][0][1]
+        same = "yes" if m64["lengths"] == m32["lengths"] else "no"
+        print(f"| {agent} | {t64:.2f} s | {t32:.2f} s | {t64 / t32:.2f}x | "
+              f"{m64['auc_mean']:.4f} | {m32['auc_mean']:.4f} | {same} |")
 
 
 def bench_multirun(name: str, app: str, repeats: int, extra: tuple[str, ...] = (),
@@ -119,7 +208,11 @@ def bench_tasks(repeats: int, episodes: int, overrides: list[str], runs: int = 2
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", nargs="*", default=["fig2", "fig4", "agents", "tasks"],
-                        choices=["fig2", "fig4", "agents", "tasks"])
+                        choices=["fig2", "fig4", "agents", "tasks", "jobs", "cores", "float32"])
+    parser.add_argument("--against", type=Path, default=None,
+                        help="another checkout (e.g. a git worktree of main) to time the jobs in")
+    parser.add_argument("--jobs", nargs="+", default=list(JOBS), choices=list(JOBS),
+                        metavar="JOB", help=f"the jobs of 'jobs' (default all: {list(JOBS)})")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--episodes", type=int, default=50,
                         help="episodes per run for the steps-per-second tables")
@@ -142,6 +235,12 @@ def main(argv: list[str] | None = None) -> None:
         bench_agents(args.repeats, args.episodes, args.set, args.agents)
     if "tasks" in args.what:
         bench_tasks(args.repeats, args.episodes, args.set)
+    if "jobs" in args.what:
+        bench_jobs(args.repeats, args.against, args.jobs)
+    if "cores" in args.what:
+        bench_cores(args.repeats, ["dyna_simple", "dyna_mixfs"])
+    if "float32" in args.what:
+        bench_float32(args.repeats, ["dyna_simple", "dyna_mixfs"])
 
 
 if __name__ == "__main__":

@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def profile(agent: str, episodes: int, runs: int) -> None:
+def profile(agent: str, episodes: int, runs: int, kernels: str = "compiled") -> None:
     import torch
     from hydra import compose, initialize_config_dir
 
@@ -55,7 +55,7 @@ def profile(agent: str, episodes: int, runs: int) -> None:
     try:
         with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
             cfg = compose("navigate", overrides=[f"agent={agent}", f"episodes={episodes}",
-                                                 f"runs={runs}"])
+                                                 f"runs={runs}", f"kernels={kernels}"])
         nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
         t0 = time.perf_counter()
         while not nav.finished:
@@ -95,9 +95,10 @@ def main(argv: list[str] | None = None) -> None:
                         help="q0 | dyna_simple | dyna_mixfs | dyna_mixfs_autograd")
     parser.add_argument("--episodes", type=int, default=300)
     parser.add_argument("--runs", type=int, default=25)
+    parser.add_argument("--kernels", default="compiled", help="compiled | torch")
     parser.add_argument("--exp", action="store_true", help="also time exp by argument range")
     args = parser.parse_args(argv)
-    profile(args.agent, args.episodes, args.runs)
+    profile(args.agent, args.episodes, args.runs, args.kernels)
     if args.exp:
         exp_paths()
 

@@ -86,12 +86,13 @@ class DynaAgent(nn.Module):
         delta = self.q.update(tr.phi, tr.action, tr.reward, tr.phi_next, tr.active)
         if self.plans:
             errors = self.model.update(tr)
-            self._feature_sq += errors.feature_sq
-            self._feature_steps += tr.active
-            self._job_feature_sq += errors.feature_sq
-            self._job_steps += tr.active
+            # add_, not +=: a module's += sets the attribute again, through nn.Module's slow path
+            self._feature_sq.add_(errors.feature_sq)
+            self._feature_steps.add_(tr.active)
+            self._job_feature_sq.add_(errors.feature_sq)
+            self._job_steps.add_(tr.active)
             if errors.state is not None:
-                self._job_state += errors.state
+                self._job_state.add_(errors.state)
             self.reward.update(tr)
             self.planner.put_features(tr.phi, delta, tr.active)
             self.planner.plan(self.q.theta, self.model.transition_matrix, self.reward.b,

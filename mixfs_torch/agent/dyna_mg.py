@@ -60,6 +60,7 @@ class DynaMG(nn.Module):
         self.register_buffer("_units", torch.arange(n_units, device=device))
         self.register_buffer("_runs", torch.arange(runs, device=device))
         self._offset_cache: tuple | None = None
+        self.kernels = None  # compiled twins of put_features and plan (mixfs_torch.kernels)
 
     def put(self, index: torch.Tensor, priority: torch.Tensor) -> None:
         """Queue ``index [R, M]`` with ``priority [R, M]``, keeping the larger priority."""
@@ -73,6 +74,9 @@ class DynaMG(nn.Module):
         run is active, with ``phi [R, K] = phi_n``, ``delta [R] = delta_n`` (the TD error of
         line 10) and ``active [R]``; elsewhere the put is of priority 0, which changes nothing.
         """
+        if self.kernels is not None:
+            self.kernels.put_features(self.queue, phi, delta, active, self.th1)
+            return
         priority = (delta.unsqueeze(-1) * phi).abs()
         keep = (phi > self.th1) & active.unsqueeze(-1)
         torch.maximum(self.queue, torch.where(keep, priority, 0.0), out=self.queue)
@@ -103,6 +107,14 @@ class DynaMG(nn.Module):
         - ``pred [R, K(j)]``: ``(j, a_best[r, j]) in pred(i_r)``, i.e. ``j != i_r`` and
           ``F_i[r, j] > th2``, and only where the run is live.
         """
+        if self.kernels is not None and self.order is PlanOrder.sequential:
+            if self.kernels.any_queued(self.queue, active):
+                F_t = transition_matrix(transposed=True)
+                # F's rows where the model has them at hand, else the kernel reads F^T's columns
+                self.kernels.plan(theta, transition_matrix(lazy=True), F_t, b, self.queue,
+                                  active, self.updates, self.n_plan, self.th2, self.gamma,
+                                  self.alpha)
+            return
         (r, n_actions, k), queue = theta.shape, self.queue
         rows = None
         for _ in range(self.n_plan):
@@ -205,7 +217,7 @@ class DynaMG(nn.Module):
         delta = torch.stack(deltas, 1).masked_fill_(padding, 0.0)  # the padding does nothing
         theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))
         self.queue.scatter_reduce_(1, order, (delta * F_i.gather(1, order)).abs(), "amax")
-        self.updates += count
+        self.updates.add_(count)
         return True
 
     def _sweep_parallel(self, theta, columns, b, pred, F_i, a_best, run_offset, units) -> None:
@@ -225,7 +237,7 @@ class DynaMG(nn.Module):
         delta = ((b - theta).view(-1).take(flat) + self.gamma * q_next) * pred
         theta.view(-1).index_add_(0, flat.view(-1), (self.alpha * delta).view(-1))
         torch.maximum(self.queue, (delta * F_i).abs() * pred, out=self.queue)
-        self.updates += pred.sum(1)
+        self.updates.add_(pred.sum(1))
 
     def _sweep_reference(self, theta, F, b, i, pred, a_best) -> None:
         """Alg. 1 lines 21-24 as they read, the plain twin of ``_sweep_sequential`` (slow).
@@ -252,4 +264,4 @@ class DynaMG(nn.Module):
             theta[runs, a, j] = torch.where(is_pred, theta_a_j + self.alpha * delta, theta_a_j)
             priority = (delta * F[runs, a, i, j]).abs()
             queue[:, j] = torch.where(is_pred, torch.maximum(queue[:, j], priority), queue[:, j])
-            self.updates += is_pred
+            self.updates.add_(is_pred)

@@ -59,6 +59,7 @@ class DynaRandom(nn.Module):
         self.draws = RunStreams(generators, dtype=torch.float64, device=device)
         self.register_buffer("updates", torch.zeros(runs, dtype=torch.long, device=device))
         self.register_buffer("_runs", torch.arange(runs, device=device), persistent=False)
+        self.kernels = None  # the compiled twin of the backups (mixfs_torch.kernels)
 
     def put(self, index: torch.Tensor, priority: torch.Tensor) -> None:
         """Dyna-MG's queue put (reward sources seed it); uniform search control keeps no queue."""
@@ -77,6 +78,12 @@ class DynaRandom(nn.Module):
             return
         runs, n_actions, k = theta.shape
         columns = transition_matrix(transposed=True)
+        if self.kernels is not None:
+            j = torch.stack([(self.draws.next(active) * k).long().clamp_(max=k - 1)
+                             for _ in range(self.n_plan)], dim=1)  # [R, n_plan]
+            self.kernels.random_backups(theta, columns, b, j, active, self.updates, self.gamma,
+                                        self.alpha)
+            return
         for _ in range(self.n_plan):
             # j ~ U{0 .. K-1} from each active run's own stream
             j = (self.draws.next(active) * k).long().clamp_(max=k - 1)  # [R]
@@ -87,7 +94,7 @@ class DynaRandom(nn.Module):
                 now = theta[self._runs, a, j]
                 delta = b[self._runs, a, j] + self.gamma * q_next - now
                 theta[self._runs, a, j] = torch.where(active, now + self.alpha * delta, now)
-            self.updates += active * n_actions
+            self.updates.add_(active * n_actions)
 
     def get_extra_state(self) -> dict[str, Any]:
         return {"draws": self.draws.state_dict()}  # the streams, for checkpoints

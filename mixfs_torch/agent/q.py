@@ -30,6 +30,7 @@ class LinearQ(nn.Module):
         super().__init__()
         self.alpha, self.gamma, self.tau = float(alpha), float(gamma), float(tau)
         self.theta = learned(torch.zeros(runs, n_actions, n_units, dtype=dtype, device=device))
+        self.kernels = None  # compiled twins of act and update (mixfs_torch.kernels)
 
     def values(self, phi: torch.Tensor) -> torch.Tensor:
         """``phi [R, ..., K] -> Q [R, ..., A]``."""
@@ -48,6 +49,8 @@ class LinearQ(nn.Module):
         cumulative probability exceeds ``u`` (inverse-CDF sampling, so a run's action depends
         only on its own stream).
         """
+        if self.kernels is not None:
+            return self.kernels.act(self.theta, phi, u, self.tau)
         probs = torch.softmax(self.values(phi) / self.tau, dim=-1)  # [R, A]
         below = probs.cumsum(-1) <= u.unsqueeze(-1)
         return below.sum(-1).clamp(max=probs.shape[-1] - 1)
@@ -64,6 +67,9 @@ class LinearQ(nn.Module):
         ``theta_{a_n} += alpha delta phi`` (Alg. 1 lines 10-11). ``phi_next`` is the target:
         the zero vector where the episode terminated (SPEC 4). Waiting runs get ``delta = 0``.
         """
+        if self.kernels is not None:
+            return self.kernels.q_update(self.theta, phi, action, reward, phi_next, active,
+                                         self.alpha, self.gamma)
         pairs = pair_index(action, self.theta.shape[1])
         theta = self.theta.view(-1, self.theta.shape[2])
         q_next = (self.theta @ phi_next.unsqueeze(-1)).squeeze(-1).amax(-1)  # [R]

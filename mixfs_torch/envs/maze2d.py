@@ -423,8 +423,17 @@ class BatchedMaze2D:
         ends = across.view(5, 1, 1, 2).expand(5, 2, n_walls, 2)
         self._normals = torch.stack((line, ends), 1).contiguous()  # [5, 2, 2, W, 2]
 
-        #: run-steps whose move touched a wall and were redone by ``Maze2DTask.act``
+        #: run-steps whose move touched a wall and were redone by ``Maze2DTask.act`` (torch path)
         self.sequential_steps = 0
+        #: the compiled twin of step, in float64 on the CPU (``mixfs_torch.kernels``): every
+        #: robot by ``Maze2DTask.act``'s arithmetic, which gives this step's results bit for bit
+        self.kernels = None
+        t = self.task
+        self._wall_table = torch.tensor(t._segments, dtype=torch.float64).reshape(-1, 11)
+        self._task_table = torch.tensor([c for move in t.moves for c in move]
+                                        + [*t.goal, t._goal_r2, t.bound, t.action_cost,
+                                           t.out_reward, t.goal_reward], dtype=torch.float64)
+        self._everyone = torch.ones(runs, dtype=torch.bool, device=self.device)
         self.position = self._start.expand(runs, 2).clone()
         self.t = torch.zeros(runs, dtype=torch.long, device=self.device)
 
@@ -455,6 +464,13 @@ class BatchedMaze2D:
         if action.shape != (self.runs,):
             raise ValueError(f"action must be [R] = [{self.runs}], got {list(action.shape)}")
         n, task = self.task.n_substeps, self.task
+        if self.kernels is not None and self.dtype is torch.float64 and \
+                self.device.type == "cpu":
+            position, reward, terminated, truncated = self.kernels.maze_step(
+                self.position, self.t, action, self._everyone if active is None else active,
+                self._wall_table, self._task_table, n, task.max_steps)
+            self.position = position
+            return position, reward, terminated, truncated
         if active is not None:
             action = torch.where(active, action, 4)
 

@@ -17,9 +17,11 @@ from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from mixfs_torch import kernels
 from mixfs_torch.analysis.style import label
 from mixfs_torch.app import Job
 from mixfs_torch.config import keys, overridden, runtime, validate
+from mixfs_torch.experiments.control import job_kernels
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, write_json
 from mixfs_torch.models.base import DynamicsModel, Transition
@@ -57,6 +59,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     with keys("model."):
         model: DynamicsModel = instantiate(cfg.model, features=features,
                                            n_actions=system.n_actions)
+    kernels.attach(model, kernels=job_kernels(cfg, device, dtype))
     identity = model.identity()
     name = label(identity)
 

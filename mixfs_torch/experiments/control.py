@@ -20,6 +20,7 @@ masked, until the others are done. Every run does exactly ``cfg.episodes`` episo
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import logging
 from collections.abc import Callable, Sequence
@@ -32,9 +33,11 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
+from mixfs_torch import kernels
 from mixfs_torch.agent import DynaAgent, LinearQ
 from mixfs_torch.analysis.style import label
 from mixfs_torch.app import Job
+from mixfs_torch.choices import KernelPath
 from mixfs_torch.config import (
     ConfigError,
     keys,
@@ -158,6 +161,8 @@ class Rollout:
         self._all_dropped = False
         self._slots = torch.arange(self.runs, device=device) * self.episodes  # run r's episodes
         self._learned: list[torch.Tensor] | None = None  # the tensors the guard watches
+        #: the compiled bookkeeping of ``step`` (mixfs_torch.kernels), or None for torch's
+        self.kernels: kernels.Kernels | None = None
 
     @torch.inference_mode()
     def step(self) -> torch.Tensor:
@@ -176,9 +181,20 @@ class Rollout:
         target = torch.where(terminated.unsqueeze(-1), 0.0, phi_next)
         self.agent.learn(Transition(x=self.x, phi=self.phi, action=action, reward=reward,
                                     x_next=x_next, phi_next=target, active=active))
+        self.steps += 1
+        if self.kernels is not None:
+            done, self.ended = self.kernels.record(
+                reward, terminated, truncated, self.active, self.dropped, self.episode,
+                self.episode_return, self.episode_length, self.returns, self.lengths,
+                self.terminations, self.real_steps)
+            if self.ended:
+                self.episodes_done += self.ended
+                self._count_slowest()
+                x_next, phi_next = self._restart(done, x_next, phi_next)
+            self.x, self.phi = x_next, phi_next
+            return done
         self.episode_return += reward
         self.episode_length += active
-        self.steps += 1
         self.real_steps += active.sum()
         done = (terminated | truncated) & active
         self.ended = int(done.sum())  # the step's one sync of its own
@@ -196,11 +212,16 @@ class Rollout:
             self.active = (self.episode < self.episodes) & ~self.dropped
             self.episodes_done += self.ended
             self._count_slowest()
-            x_next = torch.where(done.unsqueeze(-1), self.task.reset(done), x_next)
-            start = self._phi_start if self._fixed_start else self.features(x_next)
-            phi_next = torch.where(done.unsqueeze(-1), start, phi_next)
+            x_next, phi_next = self._restart(done, x_next, phi_next)
         self.x, self.phi = x_next, phi_next
         return done
+
+    def _restart(self, done: torch.Tensor, x_next: torch.Tensor,
+                 phi_next: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The runs in ``done [R]`` back at a start: the state and features they go on from."""
+        x_next = torch.where(done.unsqueeze(-1), self.task.reset(done), x_next)
+        start = self._phi_start if self._fixed_start else self.features(x_next)
+        return x_next, torch.where(done.unsqueeze(-1), start, phi_next)
 
     def _count_slowest(self) -> None:
         self.slowest = 0 if self._all_dropped else int(
@@ -327,6 +348,9 @@ class Loop:
     def fit(self) -> dict[str, Any]:
         run, guard = self.rollout, self.guard
         every = [guard, *self.hooks] if guard is not None else self.hooks
+        # what exists now (torch, the learner) lives through the job: the garbage collector,
+        # which each step's small tensors set off, need not walk it again and again
+        gc.freeze()
         try:
             for hook in every:
                 hook.on_fit_start(self)
@@ -348,6 +372,7 @@ class Loop:
         finally:
             for hook in every:
                 hook.teardown(self)
+            gc.unfreeze()
         return self.result
 
     def _metrics(self, status: str) -> dict[str, Any]:
@@ -359,7 +384,22 @@ def rollout_from_config(cfg: DictConfig, device: torch.device, dtype: torch.dtyp
     """``Rollout`` of ``builder(cfg)``'s setup, with each run's action stream of ``cfg.seed``."""
     streams = RunStreams(run_generators(cfg.seed, cfg.runs, cfg.first_run, stream=ACTION_STREAM),
                          dtype=dtype, device=device)
-    return Rollout(builder(cfg, device, dtype), cfg.episodes, streams)
+    setup = builder(cfg, device, dtype)
+    compiled = job_kernels(cfg, device, dtype)
+    # before the rollout computes its first features: a resumed job computes its start's
+    # features again, on the same path
+    kernels.attach(setup.task, setup.features, setup.agent, kernels=compiled)
+    rollout = Rollout(setup, cfg.episodes, streams)
+    kernels.attach(rollout, kernels=compiled)
+    return rollout
+
+
+def job_kernels(cfg: DictConfig, device: torch.device,
+                dtype: torch.dtype) -> kernels.Kernels | None:
+    """The compiled kernels a job steps with (``cfg.kernels``), or None for the torch path."""
+    if cfg.get("kernels", KernelPath.compiled) != KernelPath.compiled:
+        return None
+    return kernels.load(dtype, device, cfg.threads)
 
 
 @dataclass

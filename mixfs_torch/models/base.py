@@ -139,11 +139,16 @@ class DynamicsModel(nn.Module, ABC):
                                  persistent=False)
         self.register_buffer("_matrix_t", torch.zeros(r, n_actions, k, k, **opts),
                              persistent=False)
+        # the pairs whose ``_matrix_t`` a compiled refresh wrote and ``_matrix`` does not yet
+        # follow: the planner reads only F^T, so F is transposed from it when asked for
+        self.register_buffer("_behind", torch.zeros(r, n_actions, dtype=torch.bool,
+                                                    device=opts["device"]), persistent=False)
         self.register_buffer("_stale", torch.ones(r, n_actions, dtype=torch.bool,
                                                   device=opts["device"]))
         self.register_load_state_dict_post_hook(DynamicsModel._all_stale)
         self.register_buffer("recomputed", torch.zeros(r, n_actions, dtype=torch.long,
                                                        device=opts["device"]))
+        self.kernels = None  # compiled twins of update and the refresh (mixfs_torch.kernels)
 
     def identity(self) -> dict[str, str | None]:
         """What the model is: ``{"model": name, "update_rule": ...}`` (None where it has none)."""
@@ -217,26 +222,52 @@ class DynamicsModel(nn.Module, ABC):
             self._matrix.view(-1, k, k).index_copy_(0, pairs, F)
         self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
 
+    def takes_kernels(self) -> bool:
+        """Whether ``mixfs_torch.kernels`` has this model's update and refresh (a subclass that
+        changes the model's equations has not, and keeps the torch path)."""
+        return False
+
+    def _refresh_compiled(self) -> None:
+        """``_refresh`` of every stale pair by the model's kernel, which also counts them in
+        ``recomputed`` and marks them fresh."""
+        raise NotImplementedError(f"{type(self).__name__} has no compiled refresh")
+
     def _current_matrix(self) -> torch.Tensor:
         return self._matrix
 
-    def transition_matrix(self, action: int | None = None,
-                          transposed: bool = False) -> torch.Tensor:
+    def transition_matrix(self, action: int | None = None, transposed: bool = False,
+                          lazy: bool = False) -> torch.Tensor | None:
         """Feature transition matrices: ``F [R, K, K]`` for one action, ``[R, A, K, K]`` for all.
 
         ``F[r, j, i]`` estimates the probability of going from feature ``i`` to feature ``j``.
         ``transposed=True`` gives ``F^T`` laid out contiguously (row ``i`` is the successor
         distribution of feature ``i``), which the planner reads row by row. The result is the
         model's cache (or, for a model whose matrix is a parameter, that parameter), not a copy:
-        read it, keep it only until the next update.
+        read it, keep it only until the next update. ``lazy=True``: None instead of ``F`` where
+        ``F`` would first have to be transposed from ``F^T`` (after a compiled refresh, which
+        writes ``F^T`` alone); a planner that can read ``F^T`` instead asks so.
         """
         if action is not None and not 0 <= action < self.n_actions:
             raise IndexError(f"action must be in [0, {self.n_actions}), got {action}")
         stale = self._stale if action is None else self._stale[:, action:action + 1]
-        if bool(stale.any()):
+        if action is None and self.kernels is not None:
+            self._refresh_compiled()  # every stale pair, counted and marked fresh
+        elif bool(stale.any()):
             self._refresh(stale, action)
             counts = self.recomputed if action is None else self.recomputed[:, action:action + 1]
             counts += stale
             stale.zero_()
+        if not transposed and self._keeps_matrix and bool(self._behind.any()):
+            if lazy:
+                return None
+            self._catch_up()
         matrix = self._matrix_t if transposed else self._current_matrix()
         return matrix if action is None else matrix[:, action]
+
+    @torch.no_grad()
+    def _catch_up(self) -> None:
+        """``_matrix`` of the pairs ``_behind`` transposed from ``_matrix_t``."""
+        k, pairs = self.n_units, self._behind.view(-1).nonzero().squeeze(1)
+        self._matrix.view(-1, k, k).index_copy_(
+            0, pairs, self._matrix_t.view(-1, k, k).index_select(0, pairs).transpose(-1, -2))
+        self._behind.zero_()

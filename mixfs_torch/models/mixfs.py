@@ -121,6 +121,12 @@ class MixFS(DynamicsModel):
     @torch.no_grad()
     def update(self, transition: Transition) -> Errors:
         tr = transition
+        if self.kernels is not None and self.update_rule is UpdateRule.two_step:
+            feature_sq, state = self.kernels.mixfs_update(
+                self.dF, self.W, self.d, getattr(self, "A", None), getattr(self, "a_rate", 0.0),
+                self.features.coefficients, tr.x, tr.phi, tr.action, tr.x_next, tr.phi_next,
+                tr.active, self.alpha, self._stale)
+            return Errors(feature_sq, state)
         pairs = pair_index(tr.action, self.n_actions)
         flat = {n: getattr(self, n).view(-1, *getattr(self, n).shape[2:]) for n in self._params}
         p = {n: t.index_select(0, pairs) for n, t in flat.items()}
@@ -171,6 +177,20 @@ class MixFS(DynamicsModel):
             loss, squared = self.loss(tr, leaves)
             grads = torch.autograd.grad(loss.sum(), list(leaves.values()))
         return dict(zip(leaves, grads, strict=True)), squared.detach()
+
+    def takes_kernels(self) -> bool:
+        """The kernels have MixFS's and MixFS3's equations, not those of a subclass's own."""
+        cls = type(self)
+        return any(all(getattr(cls, name) is getattr(form, name) for name in
+                       ("_next_state", "_state_steps", "_points", "_transition_columns",
+                        "update", "_params"))
+                   for form in (MixFS, MixFS3))
+
+    def _refresh_compiled(self) -> None:
+        self.kernels.mixfs_refresh(self.dF, self.W, self.d, getattr(self, "A", None),
+                                   self.features.centres, self.features.coefficients,
+                                   self._stale, self.recomputed, self.constrain,
+                                   self._matrix_t, self._behind)
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Eq. (9) with eqs. (10-11) at ``phi = e_i``, ``x = mu_i``, all ``i`` of a pair at once::

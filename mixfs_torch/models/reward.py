@@ -26,6 +26,7 @@ class RewardModel(nn.Module):
         self.features = features
         self.alpha = float(alpha)
         self.has_sources = False  # whether b started from reward sources
+        self.kernels = None  # the compiled twin of update (mixfs_torch.kernels)
         r, k, _ = features.centres.shape
         self.b = learned(torch.zeros(r, n_actions, k, dtype=features.centres.dtype,
                                      device=features.centres.device))
@@ -41,6 +42,10 @@ class RewardModel(nn.Module):
     @torch.no_grad()
     def update(self, transition: Transition) -> None:
         tr = transition
+        if self.kernels is not None:
+            self.kernels.reward_update(self.b, tr.phi, tr.action, tr.reward, tr.active,
+                                       self.alpha)
+            return
         pairs = pair_index(tr.action, self.b.shape[1])
         b = self.b.view(-1, self.b.shape[2])
         error = ((tr.reward - (b.index_select(0, pairs) * tr.phi).sum(-1))

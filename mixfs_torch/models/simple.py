@@ -54,6 +54,10 @@ class SimpleDynamics(DynamicsModel):
         entries, so ``F^T`` stays the transpose of ``F`` exactly.
         """
         tr, k = transition, self.n_units
+        if self.kernels is not None:
+            return Errors(self.kernels.simple_update(
+                self.F, None if self.constrain else self._matrix_t, tr.phi, tr.action,
+                tr.phi_next, tr.active, self.alpha, self._stale))
         pairs = pair_index(tr.action, self.n_actions)
         F = self.F.view(-1, k, k)
         step = self.alpha * tr.active.unsqueeze(-1).to(F.dtype)  # [R, 1]: 0 for the runs that wait
@@ -78,6 +82,15 @@ class SimpleDynamics(DynamicsModel):
 
     def _current_matrix(self) -> torch.Tensor:
         return self._matrix if self.constrain else self.F
+
+    def takes_kernels(self) -> bool:
+        return type(self).update is SimpleDynamics.update and \
+            type(self)._transition_columns is SimpleDynamics._transition_columns
+
+    def _refresh_compiled(self) -> None:
+        self.kernels.simple_refresh(self.F, self._stale, self._mirrored, self.recomputed,
+                                    self.constrain, self._matrix if self.constrain else None,
+                                    self._matrix_t)
 
     def _refresh(self, stale: torch.Tensor, action: int | None) -> None:
         if self.constrain:

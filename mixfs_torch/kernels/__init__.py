@@ -1,0 +1,341 @@
+"""Compiled kernels for a real step on the CPU: the config's ``kernels: compiled`` (the default).
+
+A batched step of the torch code is a few hundred small tensor operations, each costing more in
+dispatch than in arithmetic at the sizes of a Dyna job (25 runs of 64 features). Here each part
+of the step is one C function that walks the runs one by one: the Q(0) and reward updates, the
+models' updates and their transition matrices, the planners' pops and sweeps, the features and
+the maze. A run that waits (its episodes done) costs nothing in them.
+
+The torch methods stay the definitions (``kernels: torch`` runs them alone); every function in
+``kernels.c`` and ``step.h`` names the method it is the twin of, and the tests hold the two
+equal. A twin keeps each update's formula but not torch's order of summation, so the two agree
+to round-off (1e-15 relative on one transition), not bit for bit; the maze's kernel repeats its
+float64 reference bit for bit.
+
+The library is built on first use with the system's C compiler (``$CC``, else ``cc``), cached
+in ``$MIXFS_TORCH_CACHE`` (default ``~/.cache/mixfs_torch``) under a hash of the sources, the
+flags and the CPU, and loaded with ``ctypes``: no torch headers, no build step at install. Where
+no compiler works, ``load`` says so once and returns None, and the job runs the torch path.
+
+A module takes the kernels with ``use_kernels(kernels)`` (``DynaAgent.use_kernels`` passes them
+to its parts); ``use_kernels(None)`` goes back to torch.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import logging
+import math
+import os
+import platform
+import re
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+import torch
+
+log = logging.getLogger(__name__)
+
+SOURCES = ("kernels.c", "step.h")
+#: tried in turn: the first that builds is used (OpenMP for ``threads > 1``; -march=native for
+#: the machine's vector units, 512-bit wide where it has them; -ffp-contract=off: no fused
+#: multiply-add the source did not ask for)
+_BASE = ("-O3", "-ffp-contract=off", "-fPIC", "-shared")
+FLAG_SETS = (
+    (*_BASE, "-march=native", "-mprefer-vector-width=512", "-fopenmp"),
+    (*_BASE, "-march=native", "-fopenmp"),
+    (*_BASE, "-march=native", "-fopenmp-simd"),
+    _BASE,
+)
+
+_CTYPES = {"i64": ctypes.c_int64, "double": ctypes.c_double, "void": None}
+_EXPORT = re.compile(r"EXPORT\s+(\w+)\s+(?:NAME\((\w+)\)|(\w+))\s*\(([^)]*)\)")
+
+_loaded: dict[torch.dtype, Kernels | None] = {}
+_said: set[str] = set()
+
+
+def cache_dir() -> Path:
+    return Path(os.environ.get("MIXFS_TORCH_CACHE") or Path.home() / ".cache" / "mixfs_torch")
+
+
+def _cpu() -> str:
+    """What the compiled code depends on of this machine (``-march=native``)."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        lines = [line for line in text.splitlines() if line.startswith(("model name", "flags"))]
+        return "\n".join(lines[:2])
+    except OSError:
+        return f"{platform.machine()} {platform.processor()}"
+
+
+def _say_once(message: str, *args: object, level: int = logging.WARNING) -> None:
+    text = message % args
+    if text not in _said:
+        _said.add(text)
+        log.log(level, text)
+
+
+def build() -> Path | None:
+    """The compiled library's path, built now if it is not in the cache; None where no compiler
+    builds it (the reason logged once)."""
+    here = Path(__file__).parent
+    compiler = os.environ.get("CC") or "cc"
+    source = b"".join((here / name).read_bytes() for name in SOURCES)
+    errors = []
+    for flags in FLAG_SETS:
+        key = hashlib.sha256(b"\0".join([source, compiler.encode(), " ".join(flags).encode(),
+                                         _cpu().encode()])).hexdigest()[:16]
+        target = cache_dir() / f"mixfs_kernels-{key}.so"
+        if target.is_file():
+            return target
+        if shutil.which(compiler) is None:
+            errors.append(f"no C compiler {compiler!r} (set $CC to one)")
+            break
+        target.parent.mkdir(parents=True, exist_ok=True)
+        # built beside the target and renamed into place: jobs of a sweep that start together
+        # each build their own, and none loads a half-written file
+        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+        os.close(fd)
+        cmd = [compiler, *flags, "-o", tmp, str(here / "kernels.c"), "-lm"]
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        if done.returncode == 0:
+            os.replace(tmp, target)
+            log.debug("built %s: %s", target, " ".join(cmd))
+            return target
+        os.unlink(tmp)
+        errors.append(f"{' '.join(cmd)}: {done.stderr.strip().splitlines()[-1:]}")
+    _say_once("the compiled kernels could not be built (%s): the job runs the torch path "
+              "(kernels=torch), which gives the same results to within rounding, more slowly",
+              "; ".join(errors))
+    return None
+
+
+def load(dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu",
+         threads: int | None = 1) -> Kernels | None:
+    """The kernels for ``dtype`` (float64 or float32) on ``device``, or None where there are
+    none: on a GPU (they are CPU code; said once), or where no compiler builds them (said once).
+    ``threads`` > 1 splits the runs of the larger kernels over that many threads."""
+    if torch.device(device).type != "cpu":
+        _say_once("the compiled kernels are CPU code: on %s the job runs the torch path",
+                  torch.device(device).type, level=logging.INFO)
+        return None
+    if dtype not in (torch.float64, torch.float32):
+        raise ValueError(f"the kernels are for float64 and float32, not {dtype}")
+    if dtype not in _loaded:
+        path = build()
+        _loaded[dtype] = None if path is None else Kernels(ctypes.CDLL(str(path)), dtype)
+    kernels = _loaded[dtype]
+    if kernels is not None and threads is not None:
+        kernels.threads = int(threads)
+    return kernels
+
+
+def attach(*parts: object, kernels: Kernels | None) -> None:
+    """Give ``kernels`` to every part that takes them: each object in ``parts`` and, for a
+    module, each of its submodules with a ``kernels`` attribute (the features, Q, the models,
+    the planners; a task such as the maze). A model whose equations they do not have
+    (``takes_kernels()`` false) keeps the torch path. ``kernels=None``: torch everywhere."""
+    for part in parts:
+        for sub in part.modules() if isinstance(part, torch.nn.Module) else [part]:
+            if not hasattr(sub, "kernels"):
+                continue
+            takes = getattr(sub, "takes_kernels", None)
+            if kernels is not None and isinstance(sub, torch.nn.Module):
+                dtypes = {t.dtype for t in [*sub.parameters(recurse=False),
+                                            *sub.buffers(recurse=False)] if t.is_floating_point()}
+                if dtypes - {kernels.dtype}:
+                    raise ValueError(f"{kernels} cannot step {type(sub).__name__}, whose "
+                                     f"tensors are {sorted(map(str, dtypes))}")
+            sub.kernels = kernels if kernels is None or takes is None or takes() else None
+
+
+def signatures() -> dict[str, tuple[str, list[str]]]:
+    """Every exported C function, ``name -> (result, [argument types])``, read from the
+    sources' ``EXPORT`` declarations: ``i64``, ``double``, or a pointer (``"p"``)."""
+    here, found = Path(__file__).parent, {}
+    for name in SOURCES:
+        for result, templated, plain, args in _EXPORT.findall((here / name).read_text()):
+            types = ["p" if "*" in arg else arg.split()[-2] for arg in args.split(",")]
+            found[templated or plain] = (result, types)
+    return found
+
+
+def _bind(lib: ctypes.CDLL, name: str, result: str, types: list[str]):
+    fn = getattr(lib, name)
+    fn.argtypes = [ctypes.c_void_p if t == "p" else _CTYPES[t] for t in types]
+    fn.restype = _CTYPES[result]
+    return fn
+
+
+def _inputs(*tensors: torch.Tensor | None) -> list[torch.Tensor | None]:
+    """Read-only arguments made contiguous (a view such as ``xs[:, n]`` is copied); the caller
+    keeps the returned tensors alive for the call."""
+    return [None if t is None else t.contiguous() for t in tensors]
+
+
+def _p(tensor: torch.Tensor | None) -> int | None:
+    """A tensor's data for C, which reads it as contiguous. Tensors a kernel writes are the
+    modules' own and always contiguous; anything else is refused rather than copied."""
+    if tensor is None:
+        return None
+    if not tensor.is_contiguous():
+        raise ValueError(f"a kernel needs contiguous tensors, got strides {tensor.stride()}")
+    return tensor.data_ptr()
+
+
+class Kernels:
+    """The compiled functions for one dtype, each taking torch tensors.
+
+    The methods mirror the torch methods they replace and write into the same tensors (a
+    module's parameters and buffers), so a job can switch between the two at any step.
+    """
+
+    def __init__(self, lib: ctypes.CDLL, dtype: torch.dtype) -> None:
+        self.dtype, self.threads = dtype, 1
+        suffix = "_f64" if dtype is torch.float64 else "_f32"
+        names = signatures()
+        self._fn = {name: _bind(lib, name + (suffix if name != "maze_step" else ""), *sig)
+                    for name, sig in names.items() if name != "exp_below_zero_f64"}
+        tiny = torch.finfo(dtype).tiny
+        #: NGnet's floor under the largest log-density, and its exp (features.NGnet.forward)
+        self.floor = math.log(tiny) + 8.0
+        self.exp_floor = math.exp(self.floor)
+
+    def __repr__(self) -> str:
+        return f"Kernels({self.dtype}, threads={self.threads})"
+
+    def __reduce__(self):
+        return load, (self.dtype, "cpu", self.threads)  # a copy loads the same library
+
+    # --- features --------------------------------------------------------------------------
+
+    def features(self, coefficients: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """``NGnet.forward(x)``: ``coefficients [R, M, K]``, ``x [R, ..., D]`` ->
+        ``[R, ..., K]``."""
+        r, _, k = coefficients.shape
+        d = x.shape[-1]
+        x = x.contiguous()
+        out = x.new_empty(*x.shape[:-1], k)
+        self._fn["features"](r, x.numel() // (r * d), d, k, _p(coefficients), _p(x), _p(out),
+                             self.floor, self.exp_floor, self.threads)
+        return out
+
+    # --- Q(0) and the reward model ---------------------------------------------------------
+
+    def act(self, theta: torch.Tensor, phi: torch.Tensor, u: torch.Tensor,
+            tau: float) -> torch.Tensor:
+        r, a, k = theta.shape
+        phi, u = _inputs(phi, u.to(theta.dtype))
+        action = torch.empty(r, dtype=torch.long)
+        self._fn["act"](r, a, k, _p(theta), _p(phi), _p(u), tau, _p(action))
+        return action
+
+    def q_update(self, theta, phi, action, reward, phi_next, active, alpha, gamma):
+        r, a, k = theta.shape
+        phi, action, reward, phi_next, active = _inputs(phi, action, reward, phi_next, active)
+        delta = phi.new_empty(r)
+        self._fn["q_update"](r, a, k, _p(theta), _p(phi), _p(action), _p(reward), _p(phi_next),
+                             _p(active), alpha, gamma, _p(delta))
+        return delta
+
+    def reward_update(self, b, phi, action, reward, active, alpha) -> None:
+        r, a, k = b.shape
+        phi, action, reward, active = _inputs(phi, action, reward, active)
+        self._fn["reward_update"](r, a, k, _p(b), _p(phi), _p(action), _p(reward), _p(active),
+                                  alpha)
+
+    # --- the dynamics models ---------------------------------------------------------------
+
+    def simple_update(self, F, F_t, phi, action, phi_next, active, alpha, stale):
+        r, a, k, _ = F.shape
+        phi, action, phi_next, active = _inputs(phi, action, phi_next, active)
+        feature_sq = phi.new_empty(r)
+        self._fn["simple_update"](r, a, k, _p(F), _p(F_t), _p(phi), _p(action), _p(phi_next),
+                                  _p(active), alpha, _p(stale), _p(feature_sq), self.threads)
+        return feature_sq
+
+    def mixfs_update(self, dF, W, d, A, a_rate, coefficients, x, phi, action, x_next, phi_next,
+                     active, alpha, stale):
+        r, n_actions, k, _ = dF.shape
+        dim = W.shape[2]
+        x, phi, action, x_next, phi_next, active = _inputs(x, phi, action, x_next, phi_next,
+                                                           active)
+        feature_sq, state = phi.new_empty(r), phi.new_empty(r)
+        self._fn["mixfs_update"](r, n_actions, k, dim, _p(dF), _p(W), _p(d), _p(A), a_rate,
+                                 _p(coefficients), _p(x), _p(phi), _p(action), _p(x_next),
+                                 _p(phi_next), _p(active), alpha, _p(stale), _p(feature_sq),
+                                 _p(state), self.floor, self.exp_floor, self.threads)
+        return feature_sq, state
+
+    def mixfs_refresh(self, dF, W, d, A, centres, coefficients, stale, recomputed, constrain,
+                      matrix_t, behind) -> None:
+        r, n_actions, k, _ = dF.shape
+        self._fn["mixfs_refresh"](r, n_actions, k, W.shape[2], _p(dF), _p(W), _p(d), _p(A),
+                                  _p(centres), _p(coefficients), _p(stale), _p(recomputed),
+                                  int(constrain), _p(matrix_t), _p(behind), self.floor,
+                                  self.exp_floor, self.threads)
+
+    def simple_refresh(self, F, stale, mirrored, recomputed, constrain, matrix,
+                       matrix_t) -> None:
+        r, a, k, _ = F.shape
+        self._fn["simple_refresh"](r, a, k, _p(F), _p(stale), _p(mirrored), _p(recomputed),
+                                   int(constrain), _p(matrix), _p(matrix_t))
+
+    # --- planning --------------------------------------------------------------------------
+
+    def put_features(self, queue, phi, delta, active, th1) -> None:
+        r, k = queue.shape
+        phi, delta, active = _inputs(phi, delta, active)
+        self._fn["put_features"](r, k, _p(queue), _p(phi), _p(delta), _p(active), th1)
+
+    def any_queued(self, queue: torch.Tensor, active: torch.Tensor) -> bool:
+        r, k = queue.shape
+        return bool(self._fn["any_queued"](r, k, _p(queue), _p(active)))
+
+    def plan(self, theta, F, F_t, b, queue, active, updates, n_plan, th2, gamma,
+             alpha) -> None:
+        """``DynaMG.plan`` in the sequential order; ``F`` may be None (read from ``F_t``)."""
+        r, a, k = theta.shape
+        self._fn["plan"](r, a, k, _p(theta), _p(F), _p(F_t), _p(b), _p(queue), _p(active),
+                         _p(updates), n_plan, th2, gamma, alpha, self.threads)
+
+    def random_backups(self, theta, F_t, b, j, active, updates, gamma, alpha) -> None:
+        r, a, k = theta.shape
+        j, active = _inputs(j, active)
+        self._fn["random_backups"](r, a, k, _p(theta), _p(F_t), _p(b), _p(j), j.shape[1],
+                                   _p(active), _p(updates), gamma, alpha)
+
+    # --- the episodes' records -----------------------------------------------------------
+
+    def record(self, reward, terminated, truncated, active, dropped, episode, episode_return,
+               episode_length, returns, lengths, terminations, real_steps):
+        """``Rollout.step``'s bookkeeping after a real step (``active`` is updated in place):
+        returns ``done [R]`` and the number of episodes that ended."""
+        r, e = returns.shape
+        reward, terminated, truncated = _inputs(reward, terminated, truncated)
+        done = torch.empty(r, dtype=torch.bool)
+        ended = self._fn["record"](r, e, _p(reward), _p(terminated), _p(truncated), _p(active),
+                                   _p(dropped), _p(episode), _p(episode_return),
+                                   _p(episode_length), _p(returns), _p(lengths),
+                                   _p(terminations), _p(real_steps), _p(done))
+        return done, ended
+
+    # --- the maze --------------------------------------------------------------------------
+
+    def maze_step(self, position, t, action, active, walls, task, n_substeps, max_steps):
+        """``BatchedMaze2D.step`` in float64: returns the new ``position``, ``reward``,
+        ``terminated`` and ``truncated``; ``t`` advances in place."""
+        r = position.shape[0]
+        position, action, active = _inputs(position, action, active)
+        moved = torch.empty_like(position)
+        reward = position.new_empty(r)
+        terminated = torch.empty(r, dtype=torch.bool)
+        truncated = torch.empty(r, dtype=torch.bool)
+        self._fn["maze_step"](r, _p(position), _p(moved), _p(t), _p(action), _p(active), _p(walls),
+                   walls.shape[0], _p(task), n_substeps, max_steps, _p(reward), _p(terminated),
+                   _p(truncated))
+        return moved, reward, terminated, truncated

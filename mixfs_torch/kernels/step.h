@@ -1,0 +1,531 @@
+/* The body of the compiled kernels, included by kernels.c once per floating type: REAL is
+ * double or float, NAME(f) the function's exported name (f_f64 or f_f32).
+ *
+ * Every array is contiguous, in the layout of the torch tensors it comes from (the run first:
+ * theta [R, A, K], F [R, A, K, K], ...). A run whose `active` flag is 0 is skipped: it costs
+ * nothing, and nothing of it changes. Each function is the twin of a torch method, named in
+ * its comment; the torch method is the definition. */
+
+/* --- NGnet features (features.NGnet.forward) ------------------------------------------------ */
+
+/* The features of one state x [D] of one run: coef [M, K] with M = D*D + D + 1 (the run's
+ * `coefficients`, monomial-major), out [K]. The log-densities are the monomials
+ * (x_d x_e, x_d, 1) times the coefficients; a unit more than -floor below the largest is 0. */
+/* out[k] = sum_m mono[m] coef[m, k] (m in order) and *top their largest; inlined, so that a
+ * constant M unrolls the sum over m. */
+static inline __attribute__((always_inline)) void NAME(logits)(const REAL *coef,
+                                                               const REAL *mono, i64 M, i64 K,
+                                                               REAL *out, REAL *top_)
+{
+    REAL top = *top_;
+#pragma omp simd reduction(max : top)
+    for (i64 k = 0; k < K; k++) {
+        REAL logit = 0;
+        for (i64 m = 0; m < M; m++)
+            logit = MADD(mono[m], coef[m * K + k], logit);
+        out[k] = logit;
+        top = logit > top ? logit : top;
+    }
+    *top_ = top;
+}
+
+static void NAME(features_one)(const REAL *coef, i64 D, i64 K, const REAL *x, REAL *out,
+                               REAL floor_, REAL exp_floor)
+{
+    i64 M = D * D + D + 1;
+    REAL mono[M];
+    for (i64 d = 0; d < D; d++)
+        for (i64 e = 0; e < D; e++)
+            mono[d * D + e] = x[d] * x[e];
+    for (i64 d = 0; d < D; d++)
+        mono[D * D + d] = x[d];
+    mono[M - 1] = 1;
+    REAL top = -INFINITY;
+    if (M == 7) /* D = 2, the maze's and Mountain Car's: the monomials' loop unrolled */
+        NAME(logits)(coef, mono, 7, K, out, &top);
+    else
+        NAME(logits)(coef, mono, M, K, out, &top);
+    REAL total = 0;
+#pragma omp simd reduction(+ : total)
+    for (i64 k = 0; k < K; k++) {
+        REAL z = out[k] - top;
+        REAL g = (REAL)exp_below_zero((double)(z < floor_ ? floor_ : z));
+        g = (z < floor_ || !(g > exp_floor)) ? 0 : g;
+        out[k] = g;
+        total += g;
+    }
+    REAL scale = 1 / total; /* one division: out[k] / total to within an ulp */
+#pragma omp simd
+    for (i64 k = 0; k < K; k++)
+        out[k] *= scale;
+}
+
+/* NGnet.forward for N states per run: x [R, N, D] -> out [R, N, K]. */
+EXPORT void NAME(features)(i64 R, i64 N, i64 D, i64 K, const REAL *coef, const REAL *x,
+                           REAL *out, double floor_, double exp_floor, i64 threads)
+{
+    i64 M = D * D + D + 1;
+    PARALLEL_RUNS(threads)
+    for (i64 r = 0; r < R; r++)
+        for (i64 n = 0; n < N; n++)
+            NAME(features_one)(coef + r * M * K, D, K, x + (r * N + n) * D,
+                               out + (r * N + n) * K, (REAL)floor_, (REAL)exp_floor);
+}
+
+static inline REAL NAME(dot)(const REAL *a, const REAL *b, i64 n)
+{
+    REAL s = 0;
+#pragma omp simd reduction(+ : s)
+    for (i64 k = 0; k < n; k++)
+        s = MADD(a[k], b[k], s);
+    return s;
+}
+
+/* --- Q(0) (agent.q.LinearQ) ----------------------------------------------------------------- */
+
+/* LinearQ.act: Boltzmann actions by inverse-CDF sampling from u [R]. */
+EXPORT void NAME(act)(i64 R, i64 A, i64 K, const REAL *theta, const REAL *phi, const REAL *u,
+                      double tau, i64 *action)
+{
+    for (i64 r = 0; r < R; r++) {
+        REAL q[A], top;
+        for (i64 a = 0; a < A; a++)
+            q[a] = NAME(dot)(theta + (r * A + a) * K, phi + r * K, K) / (REAL)tau;
+        top = q[0];
+        for (i64 a = 1; a < A; a++)
+            top = q[a] > top ? q[a] : top;
+        REAL total = 0;
+        for (i64 a = 0; a < A; a++) {
+            q[a] = (REAL)exp((double)(q[a] - top));
+            total += q[a];
+        }
+        REAL cumulative = 0;
+        i64 below = 0;
+        for (i64 a = 0; a < A; a++) {
+            cumulative += q[a] / total;
+            below += cumulative <= u[r];
+        }
+        action[r] = below < A - 1 ? below : A - 1;
+    }
+}
+
+/* LinearQ.update: one Q(0) step; delta [R] out (0 for a run that waits). */
+EXPORT void NAME(q_update)(i64 R, i64 A, i64 K, REAL *theta, const REAL *phi,
+                           const i64 *action, const REAL *reward, const REAL *phi_next,
+                           const u8 *active, double alpha, double gamma, REAL *delta)
+{
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r]) {
+            delta[r] = 0;
+            continue;
+        }
+        REAL *th = theta + r * A * K, next = 0;
+        for (i64 a = 0; a < A; a++) {
+            REAL v = NAME(dot)(th + a * K, phi_next + r * K, K);
+            next = (a == 0 || v > next) ? v : next;
+        }
+        REAL *row = th + action[r] * K;
+        const REAL *p = phi + r * K;
+        REAL dr = reward[r] + (REAL)gamma * next - NAME(dot)(row, p, K);
+        REAL step = (REAL)alpha * dr;
+#pragma omp simd
+        for (i64 k = 0; k < K; k++)
+            row[k] += step * p[k];
+        delta[r] = dr;
+    }
+}
+
+/* --- the reward model (models.reward.RewardModel.update) ------------------------------------ */
+
+EXPORT void NAME(reward_update)(i64 R, i64 A, i64 K, REAL *b, const REAL *phi,
+                                const i64 *action, const REAL *reward, const u8 *active,
+                                double alpha)
+{
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r])
+            continue;
+        REAL *row = b + (r * A + action[r]) * K;
+        const REAL *p = phi + r * K;
+        REAL error = (reward[r] - NAME(dot)(row, p, K)) * (REAL)alpha;
+#pragma omp simd
+        for (i64 k = 0; k < K; k++)
+            row[k] += error * p[k];
+    }
+}
+
+/* --- the dynamics models -------------------------------------------------------------------- */
+
+/* `Fa [K, K] += error phi^T` and, where given, `Ft [K, K] += phi error^T`: the same products. */
+static void NAME(outer_add)(REAL *Fa, REAL *Ft, const REAL *error, const REAL *phi, i64 K)
+{
+    for (i64 j = 0; j < K; j++) {
+        const REAL e = error[j];
+        REAL *row = Fa + j * K;
+#pragma omp simd
+        for (i64 k = 0; k < K; k++)
+            row[k] += e * phi[k];
+    }
+    if (Ft)
+        for (i64 k = 0; k < K; k++) {
+            const REAL p = phi[k];
+            REAL *row = Ft + k * K;
+#pragma omp simd
+            for (i64 j = 0; j < K; j++)
+                row[j] += p * error[j];
+        }
+}
+
+/* SimpleDynamics.update: F_a += alpha (phi' - F_a phi) phi^T; Ft (unconstrained) follows. */
+EXPORT void NAME(simple_update)(i64 R, i64 A, i64 K, REAL *F, REAL *Ft, const REAL *phi,
+                                const i64 *action, const REAL *phi_next, const u8 *active,
+                                double alpha, u8 *stale, REAL *feature_sq, i64 threads)
+{
+    PARALLEL_RUNS(threads)
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r]) {
+            feature_sq[r] = 0;
+            continue;
+        }
+        i64 pair = r * A + action[r];
+        REAL *Fa = F + pair * K * K, error[K], sq = 0;
+        const REAL *p = phi + r * K, *target = phi_next + r * K;
+        for (i64 j = 0; j < K; j++) {
+            REAL residual = target[j] - NAME(dot)(Fa + j * K, p, K);
+            sq += residual * residual;
+            error[j] = residual * (REAL)alpha;
+        }
+        NAME(outer_add)(Fa, Ft ? Ft + pair * K * K : 0, error, p, K);
+        stale[pair] = 1;
+        feature_sq[r] = sq;
+    }
+}
+
+/* The state-space part of MixFS (MixFS._next_state; MixFS3's with Am):
+ * x~' = x + A_a x + W_a phi + d_a, in that order, for a point x [D] with features phi [K]
+ * (Wa [D, K]: column stride K) or, for the transition matrix (W_col >= 0), phi = e_i:
+ * W_a[:, i] is read at column W_col. */
+static void NAME(next_state)(const REAL *x, const REAL *phi, const REAL *Wa, const REAL *da,
+                             const REAL *Aa, i64 D, i64 K, i64 W_col, REAL *out)
+{
+    for (i64 e = 0; e < D; e++) {
+        REAL v = x[e];
+        if (Aa)
+            v = v + NAME(dot)(Aa + e * D, x, D);
+        v = v + (W_col >= 0 ? Wa[e * K + W_col] : NAME(dot)(Wa + e * K, phi, K));
+        out[e] = v + da[e];
+    }
+}
+
+/* MixFS.update by the two-step rule (Alg. 2), MixFS3's with Am (its step a_rate alpha).
+ * feature_sq [R] and state [R] (|x' - x~'|) out, 0 for a run that waits. */
+EXPORT void NAME(mixfs_update)(i64 R, i64 A, i64 K, i64 D, REAL *dF, REAL *W, REAL *d,
+                               REAL *Am, double a_rate, const REAL *coef, const REAL *x,
+                               const REAL *phi, const i64 *action, const REAL *x_next,
+                               const REAL *phi_next, const u8 *active, double alpha,
+                               u8 *stale, REAL *feature_sq, REAL *state, double floor_,
+                               double exp_floor, i64 threads)
+{
+    i64 M = D * D + D + 1;
+    PARALLEL_RUNS(threads)
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r]) {
+            feature_sq[r] = state[r] = 0;
+            continue;
+        }
+        i64 pair = r * A + action[r];
+        REAL *dFa = dF + pair * K * K, *Wa = W + pair * D * K, *da = d + pair * D;
+        REAL *Aa = Am ? Am + pair * D * D : 0;
+        const REAL *xr = x + r * D, *p = phi + r * K, *target = phi_next + r * K;
+        REAL x_pred[D], phi_pred[K], error[K], state_error[D], sq = 0, state_sq = 0;
+        NAME(next_state)(xr, p, Wa, da, Aa, D, K, -1, x_pred);                 /* line 1 */
+        NAME(features_one)(coef + r * M * K, D, K, x_pred, phi_pred, (REAL)floor_,
+                           (REAL)exp_floor);
+        for (i64 j = 0; j < K; j++) {                                           /* line 2 */
+            REAL residual = target[j] - (NAME(dot)(dFa + j * K, p, K) + phi_pred[j]);
+            sq += residual * residual;
+            error[j] = residual * (REAL)alpha;
+        }
+        for (i64 e = 0; e < D; e++) {
+            REAL residual = x_next[r * D + e] - x_pred[e];
+            state_sq += residual * residual;
+            state_error[e] = residual * (REAL)alpha;
+        }
+        for (i64 e = 0; e < D; e++) {                                           /* lines 3-4 */
+            REAL *row = Wa + e * K;
+            for (i64 k = 0; k < K; k++)
+                row[k] += state_error[e] * p[k];
+            da[e] += state_error[e];
+            if (Aa)
+                for (i64 f = 0; f < D; f++)
+                    Aa[e * D + f] += ((REAL)a_rate * state_error[e]) * xr[f];
+        }
+        NAME(outer_add)(dFa, 0, error, p, K);                                   /* line 5 */
+        stale[pair] = 1;
+        feature_sq[r] = sq;
+        state[r] = (REAL)sqrt((double)state_sq);
+    }
+}
+
+/* The constraint of section 3.3.2 on one successor distribution (a row of F^T): entries
+ * clipped to [0, 1], the row divided by its sum where that exceeds 1 (models.constrain_columns). */
+static void NAME(constrain_row)(REAL *row, i64 K)
+{
+    REAL total = 0;
+#pragma omp simd reduction(+ : total)
+    for (i64 j = 0; j < K; j++) {
+        REAL v = row[j] < 0 ? 0 : (row[j] > 1 ? 1 : row[j]);
+        row[j] = v;
+        total += v;
+    }
+    if (total > 1) {
+        REAL scale = 1 / total; /* row[j] / total to within an ulp */
+#pragma omp simd
+        for (i64 j = 0; j < K; j++)
+            row[j] *= scale;
+    }
+}
+
+#define TILE 8 /* the square blocks in which a K x K matrix is transposed */
+
+/* Ft [K, K] into F [K, K] transposed, tile by tile. */
+static void NAME(transpose)(const REAL *Ft, REAL *F, i64 K)
+{
+    for (i64 i0 = 0; i0 < K; i0 += TILE)
+        for (i64 j0 = 0; j0 < K; j0 += TILE)
+            for (i64 i = i0; i < i0 + TILE && i < K; i++)
+                for (i64 j = j0; j < j0 + TILE && j < K; j++)
+                    F[j * K + i] = Ft[i * K + j];
+}
+
+/* out[i, j] = F[j, i] + out[i, j] for F, out [K, K], tile by tile. */
+static void NAME(add_transposed)(const REAL *F, REAL *out, i64 K)
+{
+    for (i64 i0 = 0; i0 < K; i0 += TILE)
+        for (i64 j0 = 0; j0 < K; j0 += TILE)
+            for (i64 i = i0; i < i0 + TILE && i < K; i++)
+                for (i64 j = j0; j < j0 + TILE && j < K; j++)
+                    out[i * K + j] = F[j * K + i] + out[i * K + j];
+}
+
+/* MixFS's transition matrices where stale [R, A] (DynamicsModel._refresh with
+ * MixFS._transition_columns): F_a[j, i] = dF_a[j, i] + phi(mu_i + A_a mu_i + W_a[:, i] + d_a)[j],
+ * constrained where asked, written to matrix_t (F^T); the pair is then marked in behind [R, A]
+ * (its F, which the planner does not read, is transposed from F^T when asked for). */
+EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, const REAL *W,
+                                const REAL *d, const REAL *Am, const REAL *centres,
+                                const REAL *coef, u8 *stale, i64 *recomputed, i64 constrain,
+                                REAL *matrix_t, u8 *behind, double floor_, double exp_floor,
+                                i64 threads)
+{
+    i64 M = D * D + D + 1;
+    PARALLEL_RUNS(threads)
+    for (i64 r = 0; r < R; r++)
+        for (i64 a = 0; a < A; a++) {
+            i64 pair = r * A + a;
+            if (!stale[pair])
+                continue;
+            const REAL *dFa = dF + pair * K * K, *Wa = W + pair * D * K, *da = d + pair * D;
+            const REAL *Aa = Am ? Am + pair * D * D : 0, *mu = centres + r * K * D;
+            REAL *Ft = matrix_t + pair * K * K, point[D];
+            for (i64 i = 0; i < K; i++) {
+                NAME(next_state)(mu + i * D, 0, Wa, da, Aa, D, K, i, point);
+                NAME(features_one)(coef + r * M * K, D, K, point, Ft + i * K, (REAL)floor_,
+                                   (REAL)exp_floor);
+            }
+            NAME(add_transposed)(dFa, Ft, K);
+            if (constrain)
+                for (i64 i = 0; i < K; i++)
+                    NAME(constrain_row)(Ft + i * K, K);
+            behind[pair] = 1;
+            stale[pair] = 0;
+            recomputed[pair] += 1;
+        }
+}
+
+/* Simple's transition matrices where stale (SimpleDynamics._refresh): constrained, F_a with
+ * section 3.3.2 into matrix_t and matrix; unconstrained, F_a^T copied into matrix_t where it
+ * is not yet kept in step by the updates (mirrored [R, A], then set). */
+EXPORT void NAME(simple_refresh)(i64 R, i64 A, i64 K, const REAL *F, u8 *stale, u8 *mirrored,
+                                 i64 *recomputed, i64 constrain, REAL *matrix, REAL *matrix_t)
+{
+    for (i64 pair = 0; pair < R * A; pair++) {
+        if (!stale[pair])
+            continue;
+        const REAL *Fa = F + pair * K * K;
+        REAL *Ft = matrix_t + pair * K * K;
+        if (constrain) {
+            for (i64 i = 0; i < K; i++) {
+                for (i64 j = 0; j < K; j++)
+                    Ft[i * K + j] = Fa[j * K + i];
+                NAME(constrain_row)(Ft + i * K, K);
+            }
+            NAME(transpose)(Ft, matrix + pair * K * K, K);
+        } else if (!mirrored[pair]) {
+            NAME(transpose)(Fa, Ft, K);
+            mirrored[pair] = 1;
+        }
+        stale[pair] = 0;
+        recomputed[pair] += 1;
+    }
+}
+
+/* --- planning ------------------------------------------------------------------------------- */
+
+/* DynaMG.put_features (Alg. 1 lines 15-17). */
+EXPORT void NAME(put_features)(i64 R, i64 K, REAL *queue, const REAL *phi, const REAL *delta,
+                               const u8 *active, double th1)
+{
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r])
+            continue;
+        REAL *q = queue + r * K;
+        const REAL *p = phi + r * K;
+        for (i64 i = 0; i < K; i++) {
+            REAL priority = delta[r] * p[i];
+            priority = priority < 0 ? -priority : priority;
+            if (p[i] > (REAL)th1 && !(priority <= q[i]))
+                q[i] = priority;
+        }
+    }
+}
+
+/* Whether some active run has a queued feature (DynaMG.plan asks for the matrices then). */
+EXPORT i64 NAME(any_queued)(i64 R, i64 K, const REAL *queue, const u8 *active)
+{
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r])
+            continue;
+        for (i64 i = 0; i < K; i++)
+            if (queue[r * K + i] > 0)
+                return 1;
+    }
+    return 0;
+}
+
+/* The backup of Alg. 1 line 22 at (j, a): delta = b_a[j] + gamma max_a' theta_a' . F_a e_j
+ * - theta_a[j], theta_a[j] += alpha delta; col = F_a e_j (a row of F^T). Returns delta. */
+static inline REAL NAME(backup)(REAL *th, const REAL *col, const REAL *br, i64 A, i64 K,
+                                i64 a, i64 j, REAL gamma, REAL alpha)
+{
+    REAL next = 0;
+    for (i64 b = 0; b < A; b++) {
+        REAL v = NAME(dot)(th + b * K, col, K);
+        next = (b == 0 || v > next) ? v : next;
+    }
+    REAL now = th[a * K + j];
+    REAL delta = br[a * K + j] + gamma * next - now;
+    th[a * K + j] = now + alpha * delta;
+    return delta;
+}
+
+/* DynaMG.plan in the sequential order (Alg. 1 lines 18-24): up to n_plan pops per active run.
+ * Ft [R, A, K(j), K(i)] (row (r, a, j) = F_a e_j) is the model's F^T; the popped rows F_a[i, :]
+ * come from F [R, A, K(i), K(j)] where given, else from Ft's columns (strided, slower).
+ * updates [R] counts the backups. */
+EXPORT void NAME(plan)(i64 R, i64 A, i64 K, REAL *theta, const REAL *F, const REAL *Ft,
+                       const REAL *b, REAL *queue, const u8 *active, i64 *updates, i64 n_plan,
+                       double th2, double gamma, double alpha, i64 threads)
+{
+    PARALLEL_RUNS(threads)
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r])
+            continue;
+        REAL *q = queue + r * K, *th = theta + r * A * K, F_i[K];
+        const REAL *br = b + r * A * K;
+        i64 best[K];
+        for (i64 pop = 0; pop < n_plan; pop++) {
+            i64 i = 0;                              /* lines 19-20: the first largest priority */
+            for (i64 k = 1; k < K; k++)
+                if (q[k] > q[i])
+                    i = k;
+            if (!(q[i] > 0))
+                break;                              /* empty: so are the pops left */
+            q[i] = 0;
+            /* F_a[i, j] = row[a * K * K + j * step]: F's row, or Ft's column */
+            const REAL *row = F ? F + (r * A * K + i) * K : Ft + r * A * K * K + i;
+            const i64 step = F ? 1 : K;
+            for (i64 j = 0; j < K; j++) {           /* eqs. 6-7: max_a F_a[i, j], first argmax */
+                F_i[j] = row[j * step];
+                best[j] = 0;
+            }
+            for (i64 a = 1; a < A; a++) {
+                const REAL *row_a = row + a * K * K;
+                for (i64 j = 0; j < K; j++)
+                    if (row_a[j * step] > F_i[j]) {
+                        F_i[j] = row_a[j * step];
+                        best[j] = a;
+                    }
+            }
+            for (i64 j = 0; j < K; j++) {           /* lines 21-24, j in increasing order */
+                if (j == i || !(F_i[j] > (REAL)th2))
+                    continue;
+                i64 a = best[j];
+                REAL delta = NAME(backup)(th, Ft + ((r * A + a) * K + j) * K, br, A, K, a, j,
+                                          (REAL)gamma, (REAL)alpha);
+                REAL priority = delta * F_i[j];
+                priority = priority < 0 ? -priority : priority;
+                if (!(priority <= q[j]))
+                    q[j] = priority;
+                updates[r] += 1;
+            }
+        }
+    }
+}
+
+/* DynaRandom.plan: at the drawn features j [R, n] (each run's own), for every action in
+ * increasing order, the backup of line 22. */
+EXPORT void NAME(random_backups)(i64 R, i64 A, i64 K, REAL *theta, const REAL *Ft,
+                                 const REAL *b, const i64 *j, i64 n, const u8 *active,
+                                 i64 *updates, double gamma, double alpha)
+{
+    for (i64 r = 0; r < R; r++) {
+        if (!active[r])
+            continue;
+        REAL *th = theta + r * A * K;
+        for (i64 t = 0; t < n; t++) {
+            i64 jj = j[r * n + t];
+            for (i64 a = 0; a < A; a++)
+                NAME(backup)(th, Ft + ((r * A + a) * K + jj) * K, b + r * A * K, A, K, a, jj,
+                             (REAL)gamma, (REAL)alpha);
+        }
+        updates[r] += n * A;
+    }
+}
+
+/* --- the episodes' records (experiments.control.Rollout.step) -------------------------------- */
+
+/* After a real step: every run's return grows by its reward and each active run's length by 1;
+ * an active run whose episode terminated or was truncated writes return, length and
+ * termination into its episode's slot of returns, lengths, terminations [R, E], starts its
+ * next episode, and stays active while it has episodes left and is not dropped. done [R] out;
+ * real_steps (one number) counts the active runs. Returns the episodes that ended. */
+EXPORT i64 NAME(record)(i64 R, i64 E, const REAL *reward, const u8 *terminated,
+                        const u8 *truncated, u8 *active, const u8 *dropped, i64 *episode,
+                        REAL *episode_return, i64 *episode_length, REAL *returns, i64 *lengths,
+                        u8 *terminations, i64 *real_steps, u8 *done)
+{
+    i64 ended = 0, live = 0;
+    for (i64 r = 0; r < R; r++) {
+        episode_return[r] += reward[r];
+        episode_length[r] += active[r];
+        live += active[r];
+        done[r] = (terminated[r] || truncated[r]) && active[r];
+        ended += done[r];
+    }
+    *real_steps += live;
+    if (!ended)
+        return 0;
+    for (i64 r = 0; r < R; r++) {
+        if (done[r]) {
+            i64 slot = r * E + (episode[r] < E - 1 ? episode[r] : E - 1);
+            returns[slot] = episode_return[r];
+            lengths[slot] = episode_length[r];
+            terminations[slot] = terminated[r];
+            episode_return[r] = 0;
+            episode_length[r] = 0;
+            episode[r] += 1;
+        }
+        active[r] = episode[r] < E && !dropped[r];
+    }
+    return ended;
+}

@@ -1,0 +1,282 @@
+"""The compiled kernels (``mixfs_torch.kernels``) against the torch path, their reference.
+
+The kernels are not bit for bit the torch code (their own ``exp``, one division per
+normalisation, sums in their own order), so the two are held to 1e-12 on every learned tensor:
+on random problems, after a fixed sequence of real transitions, and along short jobs of every
+model and planner. The maze's kernel keeps its reference's arithmetic and is checked bit for bit.
+"""
+
+from __future__ import annotations
+
+import copy
+import ctypes
+import logging
+import math
+import pickle
+
+import pytest
+import torch
+from helpers import compose, rollout
+
+from mixfs_torch import kernels
+from mixfs_torch.experiments.control import train
+from mixfs_torch.models import DynamicsModel, MixFS
+from mixfs_torch.models.base import Transition
+
+KERNELS = kernels.load(torch.float64)
+pytestmark = pytest.mark.skipif(KERNELS is None, reason="no C compiler builds the kernels")
+
+AGENTS = ["q0", "dyna_simple", "dyna_mixfs", "dyna_mixfs3", "dyna_random_mixfs",
+          "dyna_random_simple"]
+#: the same agents with the models' other constraint setting (Simple constrained, MixFS not)
+VARIANTS = [("dyna_simple", "model.constrain=true"), ("dyna_mixfs", "model.constrain=false"),
+            ("dyna_mixfs3", "model.constrain=false")]
+TOL = 1e-12
+
+
+def learned(module: torch.nn.Module) -> dict[str, torch.Tensor]:
+    """Every floating tensor a module holds (parameters, buffers, caches), by name."""
+    return {name: t for name, t in [*module.named_parameters(), *module.named_buffers()]
+            if t.is_floating_point()}
+
+
+def assert_close(a: torch.nn.Module, b: torch.nn.Module, tol: float = TOL) -> None:
+    for module in (*a.modules(), *b.modules()):
+        if isinstance(module, DynamicsModel):
+            module.transition_matrix()  # F made current (a compiled refresh writes F^T alone)
+    ta, tb = learned(a), learned(b)
+    assert ta.keys() == tb.keys()
+    for name in ta:
+        gap = (ta[name] - tb[name]).abs().max().item() if ta[name].numel() else 0.0
+        assert gap <= tol, f"{name}: the two paths differ by {gap:.3g}"
+
+
+def torch_twin(part):
+    """A deep copy of ``part`` that steps by the torch path."""
+    twin = copy.deepcopy(part)
+    kernels.attach(twin, kernels=None)
+    return twin
+
+
+def job_cfg(agent: str, *extra: str, runs: int = 3, episodes: int = 4, **values):
+    return compose("navigate", f"agent={agent}", *extra, runs=runs, episodes=episodes,
+                   tensorboard=False, **values)
+
+
+# --- the exp of the kernels ---------------------------------------------------------------------
+
+def test_exp_below_zero_is_within_two_ulp_of_the_libm_exp():
+    fn = ctypes.CDLL(str(kernels.build())).exp_below_zero_f64
+    fn.argtypes, fn.restype = [ctypes.c_double], ctypes.c_double
+    g = torch.Generator().manual_seed(0)
+    xs = [0.0, -1e-300, -0.5 * math.log(2), -708.0, -707.99,
+          *(-708.0 * torch.rand(3000, generator=g, dtype=torch.float64)).tolist(),
+          *(-torch.rand(1000, generator=g, dtype=torch.float64)).tolist()]
+    for x in xs:
+        exact = math.exp(x)
+        assert abs(fn(x) - exact) <= 2 * math.ulp(exact), x
+
+
+# --- each kernel on random problems ------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_features_agree_with_the_torch_ngnet(seed):
+    cfg = job_cfg("q0", f"seed={seed}", runs=4)
+    features = rollout(cfg).features
+    reference = torch_twin(features)
+    g = torch.Generator().manual_seed(seed)
+    x = torch.rand(4, 7, 2, generator=g, dtype=torch.float64) * 1.4 - 0.2  # also outside
+    assert features.kernels is KERNELS and reference.kernels is None
+    got, want = features(x), reference(x)
+    assert got.shape == want.shape == (4, 7, features.n_units)
+    assert (got - want).abs().max() <= TOL
+    torch.testing.assert_close(got.sum(-1), torch.ones(4, 7, dtype=torch.float64))
+
+
+def recorded_transitions(cfg, steps: int) -> list[Transition]:
+    """The first ``steps`` transitions of ``cfg``'s job on the torch path, as its learner saw
+    them (cloned): a fixed sequence to feed to fresh learners."""
+    ro = rollout(cfg.copy())
+    kernels.attach(ro.task, ro.features, ro.agent, ro, kernels=None)
+    seen, learn = [], ro.agent.learn
+
+    def keep(tr: Transition):
+        seen.append(Transition(**{k: v.clone() for k, v in vars(tr).items()}))
+        return learn(tr)
+
+    ro.agent.learn = keep
+    for _ in range(steps):
+        ro.step()
+    return seen
+
+
+@pytest.mark.parametrize("agent, extra", [*[(a, "seed=3") for a in AGENTS], *VARIANTS])
+def test_a_fixed_sequence_of_transitions_gives_the_same_learner(agent, extra):
+    """A job's first 400 transitions, the same for both paths, into fresh learners (Q, the
+    model, the reward model, the planner's queue): every tensor within 1e-12 at the end, and
+    Q's TD errors at every step."""
+    cfg = job_cfg(agent, extra, runs=5, episodes=100)
+    sequence = recorded_transitions(cfg, 400)
+    compiled = rollout(cfg).agent
+    reference = rollout(job_cfg(agent, extra, runs=5, episodes=100, kernels="torch")).agent
+    assert compiled.q.kernels is KERNELS and reference.q.kernels is None
+    with torch.inference_mode():
+        for step, tr in enumerate(sequence):
+            delta = compiled.learn(tr), reference.learn(tr)
+            assert (delta[0] - delta[1]).abs().max() <= TOL, step
+    assert_close(compiled, reference)
+    if compiled.plans:
+        for transposed in (False, True):
+            gap = (compiled.model.transition_matrix(transposed=transposed)
+                   - reference.model.transition_matrix(transposed=transposed)).abs().max()
+            assert gap <= TOL
+        assert torch.equal(compiled.model.recomputed, reference.model.recomputed)
+        assert torch.equal(compiled.planner.updates, reference.planner.updates)
+        assert int(compiled.planner.updates.sum()) > 0  # the planner did plan
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_the_planner_agrees_on_a_random_problem(seed):
+    """Random theta, reward model and queue over a learned model: one ``plan`` of each path
+    leaves the same theta, queue and backup counts."""
+    ro = rollout(job_cfg("dyna_mixfs", f"seed={seed}", runs=6))
+    for _ in range(30):
+        ro.step()
+    g = torch.Generator().manual_seed(seed)
+    agent = ro.agent
+    with torch.no_grad():
+        agent.q.theta.copy_(torch.randn(agent.q.theta.shape, generator=g, dtype=torch.float64))
+        agent.reward.b.copy_(torch.randn(agent.reward.b.shape, generator=g, dtype=torch.float64))
+        queue = torch.rand(agent.planner.queue.shape, generator=g, dtype=torch.float64)
+        agent.planner.queue.copy_(torch.where(queue > 0.6, queue, 0.0))
+    active = torch.tensor([True, False, True, True, False, True])
+    twin, before = torch_twin(agent), agent.planner.updates.clone()
+    for a in (agent, twin):
+        a.planner.plan(a.q.theta, a.model.transition_matrix, a.reward.b, active)
+    assert_close(agent, twin)
+    assert torch.equal(agent.planner.updates, twin.planner.updates)
+    assert torch.equal(agent.planner.queue == 0, twin.planner.queue == 0)
+    backups = agent.planner.updates - before
+    assert (backups[~active] == 0).all() and (backups[active] > 0).all()  # who waits, waits
+
+
+def test_the_maze_kernel_is_its_reference_bit_for_bit():
+    """The maze's kernel keeps the reference's arithmetic: positions, rewards and endings
+    equal exactly, over random actions in every map, including runs that wait."""
+    for where in ("env.map=wall", "env.map=open",
+                  "env.walls=[[0.2,0.45,0.8,0.45],[0.6,0.05,0.6,0.3],[0.3,0.6,0.3,0.95]]"):
+        ro = rollout(job_cfg("q0", where, runs=8))
+        task, twin = ro.task, torch_twin(ro.task)
+        assert task.kernels is KERNELS and twin.kernels is None
+        g = torch.Generator().manual_seed(5)
+        for _ in range(300):
+            action = torch.randint(4, (8,), generator=g)
+            active = torch.rand(8, generator=g) < 0.8
+            got, want = task.step(action, active), twin.step(action, active)
+            for a, b in zip(got, want, strict=True):
+                assert torch.equal(a, b)
+            assert torch.equal(task.t, twin.t)
+            done = got[2] | got[3]
+            task.reset(done), twin.reset(done)
+
+
+# --- whole jobs ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("agent, extra", [*[(a, "seed=0") for a in AGENTS], *VARIANTS])
+def test_a_short_job_agrees_with_the_torch_path(agent, extra):
+    """Both paths of one job, stepped together: the same actions and episodes at every step,
+    and the learner within 1e-12 at the end."""
+    compiled = rollout(job_cfg(agent, extra))
+    reference = rollout(job_cfg(agent, extra, kernels="torch"))
+    assert reference.kernels is None and compiled.kernels is KERNELS
+    steps = 0
+    while not compiled.finished:
+        done = compiled.step(), reference.step()
+        assert torch.equal(*done) and torch.equal(compiled.x, reference.x), steps
+        steps += 1
+    assert reference.finished
+    assert torch.equal(compiled.lengths, reference.lengths)
+    assert (compiled.returns - reference.returns).abs().max() <= TOL
+    assert int(compiled.real_steps) == int(reference.real_steps)
+    assert_close(compiled.agent, reference.agent)
+
+
+def test_a_finished_run_costs_nothing_and_changes_nothing():
+    """The job's tail: a run that has finished its episodes is skipped by every kernel, so
+    its learner stays as it was, and the others step on as they would without it."""
+    ro = rollout(job_cfg("dyna_mixfs", runs=3, episodes=50))
+    while bool(ro.active.all()):
+        ro.step()
+    gone = int((~ro.active).nonzero()[0])
+    frozen = {name: t[gone].clone() for name, t in learned(ro.agent).items()
+              if t.dim() and t.shape[0] == 3}
+    while not ro.finished:
+        ro.step()
+    for name, t in frozen.items():
+        assert torch.equal(learned(ro.agent)[name][gone], t), name
+
+
+def test_runs_of_a_batch_equal_the_same_runs_alone():
+    """Run by run, a batched job (its finished runs skipped) equals each run as a job of its
+    own (``first_run`` picks its seeds), with no tail at all."""
+    batch = train(job_cfg("dyna_mixfs", runs=3, episodes=6))
+    for r in range(3):
+        alone = train(job_cfg("dyna_mixfs", f"first_run={r}", runs=1, episodes=6))
+        assert alone["lengths"][0] == batch["lengths"][r]
+        assert alone["returns"][0] == pytest.approx(batch["returns"][r], abs=TOL)
+
+
+# --- the fallback and the plumbing ---------------------------------------------------------------
+
+def test_without_a_compiler_the_job_says_so_and_runs_the_torch_path(tmp_path, monkeypatch,
+                                                                   caplog):
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setenv("MIXFS_TORCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(kernels, "_loaded", {})
+    monkeypatch.setattr(kernels, "_said", set())
+    with caplog.at_level(logging.WARNING, logger="mixfs_torch.kernels"):
+        assert kernels.load(torch.float64) is None
+        ro = rollout(job_cfg("dyna_mixfs"))
+        kernels.load(torch.float64)
+    said = [r.getMessage() for r in caplog.records if "could not be built" in r.getMessage()]
+    assert len(said) == 1 and "no C compiler" in said[0] and "kernels=torch" in said[0]
+    assert ro.kernels is None and ro.agent.model.kernels is None
+    fallback = train(job_cfg("dyna_mixfs"))
+    assert fallback["lengths"] == train(job_cfg("dyna_mixfs", kernels="torch"))["lengths"]
+    assert not list((tmp_path / "cache").glob("*.so"))
+
+
+def test_attach_refuses_another_dtype_and_skips_a_changed_model():
+    ro = rollout(job_cfg("dyna_mixfs"))
+    f32 = kernels.load(torch.float32)
+    with pytest.raises(ValueError, match="float64"):
+        kernels.attach(ro.agent, kernels=f32)
+
+    class Tweaked(MixFS):  # other equations than the kernels know
+        def _transition_columns(self, runs, actions):
+            return super()._transition_columns(runs, actions)
+
+    model = Tweaked(ro.features, 4, 0.1)
+    kernels.attach(model, kernels=KERNELS)
+    assert model.kernels is None and not model.takes_kernels()
+
+
+def test_a_module_with_kernels_copies_and_pickles():
+    ro = rollout(job_cfg("dyna_mixfs"))
+    for copied in (copy.deepcopy(ro.agent), pickle.loads(pickle.dumps(ro.agent))):
+        assert copied.model.kernels is KERNELS
+        assert_close(copied, ro.agent, tol=0.0)
+
+
+def test_the_untransposed_matrix_follows_a_compiled_refresh():
+    """The compiled refresh writes F^T only; F, asked for, is its transpose."""
+    ro = rollout(job_cfg("dyna_mixfs"))
+    for _ in range(20):
+        ro.step()
+    model = ro.agent.model
+    model.forget_cache()
+    Ft = model.transition_matrix(transposed=True).clone()
+    assert bool(model._behind.all())
+    assert torch.equal(model.transition_matrix(), Ft.transpose(-1, -2))
+    assert torch.equal(model.transition_matrix(action=2), Ft[:, 2].transpose(-1, -2))
+    assert not bool(model._behind.any())

@@ -88,16 +88,20 @@ class Counter:
         return {"status": status, "dropped_runs": dropped_runs}
 
 
-@pytest.mark.parametrize("bad, every, replayed", [
-    (23, 10, [21, 22, 23]),  # found at the look of step 25, the job's end
-    (7, 100, range(1, 8)),  # found at the end, replayed from the start
-    (20, 10, range(11, 21)),  # found at its own step, which the guard cannot know: replayed
-    (5, 1, []),  # a look every step: found where it happened, nothing to replay
+@pytest.mark.parametrize("bad, every, keep_every, replayed", [
+    (23, 10, 10, [21, 22, 23]),  # found at the look of step 25, the job's end
+    (23, 10, 20, [21, 22, 23]),  # the copy of step 20 (the one of step 10 was not made)
+    (23, 10, None, range(1, 24)),  # copies every 80 steps: the one of the start
+    (7, 100, None, range(1, 8)),  # found at the end, replayed from the start
+    (20, 10, 10, range(11, 21)),  # found at its own step, which the guard cannot know: replayed
+    (20, 10, None, range(1, 21)),
+    (5, 1, 1, []),  # a look and a copy every step: found where it happened, nothing to replay
+    (5, 1, None, range(1, 6)),  # a look every step, the copy of the start
 ])
-def test_the_guard_goes_back_and_names_the_exact_step(bad, every, replayed):
+def test_the_guard_goes_back_and_names_the_exact_step(bad, every, keep_every, replayed):
     run, seen = Counter(total=25, bad=bad), Recorder()
     with pytest.raises(H.NonFiniteError, match=f"at batched step {bad} "):
-        Loop(run, [seen], H.NumericalGuard(every, "stop")).fit()
+        Loop(run, [seen], H.NumericalGuard(every, "stop", keep_every)).fit()
     # the steps up to the look that found it, then the replay from the last finite state
     looked = -(-bad // every) * every if bad % every else bad
     looked = min(looked, 25)

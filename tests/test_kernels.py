@@ -110,16 +110,23 @@ def recorded_transitions(cfg, steps: int) -> list[Transition]:
     return seen
 
 
+@pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("agent, extra", [*[(a, "seed=3") for a in AGENTS], *VARIANTS])
-def test_a_fixed_sequence_of_transitions_gives_the_same_learner(agent, extra):
+def test_a_fixed_sequence_of_transitions_gives_the_same_learner(agent, extra, fused):
     """A job's first 400 transitions, the same for both paths, into fresh learners (Q, the
     model, the reward model, the planner's queue): every tensor within 1e-12 at the end, and
-    Q's TD errors at every step."""
+    Q's TD errors at every step. The compiled learner learns in one call (``fused``, where
+    its parts allow: Dyna-MG with Simple, MixFS or MixFS3) or part by part."""
     cfg = job_cfg(agent, extra, runs=5, episodes=100)
     sequence = recorded_transitions(cfg, 400)
     compiled = rollout(cfg).agent
     reference = rollout(job_cfg(agent, extra, runs=5, episodes=100, kernels="torch")).agent
     assert compiled.q.kernels is KERNELS and reference.q.kernels is None
+    if not fused:
+        compiled.kernels = None
+    assert compiled.fused() is (fused and agent.startswith("dyna_mixfs") or
+                                fused and agent == "dyna_simple")
+    assert not reference.fused()
     with torch.inference_mode():
         for step, tr in enumerate(sequence):
             delta = compiled.learn(tr), reference.learn(tr)

@@ -1,25 +1,58 @@
-"""Where a navigation step's time goes: wall time per batched step of each part, for one agent.
+"""Where a navigation step's time goes, and how far each part is from this core's floor.
 
     python tools/profile_step.py                          # Dyna-MG(Simple), 25 runs x 300 episodes
-    python tools/profile_step.py --agent dyna_mixfs --episodes 100
+    python tools/profile_step.py --agent dyna_mixfs --episodes 100 --kernels torch
     python tools/profile_step.py --exp                    # also: exp of near and of far arguments
+    python tools/profile_step.py --account                # the README's account, R = 1, 25, 200
 
 Each part is timed where it is called (a part called inside another, like the transition
-matrix inside the planner, counts in both). The numerical guard runs every ``GUARD_EVERY``
+matrix inside the planner, counts in both), each by its own kernel: a job's compiled learn runs
+them as one call, a little faster. The numerical guard runs every ``GUARD_EVERY``
 steps (``guard_every``), as in a job. Timings on a shared machine vary by 10 to 20%; compare parts
 of one run.
+
+``--account`` prints, per agent and number of runs, each part's arithmetic per run-step (flops,
+exps, bytes), the time it would take at this core's measured peaks (a large float64 matmul, a
+large ``exp``, a large copy; the larger of the compute and the memory time) and the time it
+takes on the compiled path.
 """
 
 from __future__ import annotations
 
 import argparse
 import collections
+import contextlib
 import functools
 import time
 import timeit
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+@contextlib.contextmanager
+def timed(parts: list[tuple[type, str]]):
+    """Wall time spent in each ``(class, method)`` while the block runs: ``{"Class.method": s}``."""
+    spent: dict[str, float] = collections.defaultdict(float)
+    originals = []
+    for cls, name in parts:
+        original = cls.__dict__[name]
+        originals.append((cls, name, original))
+
+        @functools.wraps(original)
+        def wrapper(*args, _f=original, _key=f"{cls.__name__}.{name}", **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return _f(*args, **kwargs)
+            finally:
+                spent[_key] += time.perf_counter() - t0
+
+        setattr(cls, name, wrapper)
+    try:
+        yield spent
+    finally:
+        for cls, name, original in originals:
+            setattr(cls, name, original)
 
 
 def profile(agent: str, episodes: int, runs: int, kernels: str = "compiled") -> None:
@@ -33,39 +66,22 @@ def profile(agent: str, episodes: int, runs: int, kernels: str = "compiled") -> 
     from mixfs_torch.models import DynamicsModel, MixFS, RewardModel, SimpleDynamics
 
     torch.set_num_threads(1)
-    spent: dict[str, float] = collections.defaultdict(float)
     parts = [(DynaMG, "plan"), (DynaMG, "_sweep_sequential"), (DynaMG, "put_features"),
              (DynamicsModel, "transition_matrix"), (SimpleDynamics, "update"), (MixFS, "update"),
              (RewardModel, "update"), (LinearQ, "update"), (LinearQ, "act"), (NGnet, "forward"),
              (BatchedMaze2D, "step"), (Rollout, "nonfinite")]
-    originals = []
-    for cls, name in parts:
-        original = getattr(cls, name)
-        originals.append((cls, name, original))
-
-        @functools.wraps(original)
-        def timed(*args, _f=original, _key=f"{cls.__name__}.{name}", **kwargs):
-            t0 = time.perf_counter()
-            try:
-                return _f(*args, **kwargs)
-            finally:
-                spent[_key] += time.perf_counter() - t0
-
-        setattr(cls, name, timed)
-    try:
+    with timed(parts) as spent:
         with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
             cfg = compose("navigate", overrides=[f"agent={agent}", f"episodes={episodes}",
                                                  f"runs={runs}", f"kernels={kernels}"])
         nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
+        nav.agent.kernels = None  # each part by its own kernel (or torch), so that each is timed
         t0 = time.perf_counter()
         while not nav.finished:
             nav.step()
             if nav.steps % cfg.guard_every == 0:
                 nav.nonfinite()
         total = time.perf_counter() - t0
-    finally:
-        for cls, name, original in originals:
-            setattr(cls, name, original)
     print(f"{agent}, {runs} runs x {episodes} episodes: {total:.2f} s, {nav.steps} batched "
           f"steps, {total / nav.steps * 1e3:.3f} ms per step")
     print("| part | s | us per step |")
@@ -73,6 +89,175 @@ def profile(agent: str, episodes: int, runs: int, kernels: str = "compiled") -> 
     for key, seconds in sorted(spent.items(), key=lambda kv: -kv[1]):
         if seconds:
             print(f"| {key} | {seconds:.2f} | {seconds / nav.steps * 1e6:.0f} |")
+
+
+# --- the account: each part's arithmetic, its floor at the core's peak, and its time -----------
+
+def measure_peaks(size: int = 1024, n_exp: int = 4_000_000) -> dict[str, float]:
+    """This core's peaks (one thread, float64): a ``size`` x ``size`` matmul's flop/s, a large
+    ``exp``'s exps/s (arguments in [-700, 0], NGnet's range) and a large copy's bytes/s."""
+    import torch
+
+    torch.set_num_threads(1)
+    a, b = torch.randn(size, size, dtype=torch.float64), torch.randn(size, size,
+                                                                     dtype=torch.float64)
+    x = torch.rand(n_exp, dtype=torch.float64) * -700.0
+    big, small = torch.rand(16_000_000, dtype=torch.float64), torch.rand(250_000,
+                                                                         dtype=torch.float64)
+    out, out_small = torch.empty_like(big), torch.empty_like(small)
+
+    def best(fn, number: int) -> float:
+        fn()
+        return min(timeit.repeat(fn, number=number, repeat=5)) / number
+
+    return {"flops": 2 * size ** 3 / best(lambda: a @ b, 3),
+            "exps": n_exp / best(x.exp, 5),
+            "bytes": 2 * 8 * big.numel() / best(lambda: out.copy_(big), 3),
+            "bytes_cached": 2 * 8 * small.numel() / best(lambda: out_small.copy_(small), 200)}
+
+
+def cache_bytes() -> int:
+    """The last-level cache's size (32 MiB where the system does not say)."""
+    sizes = []
+    for index in Path("/sys/devices/system/cpu/cpu0/cache").glob("index*"):
+        try:
+            text = (index / "size").read_text().strip()
+        except OSError:
+            continue
+        units = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+        sizes.append(int(text[:-1]) * units[text[-1]] if text[-1] in units else int(text))
+    return max(sizes, default=32 << 20)
+
+
+def arithmetic(part: str, cfg, counts: dict[str, float]) -> tuple[float, float, float]:
+    """``(flops, exps, bytes)`` per run-step of ``part``: the equations' operations (a compare
+    counts as a flop) and the distinct float64 data they read or write, from the sizes (``K``
+    units, ``A`` actions, ``D`` state dimensions, ``M = D^2 + D + 1`` monomials) and the job's
+    counts per run-step (``pairs`` refreshed, ``pops``, ``backups``)."""
+    k, a, d = counts["K"], counts["A"], counts["D"]
+    m, w = d * d + d + 1, counts["walls"]
+    feature = (2 * m * k + 4 * k, k, 8 * (m * k + k + d))  # one state's NGnet features
+    model = cfg.model.get("_target_", "").rsplit(".", 1)[-1] if "model" in cfg else ""
+    constrain = bool(cfg.model.get("constrain", False)) if "model" in cfg else False
+    if part == "features":
+        return feature
+    if part == "Q and reward model":  # act (softmax over A), TD update, reward model update
+        return (2 * a * k + 3 * a + 2 * a * k + 4 * k + 4 * k, a, 8 * (2 * a * k + 6 * k))
+    if part == "model update":
+        if model.startswith("MixFS"):  # eq. 9's prediction (its own features), 2 steps of Alg. 2
+            return (4 * k * k + 4 * d * k + feature[0], k,
+                    8 * (2 * k * k + 2 * d * k) + feature[2])
+        mirror = 0 if constrain else 2 * k * k  # unconstrained, F^T is kept in step
+        return (4 * k * k + k, 0, 8 * (2 * k * k + mirror))
+    if part == "transition-matrix refresh":
+        pairs = counts["pairs"]
+        if model.startswith("MixFS"):  # K columns of features, dF added, section 3.3.2
+            per = (k * (feature[0] + 2 * d) + k * k + (3 * k * k if constrain else 0),
+                   k * k, 8 * (2 * k * k + d * k) + feature[2])
+        else:
+            per = (3 * k * k, 0, 8 * 3 * k * k) if constrain else (0, 0, 8 * 2 * k * k)
+        return tuple(pairs * v for v in per)
+    if part == "pops and sweep":
+        pops, backups = counts["pops"], counts["backups"]
+        return (pops * (k + a * k) + backups * (2 * a * k + a + 4), 0,
+                8 * (pops * (k + a * k) + backups * (k + 2)))
+    if part == "queue puts":
+        return (3 * k, 0, 8 * 2 * k)
+    if part == "maze":  # per sub-step: the move against every wall, the area and goal tests
+        return (counts["substeps"] * (20 * w + 12), 0, 8 * (2 + 11 * w))
+    return (0.0, 0.0, 0.0)
+
+
+#: the account's rows: each part and the wrapped methods whose time it is
+ROWS = {"features": ["NGnet.forward"],
+        "Q and reward model": ["LinearQ.act", "LinearQ.update", "RewardModel.update"],
+        "model update": ["SimpleDynamics.update", "MixFS.update"],
+        "transition-matrix refresh": ["DynamicsModel.transition_matrix"],
+        "pops and sweep": ["DynaMG.plan", "DynaRandom.plan"],
+        "queue puts": ["DynaMG.put_features"],
+        "maze": ["BatchedMaze2D.step"]}
+
+
+def account(agent: str, runs: int, episodes: int, peaks: dict[str, float]) -> None:
+    """The README's account of one agent at ``runs`` runs, on the compiled path."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from mixfs_torch import kernels
+    from mixfs_torch.agent import DynaMG, DynaRandom, LinearQ
+    from mixfs_torch.envs.maze2d import BatchedMaze2D
+    from mixfs_torch.experiments.control import rollout_from_config
+    from mixfs_torch.features import NGnet
+    from mixfs_torch.models import DynamicsModel, MixFS, RewardModel, SimpleDynamics
+
+    torch.set_num_threads(1)
+    parts = [(DynaMG, "plan"), (DynaRandom, "plan"), (DynaMG, "put_features"),
+             (DynamicsModel, "transition_matrix"), (SimpleDynamics, "update"), (MixFS, "update"),
+             (RewardModel, "update"), (LinearQ, "update"), (LinearQ, "act"), (NGnet, "forward"),
+             (BatchedMaze2D, "step")]
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("navigate", overrides=[f"agent={agent}", f"episodes={episodes}",
+                                             f"runs={runs}"])
+    nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
+    nav.agent.kernels = None  # each part by its own kernel, so that each is timed
+    pops = torch.zeros(runs, dtype=torch.long)
+    plan = kernels.Kernels.plan
+    with timed(parts) as spent:
+        kernels.Kernels.plan = functools.partialmethod(plan, pops=pops)
+        try:
+            t0 = time.perf_counter()
+            while not nav.finished:
+                nav.step()
+                if nav.steps % cfg.guard_every == 0:
+                    nav.nonfinite()
+            total = time.perf_counter() - t0
+        finally:
+            kernels.Kernels.plan = plan
+    run_steps = int(nav.real_steps)
+    fused = rollout_from_config(cfg, torch.device("cpu"), torch.float64)  # as a job steps
+    t0 = time.perf_counter()
+    while not fused.finished:
+        fused.step()
+        if fused.steps % cfg.guard_every == 0:
+            fused.nonfinite()
+    total_fused = time.perf_counter() - t0
+    agent_ = nav.agent
+    state = sum(t.numel() * t.element_size() for t in [*agent_.parameters(), *agent_.buffers()])
+    in_cache = state <= cache_bytes()
+    bandwidth = peaks["bytes_cached" if in_cache else "bytes"]
+    counts = {"K": nav.features.n_units, "A": nav.task.n_actions, "D": nav.x.shape[1],
+              "walls": len(nav.task.task.walls), "substeps": nav.task.task.n_substeps,
+              "pairs": (int(agent_.model.recomputed.sum()) / run_steps) if agent_.plans else 0,
+              "pops": int(pops.sum()) / run_steps,
+              "backups": (int(agent_.planner.updates.sum()) / run_steps) if agent_.plans else 0}
+    nested = spent.get("DynamicsModel.transition_matrix", 0.0)
+    print(f"\n{agent}, R = {runs} ({episodes} episodes, {run_steps:,} run-steps, "
+          f"{nav.steps:,} batched steps, {total:.2f} s; per run-step: {counts['pairs']:.2f} "
+          f"matrices refreshed, {counts['pops']:.2f} pops, {counts['backups']:.2f} backups; "
+          f"learner {state / 2 ** 20:.1f} MiB, {'in' if in_cache else 'beyond'} the cache)")
+    print("| part | flops | exps | bytes | floor (us) | measured (us) | measured / floor |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+    accounted = 0.0
+    for row, keys in ROWS.items():
+        seconds = sum(spent.get(key, 0.0) for key in keys)
+        if row == "pops and sweep":
+            seconds -= nested  # the refresh the planner asks for is its own row
+        if seconds <= 0:
+            continue
+        accounted += seconds
+        flops, exps, nbytes = arithmetic(row, cfg, counts)
+        floor = max(flops / peaks["flops"] + exps / peaks["exps"], nbytes / bandwidth)
+        us = seconds / run_steps * 1e6
+        ratio = f"{us / (floor * 1e6):.1f}x" if floor else "-"
+        print(f"| {row} | {flops:,.0f} | {exps:,.0f} | {nbytes:,.0f} | {floor * 1e6:.3f} | "
+              f"{us:.3f} | {ratio} |")
+    rest = (total - accounted) / run_steps * 1e6
+    print(f"| bookkeeping (the loop, records, random streams, guard, Python) | - | - | - | - | "
+          f"{rest:.3f} | - |")
+    print(f"| **step, part by part** | | | | | **{total / run_steps * 1e6:.3f}** | |")
+    if total_fused != total:
+        print(f"| **step, as a job runs** (the learn fused where it can be) | | | | | "
+              f"**{total_fused / int(fused.real_steps) * 1e6:.3f}** | |")
 
 
 def exp_paths() -> None:
@@ -97,7 +282,23 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--runs", type=int, default=25)
     parser.add_argument("--kernels", default="compiled", help="compiled | torch")
     parser.add_argument("--exp", action="store_true", help="also time exp by argument range")
+    parser.add_argument("--account", action="store_true",
+                        help="the account per agent and number of runs instead")
+    parser.add_argument("--agents", nargs="+", default=["q0", "dyna_simple", "dyna_mixfs",
+                                                        "dyna_mixfs3", "dyna_random_mixfs"])
+    parser.add_argument("--sizes", nargs="+", type=int, default=[1, 25, 200],
+                        help="the numbers of runs of the account")
     args = parser.parse_args(argv)
+    if args.account:
+        peaks = measure_peaks()
+        print(f"peaks of one core: {peaks['flops'] / 1e9:.1f} GFLOP/s (float64 matmul), "
+              f"{peaks['exps'] / 1e9:.2f} G exp/s (float64), {peaks['bytes'] / 1e9:.1f} GB/s "
+              f"(a 128 MB copy), {peaks['bytes_cached'] / 1e9:.1f} GB/s (a 2 MB copy, in the "
+              f"cache); last-level cache {cache_bytes() / 2 ** 20:.0f} MiB")
+        for agent in args.agents:
+            for runs in args.sizes:
+                account(agent, runs, args.episodes, peaks)
+        return
     profile(args.agent, args.episodes, args.runs, args.kernels)
     if args.exp:
         exp_paths()

@@ -7,8 +7,11 @@ from torch import nn
 
 from mixfs_torch.agent.dyna_mg import DynaMG
 from mixfs_torch.agent.q import LinearQ
+from mixfs_torch.choices import PlanOrder, UpdateRule
 from mixfs_torch.models.base import DynamicsModel, Transition
+from mixfs_torch.models.mixfs import MixFS
 from mixfs_torch.models.reward import RewardModel
+from mixfs_torch.models.simple import SimpleDynamics
 
 
 class DynaAgent(nn.Module):
@@ -32,6 +35,7 @@ class DynaAgent(nn.Module):
                                  ("_job_feature_sq", True), ("_job_state", True),
                                  ("_job_steps", True)):
             self.register_buffer(name, torch.zeros(runs, **like), persistent=persistent)
+        self.kernels = None  # the compiled learn, where every part has kernels (fused())
 
     @property
     def plans(self) -> bool:
@@ -83,6 +87,8 @@ class DynaAgent(nn.Module):
 
         ``tr.phi_next`` is the learning target: zero where the episode terminated.
         """
+        if self.fused():
+            return self._learn_fused(tr)
         delta = self.q.update(tr.phi, tr.action, tr.reward, tr.phi_next, tr.active)
         if self.plans:
             errors = self.model.update(tr)
@@ -98,3 +104,47 @@ class DynaAgent(nn.Module):
             self.planner.plan(self.q.theta, self.model.transition_matrix, self.reward.b,
                               tr.active)
         return delta
+
+    def fused(self) -> bool:
+        """Whether ``learn`` is one compiled call: Q, the model (Simple, or MixFS / MixFS3 by
+        the two-step rule), the reward model and Dyna-MG's sequential planner all compiled,
+        and none of the methods the call stands for replaced (a subclass's, or a wrapper set
+        on the class or the object, is called as it is). Otherwise each part takes its own
+        path."""
+        if self.kernels is None or not self.plans:
+            return False
+        q, model, reward, planner = self.q, self.model, self.reward, self.planner
+        return (q.kernels is not None and reward.kernels is not None
+                and model.kernels is not None and planner.kernels is not None
+                and type(planner) is DynaMG and planner.order is PlanOrder.sequential
+                and (isinstance(model, SimpleDynamics)
+                     or (isinstance(model, MixFS) and model.update_rule is UpdateRule.two_step))
+                and _as_defined(q, LinearQ, "update") and _as_defined(reward, RewardModel, "update")
+                and _as_defined(model, SimpleDynamics if isinstance(model, SimpleDynamics)
+                                else MixFS, "update")
+                and _as_defined(planner, DynaMG, "put_features", "plan"))
+
+    def _learn_fused(self, tr: Transition) -> torch.Tensor:
+        """``learn`` as ``mixfs_torch.kernels``' ``dyna_learn``: the same parts in the same
+        order, with no Python between them."""
+        q, model, reward, planner = self.q, self.model, self.reward, self.planner
+        return self.kernels.dyna_learn(
+            tr, q=(q.theta, q.alpha, q.gamma), reward=(reward.b, reward.alpha),
+            model=model.compiled_state(),
+            planner=(planner.queue, planner.updates, planner.n_plan, planner.th1, planner.th2,
+                     planner.gamma, planner.alpha),
+            sums=(self._feature_sq, self._feature_steps, self._job_feature_sq, self._job_steps,
+                  self._job_state))
+
+
+#: the methods the fused learn stands for, as this package defines them
+_DEFINED = {(cls, name): cls.__dict__[name] for cls, names in (
+    (LinearQ, ("update",)), (RewardModel, ("update",)), (SimpleDynamics, ("update",)),
+    (MixFS, ("update",)), (DynaMG, ("put_features", "plan"))) for name in names}
+
+
+def _as_defined(part: nn.Module, cls: type, *names: str) -> bool:
+    """Whether ``part``'s methods ``names`` are those ``cls`` defines here, not replaced on its
+    class or on the object itself."""
+    return all(getattr(type(part), name) is _DEFINED[cls, name] and name not in vars(part)
+               for name in names)

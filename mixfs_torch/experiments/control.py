@@ -183,14 +183,18 @@ class Rollout:
                                     x_next=x_next, phi_next=target, active=active))
         self.steps += 1
         if self.kernels is not None:
-            done, self.ended = self.kernels.record(
+            fixed = self._fixed_start  # then the kernel gives the new episodes their features
+            done, self.ended, slowest = self.kernels.record(
                 reward, terminated, truncated, self.active, self.dropped, self.episode,
                 self.episode_return, self.episode_length, self.returns, self.lengths,
-                self.terminations, self.real_steps)
+                self.terminations, self.real_steps, phi_next if fixed else None,
+                self._phi_start if fixed else None)
             if self.ended:
                 self.episodes_done += self.ended
-                self._count_slowest()
-                x_next, phi_next = self._restart(done, x_next, phi_next)
+                self.slowest = 0 if self._all_dropped else slowest
+                x_next = torch.where(done.unsqueeze(-1), self.task.reset(done), x_next)
+                if not fixed:
+                    phi_next = torch.where(done.unsqueeze(-1), self.features(x_next), phi_next)
             self.x, self.phi = x_next, phi_next
             return done
         self.episode_return += reward

@@ -123,25 +123,31 @@ class NumericalGuard(Hook):
 
     Looking costs a sum over every learned tensor, so the guard looks every ``every`` steps and
     before anything leaves the job (the loop calls ``check`` whenever some hook is due, and at
-    the end). It keeps a copy of the state it last found finite; on a hit it goes back to that
-    copy and takes the steps since one at a time, looking after each (the steps replay bit for
-    bit on a CPU), so the step it names is the one where the value appeared. The replay stops at
-    the step of the hit, since a GPU may not replay exactly.
+    the end). It keeps a copy of a state it found finite, made again once ``keep_every`` steps
+    (default ``8 * every``) have passed since the last: a copy costs as much as a checkpoint, a
+    look a sum. On a hit it goes back to that copy and takes the steps since one at a time,
+    looking after each (the steps replay bit for bit on a CPU), so the step it names is the one
+    where the value appeared; the steps up to the last look, which found the state finite, have
+    been seen by the hooks already. The replay stops at the step of the hit, since a GPU may not
+    replay exactly.
 
     ``mode``: ``stop`` raises ``NonFiniteError`` (the job then saves what it has); ``drop``
     leaves the run out, records it in ``loop.progress.dropped_runs`` and goes on.
     """
 
-    def __init__(self, every: int, mode: OnNonFinite | str = OnNonFinite.stop) -> None:
+    def __init__(self, every: int, mode: OnNonFinite | str = OnNonFinite.stop,
+                 keep_every: int | None = None) -> None:
         self.every, self.mode = int(every), OnNonFinite(mode)
-        self._step, self._state = -1, None
+        self.keep_every = 8 * self.every if keep_every is None else int(keep_every)
+        self._step, self._state = -1, None  # the copy and its step
+        self._looked = -1  # the step of the last look
 
     def on_fit_start(self, loop: Loop) -> None:
         self._remember(loop)
 
     def due(self, loop: Loop) -> bool:
         run = loop.rollout
-        return run.steps - self._step >= self.every or run.finished
+        return run.steps - self._looked >= self.every or run.finished
 
     def check(self, loop: Loop) -> bool:
         """Look now; False where the job went back to an earlier step (what was due then comes
@@ -156,11 +162,14 @@ class NumericalGuard(Hook):
                 bad = run.nonfinite()
         if bad:
             self._handle(loop, bad)
-        self._remember(loop)
+        if bad or went_back or run.steps - self._step >= self.keep_every:
+            self._remember(loop)
+        self._looked = run.steps
         return not went_back
 
     def _remember(self, loop: Loop) -> None:
         self._step, self._state = loop.rollout.steps, clone_state(loop.rollout.state_dict())
+        self._looked = self._step
 
     def _handle(self, loop: Loop, bad: dict[int, list[str]]) -> None:
         run = loop.rollout

@@ -296,12 +296,13 @@ class Kernels:
         r, k = queue.shape
         return bool(self._fn["any_queued"](r, k, _p(queue), _p(active)))
 
-    def plan(self, theta, F, F_t, b, queue, active, updates, n_plan, th2, gamma,
-             alpha) -> None:
-        """``DynaMG.plan`` in the sequential order; ``F`` may be None (read from ``F_t``)."""
+    def plan(self, theta, F, F_t, b, queue, active, updates, n_plan, th2, gamma, alpha,
+             pops=None) -> None:
+        """``DynaMG.plan`` in the sequential order; ``F`` may be None (read from ``F_t``);
+        ``pops [R]`` (long), where given, counts each run's pops."""
         r, a, k = theta.shape
         self._fn["plan"](r, a, k, _p(theta), _p(F), _p(F_t), _p(b), _p(queue), _p(active),
-                         _p(updates), n_plan, th2, gamma, alpha, self.threads)
+                         _p(updates), _p(pops), n_plan, th2, gamma, alpha, self.threads)
 
     def random_backups(self, theta, F_t, b, j, active, updates, gamma, alpha) -> None:
         r, a, k = theta.shape
@@ -309,20 +310,51 @@ class Kernels:
         self._fn["random_backups"](r, a, k, _p(theta), _p(F_t), _p(b), _p(j), j.shape[1],
                                    _p(active), _p(updates), gamma, alpha)
 
+    # --- the agent's learning step, fused ----------------------------------------------------
+
+    def dyna_learn(self, tr, q, reward, model, planner, sums) -> torch.Tensor:
+        """``DynaAgent.learn`` in one call (``DynaAgent._learn_fused`` gives the parts):
+        returns the TD errors ``[R]``."""
+        theta, q_alpha, q_gamma = q
+        b, r_alpha = reward
+        queue, updates, n_plan, th1, th2, p_gamma, p_alpha = planner
+        r, a, k = theta.shape
+        dim = tr.x.shape[-1]
+        x, phi, action, rew, x_next, phi_next, active = _inputs(
+            tr.x, tr.phi, tr.action, tr.reward, tr.x_next, tr.phi_next, tr.active)
+        delta, feature_sq, state = phi.new_empty(r), phi.new_empty(r), phi.new_empty(r)
+        m = model
+        self._fn["dyna_learn"](
+            r, a, k, dim, _p(x), _p(phi), _p(action), _p(rew), _p(x_next), _p(phi_next),
+            _p(active), _p(theta), q_alpha, q_gamma, _p(delta), _p(b), r_alpha, m["kind"],
+            int(m["constrain"]), m["alpha"], _p(m["F"]), _p(m.get("W")), _p(m.get("d")),
+            _p(m.get("A")), m.get("a_rate", 0.0), _p(m.get("coefficients")),
+            _p(m.get("centres")), _p(m["stale"]), _p(m.get("mirrored")), _p(m["recomputed"]),
+            _p(m.get("matrix")), _p(m["matrix_t"]), _p(m["behind"]), _p(queue), _p(updates),
+            n_plan, th1, th2, p_gamma, p_alpha, _p(feature_sq), _p(state),
+            *(_p(t) for t in sums), self.floor, self.exp_floor, self.threads)
+        return delta
+
     # --- the episodes' records -----------------------------------------------------------
 
     def record(self, reward, terminated, truncated, active, dropped, episode, episode_return,
-               episode_length, returns, lengths, terminations, real_steps):
-        """``Rollout.step``'s bookkeeping after a real step (``active`` is updated in place):
-        returns ``done [R]`` and the number of episodes that ended."""
+               episode_length, returns, lengths, terminations, real_steps, phi_next=None,
+               phi_start=None):
+        """``Rollout.step``'s bookkeeping after a real step (``active`` is updated in place, and
+        ``phi_next``, where given, takes ``phi_start``'s rows where an episode ended): returns
+        ``done [R]``, the number of episodes that ended and the fewest episodes a run not
+        dropped has finished."""
         r, e = returns.shape
         reward, terminated, truncated = _inputs(reward, terminated, truncated)
         done = torch.empty(r, dtype=torch.bool)
-        ended = self._fn["record"](r, e, _p(reward), _p(terminated), _p(truncated), _p(active),
-                                   _p(dropped), _p(episode), _p(episode_return),
+        slowest = torch.empty((), dtype=torch.long)
+        k = 0 if phi_next is None else phi_next.shape[-1]
+        ended = self._fn["record"](r, e, k, _p(reward), _p(terminated), _p(truncated),
+                                   _p(active), _p(dropped), _p(episode), _p(episode_return),
                                    _p(episode_length), _p(returns), _p(lengths),
-                                   _p(terminations), _p(real_steps), _p(done))
-        return done, ended
+                                   _p(terminations), _p(real_steps), _p(done), _p(phi_next),
+                                   _p(phi_start), _p(slowest))
+        return done, ended, int(slowest)
 
     # --- the maze --------------------------------------------------------------------------
 

@@ -421,10 +421,10 @@ static inline REAL NAME(backup)(REAL *th, const REAL *col, const REAL *br, i64 A
 /* DynaMG.plan in the sequential order (Alg. 1 lines 18-24): up to n_plan pops per active run.
  * Ft [R, A, K(j), K(i)] (row (r, a, j) = F_a e_j) is the model's F^T; the popped rows F_a[i, :]
  * come from F [R, A, K(i), K(j)] where given, else from Ft's columns (strided, slower).
- * updates [R] counts the backups. */
+ * updates [R] counts the backups, pops [R] (where given) the pops. */
 EXPORT void NAME(plan)(i64 R, i64 A, i64 K, REAL *theta, const REAL *F, const REAL *Ft,
-                       const REAL *b, REAL *queue, const u8 *active, i64 *updates, i64 n_plan,
-                       double th2, double gamma, double alpha, i64 threads)
+                       const REAL *b, REAL *queue, const u8 *active, i64 *updates, i64 *pops,
+                       i64 n_plan, double th2, double gamma, double alpha, i64 threads)
 {
     PARALLEL_RUNS(threads)
     for (i64 r = 0; r < R; r++) {
@@ -441,6 +441,8 @@ EXPORT void NAME(plan)(i64 R, i64 A, i64 K, REAL *theta, const REAL *F, const RE
             if (!(q[i] > 0))
                 break;                              /* empty: so are the pops left */
             q[i] = 0;
+            if (pops)
+                pops[r] += 1;
             /* F_a[i, j] = row[a * K * K + j * step]: F's row, or Ft's column */
             const REAL *row = F ? F + (r * A * K + i) * K : Ft + r * A * K * K + i;
             const i64 step = F ? 1 : K;
@@ -497,12 +499,16 @@ EXPORT void NAME(random_backups)(i64 R, i64 A, i64 K, REAL *theta, const REAL *F
 /* After a real step: every run's return grows by its reward and each active run's length by 1;
  * an active run whose episode terminated or was truncated writes return, length and
  * termination into its episode's slot of returns, lengths, terminations [R, E], starts its
- * next episode, and stays active while it has episodes left and is not dropped. done [R] out;
- * real_steps (one number) counts the active runs. Returns the episodes that ended. */
-EXPORT i64 NAME(record)(i64 R, i64 E, const REAL *reward, const u8 *terminated,
+ * next episode, and stays active while it has episodes left and is not dropped; where given,
+ * its next features phi_next [R, K] become phi_start's (a task whose episodes all start from
+ * one state). done [R] out; real_steps (one number) counts the active runs; *slowest is the
+ * fewest episodes a run not dropped has finished (E where all are dropped). Returns the
+ * episodes that ended. */
+EXPORT i64 NAME(record)(i64 R, i64 E, i64 K, const REAL *reward, const u8 *terminated,
                         const u8 *truncated, u8 *active, const u8 *dropped, i64 *episode,
                         REAL *episode_return, i64 *episode_length, REAL *returns, i64 *lengths,
-                        u8 *terminations, i64 *real_steps, u8 *done)
+                        u8 *terminations, i64 *real_steps, u8 *done, REAL *phi_next,
+                        const REAL *phi_start, i64 *slowest)
 {
     i64 ended = 0, live = 0;
     for (i64 r = 0; r < R; r++) {
@@ -524,8 +530,67 @@ EXPORT i64 NAME(record)(i64 R, i64 E, const REAL *reward, const u8 *terminated,
             episode_return[r] = 0;
             episode_length[r] = 0;
             episode[r] += 1;
+            if (phi_next)
+                memcpy(phi_next + r * K, phi_start + r * K, K * sizeof(REAL));
         }
         active[r] = episode[r] < E && !dropped[r];
     }
+    i64 fewest = E;
+    for (i64 r = 0; r < R; r++)
+        if (!dropped[r] && episode[r] < fewest)
+            fewest = episode[r];
+    *slowest = fewest;
     return ended;
+}
+
+/* --- the agent's learning step, fused (agent.DynaAgent.learn) -------------------------------- */
+
+/* DynaAgent.learn with Q, a model, the reward model and Dyna-MG's sequential planner all
+ * compiled, in one call and in its order: Q's TD update (delta [R] out), the model's update
+ * (kind 0: Simple's F, kind 1: MixFS's dF, W, d and MixFS3's Am), its errors added to the
+ * agent's sums, the reward model's update, the queue's puts and, where an active run has a
+ * feature queued, the refresh of the stale matrices and the pops. Each part is the function
+ * above of its name; see those for the arrays. */
+EXPORT void NAME(dyna_learn)(
+    i64 R, i64 A, i64 K, i64 D, const REAL *x, const REAL *phi, const i64 *action,
+    const REAL *reward, const REAL *x_next, const REAL *phi_next, const u8 *active,
+    REAL *theta, double q_alpha, double q_gamma, REAL *delta, REAL *b, double r_alpha,
+    i64 kind, i64 constrain, double m_alpha, REAL *F, REAL *W, REAL *d, REAL *Am, double a_rate,
+    const REAL *coef, const REAL *centres, u8 *stale, u8 *mirrored, i64 *recomputed,
+    REAL *matrix, REAL *matrix_t, u8 *behind, REAL *queue, i64 *updates, i64 n_plan, double th1,
+    double th2, double p_gamma, double p_alpha, REAL *feature_sq, REAL *state,
+    REAL *sum_feature_sq, REAL *sum_feature_steps, REAL *job_feature_sq, REAL *job_steps,
+    REAL *job_state, double floor_, double exp_floor, i64 threads)
+{
+    NAME(q_update)(R, A, K, theta, phi, action, reward, phi_next, active, q_alpha, q_gamma,
+                   delta);
+    if (kind == 0)
+        NAME(simple_update)(R, A, K, F, constrain ? 0 : matrix_t, phi, action, phi_next,
+                            active, m_alpha, stale, feature_sq, threads);
+    else
+        NAME(mixfs_update)(R, A, K, D, F, W, d, Am, a_rate, coef, x, phi, action, x_next,
+                           phi_next, active, m_alpha, stale, feature_sq, state, floor_,
+                           exp_floor, threads);
+    for (i64 r = 0; r < R; r++) {
+        sum_feature_sq[r] += feature_sq[r];
+        sum_feature_steps[r] += active[r];
+        job_feature_sq[r] += feature_sq[r];
+        job_steps[r] += active[r];
+        if (kind == 1)
+            job_state[r] += state[r];
+    }
+    NAME(reward_update)(R, A, K, b, phi, action, reward, active, r_alpha);
+    NAME(put_features)(R, K, queue, phi, delta, active, th1);
+    if (!NAME(any_queued)(R, K, queue, active))
+        return;
+    const REAL *rows = 0;
+    if (kind == 0) {
+        NAME(simple_refresh)(R, A, K, F, stale, mirrored, recomputed, constrain, matrix,
+                             matrix_t);
+        rows = constrain ? matrix : F;
+    } else
+        NAME(mixfs_refresh)(R, A, K, D, F, W, d, Am, centres, coef, stale, recomputed,
+                            constrain, matrix_t, behind, floor_, exp_floor, threads);
+    NAME(plan)(R, A, K, theta, rows, matrix_t, b, queue, active, updates, 0, n_plan, th2,
+               p_gamma, p_alpha, threads);
 }

@@ -186,6 +186,14 @@ class MixFS(DynamicsModel):
                         "update", "_params"))
                    for form in (MixFS, MixFS3))
 
+    def compiled_state(self) -> dict:
+        """What the fused learn (``Kernels.dyna_learn``) reads and writes of the model."""
+        return {"kind": 1, "constrain": self.constrain, "alpha": self.alpha, "F": self.dF,
+                "W": self.W, "d": self.d, "A": getattr(self, "A", None),
+                "a_rate": getattr(self, "a_rate", 0.0), "coefficients": self.features.coefficients,
+                "centres": self.features.centres, "stale": self._stale,
+                "recomputed": self.recomputed, "matrix_t": self._matrix_t, "behind": self._behind}
+
     def _refresh_compiled(self) -> None:
         self.kernels.mixfs_refresh(self.dF, self.W, self.d, getattr(self, "A", None),
                                    self.features.centres, self.features.coefficients,

@@ -87,6 +87,13 @@ class SimpleDynamics(DynamicsModel):
         return type(self).update is SimpleDynamics.update and \
             type(self)._transition_columns is SimpleDynamics._transition_columns
 
+    def compiled_state(self) -> dict:
+        """What the fused learn (``Kernels.dyna_learn``) reads and writes of the model."""
+        return {"kind": 0, "constrain": self.constrain, "alpha": self.alpha, "F": self.F,
+                "stale": self._stale, "mirrored": self._mirrored, "recomputed": self.recomputed,
+                "matrix": self._matrix if self.constrain else None, "matrix_t": self._matrix_t,
+                "behind": self._behind}
+
     def _refresh_compiled(self) -> None:
         self.kernels.simple_refresh(self.F, self._stale, self._mirrored, self.recomputed,
                                     self.constrain, self._matrix if self.constrain else None,

@@ -55,12 +55,17 @@ def pixel(fig, picture: np.ndarray, x: float, y: float) -> np.ndarray:
     return picture[int(picture.shape[0] - row), int(col)] / 255
 
 
-def final_picture(run, picture):
-    """The value figure of the job's final learner, as the hook titles it, and its pixels."""
+def final_picture(run, picture, pictures: int):
+    """The value figure of the job's final learner, as the hook titles it and, where it is not
+    the job's only picture (``pictures``), in the layout of the first one, and its pixels."""
     theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
                                          run.features.covariances, 0)
     fig = images.value_figure(run.task.settings(), theta, features,
                               f"{picture.name}, run 0, episode {run.slowest}")
+    if pictures > 1:
+        fig.set_layout_engine("none")
+        for ax, place in zip(fig.axes, picture.layout, strict=True):
+            ax.set_position(place)
     return fig, images.render(fig)
 
 
@@ -81,7 +86,7 @@ def test_a_maze_job_writes_run_0s_value_function(tmp_path, every, steps):
         return
     assert {(e.width, e.height) for e in shown} == {(460, 400)}
     # the last picture is the README's value panel of the final learner, pixel for pixel
-    fig, expected = final_picture(run, picture)
+    fig, expected = final_picture(run, picture, len(shown))
     last = decode(shown[-1])
     assert last.shape == (400, 460, 3)
     np.testing.assert_array_equal(last, expected)
@@ -101,7 +106,7 @@ def test_a_mountain_car_job_writes_its_value_function(tmp_path, env):
     shown = events.Images(images.TAG)
     assert [e.step for e in shown] == [2, 4]
     assert {(e.width, e.height) for e in shown} == {(560, 440)}
-    fig, expected = final_picture(run, picture)
+    fig, expected = final_picture(run, picture, len(shown))
     last = decode(shown[-1])
     np.testing.assert_array_equal(last, expected)
     # the goal line p = 0.5 in gold, near the top of the box, away from the trajectory

@@ -155,7 +155,8 @@ def arithmetic(part: str, cfg, counts: dict[str, float]) -> tuple[float, float, 
             per = (k * (feature[0] + 2 * d) + k * k + (3 * k * k if constrain else 0),
                    k * k, 8 * (2 * k * k + d * k) + feature[2])
         else:
-            per = (3 * k * k, 0, 8 * 3 * k * k) if constrain else (0, 0, 8 * 2 * k * k)
+            # unconstrained, F^T is kept in step by the updates: a refresh only marks it fresh
+            per = (3 * k * k, 0, 8 * 3 * k * k) if constrain else (0, 0, 0)
         return tuple(pairs * v for v in per)
     if part == "pops and sweep":
         pops, backups = counts["pops"], counts["backups"]
@@ -178,8 +179,9 @@ ROWS = {"features": ["NGnet.forward"],
         "maze": ["BatchedMaze2D.step"]}
 
 
-def account(agent: str, runs: int, episodes: int, peaks: dict[str, float]) -> None:
-    """The README's account of one agent at ``runs`` runs, on the compiled path."""
+def account(agent: str, runs: int, episodes: int, peaks: dict[str, float]) -> dict:
+    """One agent's account at ``runs`` runs, on the compiled path: each part's arithmetic,
+    floor and time per run-step (``print_account`` prints it)."""
     import torch
     from hydra import compose, initialize_config_dir
 
@@ -231,13 +233,11 @@ def account(agent: str, runs: int, episodes: int, peaks: dict[str, float]) -> No
               "pops": int(pops.sum()) / run_steps,
               "backups": (int(agent_.planner.updates.sum()) / run_steps) if agent_.plans else 0}
     nested = spent.get("DynamicsModel.transition_matrix", 0.0)
-    print(f"\n{agent}, R = {runs} ({episodes} episodes, {run_steps:,} run-steps, "
-          f"{nav.steps:,} batched steps, {total:.2f} s; per run-step: {counts['pairs']:.2f} "
-          f"matrices refreshed, {counts['pops']:.2f} pops, {counts['backups']:.2f} backups; "
-          f"learner {state / 2 ** 20:.1f} MiB, {'in' if in_cache else 'beyond'} the cache)")
-    print("| part | flops | exps | bytes | floor (us) | measured (us) | measured / floor |")
-    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
-    accounted = 0.0
+    info = (f"R = {runs}: {episodes} episodes, {run_steps:,} run-steps in {nav.steps:,} batched "
+            f"steps; per run-step {counts['pairs']:.2f} matrices refreshed, {counts['pops']:.2f} "
+            f"pops, {counts['backups']:.2f} backups; learner {state / 2 ** 20:.1f} MiB, "
+            f"{'in' if in_cache else 'beyond'} the cache")
+    rows, accounted = {}, 0.0
     for row, keys in ROWS.items():
         seconds = sum(spent.get(key, 0.0) for key in keys)
         if row == "pops and sweep":
@@ -247,17 +247,36 @@ def account(agent: str, runs: int, episodes: int, peaks: dict[str, float]) -> No
         accounted += seconds
         flops, exps, nbytes = arithmetic(row, cfg, counts)
         floor = max(flops / peaks["flops"] + exps / peaks["exps"], nbytes / bandwidth)
-        us = seconds / run_steps * 1e6
-        ratio = f"{us / (floor * 1e6):.1f}x" if floor else "-"
-        print(f"| {row} | {flops:,.0f} | {exps:,.0f} | {nbytes:,.0f} | {floor * 1e6:.3f} | "
-              f"{us:.3f} | {ratio} |")
-    rest = (total - accounted) / run_steps * 1e6
-    print(f"| bookkeeping (the loop, records, random streams, guard, Python) | - | - | - | - | "
-          f"{rest:.3f} | - |")
-    print(f"| **step, part by part** | | | | | **{total / run_steps * 1e6:.3f}** | |")
-    if total_fused != total:
-        print(f"| **step, as a job runs** (the learn fused where it can be) | | | | | "
-              f"**{total_fused / int(fused.real_steps) * 1e6:.3f}** | |")
+        rows[row] = (flops, exps, nbytes, floor * 1e6, seconds / run_steps * 1e6)
+    return {"info": info, "rows": rows, "rest": (total - accounted) / run_steps * 1e6,
+            "total": total / run_steps * 1e6,
+            "fused": total_fused / int(fused.real_steps) * 1e6}
+
+
+def print_account(agent: str, results: dict[int, dict]) -> None:
+    """One agent's account: each part's arithmetic and floor per run-step (at the middle
+    number of runs), and its measured time per run-step at each number of runs."""
+    sizes = sorted(results)
+    middle = results[sizes[len(sizes) // 2]]
+    print(f"\n{agent} (arithmetic and floor at R = {sizes[len(sizes) // 2]}; times in us per "
+          "run-step, on the compiled path)")
+    for runs in sizes:
+        print(f"- {results[runs]['info']}")
+    heads = " | ".join(f"R = {runs}" for runs in sizes)
+    print(f"| part | flops | exps | bytes | floor | {heads} | / floor |")
+    print("| --- | ---: | ---: | ---: | ---: | " + "---: | " * len(sizes) + "---: |")
+    for row, (flops, exps, nbytes, floor, us) in middle["rows"].items():
+        times = " | ".join(f"{results[runs]['rows'].get(row, (0,) * 5)[4]:.2f}"
+                           for runs in sizes)
+        ratio = f"{us / floor:.1f}x" if floor else "-"
+        print(f"| {row} | {flops:,.0f} | {exps:,.0f} | {nbytes:,.0f} | {floor:.2f} | {times} | "
+              f"{ratio} |")
+    rest = " | ".join(f"{results[runs]['rest']:.2f}" for runs in sizes)
+    print(f"| bookkeeping (loop, records, streams, guard, Python) | | | | | {rest} | |")
+    total = " | ".join(f"{results[runs]['total']:.2f}" for runs in sizes)
+    print(f"| **step, part by part** | | | | | {total} | |")
+    fused = " | ".join(f"{results[runs]['fused']:.2f}" for runs in sizes)
+    print(f"| **step, as a job runs** | | | | | {fused} | |")
 
 
 def exp_paths() -> None:
@@ -296,8 +315,8 @@ def main(argv: list[str] | None = None) -> None:
               f"(a 128 MB copy), {peaks['bytes_cached'] / 1e9:.1f} GB/s (a 2 MB copy, in the "
               f"cache); last-level cache {cache_bytes() / 2 ** 20:.0f} MiB")
         for agent in args.agents:
-            for runs in args.sizes:
-                account(agent, runs, args.episodes, peaks)
+            print_account(agent, {runs: account(agent, runs, args.episodes, peaks)
+                                  for runs in args.sizes})
         return
     profile(args.agent, args.episodes, args.runs, args.kernels)
     if args.exp:

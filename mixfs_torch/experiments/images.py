@@ -74,9 +74,23 @@ def render(fig) -> np.ndarray:
 
 
 def value_image(task: dict[str, Any], theta, features, title: str, grid: int = GRID,
-                dpi: int = DPI) -> np.ndarray:
-    """``value_figure`` rendered: ``[H, W, 3]``, ``np.uint8``."""
-    return render(value_figure(task, theta, features, title, grid, dpi))
+                dpi: int = DPI, layout: list | None = None) -> np.ndarray:
+    """``value_figure`` rendered: ``[H, W, 3]``, ``np.uint8``.
+
+    ``layout``: where an earlier picture of the task put its axes (a list; an empty one is
+    filled by this picture): the figure is drawn with those places instead of being laid out
+    again, which costs as much as drawing it.
+    """
+    fig = value_figure(task, theta, features, title, grid, dpi)
+    if layout:
+        fig.set_layout_engine("none")
+        for ax, place in zip(fig.axes, layout, strict=True):
+            ax.set_position(place)
+        return render(fig)
+    image = render(fig)
+    if layout is not None:
+        layout.extend(ax.get_position() for ax in fig.axes)
+    return image
 
 
 class ValueImage(Hook):
@@ -86,7 +100,8 @@ class ValueImage(Hook):
     picture comes once that count reaches the next multiple of ``every``, after the numerical
     guard has looked at the learner, and at the end unless the last one already shows the
     final learner. It draws run 0 (``loop.rollout.agent.q.theta[0]`` on run 0's basis) on
-    ``task``, the task's ``settings()``; ``name`` (default: the agent's label) titles it.
+    ``task``, the task's ``settings()``; ``name`` (default: the agent's label) titles it. The
+    later pictures keep the first one's layout (``layout``), so the panel stays where it was.
 
     A task the picture cannot draw (``cannot_draw``) gets one info line, and a job without
     matplotlib one warning, at the start; neither writes anything. Nor does a job whose run 0
@@ -100,6 +115,7 @@ class ValueImage(Hook):
         self.name, self.grid = name, int(grid)
         self.on = self.every > 0
         self._next, self._written = 0, -1
+        self.layout: list = []  # the first picture's places of the axes, for the later ones
 
     def on_fit_start(self, loop: Loop) -> None:
         if not self.on:
@@ -145,7 +161,8 @@ class ValueImage(Hook):
                                              run.features.covariances, 0)
         try:
             image = value_image(self.task, theta, features,
-                                f"{self.name}, run 0, episode {step}", self.grid)
+                                f"{self.name}, run 0, episode {step}", self.grid,
+                                layout=self.layout)
         except Exception:
             log.warning("%s could not be drawn at episode %d; the job goes on without it",
                         TAG, step, exc_info=True)

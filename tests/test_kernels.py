@@ -287,3 +287,20 @@ def test_the_untransposed_matrix_follows_a_compiled_refresh():
     assert torch.equal(model.transition_matrix(), Ft.transpose(-1, -2))
     assert torch.equal(model.transition_matrix(action=2), Ft[:, 2].transpose(-1, -2))
     assert not bool(model._behind.any())
+
+
+def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
+    """The autograd rule keeps torch for its update; Q, the refresh and the planner are
+    compiled. Its learner amplifies any last-bit difference (a 1e-17 change in dF reaches 1e-8
+    in theta within 90 steps on the torch path alone), so the two paths are held to 1e-12 over
+    the first 40 transitions of a job, where the planner already plans."""
+    cfg = job_cfg("dyna_mixfs_autograd", "seed=3", runs=5, episodes=100)
+    sequence = recorded_transitions(cfg, 40)
+    compiled = rollout(cfg).agent
+    reference = rollout(job_cfg("dyna_mixfs_autograd", "seed=3", runs=5, episodes=100,
+                                kernels="torch")).agent
+    assert not compiled.fused() and compiled.model.kernels is KERNELS  # its refresh, compiled
+    for tr in sequence:
+        compiled.learn(tr), reference.learn(tr)
+    assert_close(compiled, reference)
+    assert int(compiled.planner.updates.sum()) > 0

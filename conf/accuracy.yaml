@@ -22,8 +22,9 @@ alpha: 0.1          # step size of every on-line update
 n_samples: ${mixfs.range:10,2000,10}   # the N_smp1 at which every run is evaluated
 device: cpu         # cpu | cuda | cuda:N
 dtype: float64      # float64 | float32
-threads: 1          # torch's intra-op threads (small tensors gain nothing from more); null: torch's choice
-                    # and the compiled kernels' threads (the runs split between them)
+threads: 1          # torch's intra-op threads and the compiled kernels' (they split the runs); 1: small
+                    # tensors gain nothing from more, and two jobs at once beat one job on two threads;
+                    # null: torch's choice (the kernels keep 1)
 kernels: compiled   # compiled: the step's compiled kernels on the CPU (built on first use; without
                     # a C compiler, or on a GPU, the torch path) | torch: the torch code alone
 tensorboard: true

@@ -27,8 +27,9 @@ seed: 0
 first_run: 0        # run r draws from the streams of (seed, first_run + r)
 device: cpu         # cpu | cuda | cuda:N
 dtype: float64      # float64 | float32
-threads: 1          # torch's intra-op threads (small tensors gain nothing from more); null: torch's choice
-                    # and the compiled kernels' threads (the runs split between them)
+threads: 1          # torch's intra-op threads and the compiled kernels' (they split the runs); 1: small
+                    # tensors gain nothing from more, and two jobs at once beat one job on two threads;
+                    # null: torch's choice (the kernels keep 1)
 kernels: compiled   # compiled: the step's compiled kernels on the CPU (built on first use; without
                     # a C compiler, or on a GPU, the torch path) | torch: the torch code alone
 

@@ -8,17 +8,19 @@ the maze. A run that waits (its episodes done) costs nothing in them.
 
 The torch methods stay the definitions (``kernels: torch`` runs them alone); every function in
 ``kernels.c`` and ``step.h`` names the method it is the twin of, and the tests hold the two
-equal. A twin keeps each update's formula but not torch's order of summation, so the two agree
-to round-off (1e-15 relative on one transition), not bit for bit; the maze's kernel repeats its
-float64 reference bit for bit.
+equal. A twin keeps each update's formula but not torch's order of summation, nor its ``exp``
+(its own is within 2 ulp), so the two agree to round-off (1e-12 on every learned tensor after
+hundreds of transitions), not bit for bit; the maze's kernel repeats its float64 reference bit
+for bit. Where all of ``DynaAgent.learn`` has twins, ``dyna_learn`` runs it as one call.
 
 The library is built on first use with the system's C compiler (``$CC``, else ``cc``), cached
 in ``$MIXFS_TORCH_CACHE`` (default ``~/.cache/mixfs_torch``) under a hash of the sources, the
 flags and the CPU, and loaded with ``ctypes``: no torch headers, no build step at install. Where
 no compiler works, ``load`` says so once and returns None, and the job runs the torch path.
 
-A module takes the kernels with ``use_kernels(kernels)`` (``DynaAgent.use_kernels`` passes them
-to its parts); ``use_kernels(None)`` goes back to torch.
+A module that has twins has a ``kernels`` attribute (None: its torch code). ``attach(task,
+features, agent, ..., kernels=load(dtype))`` sets it on every part and submodule that takes
+them; ``kernels=None`` goes back to torch.
 """
 
 from __future__ import annotations

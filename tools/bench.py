@@ -132,30 +132,36 @@ def bench_multirun(name: str, app: str, repeats: int, extra: tuple[str, ...] = (
           f"(min {min(times):.2f}, max {max(times):.2f}, {repeats} repeats, start-up included)")
 
 
-def bench_agents(repeats: int, episodes: int, overrides: list[str],
-                 agents: list[str]) -> None:
-    """Real steps per second summed over runs, per agent, with R = 1 and R = 25."""
+def steps_per_second(app: str, overrides: list[str], repeats: int) -> float:
+    """Real steps per second summed over runs of ``app``'s job with ``overrides``, in process
+    (no start-up), one thread: the median of ``repeats`` jobs."""
     import torch
     from hydra import compose, initialize_config_dir
 
     from mixfs_torch.experiments.control import rollout_from_config
 
     torch.set_num_threads(1)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(app, overrides=overrides)
+    samples = []
+    for _ in range(repeats):
+        rollout = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
+        t0 = time.perf_counter()
+        while not rollout.finished:
+            rollout.step()
+        samples.append(int(rollout.real_steps) / (time.perf_counter() - t0))
+    return statistics.median(samples)
+
+
+def bench_agents(repeats: int, episodes: int, overrides: list[str],
+                 agents: list[str]) -> None:
+    """Real steps per second summed over runs, per agent, with R = 1 and R = 25."""
     rows = []
     for agent in agents:
-        rates = {}
-        for runs in (1, 25):
-            with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-                cfg = compose("navigate", overrides=[f"agent={agent}", f"runs={runs}",
-                                                      f"episodes={episodes}", *overrides])
-            samples = []
-            for _ in range(repeats):
-                nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
-                t0 = time.perf_counter()
-                while not nav.finished:
-                    nav.step()
-                samples.append(int(nav.real_steps) / (time.perf_counter() - t0))
-            rates[runs] = statistics.median(samples)
+        rates = {runs: steps_per_second("navigate", [f"agent={agent}", f"runs={runs}",
+                                                     f"episodes={episodes}", *overrides],
+                                        repeats)
+                 for runs in (1, 25)}
         rows.append((agent, rates[1], rates[25]))
     extra = f", {' '.join(overrides)}" if overrides else ""
     print(f"real steps per second summed over runs ({episodes} episodes, median of {repeats}"
@@ -176,25 +182,9 @@ TASKS = {"twin (env=mountain_car)": ["env=mountain_car"],
 def bench_tasks(repeats: int, episodes: int, overrides: list[str], runs: int = 25) -> None:
     """Real steps per second summed over runs of Dyna-MG(MixFS) on Mountain Car, the batched
     twin against the bridge's one Gymnasium env per run."""
-    import torch
-    from hydra import compose, initialize_config_dir
-
-    from mixfs_torch.experiments.control import rollout_from_config
-
-    torch.set_num_threads(1)
-    rates = {}
-    for name, task in TASKS.items():
-        with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-            cfg = compose("control", overrides=[*task, "agent=dyna_mixfs", f"runs={runs}",
-                                                f"episodes={episodes}", *overrides])
-        samples = []
-        for _ in range(repeats):
-            rollout = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
-            t0 = time.perf_counter()
-            while not rollout.finished:
-                rollout.step()
-            samples.append(int(rollout.real_steps) / (time.perf_counter() - t0))
-        rates[name] = statistics.median(samples)
+    rates = {name: steps_per_second("control", [*task, "agent=dyna_mixfs", f"runs={runs}",
+                                                f"episodes={episodes}", *overrides], repeats)
+             for name, task in TASKS.items()}
     extra = f", {' '.join(overrides)}" if overrides else ""
     print(f"Dyna-MG(MixFS) on Mountain Car, real steps (decisions) per second summed over "
           f"R = {runs} runs ({episodes} episodes, median of {repeats}{extra}):")

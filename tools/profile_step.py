@@ -55,33 +55,51 @@ def timed(parts: list[tuple[type, str]]):
             setattr(cls, name, original)
 
 
-def profile(agent: str, episodes: int, runs: int, kernels: str = "compiled") -> None:
-    import torch
-    from hydra import compose, initialize_config_dir
-
+def parts() -> list[tuple[type, str]]:
+    """The methods a Dyna step calls, each a part of its time."""
     from mixfs_torch.agent import DynaMG, LinearQ
     from mixfs_torch.envs.maze2d import BatchedMaze2D
-    from mixfs_torch.experiments.control import Rollout, rollout_from_config
     from mixfs_torch.features import NGnet
     from mixfs_torch.models import DynamicsModel, MixFS, RewardModel, SimpleDynamics
 
+    return [(DynaMG, "plan"), (DynaMG, "put_features"), (DynamicsModel, "transition_matrix"),
+            (SimpleDynamics, "update"), (MixFS, "update"), (RewardModel, "update"),
+            (LinearQ, "update"), (LinearQ, "act"), (NGnet, "forward"), (BatchedMaze2D, "step")]
+
+
+def rollout(agent: str, runs: int, episodes: int, *overrides: str):
+    """``(cfg, Rollout)`` of a maze job of ``agent`` on the CPU in float64, one thread."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from mixfs_torch.experiments.control import rollout_from_config
+
     torch.set_num_threads(1)
-    parts = [(DynaMG, "plan"), (DynaMG, "_sweep_sequential"), (DynaMG, "put_features"),
-             (DynamicsModel, "transition_matrix"), (SimpleDynamics, "update"), (MixFS, "update"),
-             (RewardModel, "update"), (LinearQ, "update"), (LinearQ, "act"), (NGnet, "forward"),
-             (BatchedMaze2D, "step"), (Rollout, "nonfinite")]
-    with timed(parts) as spent:
-        with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-            cfg = compose("navigate", overrides=[f"agent={agent}", f"episodes={episodes}",
-                                                 f"runs={runs}", f"kernels={kernels}"])
-        nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
-        nav.agent.kernels = None  # each part by its own kernel (or torch), so that each is timed
-        t0 = time.perf_counter()
-        while not nav.finished:
-            nav.step()
-            if nav.steps % cfg.guard_every == 0:
-                nav.nonfinite()
-        total = time.perf_counter() - t0
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("navigate", overrides=[f"agent={agent}", f"episodes={episodes}",
+                                             f"runs={runs}", *overrides])
+    return cfg, rollout_from_config(cfg, torch.device("cpu"), torch.float64)
+
+
+def step_through(nav, guard_every: int) -> float:
+    """Step ``nav`` to its end, the guard's sentinel every ``guard_every`` steps as in a job;
+    returns the seconds it took."""
+    t0 = time.perf_counter()
+    while not nav.finished:
+        nav.step()
+        if nav.steps % guard_every == 0:
+            nav.nonfinite()
+    return time.perf_counter() - t0
+
+
+def profile(agent: str, episodes: int, runs: int, kernels: str = "compiled") -> None:
+    from mixfs_torch.agent import DynaMG
+    from mixfs_torch.experiments.control import Rollout
+
+    cfg, nav = rollout(agent, runs, episodes, f"kernels={kernels}")
+    nav.agent.kernels = None  # each part by its own kernel (or torch), so that each is timed
+    with timed([*parts(), (DynaMG, "_sweep_sequential"), (Rollout, "nonfinite")]) as spent:
+        total = step_through(nav, cfg.guard_every)
     print(f"{agent}, {runs} runs x {episodes} episodes: {total:.2f} s, {nav.steps} batched "
           f"steps, {total / nav.steps * 1e3:.3f} ms per step")
     print("| part | s | us per step |")
@@ -183,46 +201,23 @@ def account(agent: str, runs: int, episodes: int, peaks: dict[str, float]) -> di
     """One agent's account at ``runs`` runs, on the compiled path: each part's arithmetic,
     floor and time per run-step (``print_account`` prints it)."""
     import torch
-    from hydra import compose, initialize_config_dir
 
     from mixfs_torch import kernels
-    from mixfs_torch.agent import DynaMG, DynaRandom, LinearQ
-    from mixfs_torch.envs.maze2d import BatchedMaze2D
-    from mixfs_torch.experiments.control import rollout_from_config
-    from mixfs_torch.features import NGnet
-    from mixfs_torch.models import DynamicsModel, MixFS, RewardModel, SimpleDynamics
+    from mixfs_torch.agent import DynaRandom
 
-    torch.set_num_threads(1)
-    parts = [(DynaMG, "plan"), (DynaRandom, "plan"), (DynaMG, "put_features"),
-             (DynamicsModel, "transition_matrix"), (SimpleDynamics, "update"), (MixFS, "update"),
-             (RewardModel, "update"), (LinearQ, "update"), (LinearQ, "act"), (NGnet, "forward"),
-             (BatchedMaze2D, "step")]
-    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("navigate", overrides=[f"agent={agent}", f"episodes={episodes}",
-                                             f"runs={runs}"])
-    nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
+    cfg, nav = rollout(agent, runs, episodes)
     nav.agent.kernels = None  # each part by its own kernel, so that each is timed
     pops = torch.zeros(runs, dtype=torch.long)
     plan = kernels.Kernels.plan
-    with timed(parts) as spent:
+    with timed([*parts(), (DynaRandom, "plan")]) as spent:
         kernels.Kernels.plan = functools.partialmethod(plan, pops=pops)
         try:
-            t0 = time.perf_counter()
-            while not nav.finished:
-                nav.step()
-                if nav.steps % cfg.guard_every == 0:
-                    nav.nonfinite()
-            total = time.perf_counter() - t0
+            total = step_through(nav, cfg.guard_every)
         finally:
             kernels.Kernels.plan = plan
     run_steps = int(nav.real_steps)
-    fused = rollout_from_config(cfg, torch.device("cpu"), torch.float64)  # as a job steps
-    t0 = time.perf_counter()
-    while not fused.finished:
-        fused.step()
-        if fused.steps % cfg.guard_every == 0:
-            fused.nonfinite()
-    total_fused = time.perf_counter() - t0
+    _, fused = rollout(agent, runs, episodes)  # as a job steps
+    total_fused = step_through(fused, cfg.guard_every)
     agent_ = nav.agent
     state = sum(t.numel() * t.element_size() for t in [*agent_.parameters(), *agent_.buffers()])
     in_cache = state <= cache_bytes()

@@ -192,9 +192,7 @@ class Rollout:
             if self.ended:
                 self.episodes_done += self.ended
                 self.slowest = 0 if self._all_dropped else slowest
-                x_next = torch.where(done.unsqueeze(-1), self.task.reset(done), x_next)
-                if not fixed:
-                    phi_next = torch.where(done.unsqueeze(-1), self.features(x_next), phi_next)
+                x_next, phi_next = self._restart(done, x_next, phi_next, phi_restarted=fixed)
             self.x, self.phi = x_next, phi_next
             return done
         self.episode_return += reward
@@ -220,12 +218,15 @@ class Rollout:
         self.x, self.phi = x_next, phi_next
         return done
 
-    def _restart(self, done: torch.Tensor, x_next: torch.Tensor,
-                 phi_next: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The runs in ``done [R]`` back at a start: the state and features they go on from."""
+    def _restart(self, done: torch.Tensor, x_next: torch.Tensor, phi_next: torch.Tensor,
+                 phi_restarted: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """The runs in ``done [R]`` back at a start: the state and features they go on from
+        (``phi_restarted``: ``phi_next`` has the start's features already)."""
         x_next = torch.where(done.unsqueeze(-1), self.task.reset(done), x_next)
-        start = self._phi_start if self._fixed_start else self.features(x_next)
-        return x_next, torch.where(done.unsqueeze(-1), start, phi_next)
+        if not phi_restarted:
+            start = self._phi_start if self._fixed_start else self.features(x_next)
+            phi_next = torch.where(done.unsqueeze(-1), start, phi_next)
+        return x_next, phi_next
 
     def _count_slowest(self) -> None:
         self.slowest = 0 if self._all_dropped else int(

@@ -289,6 +289,25 @@ def test_the_untransposed_matrix_follows_a_compiled_refresh():
     assert not bool(model._behind.any())
 
 
+def test_the_autograd_rule_amplifies_a_last_bit_change_on_the_torch_path_alone():
+    """Why its navigation jobs are not kept to their curves across paths: 1e-17 added to dF
+    grows in theta by more than eight orders of magnitude within 90 steps (the two-step rule's
+    learner, the same job otherwise, keeps it below 1e-12)."""
+    gaps = {}
+    for agent in ("dyna_mixfs_autograd", "dyna_mixfs"):
+        cfg = job_cfg(agent, kernels="torch", runs=25, episodes=300)
+        a, b = rollout(cfg), rollout(cfg)
+        with torch.no_grad():
+            b.agent.model.dF.add_(1e-17 * torch.randn(b.agent.model.dF.shape,
+                                                      generator=torch.Generator().manual_seed(0),
+                                                      dtype=torch.float64))
+        for _ in range(90):
+            a.step(), b.step()
+        gaps[agent] = (a.agent.q.theta - b.agent.q.theta).abs().max().item()
+    assert gaps["dyna_mixfs_autograd"] > 1e-9
+    assert gaps["dyna_mixfs"] < 1e-12
+
+
 def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
     """The autograd rule keeps torch for its update; Q, the refresh and the planner are
     compiled. Its learner amplifies any last-bit difference (a 1e-17 change in dF reaches 1e-8

@@ -12,9 +12,9 @@ import helpers
 import numpy as np
 import pytest
 
-from mixfs_torch.analysis import navigation
+from mixfs_torch.analysis import navigation, panels
 from mixfs_torch.experiments import hooks as H
-from mixfs_torch.experiments import images
+from mixfs_torch.experiments import images, painter
 from mixfs_torch.experiments.control import Loop
 from mixfs_torch.logging import Writer
 
@@ -25,22 +25,35 @@ CARTPOLE = ("env=gym", "env.id=CartPole-v1", "env.low=[-2.4,-3,-0.21,-3]",
             "env.high=[2.4,3,0.21,3]", "env.features.n_per_axis=3")
 
 
-def job(tmp_path, *overrides: str, every: int = 2, episodes: int = 4):
+def job(tmp_path, *overrides: str, every: int = 2, episodes: int = 4, helper: bool = True,
+        after=()):
     """A tiny job with the TensorBoard hooks as a job has them (one writer for the curves and
-    the picture); returns its rollout, its picture hook and its event file's reader."""
-    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
+    the picture, ``after`` the hooks that follow them); returns its rollout, its picture hook
+    and its event file's reader."""
     # Q(0): the picture reads only theta, and this agent learns one fastest
     cfg = helpers.compose("control", "agent=q0", *overrides, runs=2, episodes=episodes,
                           tensorboard=True)
     run = helpers.rollout(cfg)
     writer = Writer(tmp_path)
-    picture = images.ValueImage(writer, every, run.task.settings())
-    Loop(run, [H.TensorBoard(writer, cfg.log_every), picture],
-         H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite)).fit()
-    events = EventAccumulator(str(tmp_path), size_guidance={"images": 0})
+    picture = images.ValueImage(writer, every, run.task.settings(), helper=helper)
+    try:
+        Loop(run, [H.TensorBoard(writer, cfg.log_every), picture, *after],
+             H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite)).fit()
+    except H.JobStopped:
+        pass
+    return run, picture, read(tmp_path)
+
+
+def read(folder):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(folder), size_guidance={"images": 0})
     events.Reload()
-    return run, picture, events
+    return events
+
+
+def pictures(events) -> dict[int, np.ndarray]:
+    return {e.step: decode(e) for e in events.Images(images.TAG)}
 
 
 def decode(event) -> np.ndarray:
@@ -63,9 +76,7 @@ def final_picture(run, picture, pictures: int):
     fig = images.value_figure(run.task.settings(), theta, features,
                               f"{picture.name}, run 0, episode {run.slowest}")
     if pictures > 1:
-        fig.set_layout_engine("none")
-        for ax, place in zip(fig.axes, picture.layout, strict=True):
-            ax.set_position(place)
+        panels.use_layout(fig, picture.layout)
     return fig, images.render(fig)
 
 
@@ -131,6 +142,71 @@ def test_without_matplotlib_the_job_warns_once_and_writes_no_picture(tmp_path, c
     said = [r for r in caplog.records if r.name == images.__name__]
     assert [(r.levelno, r.getMessage()) for r in said] == [
         (logging.WARNING, "images/value_function needs matplotlib: pip install -e '.[plot]'")]
+
+
+def test_the_helper_draws_the_pictures_the_job_would_draw(tmp_path):
+    _, hooked, helped = job(tmp_path / "helper", every=1)
+    _, _, alone = job(tmp_path / "alone", every=1, helper=False)
+    drawn, expected = pictures(helped), pictures(alone)
+    assert list(drawn) == [1, 2, 3, 4] == list(expected)
+    for step in expected:
+        np.testing.assert_array_equal(drawn[step], expected[step])
+    assert hooked.painter is None  # ended with the job
+
+
+def test_a_helper_that_fails_leaves_every_picture_to_the_job(tmp_path, caplog, monkeypatch):
+    # a helper that ends at once, before it has drawn anything
+    monkeypatch.setattr(images, "Painter",
+                        lambda dpi: painter.Painter(dpi, [sys.executable, "-c", "pass"]))
+    with caplog.at_level(logging.WARNING, logger=images.__name__):
+        _, _, helped = job(tmp_path / "helper", every=1)
+    said = [r.getMessage() for r in caplog.records if r.name == images.__name__]
+    assert len(said) == 1 and "the job draws the pictures itself" in said[0]
+    _, _, alone = job(tmp_path / "alone", every=1, helper=False)
+    drawn, expected = pictures(helped), pictures(alone)
+    assert list(drawn) == [1, 2, 3, 4] == list(expected)
+    for step in expected:
+        np.testing.assert_array_equal(drawn[step], expected[step])
+
+
+class StopAt(H.Hook):
+    """Stops the job once every run has done ``episodes`` episodes."""
+
+    def __init__(self, episodes: int) -> None:
+        self.episodes = episodes
+
+    def on_step_end(self, loop) -> None:
+        if loop.rollout.slowest >= self.episodes:
+            raise H.JobStopped("stopped by the test")
+
+
+def test_a_stopped_job_writes_the_picture_still_being_drawn(tmp_path):
+    # the stop comes in the step that asks for the picture of episode 2, long before a
+    # helper can have drawn it
+    run, _, events = job(tmp_path, every=2, episodes=4, after=[StopAt(2)])
+    assert run.slowest == 2 and not run.finished
+    assert [e.step for e in events.Images(images.TAG)] == [2]
+
+
+def test_the_helper_draws_without_torch_and_ends_with_its_job():
+    cfg = helpers.compose("control", "agent=q0", runs=1, episodes=1)
+    run = helpers.rollout(cfg)
+    task = run.task.settings()
+    theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
+                                         run.features.covariances, 0)
+    panel = navigation.value_panel(task, theta, features, grid=11)
+    # the helper's own loop, and then a look at what it imported
+    check = ("import sys; from mixfs_torch.experiments import painter; painter.main(); "
+             "sys.exit(3 if 'torch' in sys.modules else 0)")
+    helper = painter.Painter(command=[sys.executable, "-c", check])
+    for key in ("a", "b"):
+        helper.draw(key, task, panel, f"picture {key}")
+    drawn = helper.finish()
+    assert [key for key, _ in drawn] == ["a", "b"] and helper.pending == 0
+    assert len(helper.layout) == 2  # the panel's axes and its colour bar
+    np.testing.assert_array_equal(drawn[0][1], panels.picture(task, panel, "picture a"))
+    helper.close()
+    assert helper._proc.returncode == 0  # torch was not imported
 
 
 def test_a_writer_without_tensorboard_records_no_picture():

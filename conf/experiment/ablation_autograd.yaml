@@ -6,6 +6,10 @@
 #   python -m mixfs_torch.accuracy -m experiment=ablation_autograd              # 8 jobs
 #   python -m mixfs_torch.navigate -m experiment=ablation_autograd reward_sources=false,true
 #                                                                               # 16 jobs
+# On the torch path, as experiment=ablation_update_rule and for its reason: the autograd rule
+# turns the compiled path's other last bits into other curves.
+kernels: torch
+
 defaults:
   - override /model: mixfs_autograd
   # its jobs in parallel, one core each (hydra/launcher=basic: one after the other)

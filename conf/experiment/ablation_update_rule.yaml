@@ -10,6 +10,12 @@
 #   python -m mixfs_torch.analysis.ablation ACCURACY_SWEEP_DIR NAVIGATION_SWEEP_DIR --out docs/ablation.png
 # Runs with the same seed and run index share their basis and random streams whatever the rule,
 # so the plot script also reports the per-run paired difference autograd - two-step.
+# The autograd rule amplifies a change in the last bit of its parameters about 1e10-fold in 90
+# steps (tests/test_kernels.py), so its curves are those of the torch path only on that path:
+# the preset keeps it, and its numbers in the README bit for bit (kernels=compiled runs its
+# jobs about 2.3x as fast, with other curves of the same distribution).
+kernels: torch
+
 hydra:
   sweeper:
     params:

@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mixfs_torch.analysis import style, sweeps
+from mixfs_torch.analysis import panels, style, sweeps
 
 log = logging.getLogger(__name__)
 
@@ -287,46 +287,25 @@ def greedy_path(theta, features, maze: dict, env_factory=None) -> tuple[np.ndarr
     return np.stack(path), how
 
 
-def draw_maze_panel(ax, maze: dict, theta, features, title: str, grid: int = 101,
-                    env_factory=None, color=None) -> None:
-    """One agent's maze panel on ``ax``: ``max_a Q`` of one run (``theta [A, K]``, ``features``
-    of one run) on a ``grid x grid`` map of the area, the walls, the goal and the greedy path
-    from the start (``greedy_path``), titled ``title`` and how the path ended."""
-    import matplotlib.patheffects as pe
-    from matplotlib.patches import Circle, Rectangle
-
+def maze_panel(maze: dict, theta, features, grid: int = 101,
+               env_factory=None) -> panels.ValuePanel:
+    """One run's maze panel, computed: ``max_a Q`` (``theta [A, K]``, ``features`` of one run)
+    on a ``grid x grid`` map of the area and the greedy path from the start (``greedy_path``)."""
     b = float(maze.get("bound", 1.0))
     axis = np.linspace(-b, b, grid)
     xx, yy = np.meshgrid(axis, axis, indexing="xy")  # row i is x2 = axis[i]
     value = q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
     path, how = greedy_path(theta, features, maze, env_factory)
-    outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
-    # a colour scale per panel: reward sources lift an agent's values well above the others'
-    vmin, vmax = float(value.min()), float(value.max())
-    if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
-        vmin, vmax = vmin - 0.5, vmax + 0.5
-    image = ax.imshow(value, origin="lower", extent=(-b, b, -b, b), cmap="viridis",
-                      vmin=vmin, vmax=vmax, interpolation="nearest")
-    ax.figure.colorbar(image, ax=ax, shrink=0.8, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
-    for x1, y1, x2, y2 in maze["walls"]:
-        ax.plot([x1, x2], [y1, y2], color="black", lw=4, solid_capstyle="round")
-    ax.add_patch(Circle(maze["goal"], maze["goal_radius"], facecolor="gold", alpha=0.6,
-                        edgecolor="black", lw=1.2, label="goal"))
-    ax.plot(path[:, 0], path[:, 1], color="white", lw=1.8, marker=".", ms=5,
-            path_effects=outline, label="greedy path")
-    ax.plot(*maze["start"], marker="o", ms=8, color="white", mec="black", ls="none",
-            label="start")
-    ax.plot(*path[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
-            label="path's end")
-    ax.add_patch(Rectangle((-b, -b), 2 * b, 2 * b, fill=False, edgecolor="black", lw=1.5))
-    margin = 0.06 * b  # a path that leaves the area ends one sub-step outside it
-    ax.set_xlim(-b - margin, b + margin)
-    ax.set_ylim(-b - margin, b + margin)
-    ax.set_aspect("equal")
-    ax.set_xlabel("$x_1$")
-    ax.set_ylabel("$x_2$")
-    shade = {} if color is None else {"color": color}  # None: matplotlib's title colour
-    ax.set_title(f"{title}\ngreedy path: {how}", fontsize=8.5, **shade)
+    return panels.ValuePanel(value, path, how)
+
+
+def draw_maze_panel(ax, maze: dict, theta, features, title: str, grid: int = 101,
+                    env_factory=None, color=None) -> None:
+    """One agent's maze panel on ``ax``: ``max_a Q`` of one run (``theta [A, K]``, ``features``
+    of one run) on a ``grid x grid`` map of the area, the walls, the goal and the greedy path
+    from the start (``greedy_path``), titled ``title`` and how the path ended."""
+    panels.paint_maze_panel(ax, maze, maze_panel(maze, theta, features, grid, env_factory),
+                            title, color)
 
 
 def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
@@ -362,8 +341,6 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
 # --- the value figure of any task with a 2-D state box ---------------------------------------
 
 MOUNTAIN_CAR_START = (-0.5, 0.0)  # (p, v) of the greedy trajectory: mid start range, at rest
-MOUNTAIN_CAR_ACTIONS = ("push left", "no push", "push right")
-ACTION_MARKERS = ("<", "o", ">")  # Mountain Car's actions on the trajectory, as their push points
 
 
 def box_task(job: sweeps.Job) -> dict:
@@ -542,55 +519,36 @@ def fit_title(title: str, chars: int) -> str:
     return textwrap.fill(title, chars)
 
 
+def box_panel(task: dict, theta, features, grid: int = 101,
+              env_factory=None) -> panels.ValuePanel:
+    """One run's panel of a task with a 2-D state box (``box_task``), computed: ``max_a Q``
+    (``theta [A, K]``, ``features`` of one run) on a ``grid x grid`` map of the box and the
+    greedy trajectory (``greedy_trajectory``); Mountain Car's goal position."""
+    from mixfs_torch.envs.mountain_car import GOAL_POSITION  # MountainCar-v0's goal_position
+
+    low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
+    value = value_map(theta, features, low, high, grid)
+    trajectory = greedy_trajectory(theta, features, task, env_factory)
+    return panels.ValuePanel(value, trajectory.states, trajectory.how, trajectory.actions,
+                             GOAL_POSITION if is_mountain_car(task) else None)
+
+
 def draw_box_panel(ax, task: dict, theta, features, title: str, grid: int = 101,
                    env_factory=None, color=None) -> None:
     """One agent's panel of a task with a 2-D state box (``box_task``) on ``ax``: ``max_a Q`` of
     one run (``theta [A, K]``, ``features`` of one run) on a ``grid x grid`` map of the box and
     its greedy trajectory (``greedy_trajectory``), titled ``title`` and how the trajectory
     ended; Mountain Car's goal line ``p = 0.5``, its pushes marked."""
-    import matplotlib.patheffects as pe
-    from matplotlib.patches import Rectangle
+    panels.paint_box_panel(ax, task, box_panel(task, theta, features, grid, env_factory),
+                           title, color)
 
-    from mixfs_torch.envs.mountain_car import GOAL_POSITION  # MountainCar-v0's goal_position
 
-    low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
-    value = value_map(theta, features, low, high, grid)
-    trajectory = greedy_trajectory(theta, features, task, env_factory)
-    outline = [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
-    mountain_car = is_mountain_car(task)
-    vmin, vmax = float(value.min()), float(value.max())
-    if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
-        vmin, vmax = vmin - 0.5, vmax + 0.5
-    image = ax.imshow(value, origin="lower", extent=(low[0], high[0], low[1], high[1]),
-                      cmap="viridis", vmin=vmin, vmax=vmax, interpolation="nearest",
-                      aspect="auto")
-    ax.figure.colorbar(image, ax=ax, shrink=0.9, pad=0.02, label=r"$\mathrm{max}_a\,Q(x, a)$")
-    if mountain_car:
-        ax.axvline(GOAL_POSITION, color="gold", lw=2.2, path_effects=outline,
-                   label=f"goal: position {GOAL_POSITION:g}")
-    x = trajectory.states
-    ax.plot(x[:, 0], x[:, 1], color="white", lw=1.6, path_effects=outline,
-            label="greedy trajectory")
-    if mountain_car:  # the state at each decision, shaped as its push
-        for a, (name, marker) in enumerate(zip(MOUNTAIN_CAR_ACTIONS, ACTION_MARKERS,
-                                               strict=True)):
-            at = x[:-1][trajectory.actions == a]
-            ax.plot(at[:, 0], at[:, 1], marker=marker, ms=4.5 if a == 1 else 5.5,
-                    color="white", mec="black", mew=0.7, ls="none", label=name)
-    ax.plot(*x[0], marker="o", ms=8, color="white", mec="black", ls="none",
-            label="start ({:.3g}, {:.3g})".format(*x[0]).replace("-", "−"))
-    ax.plot(*x[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
-            label="trajectory's end")
-    span = high - low
-    ax.add_patch(Rectangle(tuple(low), *span, fill=False, edgecolor="black", lw=1.5))
-    margin = 0.03 * span  # the end of a trajectory may lie on the box's edge
-    ax.set_xlim(low[0] - margin[0], high[0] + margin[0])
-    ax.set_ylim(low[1] - margin[1], high[1] + margin[1])
-    names = ("position", "velocity") if mountain_car else ("$x_1$", "$x_2$")
-    ax.set_xlabel(names[0])
-    ax.set_ylabel(names[1])
-    shade = {} if color is None else {"color": color}  # None: matplotlib's title colour
-    ax.set_title(f"{title}\ngreedy trajectory: {trajectory.how}", fontsize=8.5, **shade)
+def value_panel(task: dict, theta, features, grid: int = 101,
+                env_factory=None) -> panels.ValuePanel:
+    """One run's value panel of ``task`` computed (``maze_panel`` or ``box_panel``): what
+    ``panels.paint_value_panel`` draws."""
+    compute = maze_panel if task.get("env") == "maze2d" else box_panel
+    return compute(task, theta, features, grid, env_factory)
 
 
 def draw_value_panel(ax, task: dict, theta, features, title: str, grid: int = 101,

@@ -5,19 +5,23 @@ with the maze's walls and goal (Mountain Car's goal line) and one greedy path fr
 start. It is one panel of the README's value figures, drawn by the same code
 (``analysis.navigation.draw_value_panel``), on any task that figure draws: the maze
 (``maze2d``), Mountain Car (``mountain_car``) and a Gymnasium env with a 2-D state through the
-bridge (``gym``). matplotlib draws it, and comes with the ``plot`` extra, not with the package.
+bridge (``gym``). matplotlib draws it, and comes with the ``plot`` extra, not with the package;
+a helper process draws it while the job steps on (``experiments.painter``).
 """
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mixfs_torch.analysis import navigation
+from mixfs_torch.analysis import navigation, panels
+from mixfs_torch.analysis.panels import render  # noqa: F401  (the picture of a figure)
 from mixfs_torch.analysis.style import label
 from mixfs_torch.experiments.hooks import Hook
+from mixfs_torch.experiments.painter import Painter, PainterError
 from mixfs_torch.logging import Writer
 
 if TYPE_CHECKING:
@@ -50,47 +54,17 @@ def value_figure(task: dict[str, Any], theta, features, title: str, grid: int = 
                  dpi: int = DPI):
     """One run's value panel (``navigation.draw_value_panel``: ``theta [A, K]``, ``features``
     an NGnet of that run alone) with its legend, on a figure of its own with matplotlib's Agg
-    canvas (never pyplot's: a job's backend and open figures are left alone)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    maze = task.get("env") == "maze2d"
-    fig = Figure(figsize=(4.6, 4.0) if maze else (5.6, 4.4), dpi=dpi, layout="constrained")
-    FigureCanvasAgg(fig)
-    ax = fig.subplots()
-    navigation.draw_value_panel(ax, task, theta, features, title, grid)
-    if maze:  # where the README's figures place the legend
-        ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
-    else:
-        fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=3,
-                   fontsize=8, framealpha=0.8)
-    return fig
-
-
-def render(fig) -> np.ndarray:
-    """A figure on an Agg canvas as an RGB picture ``[H, W, 3]`` of ``np.uint8``."""
-    fig.canvas.draw()
-    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    canvas (``panels.value_figure``)."""
+    return panels.value_figure(task, navigation.value_panel(task, theta, features, grid),
+                               title, dpi)
 
 
 def value_image(task: dict[str, Any], theta, features, title: str, grid: int = GRID,
                 dpi: int = DPI, layout: list | None = None) -> np.ndarray:
-    """``value_figure`` rendered: ``[H, W, 3]``, ``np.uint8``.
-
-    ``layout``: where an earlier picture of the task put its axes (a list; an empty one is
-    filled by this picture): the figure is drawn with those places instead of being laid out
-    again, which costs as much as drawing it.
-    """
-    fig = value_figure(task, theta, features, title, grid, dpi)
-    if layout:
-        fig.set_layout_engine("none")
-        for ax, place in zip(fig.axes, layout, strict=True):
-            ax.set_position(place)
-        return render(fig)
-    image = render(fig)
-    if layout is not None:
-        layout.extend(ax.get_position() for ax in fig.axes)
-    return image
+    """``value_figure`` rendered: ``[H, W, 3]``, ``np.uint8``; ``layout`` as
+    ``panels.picture`` takes it (the places of an earlier picture's axes)."""
+    return panels.picture(task, navigation.value_panel(task, theta, features, grid), title,
+                          dpi, layout)
 
 
 class ValueImage(Hook):
@@ -99,9 +73,15 @@ class ValueImage(Hook):
     The step is the episodes every kept run has finished (``loop.rollout.slowest``): the
     picture comes once that count reaches the next multiple of ``every``, after the numerical
     guard has looked at the learner, and at the end unless the last one already shows the
-    final learner. It draws run 0 (``loop.rollout.agent.q.theta[0]`` on run 0's basis) on
+    final learner. It shows run 0 (``loop.rollout.agent.q.theta[0]`` on run 0's basis) on
     ``task``, the task's ``settings()``; ``name`` (default: the agent's label) titles it. The
     later pictures keep the first one's layout (``layout``), so the panel stays where it was.
+
+    The job computes each panel (``navigation.value_panel``: milliseconds) and, with ``helper``
+    (the default), a helper process draws it (``painter.Painter``) while the job steps on; the
+    job writes each picture at its own step once it is drawn, and waits for the last ones at
+    the end or when it stops, so none is lost to the helper. Without ``helper``, or once the
+    helper cannot go on (a warning), the job draws them itself: the same pictures.
 
     A task the picture cannot draw (``cannot_draw``) gets one info line, and a job without
     matplotlib one warning, at the start; neither writes anything. Nor does a job whose run 0
@@ -110,12 +90,13 @@ class ValueImage(Hook):
     """
 
     def __init__(self, writer: Writer, every: int, task: dict[str, Any],
-                 name: str | None = None, grid: int = GRID) -> None:
+                 name: str | None = None, grid: int = GRID, helper: bool = True) -> None:
         self.writer, self.every, self.task = writer, int(every), dict(task)
-        self.name, self.grid = name, int(grid)
+        self.name, self.grid, self.helper = name, int(grid), bool(helper)
         self.on = self.every > 0
         self._next, self._written = 0, -1
         self.layout: list = []  # the first picture's places of the axes, for the later ones
+        self.painter: Painter | None = None
 
     def on_fit_start(self, loop: Loop) -> None:
         if not self.on:
@@ -125,15 +106,19 @@ class ValueImage(Hook):
             log.info("no %s: %s", TAG, reason)
             self.on = False
             return
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
+        if importlib.util.find_spec("matplotlib") is None:
             log.warning("%s needs matplotlib: pip install -e '.[plot]'", TAG)
             self.on = False
             return
         if self.name is None:
             self.name = label(loop.rollout.agent.identity())
         self._next = self._after(loop.rollout.slowest)  # a resumed job: the next one to come
+        if self.helper:
+            try:
+                self.painter = Painter(DPI)
+            except OSError as e:
+                log.warning("%s: no helper process (%s); the job draws the pictures itself",
+                            TAG, e)
 
     def _after(self, episodes: int) -> int:
         return (episodes // self.every + 1) * self.every
@@ -145,13 +130,24 @@ class ValueImage(Hook):
         if self.due(loop):
             self._next = self._after(loop.rollout.slowest)
             self.write(loop)
+        if self.painter is not None and self.painter.pending:
+            self._collect(wait=False)
 
     def on_fit_end(self, loop: Loop) -> None:
         if self.on and self._written != loop.rollout.slowest:
             self.write(loop)
+        self._collect(wait=True)
+
+    def on_stop(self, loop: Loop, stop) -> None:
+        self._collect(wait=True)  # what is drawn so far, written before the job saves
+
+    def teardown(self, loop: Loop) -> None:
+        if self.painter is not None:
+            self.painter.close()
+            self.painter = None
 
     def write(self, loop: Loop) -> None:
-        """Draw run 0 now and write it at the step ``loop.rollout.slowest``."""
+        """Draw run 0 now (or have it drawn) and write it at the step ``loop.rollout.slowest``."""
         run, step = loop.rollout, loop.rollout.slowest
         if bool(run.dropped[0]):
             log.info("no more %s: run 0 was dropped", TAG)
@@ -159,14 +155,51 @@ class ValueImage(Hook):
             return
         theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
                                              run.features.covariances, 0)
+        title = f"{self.name}, run 0, episode {step}"
         try:
-            image = value_image(self.task, theta, features,
-                                f"{self.name}, run 0, episode {step}", self.grid,
-                                layout=self.layout)
+            panel = navigation.value_panel(self.task, theta, features, self.grid)
         except Exception:
-            log.warning("%s could not be drawn at episode %d; the job goes on without it",
-                        TAG, step, exc_info=True)
-            self.on = False
+            self._cannot_draw(step)
             return
-        self.writer.image(TAG, image, step)
+        if self.painter is not None:
+            self.painter.draw(step, self.task, panel, title)
+        elif not self._draw_here(step, panel, title):
+            return
         self._written = step
+
+    def _collect(self, wait: bool) -> None:
+        """Write the pictures the helper has drawn (``wait``: all it still has to draw)."""
+        if self.painter is None:
+            return
+        try:
+            drawn = self.painter.finish() if wait else self.painter.done()
+        except PainterError as e:
+            log.warning("%s: the helper process could not go on; the job draws the pictures "
+                        "itself from now on:\n%s", TAG, e)
+            left = self.painter.unanswered()
+            self.layout = self.layout or self.painter.layout
+            self.painter.close()
+            self.painter = None
+            for ask in left:  # drawn here instead, so that none is lost
+                if not self._draw_here(ask["key"], panels.ValuePanel(**ask["panel"]),
+                                       ask["title"]):
+                    return
+            return
+        for step, image in drawn:
+            self.writer.image(TAG, image, step)
+        if drawn and not self.layout:
+            self.layout = self.painter.layout
+
+    def _draw_here(self, step: int, panel: panels.ValuePanel, title: str) -> bool:
+        try:
+            image = panels.picture(self.task, panel, title, DPI, self.layout)
+        except Exception:
+            self._cannot_draw(step)
+            return False
+        self.writer.image(TAG, image, step)
+        return True
+
+    def _cannot_draw(self, step: int) -> None:
+        log.warning("%s could not be drawn at episode %d; the job goes on without it",
+                    TAG, step, exc_info=True)
+        self.on = False

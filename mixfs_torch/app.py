@@ -14,6 +14,8 @@ Nothing here imports torch: the launching process of a sweep runs this module's 
 
 from __future__ import annotations
 
+import atexit
+import gc
 import logging
 import shlex
 import shutil
@@ -101,6 +103,8 @@ class Job:
             ``hydra.sweep.dir``); a job whose folder has a fresh timestamp looks for its earlier
             folder on ``resume=auto``.
         argv: the command line, for the message that says how to continue.
+        crowded: whether the job's sweep runs several jobs at once (any launcher but Hydra's
+            ``basic``, which runs them one after another), each on cores of its own.
     """
 
     output_dir: Path | None = None
@@ -108,6 +112,7 @@ class Job:
     sweep_dir: Path | None = None
     pinned: bool = True
     argv: list[str] = field(default_factory=lambda: list(sys.argv))
+    crowded: bool = False
     _log_moved: bool = False
 
     @classmethod
@@ -115,10 +120,12 @@ class Job:
         hydra_cfg = HydraConfig.get()
         sweep = hydra_cfg.mode == RunMode.MULTIRUN
         pin = "hydra.sweep.dir=" if sweep else "hydra.run.dir="
+        launcher = str(hydra_cfg.launcher.get("_target_", ""))
         return cls(output_dir=Path(hydra_cfg.runtime.output_dir),
                    overrides=list(hydra_cfg.overrides.task),
                    sweep_dir=Path(hydra_cfg.sweep.dir) if sweep else None,
-                   pinned=any(o.startswith(pin) for o in hydra_cfg.overrides.hydra))
+                   pinned=any(o.startswith(pin) for o in hydra_cfg.overrides.hydra),
+                   crowded=sweep and not launcher.endswith(".BasicLauncher"))
 
     @property
     def stop_file(self) -> Path | None:
@@ -188,6 +195,20 @@ def _without_resume(overrides: Any) -> list[str]:
     return [str(o) for o in overrides if not str(o).startswith("resume=")]
 
 
+def quick_exit() -> None:
+    """At the end of the process, freeze what is left for the garbage collector: its last
+    collection would walk torch's objects once more, about 0.15 s of every job's process (and
+    of each of a sweep's workers); what is still alive then is freed by the process's end.
+    Registered once per process."""
+    global _QUICK_EXIT
+    if not _QUICK_EXIT:
+        atexit.register(gc.freeze)
+        _QUICK_EXIT = True
+
+
+_QUICK_EXIT = False
+
+
 def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any] | None]) -> dict[str, Any] | None:
     """``train(cfg, job=...)``, which checks every value before any work.
 
@@ -203,6 +224,7 @@ def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any] | None]) -> dic
     hydra_cfg = HydraConfig.get()
     job = Job.from_hydra()
     sweep = job.sweep_dir is not None
+    quick_exit()
     if sweep and job.stopping():
         log.info("the sweep is being stopped: job %d does not start", hydra_cfg.job.num)
         remove_if_empty(job.output_dir, job.sweep_dir)

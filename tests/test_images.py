@@ -195,9 +195,10 @@ def test_the_helper_draws_without_torch_and_ends_with_its_job():
     theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
                                          run.features.covariances, 0)
     panel = navigation.value_panel(task, theta, features, grid=11)
-    # the helper's own loop, and then a look at what it imported
-    check = ("import sys; from mixfs_torch.experiments import painter; painter.main(); "
-             "sys.exit(3 if 'torch' in sys.modules else 0)")
+    # the helper as Painter starts it, and then a look at what it imported
+    script = painter.helper_command()[1]
+    check = (f"import runpy, sys; runpy.run_path({script!r}, run_name='__main__'); "
+             "sys.exit(3 if {'torch', 'mixfs_torch', 'gymnasium'} & set(sys.modules) else 0)")
     helper = painter.Painter(command=[sys.executable, "-c", check])
     for key in ("a", "b"):
         helper.draw(key, task, panel, f"picture {key}")
@@ -206,8 +207,55 @@ def test_the_helper_draws_without_torch_and_ends_with_its_job():
     assert len(helper.layout) == 2  # the panel's axes and its colour bar
     np.testing.assert_array_equal(drawn[0][1], panels.picture(task, panel, "picture a"))
     helper.close()
-    assert helper._proc.returncode == 0  # torch was not imported
+    assert helper._proc.wait(timeout=30) == 0  # it ended, and imported neither package
+
+
+def test_a_helper_closed_with_pictures_to_draw_is_killed():
+    cfg = helpers.compose("control", "agent=q0", runs=1, episodes=1)
+    run = helpers.rollout(cfg)
+    task = run.task.settings()
+    theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
+                                         run.features.covariances, 0)
+    helper = painter.Painter()
+    helper.draw(0, task, navigation.value_panel(task, theta, features), "picture")
+    helper.close()
+    assert helper._proc.returncode is not None and helper._proc.returncode != 0
 
 
 def test_a_writer_without_tensorboard_records_no_picture():
     Writer(None).image(images.TAG, np.zeros((4, 5, 3), dtype=np.uint8), 0)  # no error, no file
+
+
+def hydra_job(monkeypatch, tmp_path, mode: str, launcher: str):
+    """``Job.from_hydra()`` of a job that Hydra started in ``mode`` with ``launcher``."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+    from omegaconf import OmegaConf
+
+    from mixfs_torch import app
+
+    fake = OmegaConf.create({"mode": RunMode[mode], "runtime": {"output_dir": str(tmp_path)},
+                             "overrides": {"task": [], "hydra": []},
+                             "sweep": {"dir": str(tmp_path)}, "launcher": {"_target_": launcher}})
+    monkeypatch.setattr(HydraConfig, "get", staticmethod(lambda: fake))
+    return app.Job.from_hydra()
+
+
+BASIC = "hydra._internal.core_plugins.basic_launcher.BasicLauncher"
+JOBLIB = "hydra_plugins.hydra_joblib_launcher.joblib_launcher.JoblibLauncher"
+
+
+@pytest.mark.parametrize(("mode", "launcher", "by", "helper"), [
+    ("RUN", BASIC, "auto", True),          # a single job leaves the other cores idle
+    ("MULTIRUN", BASIC, "auto", True),     # one job after another
+    ("MULTIRUN", JOBLIB, "auto", False),   # jobs at once: every core is a job's
+    ("MULTIRUN", JOBLIB, "helper", True),
+    ("RUN", BASIC, "job", False),
+])
+def test_auto_leaves_the_pictures_to_the_job_where_a_sweep_runs_jobs_at_once(
+        monkeypatch, tmp_path, mode, launcher, by, helper):
+    from mixfs_torch.experiments.control import helper_draws
+
+    job = hydra_job(monkeypatch, tmp_path, mode, launcher)
+    cfg = helpers.compose("control", "agent=q0", images_by=by)
+    assert helper_draws(cfg, job) is helper

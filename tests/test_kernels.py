@@ -323,3 +323,45 @@ def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
         compiled.learn(tr), reference.learn(tr)
     assert_close(compiled, reference)
     assert int(compiled.planner.updates.sum()) > 0
+
+
+# --- TensorBoard's checksum ---------------------------------------------------------------------
+
+def test_the_checksum_is_crc32c_as_tensorboard_masks_it():
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
+
+    # CRC-32C's check value (RFC 3720, B.4: "123456789")
+    assert KERNELS._fn["crc32c"](b"123456789", 9) == 0xE3069283
+    generator = torch.Generator().manual_seed(0)
+    for n in (0, 1, 7, 8, 9, 255, 4096, 100_003):
+        data = bytes(torch.randint(0, 256, (n,), generator=generator, dtype=torch.uint8))
+        assert KERNELS.masked_crc32c(data) == masked_crc32c(data), n
+
+
+def test_a_writer_with_kernels_writes_records_tensorboard_verifies(tmp_path):
+    import numpy as np
+    from tensorboard.compat.tensorflow_stub import errors
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import PyRecordReader_New
+    from tensorboard.summary.writer import record_writer
+
+    from mixfs_torch.logging import Writer
+
+    before = record_writer.masked_crc32c
+    try:
+        writer = Writer(tmp_path, kernels=KERNELS)
+        assert record_writer.masked_crc32c == KERNELS.masked_crc32c
+        writer.runs("charts/episodic_return", torch.tensor([0.5, -1.0]), 3)
+        writer.image("images/x", np.arange(4 * 5 * 3, dtype=np.uint8).reshape(4, 5, 3), 3)
+        writer.close()
+    finally:
+        record_writer.masked_crc32c = before
+    (events,) = tmp_path.glob("events.out.tfevents.*")
+    reader = PyRecordReader_New(str(events))
+    records = 0
+    while True:  # the reader checks each record's two checksums with TensorBoard's own
+        try:
+            reader.GetNext()
+        except errors.OutOfRangeError:
+            break
+        records += 1
+    assert records == 5  # the file's version, the mean and the two runs, the picture

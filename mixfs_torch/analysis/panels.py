@@ -54,7 +54,22 @@ def outline():
     return [pe.Stroke(linewidth=3.2, foreground="black"), pe.Normal()]
 
 
-def paint_maze_panel(ax, maze: dict, panel: ValuePanel, title: str, color=None) -> None:
+@dataclass
+class Painted:
+    """What of a painted panel changes with the learner: the value map (its colour bar follows
+    it), the greedy path, its end, its marks (Mountain Car's pushes), the title, and the first
+    state (a box panel's legend names it)."""
+
+    image: Any
+    path: Any
+    end: Any
+    title: Any
+    how: str
+    marks: tuple = ()
+    start: tuple | None = None
+
+
+def paint_maze_panel(ax, maze: dict, panel: ValuePanel, title: str, color=None) -> Painted:
     """A maze's panel on ``ax``: the value map over the area, the walls, the goal, the greedy
     path from the start, titled ``title`` and how the path ended."""
     from matplotlib.patches import Circle, Rectangle
@@ -69,12 +84,12 @@ def paint_maze_panel(ax, maze: dict, panel: ValuePanel, title: str, color=None) 
         ax.plot([x1, x2], [y1, y2], color="black", lw=4, solid_capstyle="round")
     ax.add_patch(Circle(maze["goal"], maze["goal_radius"], facecolor="gold", alpha=0.6,
                         edgecolor="black", lw=1.2, label="goal"))
-    ax.plot(path[:, 0], path[:, 1], color="white", lw=1.8, marker=".", ms=5,
-            path_effects=outline(), label="greedy path")
+    (line,) = ax.plot(path[:, 0], path[:, 1], color="white", lw=1.8, marker=".", ms=5,
+                      path_effects=outline(), label="greedy path")
     ax.plot(*maze["start"], marker="o", ms=8, color="white", mec="black", ls="none",
             label="start")
-    ax.plot(*path[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
-            label="path's end")
+    (end,) = ax.plot(*path[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
+                     label="path's end")
     ax.add_patch(Rectangle((-b, -b), 2 * b, 2 * b, fill=False, edgecolor="black", lw=1.5))
     margin = 0.06 * b  # a path that leaves the area ends one sub-step outside it
     ax.set_xlim(-b - margin, b + margin)
@@ -83,10 +98,11 @@ def paint_maze_panel(ax, maze: dict, panel: ValuePanel, title: str, color=None) 
     ax.set_xlabel("$x_1$")
     ax.set_ylabel("$x_2$")
     shade = {} if color is None else {"color": color}  # None: matplotlib's title colour
-    ax.set_title(f"{title}\ngreedy path: {panel.how}", fontsize=8.5, **shade)
+    text = ax.set_title(f"{title}\ngreedy path: {panel.how}", fontsize=8.5, **shade)
+    return Painted(image, line, end, text, "greedy path")
 
 
-def paint_box_panel(ax, task: dict, panel: ValuePanel, title: str, color=None) -> None:
+def paint_box_panel(ax, task: dict, panel: ValuePanel, title: str, color=None) -> Painted:
     """The panel of a task with a 2-D state box ``[low, high]`` on ``ax``: the value map over
     the box and the greedy trajectory, titled ``title`` and how it ended; Mountain Car's goal
     line (``panel.goal_line``), its pushes marked."""
@@ -103,18 +119,19 @@ def paint_box_panel(ax, task: dict, panel: ValuePanel, title: str, color=None) -
         ax.axvline(panel.goal_line, color="gold", lw=2.2, path_effects=outline(),
                    label=f"goal: position {panel.goal_line:g}")
     x = panel.states
-    ax.plot(x[:, 0], x[:, 1], color="white", lw=1.6, path_effects=outline(),
-            label="greedy trajectory")
+    (line,) = ax.plot(x[:, 0], x[:, 1], color="white", lw=1.6, path_effects=outline(),
+                      label="greedy trajectory")
+    marks = []
     if mountain_car:  # the state at each decision, shaped as its push
         for a, (name, marker) in enumerate(zip(MOUNTAIN_CAR_ACTIONS, ACTION_MARKERS,
                                                strict=True)):
             at = x[:-1][panel.actions == a]
-            ax.plot(at[:, 0], at[:, 1], marker=marker, ms=4.5 if a == 1 else 5.5,
-                    color="white", mec="black", mew=0.7, ls="none", label=name)
+            marks += ax.plot(at[:, 0], at[:, 1], marker=marker, ms=4.5 if a == 1 else 5.5,
+                             color="white", mec="black", mew=0.7, ls="none", label=name)
     ax.plot(*x[0], marker="o", ms=8, color="white", mec="black", ls="none",
             label="start ({:.3g}, {:.3g})".format(*x[0]).replace("-", "−"))
-    ax.plot(*x[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
-            label="trajectory's end")
+    (end,) = ax.plot(*x[-1], marker="X", ms=10, color="tab:red", mec="black", ls="none",
+                     label="trajectory's end")
     span = high - low
     ax.add_patch(Rectangle(tuple(low), *span, fill=False, edgecolor="black", lw=1.5))
     margin = 0.03 * span  # the end of a trajectory may lie on the box's edge
@@ -124,18 +141,42 @@ def paint_box_panel(ax, task: dict, panel: ValuePanel, title: str, color=None) -
     ax.set_xlabel(names[0])
     ax.set_ylabel(names[1])
     shade = {} if color is None else {"color": color}  # None: matplotlib's title colour
-    ax.set_title(f"{title}\ngreedy trajectory: {panel.how}", fontsize=8.5, **shade)
+    text = ax.set_title(f"{title}\ngreedy trajectory: {panel.how}", fontsize=8.5, **shade)
+    return Painted(image, line, end, text, "greedy trajectory", tuple(marks),
+                   tuple(map(float, x[0])))
 
 
-def paint_value_panel(ax, task: dict, panel: ValuePanel, title: str, color=None) -> None:
+def paint_value_panel(ax, task: dict, panel: ValuePanel, title: str, color=None) -> Painted:
     """The panel of ``task`` (a maze's, or a 2-D box's) on ``ax``."""
     paint = paint_maze_panel if task.get("env") == "maze2d" else paint_box_panel
-    paint(ax, task, panel, title, color)
+    return paint(ax, task, panel, title, color)
+
+
+def repaint(painted: Painted, panel: ValuePanel, title: str) -> bool:
+    """Show ``panel`` in place of what ``painted`` shows: the same artists, their data changed.
+    False (and nothing changed) where the panel differs in more than that: its path starts
+    elsewhere (a box panel's legend names the start)."""
+    x = panel.states
+    if painted.start is not None and tuple(map(float, x[0])) != painted.start:
+        return False
+    painted.image.set_data(panel.value)
+    painted.image.set_clim(*colour_range(panel.value))  # the colour bar follows
+    painted.path.set_data(x[:, 0], x[:, 1])
+    for a, mark in enumerate(painted.marks):
+        at = x[:-1][panel.actions == a]
+        mark.set_data(at[:, 0], at[:, 1])
+    painted.end.set_data([x[-1, 0]], [x[-1, 1]])
+    painted.title.set_text(f"{title}\n{painted.how}: {panel.how}")
+    return True
 
 
 def value_figure(task: dict, panel: ValuePanel, title: str, dpi: int = 100):
     """One panel with its legend, on a figure of its own with matplotlib's Agg canvas (never
     pyplot's: the process's backend and open figures are left alone)."""
+    return _figure(task, panel, title, dpi)[0]
+
+
+def _figure(task: dict, panel: ValuePanel, title: str, dpi: int):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -143,13 +184,13 @@ def value_figure(task: dict, panel: ValuePanel, title: str, dpi: int = 100):
     fig = Figure(figsize=(4.6, 4.0) if maze else (5.6, 4.4), dpi=dpi, layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    paint_value_panel(ax, task, panel, title)
+    painted = paint_value_panel(ax, task, panel, title)
     if maze:  # where the README's figures place the legend
         ax.legend(loc="lower left", fontsize=7, framealpha=0.8)
     else:
         fig.legend(*ax.get_legend_handles_labels(), loc="outside lower center", ncols=3,
                    fontsize=8, framealpha=0.8)
-    return fig
+    return fig, painted
 
 
 def render(fig) -> np.ndarray:
@@ -173,8 +214,13 @@ def picture(task: dict, panel: ValuePanel, title: str, dpi: int = 100,
         return render(fig)
     image = render(fig)
     if layout is not None:
-        layout.extend(ax.get_position().get_points().tolist() for ax in fig.axes)
+        layout.extend(places(fig))
     return image
+
+
+def places(fig) -> list:
+    """Where ``fig``'s axes are, as ``layout`` lists them."""
+    return [ax.get_position().get_points().tolist() for ax in fig.axes]
 
 
 def use_layout(fig, layout: list) -> None:
@@ -184,3 +230,30 @@ def use_layout(fig, layout: list) -> None:
     fig.set_layout_engine("none")
     for ax, corners in zip(fig.axes, layout, strict=True):
         ax.set_position(Bbox(np.asarray(corners, dtype=np.float64)))
+
+
+class Pictures:
+    """One task's pictures (``picture``'s, one after another) drawn on one figure.
+
+    The first is laid out, or placed where ``layout`` says; each later one changes what a
+    learner changes (``repaint``: the value map and its colour bar, the path, the title) and
+    draws the figure again. The pixels are those of ``picture`` with ``layout``; the cost is
+    about half, since nothing is built or laid out again.
+    """
+
+    def __init__(self, task: dict, dpi: int = 100, layout: list | None = None) -> None:
+        self.task, self.dpi = task, int(dpi)
+        self.layout: list = list(layout) if layout else []
+        self._fig = self._painted = None
+
+    def draw(self, panel: ValuePanel, title: str) -> np.ndarray:
+        if self._fig is not None and repaint(self._painted, panel, title):
+            return render(self._fig)
+        self._fig, self._painted = _figure(self.task, panel, title, self.dpi)
+        if self.layout:
+            use_layout(self._fig, self.layout)
+            return render(self._fig)
+        image = render(self._fig)
+        self.layout = places(self._fig)
+        use_layout(self._fig, self.layout)  # where it is now, for good
+        return image

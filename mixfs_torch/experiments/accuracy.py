@@ -59,7 +59,8 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     with keys("model."):
         model: DynamicsModel = instantiate(cfg.model, features=features,
                                            n_actions=system.n_actions)
-    kernels.attach(model, kernels=job_kernels(cfg, device, dtype))
+    compiled = job_kernels(cfg, device, dtype)
+    kernels.attach(model, kernels=compiled)
     identity = model.identity()
     name = label(identity)
 
@@ -72,7 +73,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     grid_phi, grid_target = features(grid), features(system.step(grid))
 
     writer = Writer(output_dir if output_dir is not None and cfg.tensorboard else None,
-                    per_run=cfg.per_run_curves)
+                    per_run=cfg.per_run_curves, kernels=compiled)
     zeros = torch.zeros(runs, dtype=torch.long, device=device)
     active = torch.ones(runs, dtype=torch.bool, device=device)
     no_reward = torch.zeros(runs, dtype=dtype, device=device)

@@ -95,8 +95,14 @@ class ValueImage(Hook):
         self.name, self.grid, self.helper = name, int(grid), bool(helper)
         self.on = self.every > 0
         self._next, self._written = 0, -1
-        self.layout: list = []  # the first picture's places of the axes, for the later ones
         self.painter: Painter | None = None
+        self._pictures: panels.Pictures | None = None  # where the job draws them itself
+        self._layout: list = []  # the helper's
+
+    @property
+    def layout(self) -> list:
+        """The first picture's places of the axes, which the later ones keep."""
+        return self._pictures.layout if self._pictures is not None else self._layout
 
     def on_fit_start(self, loop: Loop) -> None:
         if not self.on:
@@ -177,7 +183,7 @@ class ValueImage(Hook):
             log.warning("%s: the helper process could not go on; the job draws the pictures "
                         "itself from now on:\n%s", TAG, e)
             left = self.painter.unanswered()
-            self.layout = self.layout or self.painter.layout
+            self._pictures = panels.Pictures(self.task, DPI, self.painter.layout)
             self.painter.close()
             self.painter = None
             for ask in left:  # drawn here instead, so that none is lost
@@ -187,12 +193,13 @@ class ValueImage(Hook):
             return
         for step, image in drawn:
             self.writer.image(TAG, image, step)
-        if drawn and not self.layout:
-            self.layout = self.painter.layout
+        self._layout = self.painter.layout
 
     def _draw_here(self, step: int, panel: panels.ValuePanel, title: str) -> bool:
+        if self._pictures is None:
+            self._pictures = panels.Pictures(self.task, DPI)
         try:
-            image = panels.picture(self.task, panel, title, DPI, self.layout)
+            image = self._pictures.draw(panel, title)
         except Exception:
             self._cannot_draw(step)
             return False

@@ -16,16 +16,21 @@ stdout: ``{"task", "panel", "title", "dpi", "key"}`` in; ``{"key", "image", "lay
 
 from __future__ import annotations
 
+import importlib.util
 import pickle
 import queue
 import subprocess
 import sys
 import threading
 import traceback
+from pathlib import Path
 from typing import Any
 
 #: how long ``finish`` waits for the pictures still being drawn, in seconds
 FINISH_TIMEOUT = 120.0
+#: the helper's niceness above its job's (POSIX): it yields the CPU to any job
+NICE = 10
+PANELS = Path(__file__).resolve().parent.parent / "analysis" / "panels.py"
 
 
 class PainterError(RuntimeError):
@@ -33,13 +38,13 @@ class PainterError(RuntimeError):
 
 
 class Painter:
-    """Draws ``panels.picture``s in a helper process, one at a time, in the order asked.
+    """Draws ``panels.Pictures`` in a helper process, one at a time, in the order asked.
 
     ``draw(key, task, panel, title)`` queues one (``panel``: a ``panels.ValuePanel``) and
     returns at once; ``done()`` gives the pictures finished since, as ``(key, image)`` with
     ``image [H, W, 3]`` of ``np.uint8``; ``finish()`` waits for the rest. The helper keeps the
     layout of its first picture for the later ones (``layout``, the corners ``picture``
-    takes), as ``picture(layout=[])`` does in one process. A helper that fails makes the next
+    takes), as ``Pictures`` does in one process. A helper that fails makes the next
     ``done`` or ``finish`` raise ``PainterError``, and what it has not drawn stays in
     ``unanswered()``; ``close()`` ends it. ``command`` starts some other helper (tests).
     """
@@ -50,7 +55,7 @@ class Painter:
         self._asked: queue.Queue = queue.Queue()
         self._answers: queue.Queue = queue.Queue()
         self._unanswered: dict[Any, dict] = {}  # key: request, in the order asked
-        self._proc = subprocess.Popen(command or [sys.executable, "-m", __name__],
+        self._proc = subprocess.Popen(command or helper_command(),
                                       stdin=subprocess.PIPE, stdout=subprocess.PIPE)
         self._thread = threading.Thread(target=self._serve, name="painter", daemon=True)
         self._thread.start()
@@ -119,32 +124,47 @@ class Painter:
                 pass
 
     def close(self) -> None:
-        """End the helper (what it was still drawing is dropped)."""
+        """End the helper. Once it has drawn what was asked, it exits by itself when its input
+        ends, and nobody waits for that; one with pictures still to draw is killed."""
+        if self._unanswered:
+            self._proc.kill()
         self._asked.put(None)
         self._thread.join(timeout=10)
-        try:
-            self._proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            self._proc.wait()
         if self._proc.stdout is not None:
             self._proc.stdout.close()
+        if self._unanswered:
+            self._proc.wait()
+
+
+def helper_command() -> list[str]:
+    """How ``Painter`` starts its helper: this file as a script, so that the helper imports
+    neither this package (its configs, Gymnasium, Hydra) nor torch."""
+    return [sys.executable, str(Path(__file__).resolve())]
+
+
+def load_panels():
+    """``mixfs_torch.analysis.panels``, loaded from its file without the package."""
+    spec = importlib.util.spec_from_file_location("mixfs_torch_panels", PANELS)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # its dataclass looks itself up there
+    spec.loader.exec_module(module)
+    return module
 
 
 def serve(inp, out) -> None:
     """The helper's loop: a picture for each request on ``inp`` until it ends."""
-    from mixfs_torch.analysis import panels
-
-    layout: list = []
+    panels = load_panels()
+    pictures = None
     while True:
         try:
             ask = pickle.load(inp)
         except EOFError:
             return
         try:
-            panel = panels.ValuePanel(**ask["panel"])
-            image = panels.picture(ask["task"], panel, ask["title"], ask["dpi"], layout)
-            answer = {"key": ask["key"], "image": image, "layout": layout}
+            if pictures is None or (pictures.task, pictures.dpi) != (ask["task"], ask["dpi"]):
+                pictures = panels.Pictures(ask["task"], ask["dpi"])
+            image = pictures.draw(panels.ValuePanel(**ask["panel"]), ask["title"])
+            answer = {"key": ask["key"], "image": image, "layout": pictures.layout}
         except Exception:
             answer = {"key": ask["key"], "error": traceback.format_exc()}
         pickle.dump(answer, out, protocol=pickle.HIGHEST_PROTOCOL)
@@ -152,8 +172,15 @@ def serve(inp, out) -> None:
 
 
 def main() -> None:
+    """The helper: at a lower priority than its job, so that it draws on a core the job's
+    machine leaves idle and takes none from the jobs (at the end the job waits for the last
+    pictures, and its own core is then free)."""
     import os
 
+    if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+        del sys.path[0]  # run as a script: this folder's modules are no top-level modules
+    if hasattr(os, "nice"):
+        os.nice(NICE)
     # the pickles alone go to the job: whatever else is printed, by Python or by a library's C
     # code, goes to the job's stderr
     out = os.fdopen(os.dup(1), "wb")

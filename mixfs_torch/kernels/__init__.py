@@ -155,14 +155,15 @@ def attach(*parts: object, kernels: Kernels | None) -> None:
             sub.kernels = kernels if kernels is None or takes is None or takes() else None
 
 
-def signatures() -> dict[str, tuple[str, list[str]]]:
-    """Every exported C function, ``name -> (result, [argument types])``, read from the
-    sources' ``EXPORT`` declarations: ``i64``, ``double``, or a pointer (``"p"``)."""
+def signatures() -> dict[str, tuple[str, list[str], bool]]:
+    """Every exported C function, ``name -> (result, [argument types], templated)``, read from
+    the sources' ``EXPORT`` declarations: ``i64``, ``double``, or a pointer (``"p"``);
+    ``templated``: one function per floating type (``NAME(f)``, ``f_f64`` and ``f_f32``)."""
     here, found = Path(__file__).parent, {}
     for name in SOURCES:
         for result, templated, plain, args in _EXPORT.findall((here / name).read_text()):
             types = ["p" if "*" in arg else arg.split()[-2] for arg in args.split(",")]
-            found[templated or plain] = (result, types)
+            found[templated or plain] = (result, types, bool(templated))
     return found
 
 
@@ -200,8 +201,9 @@ class Kernels:
         self.dtype, self.threads = dtype, 1
         suffix = "_f64" if dtype is torch.float64 else "_f32"
         names = signatures()
-        self._fn = {name: _bind(lib, name + (suffix if name != "maze_step" else ""), *sig)
-                    for name, sig in names.items() if name != "exp_below_zero_f64"}
+        self._fn = {name: _bind(lib, name + suffix if templated else name, result, types)
+                    for name, (result, types, templated) in names.items()
+                    if name != "exp_below_zero_f64"}
         tiny = torch.finfo(dtype).tiny
         #: NGnet's floor under the largest log-density, and its exp (features.NGnet.forward)
         self.floor = math.log(tiny) + 8.0
@@ -359,6 +361,12 @@ class Kernels:
         return done, ended, int(slowest)
 
     # --- the maze --------------------------------------------------------------------------
+
+    def masked_crc32c(self, data: bytes) -> int:
+        """TensorBoard's checksum of a record (``record_writer.masked_crc32c``): CRC-32C,
+        rotated right by 15 bits plus 0xa282ead8, modulo 2^32."""
+        crc = self._fn["crc32c"](data, len(data))
+        return (((crc >> 15) | (crc << 17)) + 0xA282EAD8) & 0xFFFFFFFF
 
     def maze_step(self, position, t, action, active, walls, task, n_substeps, max_steps):
         """``BatchedMaze2D.step`` in float64: returns the new ``position``, ``reward``,

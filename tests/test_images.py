@@ -188,13 +188,17 @@ def test_a_stopped_job_writes_the_picture_still_being_drawn(tmp_path):
     assert [e.step for e in events.Images(images.TAG)] == [2]
 
 
-def test_the_helper_draws_without_torch_and_ends_with_its_job():
-    cfg = helpers.compose("control", "agent=q0", runs=1, episodes=1)
-    run = helpers.rollout(cfg)
+def fresh_panel(grid: int = 11):
+    """A maze task and the value panel of an untrained learner on it."""
+    run = helpers.rollout(helpers.compose("control", "agent=q0", runs=1, episodes=1))
     task = run.task.settings()
     theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
                                          run.features.covariances, 0)
-    panel = navigation.value_panel(task, theta, features, grid=11)
+    return task, navigation.value_panel(task, theta, features, grid)
+
+
+def test_the_helper_draws_without_torch_and_ends_with_its_job():
+    task, panel = fresh_panel()
     # the helper as Painter starts it, and then a look at what it imported
     script = painter.helper_command()[1]
     check = (f"import runpy, sys; runpy.run_path({script!r}, run_name='__main__'); "
@@ -211,13 +215,9 @@ def test_the_helper_draws_without_torch_and_ends_with_its_job():
 
 
 def test_a_helper_closed_with_pictures_to_draw_is_killed():
-    cfg = helpers.compose("control", "agent=q0", runs=1, episodes=1)
-    run = helpers.rollout(cfg)
-    task = run.task.settings()
-    theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
-                                         run.features.covariances, 0)
+    task, panel = fresh_panel()
     helper = painter.Painter()
-    helper.draw(0, task, navigation.value_panel(task, theta, features), "picture")
+    helper.draw(0, task, panel, "picture")
     helper.close()
     assert helper._proc.returncode is not None and helper._proc.returncode != 0
 

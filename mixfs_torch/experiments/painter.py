@@ -1,13 +1,14 @@
 """A helper process that draws a job's value pictures while the job steps on.
 
-Drawing one picture with matplotlib costs about 0.1 s (the first, which imports matplotlib,
-about 0.5 s): a hundred batched steps of a Fig. 4 job. A thread cannot take that off the job,
-since matplotlib holds the GIL. So ``Painter`` starts one process (``python -m
-mixfs_torch.experiments.painter``), which never imports torch (only the package's light start,
-numpy, matplotlib and ``analysis.panels``), and hands it the panels the job has computed
-(``navigation.value_panel``); a thread of the job waits for each picture, and the job takes the
-finished ones when it likes (``done``, ``finish``). The pictures are those the job would have
-drawn itself, pixel for pixel: the same code draws them.
+Drawing one picture with matplotlib costs about 50 ms (the first, which imports matplotlib,
+about 0.5 s): fifty batched steps of a Fig. 4 job. A thread cannot take that off the job, since
+matplotlib holds the GIL. So ``Painter`` starts one process (this file as a script), which
+imports neither torch nor this package (numpy, matplotlib and ``analysis/panels.py`` alone),
+and hands it the panels the job has computed (``navigation.value_panel``); a thread of the job
+waits for each picture, and the job takes the finished ones when it likes (``done``,
+``finish``). The pictures are those the job would have drawn itself, pixel for pixel: the same
+code draws them. It pays where a core is idle: ``images_by`` (``choices.ImagePainter``) says
+when a job uses it.
 
 Messages are pickles of plain values (dicts, strings, numpy arrays) on the helper's stdin and
 stdout: ``{"task", "panel", "title", "dpi", "key"}`` in; ``{"key", "image", "layout"}`` or
@@ -28,8 +29,6 @@ from typing import Any
 
 #: how long ``finish`` waits for the pictures still being drawn, in seconds
 FINISH_TIMEOUT = 120.0
-#: the helper's niceness above its job's (POSIX): it yields the CPU to any job
-NICE = 10
 PANELS = Path(__file__).resolve().parent.parent / "analysis" / "panels.py"
 
 
@@ -172,15 +171,13 @@ def serve(inp, out) -> None:
 
 
 def main() -> None:
-    """The helper: at a lower priority than its job, so that it draws on a core the job's
-    machine leaves idle and takes none from the jobs (at the end the job waits for the last
-    pictures, and its own core is then free)."""
+    """The helper: pictures for the requests on stdin, as pickles on stdout, until stdin ends.
+    It runs at its job's priority: one at a lower priority left its pictures to the job's end,
+    when the job waits for them (``images_by`` gives it a core of its own instead)."""
     import os
 
     if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
         del sys.path[0]  # run as a script: this folder's modules are no top-level modules
-    if hasattr(os, "nice"):
-        os.nice(NICE)
     # the pickles alone go to the job: whatever else is printed, by Python or by a library's C
     # code, goes to the job's stderr
     out = os.fdopen(os.dup(1), "wb")

@@ -81,7 +81,8 @@ class ValueImage(Hook):
     (the default), a helper process draws it (``painter.Painter``) while the job steps on; the
     job writes each picture at its own step once it is drawn, and waits for the last ones at
     the end or when it stops, so none is lost to the helper. Without ``helper``, or once the
-    helper cannot go on (a warning), the job draws them itself: the same pictures.
+    helper cannot go on (a warning), the job draws them itself: the same pictures. A job's
+    config chooses with ``images_by`` (``control.helper_draws``).
 
     A task the picture cannot draw (``cannot_draw``) gets one info line, and a job without
     matplotlib one warning, at the start; neither writes anything. Nor does a job whose run 0

@@ -1,11 +1,14 @@
 """The job's picture ``images/value_function`` in TensorBoard: written at the expected episodes,
 the README's value panel pixel for pixel, the goal where the task has it; nothing for a task
-without a 2-D state, nor without matplotlib."""
+without a 2-D state, nor without matplotlib. The helper process that draws them: the same
+pictures, none lost when it fails or the job stops, no torch in it, Ctrl-C left to the job, and
+who draws where (``images_by``)."""
 
 from __future__ import annotations
 
 import io
 import logging
+import os
 import sys
 
 import helpers
@@ -259,3 +262,19 @@ def test_auto_leaves_the_pictures_to_the_job_where_a_sweep_runs_jobs_at_once(
     job = hydra_job(monkeypatch, tmp_path, mode, launcher)
     cfg = helpers.compose("control", "agent=q0", images_by=by)
     assert helper_draws(cfg, job) is helper
+
+
+def test_ctrl_c_is_left_to_the_job_and_the_helper_draws_on():
+    import signal
+    import time
+
+    task, panel = fresh_panel()
+    helper = painter.Painter()
+    helper.draw("before", task, panel, "picture")
+    assert [key for key, _ in helper.finish()] == ["before"]  # it is up and serving
+    os.kill(helper._proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C sends it
+    time.sleep(0.2)
+    helper.draw("after", task, panel, "picture")
+    assert [key for key, _ in helper.finish()] == ["after"]
+    helper.close()
+    assert helper._proc.wait(timeout=30) == 0

@@ -173,8 +173,13 @@ def serve(inp, out) -> None:
 def main() -> None:
     """The helper: pictures for the requests on stdin, as pickles on stdout, until stdin ends.
     It runs at its job's priority: one at a lower priority left its pictures to the job's end,
-    when the job waits for them (``images_by`` gives it a core of its own instead)."""
+    when the job waits for them (``images_by`` gives it a core of its own instead). Ctrl-C,
+    which the terminal sends to the job and its helper alike, is the job's to act on: the
+    helper goes on until the job closes its input."""
     import os
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
         del sys.path[0]  # run as a script: this folder's modules are no top-level modules

@@ -15,6 +15,7 @@ Nothing here imports torch: the launching process of a sweep runs this module's 
 from __future__ import annotations
 
 import atexit
+import functools
 import gc
 import logging
 import shlex
@@ -195,18 +196,12 @@ def _without_resume(overrides: Any) -> list[str]:
     return [str(o) for o in overrides if not str(o).startswith("resume=")]
 
 
+@functools.cache  # registered once per process
 def quick_exit() -> None:
     """At the end of the process, freeze what is left for the garbage collector: its last
     collection would walk torch's objects once more, about 0.15 s of every job's process (and
-    of each of a sweep's workers); what is still alive then is freed by the process's end.
-    Registered once per process."""
-    global _QUICK_EXIT
-    if not _QUICK_EXIT:
-        atexit.register(gc.freeze)
-        _QUICK_EXIT = True
-
-
-_QUICK_EXIT = False
+    of each of a sweep's workers); what is still alive then is freed by the process's end."""
+    atexit.register(gc.freeze)
 
 
 def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any] | None]) -> dict[str, Any] | None:

@@ -199,32 +199,19 @@ def render(fig) -> np.ndarray:
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
-def picture(task: dict, panel: ValuePanel, title: str, dpi: int = 100,
-            layout: list | None = None) -> np.ndarray:
-    """``value_figure`` rendered: ``[H, W, 3]``, ``np.uint8``.
-
-    ``layout``: where an earlier picture of the task put its axes (a list of corners ``[[x0,
-    y0], [x1, y1]]`` in figure coordinates, one per axes; an empty one is filled by this
-    picture): the figure is drawn with those places instead of being laid out again, which
-    costs as much as drawing it.
-    """
-    fig = value_figure(task, panel, title, dpi)
-    if layout:
-        use_layout(fig, layout)
-        return render(fig)
-    image = render(fig)
-    if layout is not None:
-        layout.extend(places(fig))
-    return image
+def picture(task: dict, panel: ValuePanel, title: str, dpi: int = 100) -> np.ndarray:
+    """``value_figure`` rendered: ``[H, W, 3]``, ``np.uint8`` (a one-off ``Pictures``)."""
+    return Pictures(task, dpi).draw(panel, title)
 
 
 def places(fig) -> list:
-    """Where ``fig``'s axes are, as ``layout`` lists them."""
+    """Where ``fig``'s axes are: a list of corners ``[[x0, y0], [x1, y1]]`` in figure
+    coordinates, one per axes (``Pictures.layout``)."""
     return [ax.get_position().get_points().tolist() for ax in fig.axes]
 
 
 def use_layout(fig, layout: list) -> None:
-    """Place ``fig``'s axes where ``layout`` (``picture``'s) says, and lay it out no more."""
+    """Place ``fig``'s axes where ``layout`` (``places``) says, and lay it out no more."""
     from matplotlib.transforms import Bbox
 
     fig.set_layout_engine("none")
@@ -233,12 +220,13 @@ def use_layout(fig, layout: list) -> None:
 
 
 class Pictures:
-    """One task's pictures (``picture``'s, one after another) drawn on one figure.
+    """One task's pictures, one after another, drawn on one figure.
 
-    The first is laid out, or placed where ``layout`` says; each later one changes what a
-    learner changes (``repaint``: the value map and its colour bar, the path, the title) and
-    draws the figure again. The pixels are those of ``picture`` with ``layout``; the cost is
-    about half, since nothing is built or laid out again.
+    The first is laid out, or placed where ``layout`` (``places``) says; each later one changes
+    what a learner changes (``repaint``: the value map and its colour bar, the path, the title)
+    and draws the figure again. The pixels are those of a figure built anew and placed in that
+    layout (``value_figure``, ``use_layout``); the cost is about half, since nothing is built
+    or laid out again.
     """
 
     def __init__(self, task: dict, dpi: int = 100, layout: list | None = None) -> None:

@@ -15,8 +15,6 @@ import importlib.util
 import logging
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from mixfs_torch.analysis import navigation, panels
 from mixfs_torch.analysis.panels import render  # noqa: F401  (the picture of a figure)
 from mixfs_torch.analysis.style import label
@@ -57,14 +55,6 @@ def value_figure(task: dict[str, Any], theta, features, title: str, grid: int = 
     canvas (``panels.value_figure``)."""
     return panels.value_figure(task, navigation.value_panel(task, theta, features, grid),
                                title, dpi)
-
-
-def value_image(task: dict[str, Any], theta, features, title: str, grid: int = GRID,
-                dpi: int = DPI, layout: list | None = None) -> np.ndarray:
-    """``value_figure`` rendered: ``[H, W, 3]``, ``np.uint8``; ``layout`` as
-    ``panels.picture`` takes it (the places of an earlier picture's axes)."""
-    return panels.picture(task, navigation.value_panel(task, theta, features, grid), title,
-                          dpi, layout)
 
 
 class ValueImage(Hook):

@@ -42,8 +42,8 @@ class Painter:
     ``draw(key, task, panel, title)`` queues one (``panel``: a ``panels.ValuePanel``) and
     returns at once; ``done()`` gives the pictures finished since, as ``(key, image)`` with
     ``image [H, W, 3]`` of ``np.uint8``; ``finish()`` waits for the rest. The helper keeps the
-    layout of its first picture for the later ones (``layout``, the corners ``picture``
-    takes), as ``Pictures`` does in one process. A helper that fails makes the next
+    layout of its first picture for the later ones (``layout``, as ``panels.places`` lists
+    it), as ``Pictures`` does in one process. A helper that fails makes the next
     ``done`` or ``finish`` raise ``PainterError``, and what it has not drawn stays in
     ``unanswered()``; ``close()`` ends it. ``command`` starts some other helper (tests).
     """

@@ -155,24 +155,24 @@ EXPORT void NAME(reward_update)(i64 R, i64 A, i64 K, REAL *b, const REAL *phi,
 
 /* --- the dynamics models -------------------------------------------------------------------- */
 
+/* `M [K, K] += u v^T`, row by row. */
+static void NAME(add_outer)(REAL *M, const REAL *u, const REAL *v, i64 K)
+{
+    for (i64 j = 0; j < K; j++) {
+        const REAL uj = u[j];
+        REAL *row = M + j * K;
+#pragma omp simd
+        for (i64 k = 0; k < K; k++)
+            row[k] += uj * v[k];
+    }
+}
+
 /* `Fa [K, K] += error phi^T` and, where given, `Ft [K, K] += phi error^T`: the same products. */
 static void NAME(outer_add)(REAL *Fa, REAL *Ft, const REAL *error, const REAL *phi, i64 K)
 {
-    for (i64 j = 0; j < K; j++) {
-        const REAL e = error[j];
-        REAL *row = Fa + j * K;
-#pragma omp simd
-        for (i64 k = 0; k < K; k++)
-            row[k] += e * phi[k];
-    }
+    NAME(add_outer)(Fa, error, phi, K);
     if (Ft)
-        for (i64 k = 0; k < K; k++) {
-            const REAL p = phi[k];
-            REAL *row = Ft + k * K;
-#pragma omp simd
-            for (i64 j = 0; j < K; j++)
-                row[j] += p * error[j];
-        }
+        NAME(add_outer)(Ft, phi, error, K);
 }
 
 /* SimpleDynamics.update: F_a += alpha (phi' - F_a phi) phi^T; Ft (unconstrained) follows. */

@@ -199,7 +199,7 @@ def _without_resume(overrides: Any) -> list[str]:
 @functools.cache  # registered once per process
 def quick_exit() -> None:
     """At the end of the process, freeze what is left for the garbage collector: its last
-    collection would walk torch's objects once more, about 0.15 s of every job's process (and
+    collection would walk torch's objects once more, about 0.2 s of every job's process (and
     of each of a sweep's workers); what is still alive then is freed by the process's end."""
     atexit.register(gc.freeze)
 

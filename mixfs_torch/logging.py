@@ -51,7 +51,7 @@ class Writer:
     ``tag/run_XX``, against one x-axis. ``log_dir=None`` gives a writer that records nothing.
 
     ``kernels`` (the job's compiled kernels, ``mixfs_torch.kernels``): TensorBoard's writer
-    checksums every record in Python, a loop per byte (about 0.13 us a byte, 0.1 s of a job's
+    checksums every record in Python, a loop per byte (about 0.1 us a byte, 0.1 s of a job's
     1 MB of curves and pictures, on a thread that holds the GIL the job steps with). With
     kernels, every writer of the process takes their checksum instead: the same CRC-32C
     (``Kernels.masked_crc32c``), so the records are those TensorBoard would write.

@@ -9,6 +9,8 @@
     python tools/bench.py jobs --against ../other-checkout   # whole jobs and presets, side by side
     python tools/bench.py cores           # one job on two threads against two jobs at once
     python tools/bench.py float32         # a job in float32 against float64: time and AUC
+    python tools/bench.py fixed           # a job's fixed costs: who draws its pictures, one
+                                          # picture, TensorBoard's checksum, the process's end
 
 Each figure is the median over ``--repeats`` runs; ratios are taken within one invocation, since
 the machines this runs on are shared and noisy.
@@ -125,6 +127,85 @@ def bench_float32(repeats: int, agents: list[str]) -> None:
               f"{m64['auc_mean']:.4f} | {m32['auc_mean']:.4f} | {same} |")
 
 
+def bench_fixed(repeats: int) -> None:
+    """What a job spends besides its steps, and what this project does about it: the value
+    pictures drawn by a helper process or by the job (``images_by``, whole processes,
+    alternating), one picture drawn anew against repainted (``panels.Pictures``), TensorBoard's
+    record checksum in Python against the kernels', and the end of a process with torch with
+    and without the garbage collector frozen (``app.quick_exit``)."""
+    import os
+    import timeit
+
+    import torch
+    from profile_step import rollout
+    from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
+
+    from mixfs_torch import kernels
+    from mixfs_torch.analysis import navigation, panels
+
+    names = ["experiment=fig4 (3 jobs)", "Dyna-MG(MixFS) (fig4)"]
+    times: dict[tuple[str, str], list[float]] = {}
+    for _ in range(repeats):
+        for name in names:
+            for by in ("helper", "job"):
+                times.setdefault((name, by), []).append(
+                    run_job([*JOBS[name], f"images_by={by}"])[0])
+    print(f"who draws the value pictures, whole-process wall time, median of {repeats}:")
+    print("| job | images_by=helper | images_by=job |")
+    print("| --- | ---: | ---: |")
+    for name in names:
+        print(f"| {name} | {statistics.median(times[name, 'helper']):.2f} s | "
+              f"{statistics.median(times[name, 'job']):.2f} s |")
+
+    _, nav = rollout("dyna_mixfs", 25, 30)
+    while not nav.finished:  # a learner with a value map and a path worth drawing
+        nav.step()
+    task = nav.task.settings()
+    theta, features = navigation.one_run(nav.agent.q.theta, nav.features.centres,
+                                         nav.features.covariances, 0)
+    panel = navigation.value_panel(task, theta, features)
+    pictures = panels.Pictures(task)
+    pictures.draw(panel, "the first, laid out")
+
+    def anew() -> None:
+        fig = panels.value_figure(task, panel, "drawn anew")
+        panels.use_layout(fig, pictures.layout)
+        panels.render(fig)
+
+    number = 10
+    fresh = min(timeit.repeat(anew, number=number, repeat=repeats)) / number
+    repainted = min(timeit.repeat(lambda: pictures.draw(panel, "repainted"), number=number,
+                                  repeat=repeats)) / number
+    print(f"one value picture (maze, in the first one's layout), best of {repeats}: "
+          f"drawn anew {1e3 * fresh:.1f} ms, repainted {1e3 * repainted:.1f} ms")
+
+    compiled = kernels.load(torch.float64)
+    data = os.urandom(150_000)  # about one value picture's record
+    python = min(timeit.repeat(lambda: masked_crc32c(data), number=1, repeat=repeats))
+    line = f"TensorBoard's checksum of 150 KB, best of {repeats}: Python {1e3 * python:.2f} ms"
+    if compiled is not None:
+        assert compiled.masked_crc32c(data) == masked_crc32c(data)
+        fast = min(timeit.repeat(lambda: compiled.masked_crc32c(data), number=10,
+                                 repeat=repeats)) / 10
+        line += f", compiled {1e3 * fast:.3f} ms ({python / fast:.0f}x)"
+    print(line)
+
+    ends = {}
+    for frozen in (False, True):
+        code = ("import gc, sys, time, torch, mixfs_torch.experiments.control\n"
+                f"{'gc.freeze()' if frozen else 'pass'}\nprint(time.time(), flush=True)")
+        ends[frozen] = []
+        for _ in range(repeats):
+            proc = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT,
+                                    stdout=subprocess.PIPE, text=True)
+            printed = float(proc.stdout.readline())
+            proc.wait()
+            ends[frozen].append(time.time() - printed)
+    print(f"the end of a process that imported torch and the control loop, median of "
+          f"{repeats}: {statistics.median(ends[False]):.2f} s, with the garbage collector "
+          f"frozen {statistics.median(ends[True]):.2f} s")
+
+
 def bench_multirun(name: str, app: str, repeats: int, extra: tuple[str, ...] = (),
                    what: str = "") -> None:
     times = time_command(["-m", app, "-m", f"experiment={name}", *extra], repeats)
@@ -198,7 +279,8 @@ def bench_tasks(repeats: int, episodes: int, overrides: list[str], runs: int = 2
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("what", nargs="*", default=["fig2", "fig4", "agents", "tasks"],
-                        choices=["fig2", "fig4", "agents", "tasks", "jobs", "cores", "float32"])
+                        choices=["fig2", "fig4", "agents", "tasks", "jobs", "cores", "float32",
+                                 "fixed"])
     parser.add_argument("--against", type=Path, default=None,
                         help="another checkout (e.g. a git worktree of main) to time the jobs in")
     parser.add_argument("--jobs", nargs="+", default=list(JOBS), choices=list(JOBS),
@@ -231,6 +313,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_cores(args.repeats, ["dyna_simple", "dyna_mixfs"])
     if "float32" in args.what:
         bench_float32(args.repeats, ["dyna_simple", "dyna_mixfs"])
+    if "fixed" in args.what:
+        bench_fixed(args.repeats)
 
 
 if __name__ == "__main__":

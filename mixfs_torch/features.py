@@ -13,7 +13,10 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
+from mixfs_torch.kernels.twins import has_twin
 
+
+@has_twin
 class NGnet(nn.Module):
     """``phi_k(x) = G(x; mu_k, Sigma_k) / sum_k' G(x; mu_k', Sigma_k')`` (eq. 3).
 

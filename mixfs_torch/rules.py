@@ -129,12 +129,34 @@ def optional(rule: Rule) -> Rule:
 
 
 def importable() -> Rule:
-    """A dotted path to a class (``mixfs_torch.models.MixFS``), imported to check it."""
-    def test(v: Any) -> bool:
-        module, _, name = v.rpartition(".")
-        return isinstance(getattr(importlib.import_module(module), name), type)
+    """A dotted path to a class (``mixfs_torch.models.MixFS``), imported to check it. A refused
+    path says why: the module's own error where importing it fails (its ``ImportError`` or
+    ``SyntaxError`` line), or what the module lacks."""
+    return Rule("the dotted path of an importable class",
+                lambda v: _class_problem(v) is None, ("no.such.Class",),
+                explain=_class_problem)
 
-    return Rule("the dotted path of an importable class", test, ("no.such.Class",))
+
+def _class_problem(path: Any) -> str | None:
+    """Why ``path`` is not the dotted path of an importable class, or None."""
+    if not isinstance(path, str):
+        return "not a string"
+    module, _, name = path.rpartition(".")
+    if not module or not name:
+        return "a module and a class, such as my_package.my_module.MyClass"
+    try:
+        found = importlib.import_module(module)
+    except Exception as error:  # the module's own error is the reason, whatever it is
+        text = str(error)
+        if isinstance(error, SyntaxError):
+            text = error.msg + (f" ({error.filename}, line {error.lineno})"
+                                if error.filename else "")
+        return f"importing {module} failed: {type(error).__name__}: {text}"
+    if not hasattr(found, name):
+        return f"module {module} has no {name}"
+    if not isinstance(getattr(found, name), type):
+        return f"{path} is not a class"
+    return None
 
 
 def device() -> Rule:

@@ -254,6 +254,7 @@ def test_without_a_compiler_the_job_says_so_and_runs_the_torch_path(tmp_path, mo
 
 
 def test_attach_refuses_another_dtype_and_skips_a_changed_model():
+    """(Every way a part can differ from its twin's code: ``test_twins.py``.)"""
     ro = rollout(job_cfg("dyna_mixfs"))
     f32 = kernels.load(torch.float32)
     with pytest.raises(ValueError, match="float64"):
@@ -265,7 +266,7 @@ def test_attach_refuses_another_dtype_and_skips_a_changed_model():
 
     model = Tweaked(ro.features, 4, 0.1)
     kernels.attach(model, kernels=KERNELS)
-    assert model.kernels is None and not model.takes_kernels()
+    assert model.kernels is None and "subclass" in kernels.twins.refusal(model)
 
 
 def test_a_module_with_kernels_copies_and_pickles():
@@ -309,8 +310,8 @@ def test_the_autograd_rule_amplifies_a_last_bit_change_on_the_torch_path_alone()
 
 
 def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
-    """The autograd rule keeps torch for its update; Q, the refresh and the planner are
-    compiled. Its learner amplifies any last-bit difference (a 1e-17 change in dF reaches 1e-8
+    """The autograd rule's model steps on torch (its twin has the two-step rule only); Q, the
+    reward model and the planner are compiled. Its learner amplifies any last-bit difference (a 1e-17 change in dF reaches 1e-8
     in theta within 90 steps on the torch path alone), so the two paths are held to 1e-12 over
     the first 40 transitions of a job, where the planner already plans."""
     cfg = job_cfg("dyna_mixfs_autograd", "seed=3", runs=5, episodes=100)
@@ -318,7 +319,8 @@ def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
     compiled = rollout(cfg).agent
     reference = rollout(job_cfg("dyna_mixfs_autograd", "seed=3", runs=5, episodes=100,
                                 kernels="torch")).agent
-    assert not compiled.fused() and compiled.model.kernels is KERNELS  # its refresh, compiled
+    assert not compiled.fused() and compiled.model.kernels is None
+    assert compiled.planner.kernels is KERNELS and compiled.q.kernels is KERNELS
     for tr in sequence:
         compiled.learn(tr), reference.learn(tr)
     assert_close(compiled, reference)

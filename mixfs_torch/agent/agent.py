@@ -7,13 +7,12 @@ from torch import nn
 
 from mixfs_torch.agent.dyna_mg import DynaMG
 from mixfs_torch.agent.q import LinearQ
-from mixfs_torch.choices import PlanOrder, UpdateRule
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.models.base import DynamicsModel, Transition
-from mixfs_torch.models.mixfs import MixFS
 from mixfs_torch.models.reward import RewardModel
-from mixfs_torch.models.simple import SimpleDynamics
 
 
+@has_twin
 class DynaAgent(nn.Module):
     """Q(0) plus, where a planner is given, the dynamics and reward models and MG sweeping.
 
@@ -106,23 +105,17 @@ class DynaAgent(nn.Module):
         return delta
 
     def fused(self) -> bool:
-        """Whether ``learn`` is one compiled call: Q, the model (Simple, or MixFS / MixFS3 by
-        the two-step rule), the reward model and Dyna-MG's sequential planner all compiled,
-        and none of the methods the call stands for replaced (a subclass's, or a wrapper set
-        on the class or the object, is called as it is). Otherwise each part takes its own
-        path."""
+        """Whether ``learn`` is one compiled call (``Kernels.dyna_learn``): the agent, Q, the
+        reward model, the dynamics model and Dyna-MG's planner all step compiled, each being
+        exactly the code its twin was written against (``mixfs_torch.kernels.twins``: a
+        subclass that overrides a method, a replaced method or a setting the twin does not
+        honour, such as the autograd rule, sends its part, and so the learn, to torch).
+        Otherwise each part is called in turn, on its own path."""
         if self.kernels is None or not self.plans:
             return False
-        q, model, reward, planner = self.q, self.model, self.reward, self.planner
-        return (q.kernels is not None and reward.kernels is not None
-                and model.kernels is not None and planner.kernels is not None
-                and type(planner) is DynaMG and planner.order is PlanOrder.sequential
-                and (isinstance(model, SimpleDynamics)
-                     or (isinstance(model, MixFS) and model.update_rule is UpdateRule.two_step))
-                and _as_defined(q, LinearQ, "update") and _as_defined(reward, RewardModel, "update")
-                and _as_defined(model, SimpleDynamics if isinstance(model, SimpleDynamics)
-                                else MixFS, "update")
-                and _as_defined(planner, DynaMG, "put_features", "plan"))
+        return (self.q.kernels is not None and self.reward.kernels is not None
+                and self.model.kernels is not None and self.planner.kernels is not None
+                and isinstance(self.planner, DynaMG))
 
     def _learn_fused(self, tr: Transition) -> torch.Tensor:
         """``learn`` as ``mixfs_torch.kernels``' ``dyna_learn``: the same parts in the same
@@ -136,15 +129,3 @@ class DynaAgent(nn.Module):
             sums=(self._feature_sq, self._feature_steps, self._job_feature_sq, self._job_steps,
                   self._job_state))
 
-
-#: the methods the fused learn stands for, as this package defines them
-_DEFINED = {(cls, name): cls.__dict__[name] for cls, names in (
-    (LinearQ, ("update",)), (RewardModel, ("update",)), (SimpleDynamics, ("update",)),
-    (MixFS, ("update",)), (DynaMG, ("put_features", "plan"))) for name in names}
-
-
-def _as_defined(part: nn.Module, cls: type, *names: str) -> bool:
-    """Whether ``part``'s methods ``names`` are those ``cls`` defines here, not replaced on its
-    class or on the object itself."""
-    return all(getattr(type(part), name) is _DEFINED[cls, name] and name not in vars(part)
-               for name in names)

@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from mixfs_torch.choices import PlanOrder
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.rules import check_args
 
 
@@ -22,6 +23,7 @@ def fixed_transition_matrix(F: torch.Tensor) -> Callable[..., torch.Tensor]:
     return transition_matrix
 
 
+@has_twin
 class DynaMG(nn.Module):
     """The planner of linear Dyna-MG, for every run at once.
 

@@ -13,6 +13,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.rules import check_args
 from mixfs_torch.seeding import RunStreams, run_generators
 
@@ -21,6 +22,7 @@ from mixfs_torch.seeding import RunStreams, run_generators
 PLANNER_STREAM = 3
 
 
+@has_twin
 class DynaRandom(nn.Module):
     """Dyna-Random for every run at once (SPEC 10).
 

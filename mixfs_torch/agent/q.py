@@ -5,10 +5,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.models.base import learned, pair_index
 from mixfs_torch.rules import check_args
 
 
+@has_twin
 class LinearQ(nn.Module):
     """``Q(x, a) = theta_a . phi(x)`` with ``theta [R, A, K]``, zero at the start (SPEC 4).
 

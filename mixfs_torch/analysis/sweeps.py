@@ -226,7 +226,8 @@ class Job:
         """What the job ran: its ``agent`` (navigation) or ``{"model", "update_rule"}``
         (accuracy), as ``metrics.json`` says it."""
         if self.kind == NAVIGATION:
-            return dict(self.metrics["agent"])
+            # which path each part stepped on is how the job ran, not what it ran
+            return {k: v for k, v in self.metrics["agent"].items() if k != "kernels"}
         return {"model": self.metrics["model"], "update_rule": self.metrics.get("update_rule")}
 
     @property

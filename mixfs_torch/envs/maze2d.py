@@ -25,6 +25,7 @@ import numpy as np
 import torch
 
 from mixfs_torch.envs.maps import MAPS
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.rules import BadValue, check_args, integer
 
 #: Unit directions of the actions, in the paper's order: up, left, down, right.
@@ -343,6 +344,7 @@ class Maze2DEnv(gym.Env[np.ndarray, np.int64]):
         _blend(image[r0:r1, c0:c1], np.hypot(cols - cx, rows - cy) - radius, colour)
 
 
+@has_twin
 class BatchedMaze2D:
     """``R`` robots of ``Maze2DEnv`` moved at once in torch, one per run (SPEC 3, DESIGN).
 

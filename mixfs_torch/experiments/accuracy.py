@@ -92,6 +92,9 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     lo, hi = bootstrap_ci(rms_runs.numpy())
     metrics = {
         **identity,
+        # which path each part stepped on (mixfs_torch.kernels.twins)
+        "kernels": {"features": "torch" if features.kernels is None else "compiled",
+                    "model": "torch" if model.kernels is None else "compiled"},
         "task": system.settings(),
         "n_samples": n_samples,
         "rms_mean": rms_runs.mean(0).tolist(),

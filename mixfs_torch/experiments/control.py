@@ -50,6 +50,7 @@ from mixfs_torch.config import (
 from mixfs_torch.experiments import hooks as H
 from mixfs_torch.experiments.images import ValueImage
 from mixfs_torch.features import NGnet
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.logging import Writer, load_checkpoint
 from mixfs_torch.models import RewardModel, Transition
 from mixfs_torch.seeding import RunStreams, run_generators
@@ -121,6 +122,7 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
     return Setup(task, features, DynaAgent(q, model, reward, planner))
 
 
+@has_twin
 class Rollout:
     """Every run's task, features, agent, action stream and episode records, stepped at once.
 
@@ -317,7 +319,8 @@ class Rollout:
         errors = self.agent.model_errors()
         return {
             "status": status,
-            "agent": self.agent.identity(),
+            "agent": {**self.agent.identity(),
+                      "kernels": kernels.paths(self.task, self.features, self.agent)},
             "task": self.task.settings(),
             "model_errors": None if errors is None else {
                 name: None if value is None else value.double().cpu()[kept].tolist()
@@ -542,7 +545,9 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
         hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
                   H.Results(out)]
     what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else "")
-    hooks += [H.ProgressBar(name, what, start.overrides, out, cfg.progress_every),
+    paths = kernels.describe(rollout.task, rollout.features, rollout.agent,
+                             asked=cfg.get("kernels", KernelPath.compiled) == KernelPath.compiled)
+    hooks += [H.ProgressBar(name, what, start.overrides, out, cfg.progress_every, paths),
               # in a sweep the launching process says how to continue (app.SweepStop)
               H.StopOnSignal(hint=job.continue_hint(out) if out is not None and
                              job.sweep_dir is None else None, stop_file=job.stop_file)]

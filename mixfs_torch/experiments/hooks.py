@@ -382,8 +382,9 @@ class ProgressBar(Hook):
     """
 
     def __init__(self, name: str, what: str = "", overrides: Sequence[str] = (),
-                 out: Path | None = None, every: int = 50) -> None:
+                 out: Path | None = None, every: int = 50, kernels: str = "") -> None:
         self.name, self.what, self.overrides, self.out = name, what, list(overrides), out
+        self.kernels = kernels  # which path each part steps on, in words (kernels.describe)
         self.every = int(every)
         self._bar = None
         self._time, self._real, self._said = 0.0, 0, 0
@@ -395,8 +396,9 @@ class ProgressBar(Hook):
         where = f", in {self.out}" if self.out is not None else ""
         again = (f", continuing at batched step {run.steps} ({run.slowest} episodes done by "
                  f"every run)") if run.steps else ""
-        log.info("start: %s%s, %d runs x %d episodes, overrides [%s]%s%s", self.name, self.what,
-                 run.runs, run.episodes, " ".join(self.overrides), where, again)
+        paths = f"; kernels: {self.kernels}" if self.kernels else ""
+        log.info("start: %s%s, %d runs x %d episodes, overrides [%s]%s%s%s", self.name,
+                 self.what, run.runs, run.episodes, " ".join(self.overrides), where, again, paths)
         self._bar = tqdm(total=run.runs * run.episodes, initial=run.episodes_done,
                          desc=f"{self.name} x{run.runs} runs", unit="ep", disable=None,
                          leave=False)

@@ -39,6 +39,8 @@ from pathlib import Path
 
 import torch
 
+from mixfs_torch.kernels import twins
+
 log = logging.getLogger(__name__)
 
 SOURCES = ("kernels.c", "step.h")
@@ -137,22 +139,69 @@ def load(dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu",
 
 
 def attach(*parts: object, kernels: Kernels | None) -> None:
-    """Give ``kernels`` to every part that takes them: each object in ``parts`` and, for a
-    module, each of its submodules with a ``kernels`` attribute (the features, Q, the models,
-    the planners; a task such as the maze). A model whose equations they do not have
-    (``takes_kernels()`` false) keeps the torch path. ``kernels=None``: torch everywhere."""
+    """Give ``kernels`` to every part that may step with them: each object in ``parts`` and,
+    for a module, each of its submodules with a ``kernels`` attribute (the features, Q, the
+    models, the planners; a task such as the maze). A part whose class, methods or settings are
+    not exactly those its twin was written against (``twins.refusal``: a subclass, an edited or
+    replaced method, a setting the twin does not honour) keeps the torch path, and the reason
+    is logged once. ``kernels=None``: torch everywhere."""
     for part in parts:
         for sub in part.modules() if isinstance(part, torch.nn.Module) else [part]:
             if not hasattr(sub, "kernels"):
                 continue
-            takes = getattr(sub, "takes_kernels", None)
-            if kernels is not None and isinstance(sub, torch.nn.Module):
+            reason = None if kernels is None else twins.refusal(sub)
+            if kernels is not None and reason is None and isinstance(sub, torch.nn.Module):
                 dtypes = {t.dtype for t in [*sub.parameters(recurse=False),
                                             *sub.buffers(recurse=False)] if t.is_floating_point()}
                 if dtypes - {kernels.dtype}:
                     raise ValueError(f"{kernels} cannot step {type(sub).__name__}, whose "
                                      f"tensors are {sorted(map(str, dtypes))}")
-            sub.kernels = kernels if kernels is None or takes is None or takes() else None
+            if reason is not None:
+                _say_once("%s steps on the torch path: %s", type(sub).__name__, reason,
+                          level=logging.INFO)
+            sub.kernels = kernels if reason is None else None
+
+
+def paths(task: object, features: object, agent: object) -> dict[str, str | None]:
+    """Which path each part of a job steps on, ``compiled`` or ``torch`` (None: the job has no
+    such part, as Q(0) has no model), as ``metrics.json``'s ``agent.kernels`` says it:
+    ``features``, ``q``, ``reward``, ``model``, ``planner``, ``task``, and ``learn``, which is
+    ``compiled`` where the whole learning step is the one fused call (``DynaAgent.fused``)."""
+    plans = agent.plans
+    parts = {"features": features, "q": agent.q, "reward": agent.reward if plans else None,
+             "model": agent.model if plans else None,
+             "planner": agent.planner if plans else None, "task": task}
+    found = {name: None if part is None else _path_of(part) for name, part in parts.items()}
+    found["learn"] = "compiled" if agent.fused() else "torch"
+    return found
+
+
+def _path_of(part: object) -> str:
+    return "torch" if getattr(part, "kernels", None) is None else "compiled"
+
+
+def describe(task: object, features: object, agent: object, asked: bool) -> str:
+    """The parts and their paths in words, for the job's start line: ``compiled for NGnet,
+    LinearQ, RewardModel, MixFS, DynaMG (the learn fused); torch for BatchedGym (BatchedGym
+    has no compiled twin)``. ``asked``: whether the job asked for the compiled kernels."""
+    plans = agent.plans
+    parts = [features, agent.q, *((agent.reward, agent.model, agent.planner) if plans else ()),
+             task]
+    if not asked:
+        return "torch for every part (kernels=torch)"
+    if all(_path_of(p) == "torch" for p in parts if twins.refusal(p) is None):
+        if any(twins.refusal(p) is None for p in parts):
+            return "torch for every part (no compiled kernels on this machine: see above)"
+    compiled = [type(p).__name__ for p in parts if _path_of(p) == "compiled"]
+    torch_parts = [f"{type(p).__name__} ({twins.refusal(p) or 'sent back to torch'})"
+                   for p in parts if _path_of(p) == "torch"]
+    words = []
+    if compiled:
+        fused = " (the learn fused)" if agent.fused() else ""
+        words.append(f"compiled for {', '.join(compiled)}{fused}")
+    if torch_parts:
+        words.append(f"torch for {', '.join(torch_parts)}")
+    return "; ".join(words)
 
 
 def signatures() -> dict[str, tuple[str, list[str], bool]]:

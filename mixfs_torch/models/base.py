@@ -222,11 +222,6 @@ class DynamicsModel(nn.Module, ABC):
             self._matrix.view(-1, k, k).index_copy_(0, pairs, F)
         self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
 
-    def takes_kernels(self) -> bool:
-        """Whether ``mixfs_torch.kernels`` has this model's update and refresh (a subclass that
-        changes the model's equations has not, and keeps the torch path)."""
-        return False
-
     def _refresh_compiled(self) -> None:
         """``_refresh`` of every stale pair by the model's kernel, which also counts them in
         ``recomputed`` and marks them fresh."""

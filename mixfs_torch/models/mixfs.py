@@ -9,6 +9,7 @@ import torch
 
 from mixfs_torch.choices import Optimizer, UpdateRule
 from mixfs_torch.features import NGnet
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.models.base import (
     DynamicsModel,
     Errors,
@@ -22,6 +23,7 @@ from mixfs_torch.models.optim import SliceOptimizer
 from mixfs_torch.rules import check_args
 
 
+@has_twin
 class MixFS(DynamicsModel):
     """``f_a(phi, x) = dF_a phi + phi(x + W_a phi + d_a)`` (eqs. 10-11).
 
@@ -178,14 +180,6 @@ class MixFS(DynamicsModel):
             grads = torch.autograd.grad(loss.sum(), list(leaves.values()))
         return dict(zip(leaves, grads, strict=True)), squared.detach()
 
-    def takes_kernels(self) -> bool:
-        """The kernels have MixFS's and MixFS3's equations, not those of a subclass's own."""
-        cls = type(self)
-        return any(all(getattr(cls, name) is getattr(form, name) for name in
-                       ("_next_state", "_state_steps", "_points", "_transition_columns",
-                        "update", "_params"))
-                   for form in (MixFS, MixFS3))
-
     def compiled_state(self) -> dict:
         """What the fused learn (``Kernels.dyna_learn``) reads and writes of the model."""
         return {"kind": 1, "constrain": self.constrain, "alpha": self.alpha, "F": self.dF,
@@ -219,6 +213,7 @@ class MixFS(DynamicsModel):
         return self.dF.view(-1, k, k).index_select(0, pairs).add_(phi.transpose(-1, -2))
 
 
+@has_twin
 class MixFS3(MixFS):
     """MixFS with a linear state term (SPEC 9; the authors' later ``MMixFS3DynamicsModel``):
     ``f_a(phi, x) = dF_a phi + phi(x + A_a x + W_a phi + d_a)``.

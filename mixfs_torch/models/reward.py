@@ -6,10 +6,12 @@ import torch
 from torch import nn
 
 from mixfs_torch.features import NGnet
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.models.base import Transition, gather_actions, learned, pair_index
 from mixfs_torch.rules import BadValue, check_args
 
 
+@has_twin
 class RewardModel(nn.Module):
     """Linear reward model ``b [R, A, K]``, zero at the start.
 

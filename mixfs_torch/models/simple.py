@@ -5,6 +5,7 @@ from __future__ import annotations
 import torch
 
 from mixfs_torch.features import NGnet
+from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.models.base import (
     DynamicsModel,
     Errors,
@@ -16,6 +17,7 @@ from mixfs_torch.models.base import (
 )
 
 
+@has_twin
 class SimpleDynamics(DynamicsModel):
     """``phi' ~ F_a phi(x)`` with ``F [R, A, K, K]``, zero at the start.
 
@@ -82,10 +84,6 @@ class SimpleDynamics(DynamicsModel):
 
     def _current_matrix(self) -> torch.Tensor:
         return self._matrix if self.constrain else self.F
-
-    def takes_kernels(self) -> bool:
-        return type(self).update is SimpleDynamics.update and \
-            type(self)._transition_columns is SimpleDynamics._transition_columns
 
     def compiled_state(self) -> dict:
         """What the fused learn (``Kernels.dyna_learn``) reads and writes of the model."""

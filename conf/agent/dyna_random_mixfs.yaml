@@ -1,5 +1,5 @@
 # @package _global_
-# Dyna-Random (uniform search control, SPEC 10) with MixFS.
+# Dyna-Random (uniform random search control, Dyna-MG's backup) with MixFS.
 defaults:
   - override /planner: dyna_random
   - override /model: mixfs

@@ -1,5 +1,5 @@
 # @package _global_
-# Dyna-Random (uniform search control, SPEC 10) with the Simple model.
+# Dyna-Random (uniform random search control, Dyna-MG's backup) with the Simple model.
 defaults:
   - override /planner: dyna_random
   - override /model: simple

@@ -1,4 +1,4 @@
-# Any Gymnasium env with a Box observation and Discrete actions (SPEC 8.4), one copy per run.
+# Any Gymnasium env with a Box observation and Discrete actions, one copy per run.
 #   python -m mixfs_torch.control env=gym env.id=Acrobot-v1 'env.features.n_per_axis=[4,4,4,4,3,3]'
 #   python -m mixfs_torch.control env=gym env.id=my_module:MyEnv-v0 +env.kwargs.size=5
 #   python -m mixfs_torch.control env=gym env.id=CartPole-v1 'env.low=[-2.4,-3,-0.21,-3]' 'env.high=[2.4,3,0.21,3]'

@@ -1,4 +1,4 @@
-# The 1-D system of section 4: x' = clip(1.2 x + 0.5, -1, 2), one action (eq. 12, SPEC 2),
+# The 1-D system of section 4: x' = clip(1.2 x + 0.5, -1, 2), one action (eq. 12),
 # with 5 NGnet units at -2, -1, 0, 1, 2 of variance 1/9.
 defaults:
   - line1d_schema

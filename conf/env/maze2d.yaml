@@ -1,4 +1,4 @@
-# The 2-D navigation task of section 5 (SPEC 3) and its 8 x 8 NGnet.
+# The 2-D navigation task of section 5 and its 8 x 8 NGnet.
 defaults:
   - maze2d_schema
   - _self_
@@ -19,5 +19,5 @@ bound: 1.0          # the area is [-bound, bound]^2
 features:
   n_per_axis: [8, 8]
   std_scale: 0.4    # base standard deviation, in grid spacings
-  noise: 1.0        # 1: the noise of SPEC 1; 0: the clean grid
+  noise: 1.0        # 1: the paper's noise on centres and covariances; 0: the clean grid
   max_units: 1024   # at most this many units (n_per_axis^D): the K x K matrices must fit

@@ -1,5 +1,5 @@
 # @package _global_
-# Mountain Car (SPEC 8.3): Gymnasium's MountainCar-v0 as a batched torch twin, each decision
+# Mountain Car: Gymnasium's MountainCar-v0 as a batched torch twin, each decision
 # of the agent repeated for 4 Gymnasium steps, with the task's own discount. The package is
 # global so that the task can set gamma; everything else lives under env.
 #   python -m mixfs_torch.control env=mountain_car
@@ -18,4 +18,4 @@ env:
     noise: 1.0
     max_units: 1024
 
-gamma: 0.99           # SPEC 8.3; the other agent values are the paper's
+gamma: 0.99           # the task's discount; the other agent values are the paper's

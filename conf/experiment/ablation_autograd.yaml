@@ -1,7 +1,7 @@
 # @package _global_
 # What in the autograd rule hurts planning: MixFS learned by autograd with the state-error weight
-# model.lambda_x in {0, 0.1, 1, 10} and the optimizer sgd (SPEC 5's step) or adam, beside the
-# two-step rule (the MixFS jobs of experiment=fig2, fig4 and fig5: the same seeds and bases).
+# model.lambda_x in {0, 0.1, 1, 10} and the optimizer sgd (lr = alpha: the plain autograd step)
+# or adam, beside the two-step rule (the MixFS jobs of experiment=fig2, fig4 and fig5: the same seeds and bases).
 # The preset serves both apps; Figs. 4 and 5 are swept on the navigation app's command line:
 #   python -m mixfs_torch.accuracy -m experiment=ablation_autograd              # 8 jobs
 #   python -m mixfs_torch.navigate -m experiment=ablation_autograd reward_sources=false,true

@@ -1,7 +1,8 @@
 # @package _global_
 # Beyond the paper, on the maze (map wall, without and with reward sources): Q(0); Dyna-MG with
-# Simple, MixFS and MixFS3 (SPEC 9); Dyna-Random with Simple and MixFS (SPEC 10). 25 runs x 300
-# episodes each; Q(0) has no reward model, so its two jobs are the same runs.
+# Simple, MixFS and MixFS3 (MixFS with a linear state term); Dyna-Random (uniform random search
+# control) with Simple and MixFS. 25 runs x 300 episodes each; Q(0) has no reward model, so its
+# two jobs are the same runs.
 #   python -m mixfs_torch.control -m experiment=beyond_paper
 #   python -m mixfs_torch.analysis.sweep outputs/multirun/control/<date>
 #   python -m mixfs_torch.analysis.paired outputs/multirun/control/<date> --by reward_sources \

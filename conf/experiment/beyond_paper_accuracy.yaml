@@ -1,6 +1,6 @@
 # @package _global_
-# Fig. 2's accuracy with MixFS3 added (SPEC 9): Simple, MixFS and MixFS3, both update rules,
-# 10 runs, N_smp1 = 10..2000.
+# Fig. 2's accuracy with MixFS3 (the authors' later variant) added: Simple, MixFS and MixFS3,
+# both update rules, 10 runs, N_smp1 = 10..2000.
 #   python -m mixfs_torch.accuracy -m experiment=beyond_paper_accuracy
 #   python -m mixfs_torch.analysis.fig2 outputs/multirun/accuracy/<date>
 defaults:

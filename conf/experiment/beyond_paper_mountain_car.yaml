@@ -1,5 +1,5 @@
 # @package _global_
-# Beyond the paper, on Mountain Car (SPEC 8.3): the agents of experiment=beyond_paper.
+# Beyond the paper, on Mountain Car: the agents of experiment=beyond_paper.
 #   python -m mixfs_torch.control -m experiment=beyond_paper_mountain_car
 defaults:
   - override /env: mountain_car

@@ -11,7 +11,7 @@ lambda_x: 0.0           # autograd only: weight of the state-error term of the l
 constrain: true         # section 3.3.2 on the transition matrix
 # autograd only: the step's optimizer, torch.optim's rule applied to the taken action's slice
 # of each run, its state kept per slice (mixfs_torch/models/optim.py)
-optimizer: sgd          # sgd | adam | rmsprop (sgd with lr = alpha: SPEC 5's step)
+optimizer: sgd          # sgd | adam | rmsprop (sgd with lr = alpha: the plain autograd step)
 lr: ${alpha}            # its learning rate, a key of its own
 betas: [0.9, 0.999]     # adam
 eps: 1.0e-08            # adam, rmsprop

@@ -6,4 +6,4 @@ defaults:
 
 _target_: mixfs_torch.models.SimpleDynamics
 alpha: ${alpha}      # set it as alpha=... (one value, one key)
-constrain: false    # use F_a as learned (SPEC 5); true applies section 3.3.2
+constrain: false    # use F_a as learned (no constraint); true applies section 3.3.2

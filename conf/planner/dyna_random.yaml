@@ -1,4 +1,4 @@
-# Dyna with uniform random search control (SPEC 10): n_plan backups per real step at features
+# Dyna with uniform random search control: n_plan backups per real step at features
 # drawn uniformly from the run's own stream, the same backup as Dyna-MG, no queue. Its values
 # are the top-level keys (n_plan, gamma, alpha, seed, first_run: set those; one value, one key).
 defaults:

@@ -14,7 +14,7 @@ class PlanOrder(str, Enum):
     """``sequential``: Alg. 1's order, each predecessor's update seen by the next (the default,
     and the definition). ``parallel``: all predecessors of a popped feature from the same
     ``theta`` at once, an approximation with fewer sequential steps (on a CPU with 25 runs it is
-    slower: it gathers every unit's column per pop; see the README's benchmark).
+    slower: it gathers every unit's column per pop; see docs/performance.md).
     ``reference``: Alg. 1's sequential order written out as the algorithm reads it (pop, then
     for each ``j`` in increasing order the backup and the queue put), the plain twin of
     ``sequential``: equal to it up to float round-off, slow, for reading and testing."""
@@ -25,7 +25,7 @@ class PlanOrder(str, Enum):
 
 
 class UpdateRule(str, Enum):
-    """How MixFS learns (SPEC 5).
+    """How MixFS learns.
 
     ``two_step``: Alg. 2, the state part from the state error, then ``dF_a`` from the feature
     error. ``autograd``: one SGD step on the feature loss over all parameters together.

@@ -1,8 +1,9 @@
 """``python -m mixfs_torch.control``: learning to control a task, every run at once.
 
-``env=maze2d`` (the paper's maze, Figs. 4 and 5), ``env=mountain_car`` (SPEC 8.3) or ``env=gym``
-(any Gymnasium env through the bridge, SPEC 8.4), with the groups ``agent=``, ``planner=`` and
-``model=``. ``python -m mixfs_torch.navigate`` is the same app under the maze's name.
+``env=maze2d`` (the paper's maze, Figs. 4 and 5), ``env=mountain_car`` (a batched twin of
+Gymnasium's ``MountainCar-v0``) or ``env=gym`` (any Gymnasium env through the bridge), with the
+groups ``agent=``, ``planner=`` and ``model=``. ``python -m mixfs_torch.navigate`` is the same app
+under the maze's name.
 """
 
 from __future__ import annotations

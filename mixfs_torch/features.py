@@ -17,7 +17,7 @@ from torch import nn
 class NGnet(nn.Module):
     """``phi_k(x) = G(x; mu_k, Sigma_k) / sum_k' G(x; mu_k', Sigma_k')`` (eq. 3).
 
-    ``G`` is the Gaussian density, the ``|Sigma|^-1/2`` factor included (SPEC 1).
+    ``G`` is the Gaussian density, the ``|Sigma|^-1/2`` factor included.
 
     Args:
         centres: ``[R, K, D]`` unit centres ``mu_k`` per run.
@@ -165,7 +165,7 @@ class NGnet(nn.Module):
         dtype: torch.dtype = torch.float64,
         device: torch.device | str = "cpu",
     ) -> NGnet:
-        """A grid of units with per-run noise on centres and covariances (SPEC 1, section 5.1).
+        """A grid of units with per-run noise on centres and covariances (section 5.1).
 
         Centres start on ``linspace(low, high, n)`` per axis (spacing ``h``) with standard
         deviation ``std_scale * h`` on each axis. Each centre coordinate then moves by
@@ -180,7 +180,7 @@ class NGnet(nn.Module):
 
         check_args(GridFeaturesConfig, n_per_axis=n_per_axis, std_scale=std_scale, noise=noise)
         if isinstance(n_per_axis, int):
-            n_per_axis = [n_per_axis] * len(low)  # one count for every axis (SPEC 8.2)
+            n_per_axis = [n_per_axis] * len(low)  # one count for every axis
         n_per_axis = list(n_per_axis)
         if not (len(n_per_axis) == len(low) == len(high)):
             raise BadValue("n_per_axis", n_per_axis,

@@ -82,7 +82,7 @@ class MixFSConfig:
 
 @dataclass
 class MixFS3Config(MixFSConfig):
-    a_rate: float = key(number(0))  # A learns at a_rate * alpha (SPEC 9)
+    a_rate: float = key(number(0))  # A learns at a_rate * alpha
 
 
 @dataclass

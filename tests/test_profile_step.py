@@ -1,4 +1,4 @@
-"""``tools/profile_step.py``: the per-part split of a navigation step that the README cites."""
+"""``tools/profile_step.py``: the per-part split of a navigation step (docs/performance.md)."""
 
 from __future__ import annotations
 

@@ -253,7 +253,7 @@ def bench_agents(repeats: int, episodes: int, overrides: list[str],
         print(f"| {agent} | {r1:,.0f} | {r25:,.0f} | {r25 / r1:.1f}x |")
 
 
-#: Mountain Car as the twin (SPEC 8.3) and through the bridge (SPEC 8.4), with the same
+#: Mountain Car as the twin and through the bridge, with the same
 #: action repeat and discount
 TASKS = {"twin (env=mountain_car)": ["env=mountain_car"],
          "bridge (env=gym env.id=MountainCar-v0)": ["env=gym", "env.id=MountainCar-v0",

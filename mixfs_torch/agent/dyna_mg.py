@@ -1,4 +1,4 @@
-"""MG prioritized sweeping over a dense per-run queue (Alg. 1 lines 15-24, eqs. 6-7, SPEC 6)."""
+"""MG prioritized sweeping over a dense per-run queue (Alg. 1 lines 15-24, eqs. 6-7)."""
 
 from __future__ import annotations
 

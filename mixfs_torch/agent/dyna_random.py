@@ -1,4 +1,4 @@
-"""Dyna with uniform random search control (SPEC 10): Dyna-MG's backup at random features.
+"""Dyna with uniform random search control: Dyna-MG's backup at random features.
 
 The control for the question "is it the prioritized sweeping that makes Dyna-MG work, or would
 any planning do?": the same backups through the same transition matrices and reward model, at
@@ -22,7 +22,7 @@ PLANNER_STREAM = 3
 
 
 class DynaRandom(nn.Module):
-    """Dyna-Random for every run at once (SPEC 10).
+    """Dyna-Random for every run at once.
 
     After each real step's updates, ``n_plan`` times: each active run draws ``j`` uniformly from
     ``0 .. K-1`` from its own stream, and for every action ``a`` in increasing order::

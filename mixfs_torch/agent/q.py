@@ -10,7 +10,7 @@ from mixfs_torch.rules import check_args
 
 
 class LinearQ(nn.Module):
-    """``Q(x, a) = theta_a . phi(x)`` with ``theta [R, A, K]``, zero at the start (SPEC 4).
+    """``Q(x, a) = theta_a . phi(x)`` with ``theta [R, A, K]``, zero at the start.
 
     Args:
         runs, n_actions, n_units: ``R``, ``A``, ``K``.
@@ -65,7 +65,8 @@ class LinearQ(nn.Module):
 
         ``delta = R + gamma max_a theta_a . phi' - theta_{a_n} . phi`` and
         ``theta_{a_n} += alpha delta phi`` (Alg. 1 lines 10-11). ``phi_next`` is the target:
-        the zero vector where the episode terminated (SPEC 4). Waiting runs get ``delta = 0``.
+        the zero vector where the episode terminated, as in linear Dyna. Waiting runs get
+        ``delta = 0``.
         """
         if self.kernels is not None:
             return self.kernels.q_update(self.theta, phi, action, reward, phi_next, active,

@@ -18,13 +18,13 @@ Modules:
       python -m mixfs_torch.analysis.sweep outputs/multirun/alpha --plot alpha.png
 - ``fig2``: Fig. 2, the models' accuracy on the 1-D system::
 
-      python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out docs/fig2.png
+      python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out outputs/fig2.png
 
 - ``navigation``: Figs. 4 and 5, learning curves, their table and the value-function figure,
   for the maze and for any control task with a 2-D state box (Mountain Car, a Gymnasium env)::
 
-      python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out docs/fig4.png \\
-          --maze docs/maze_fig4.png
+      python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out outputs/fig4.png \\
+          --maze outputs/maze_fig4.png
       python -m mixfs_torch.analysis.navigation outputs/multirun/mountain_car \\
           --out mountain_car.png --values mountain_car_values.png
 
@@ -41,5 +41,5 @@ Modules:
 - ``ablation``: the update-rule ablation, two-step (Alg. 2) against autograd::
 
       python -m mixfs_torch.analysis.ablation outputs/multirun/abl_acc outputs/multirun/abl_nav \\
-          --out docs/ablation.png
+          --out outputs/ablation.png
 """

@@ -5,7 +5,7 @@
     python -m mixfs_torch.navigate -m experiment=ablation_update_rule reward_sources=false,true \\
         hydra.sweep.dir=outputs/multirun/abl_nav
     python -m mixfs_torch.analysis.ablation outputs/multirun/abl_acc outputs/multirun/abl_nav \\
-        --out docs/ablation.png
+        --out outputs/ablation.png
 
 One figure of three panels: (a) Fig. 2, the RMS of the predicted next feature vector against
 N_smp1; (b) Fig. 4, Dyna-MG's learning curves without reward sources; (c) Fig. 5, the same with

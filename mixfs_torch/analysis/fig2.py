@@ -1,6 +1,6 @@
 """Fig. 2: RMS of the predicted next feature vector against N_smp1 (1-D task, paper section 4).
 
-    python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out docs/fig2.png
+    python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out outputs/fig2.png
 
 Plots the mean RMS over runs per model with its 95% percentile-bootstrap band, and prints a
 Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval. A curve and a

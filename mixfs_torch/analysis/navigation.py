@@ -1,8 +1,8 @@
 """Figs. 4 and 5: learning curves of the 2-D navigation task (paper section 5), and of any
-other control task (Mountain Car, a Gymnasium env; SPEC 8).
+other control task (Mountain Car, a Gymnasium env).
 
-    python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out docs/fig4.png \\
-        --maze docs/maze_fig4.png
+    python -m mixfs_torch.analysis.navigation outputs/multirun/fig4 --out outputs/fig4.png \\
+        --maze outputs/maze_fig4.png
     python -m mixfs_torch.analysis.navigation outputs/multirun/mountain_car \\
         --out mountain_car.png --values mountain_car_values.png
 
@@ -423,7 +423,7 @@ class MountainCarRollout:
 
 class GymRollout:
     """``gymnasium.make(id, **kwargs)`` of a ``gym`` job, reset with seed 0, each decision
-    applied for ``action_repeat`` Gymnasium steps or until one ends the episode (SPEC 8.3)."""
+    applied for ``action_repeat`` Gymnasium steps or until one ends the episode."""
 
     def __init__(self, task: dict) -> None:
         import gymnasium

@@ -1,6 +1,6 @@
-"""The tasks: the batched task protocol (``base``), the 2-D maze (SPEC 3), Mountain Car
-(SPEC 8.3) and the bridge to any Gymnasium env (SPEC 8.4). The maze is registered with
-Gymnasium on import.
+"""The tasks: the batched task protocol (``base``), the 2-D maze (the paper's section 5.1),
+Mountain Car (a twin of ``MountainCar-v0``) and the bridge to any Gymnasium env. The maze is
+registered with Gymnasium on import.
 
 ``import mixfs_torch`` registers ``mixfs_torch/Maze2D-v0``, so that
 ``gymnasium.make("mixfs_torch/Maze2D-v0", map="open")`` builds a ``Maze2DEnv``. The env

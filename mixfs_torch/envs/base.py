@@ -1,7 +1,7 @@
-"""The batched task protocol (SPEC 8.1): what the learner's loop knows of a task.
+"""The batched task protocol: what the learner's loop knows of a task.
 
 A task holds all ``R`` runs' environments at once. The loop (``mixfs_torch.experiments.control``)
-and the features (an NGnet grid over the task's box, SPEC 8.2) use nothing else, so any class
+and the features (an NGnet grid over the task's box) use nothing else, so any class
 with these members is a task: the maze (``BatchedMaze2D``), Mountain Car
 (``BatchedMountainCar``), any Gymnasium env through the bridge (``GymBridge``), or your own.
 
@@ -24,7 +24,7 @@ TASK_STREAM = 2
 
 @runtime_checkable
 class BatchedTask(Protocol):
-    """All runs' environments at once (SPEC 8.1).
+    """All runs' environments at once.
 
     Attributes:
         n_actions: the number of discrete actions ``A``.

@@ -1,12 +1,12 @@
-"""Any Gymnasium env with a ``Box`` observation and ``Discrete`` actions as a batched task
-(SPEC 8.4).
+"""Any Gymnasium env with a ``Box`` observation and ``Discrete`` actions as a batched task.
 
 ``R`` copies of ``gymnasium.make(id, **kwargs)`` (so ``module:EnvName-v0`` imports the user's
 module first, as ``gymnasium.make`` does), stepped one after another: a bridge for trying a task,
 not a fast path (write a batched twin for that, as ``BatchedMountainCar`` is). Run ``r``'s copy
 is seeded once, at its first reset, with a seed drawn from run ``r``'s own stream; later resets
 are unseeded, as Gymnasium intends. Terminated and truncated are Gymnasium's; ``action_repeat``
-as SPEC 8.3 says.
+as for Mountain Car: one decision is held for that many Gymnasium steps, its reward their sum,
+and it stops at the first step that ends the episode.
 
 Resuming: ``state_dict`` holds what Gymnasium lets a bridge read of a copy: its
 ``unwrapped.state`` (where the env keeps one), its random generator and its ``TimeLimit``
@@ -43,7 +43,7 @@ def _make(id: str, kwargs: dict[str, Any]):
 
 
 class GymBridge:
-    """``R`` copies of a Gymnasium env behind the batched task protocol (SPEC 8.1, 8.4).
+    """``R`` copies of a Gymnasium env behind the batched task protocol.
 
     Args:
         runs: ``R``.

@@ -10,7 +10,7 @@ from mixfs_torch.rules import check_args
 
 
 class Line1D:
-    """``x' = clip(slope x + offset, low, high)`` with one action (eq. 12, SPEC 2).
+    """``x' = clip(slope x + offset, low, high)`` with one action (eq. 12).
 
     Training states are drawn from ``U(sample_low, sample_high)``; the evaluation grid runs from
     ``sample_low`` to ``sample_high`` in steps of ``grid_step`` (251 points by default).

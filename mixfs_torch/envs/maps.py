@@ -1,4 +1,4 @@
-"""The named maps of the 2-D maze (SPEC 3): lists of wall segments ``[x1, y1, x2, y2]``.
+"""The named maps of the 2-D maze: lists of wall segments ``[x1, y1, x2, y2]``.
 
 The table the configs' ``env.map`` choices come from; it needs no torch.
 """

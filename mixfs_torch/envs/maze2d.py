@@ -1,10 +1,10 @@
-"""The 2-D robot navigation task of the paper's section 5.1 (SPEC 3), in two forms.
+"""The 2-D robot navigation task of the paper's section 5.1, in two forms.
 
 ``Maze2DEnv`` is the Gymnasium environment of one robot, registered as ``mixfs_torch/Maze2D-v0``;
 it is the reference. ``BatchedMaze2D`` moves ``R`` robots at once in torch, one per independent
 run, and agrees with ``Maze2DEnv`` step for step. Both take their constants from ``Maze2DTask``.
 
-The rule (SPEC 3): an action is ``n_substeps`` sub-steps of length ``substep`` along the action's
+The rule: an action is ``n_substeps`` sub-steps of length ``substep`` along the action's
 direction. A sub-step whose segment ``x -> x + dx`` touches a wall (closed segments: touching and
 collinear overlap count) slides instead: ``dx`` becomes its projection on the first such wall's
 direction, and if that projected segment touches any wall the sub-step does not move. After every
@@ -91,7 +91,7 @@ def _touches(x: float, y: float, dx: float, dy: float, wall: Wall) -> bool:
 
 
 class Maze2DTask:
-    """The task's constants and its scalar sub-step rule (SPEC 3; paper section 5.1).
+    """The task's constants and its scalar sub-step rule (paper section 5.1).
 
     Both environments hold one as ``task``; ``act`` is the reference physics. The defaults are
     the paper's: the area ``[-1, 1]^2``, start ``(-0.8, 0.1)``, the goal disc of radius 0.15 around
@@ -161,7 +161,7 @@ class Maze2DTask:
                 "action_cost": self.action_cost}
 
     def act(self, x: float, y: float, action: int) -> tuple[float, float, float, bool]:
-        """One action from ``(x, y)``: returns ``(x', y', reward, terminated)`` (SPEC 3)."""
+        """One action from ``(x, y)``: returns ``(x', y', reward, terminated)``."""
         dx, dy = self.moves[action]
         gx, gy = self.goal
         bound, goal_r2 = self.bound, self._goal_r2
@@ -194,7 +194,7 @@ class Maze2DTask:
 
 
 class Maze2DEnv(gym.Env[np.ndarray, np.int64]):
-    """The navigation task as a Gymnasium environment (SPEC 3; paper section 5.1).
+    """The navigation task as a Gymnasium environment (paper section 5.1).
 
     Observations are the position ``[2]`` as float32 in ``[-(bound + substep), bound + substep]``
     (the area padded by one sub-step: an episode ends at the first sub-step outside). The position
@@ -344,7 +344,7 @@ class Maze2DEnv(gym.Env[np.ndarray, np.int64]):
 
 
 class BatchedMaze2D:
-    """``R`` robots of ``Maze2DEnv`` moved at once in torch, one per run (SPEC 3, DESIGN).
+    """``R`` robots of ``Maze2DEnv`` moved at once in torch, one per run.
 
     State: ``position [R, 2]`` and ``t [R]`` (actions taken in the current episode). A robot whose
     episode ended stays at its final position until ``reset`` sends it back to the start. With the

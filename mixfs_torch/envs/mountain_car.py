@@ -1,4 +1,4 @@
-"""Mountain Car for all runs at once: a torch twin of Gymnasium's ``MountainCar-v0`` (SPEC 8.3).
+"""Mountain Car for all runs at once: a torch twin of Gymnasium's ``MountainCar-v0``.
 
 The physics are Gymnasium's, in float64 whatever the job's dtype, computed in the same order
 (``v += (a - 1) force + cos(3 p) (-gravity)``, ``v`` clipped, ``p += v``, ``p`` clipped, the
@@ -28,7 +28,7 @@ START_LOW, START_HIGH = -0.6, -0.4
 
 
 class BatchedMountainCar:
-    """``R`` mountain cars, one per run (SPEC 8.1, 8.3).
+    """``R`` mountain cars, one per run, behind the batched task protocol.
 
     State: ``position [R]``, ``velocity [R]`` (float64) and ``t [R]``, the Gymnasium steps of
     the current episode. Start: ``p ~ U(-0.6, -0.4)`` from run ``r``'s own stream, ``v = 0``.
@@ -37,7 +37,7 @@ class BatchedMountainCar:
 
     Args:
         runs: ``R``.
-        action_repeat: Gymnasium steps per decision (SPEC 8.3; the ``mountain_car`` config: 4).
+        action_repeat: Gymnasium steps per decision (the ``mountain_car`` config: 4).
         max_steps: Gymnasium steps before truncation (``MountainCar-v0``: 200).
         seed, first_run: whose streams the start states come from (``mixfs_torch.seeding``).
         dtype, device: of the observations and rewards.

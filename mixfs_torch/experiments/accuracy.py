@@ -2,7 +2,7 @@
 
 Each run trains one model on-line on its own stream of samples ``x ~ U(-2.5, 2.5)`` and is
 evaluated on the 251-point grid after its first ``N`` samples, for every ``N`` in
-``cfg.n_samples`` (SPEC 2: a model evaluated after its first N samples of a stream *is* a run
+``cfg.n_samples`` (a model evaluated after its first N samples of a stream *is* a run
 with N samples).
 """
 

@@ -62,7 +62,7 @@ BASIS_STREAM, ACTION_STREAM = 0, 1  # the streams of each run (mixfs_torch.seedi
 
 @dataclass
 class Setup:
-    """What a builder makes: the task (SPEC 8.1's batched protocol: ``n_actions``, ``low`` and
+    """What a builder makes: the task (the batched task protocol: ``n_actions``, ``low`` and
     ``high``, ``reset(done)``, ``step(action, active)``, ``settings()``, ``state_dict``), the
     features and the agent, all with the run dimension first."""
 
@@ -76,7 +76,7 @@ Builder = Callable[[DictConfig, torch.device, torch.dtype], Setup]
 
 def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
     """The task of ``cfg.env`` (any class of the batched task protocol, ``envs.base``), an NGnet
-    grid over its box (SPEC 8.2) and the agent.
+    grid over its box and the agent.
 
     A component that refuses one of its arguments is refused as the config key that gave it
     (``keys``), before any step.
@@ -177,7 +177,7 @@ class Rollout:
         action = self.agent.act(self.phi, u)
         x_next, reward, terminated, truncated = self.task.step(action, active)
         phi_next = self.features(x_next)
-        # on termination the learning target is the zero vector (SPEC 4)
+        # on termination the learning target is the zero vector, as in linear Dyna
         target = torch.where(terminated.unsqueeze(-1), 0.0, phi_next)
         self.agent.learn(Transition(x=self.x, phi=self.phi, action=action, reward=reward,
                                     x_next=x_next, phi_next=target, active=active))
@@ -420,7 +420,7 @@ class Start:
 
 
 def starting_point(cfg: DictConfig, job: Job) -> Start:
-    """The job's start, as ``cfg.resume`` says (SPEC-free: the project's own convention).
+    """The job's start, as ``cfg.resume`` says (the project's own convention).
 
     - no ``resume``: a new job in Hydra's folder.
     - ``resume=<dir>``: that job continues from its checkpoint, with its own config and

@@ -23,7 +23,7 @@ class Transition:
         reward: ``[R]`` reward ``R_n``.
         x_next: ``[R, D]`` the real next state ``x_{n+1}`` (also where the episode terminated).
         phi_next: ``[R, K]`` the learning target ``phi(x_{n+1})``; zero where the episode
-            terminated (SPEC 4).
+            terminated, as in linear Dyna.
         active: ``[R]`` (bool) the runs that made this transition; the others stay unchanged.
     """
 

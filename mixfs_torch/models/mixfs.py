@@ -39,8 +39,8 @@ class MixFS(DynamicsModel):
         constrain: apply section 3.3.2 to the transition matrix (the paper does).
         optimizer: the autograd rule's step, torch.optim's ``sgd``, ``adam`` or ``rmsprop``
             applied to the taken action's slice of each run, its state kept per slice
-            (``models.optim``); ``sgd`` with ``lr = alpha`` is SPEC 5's step. The two-step rule
-            is Alg. 2 and has no optimizer.
+            (``models.optim``); ``sgd`` with ``lr = alpha`` is the plain autograd step. The
+            two-step rule is Alg. 2 and has no optimizer.
         lr, betas, eps, rms_decay: the optimizer's settings (``lr`` defaults to ``alpha``).
 
     The state-space part (``_next_state``, what its parameters learn from the state error,
@@ -220,7 +220,7 @@ class MixFS(DynamicsModel):
 
 
 class MixFS3(MixFS):
-    """MixFS with a linear state term (SPEC 9; the authors' later ``MMixFS3DynamicsModel``):
+    """MixFS with a linear state term (the authors' later ``MMixFS3DynamicsModel``):
     ``f_a(phi, x) = dF_a phi + phi(x + A_a x + W_a phi + d_a)``.
 
     The one difference from MixFS is the state-space part: ``A [R, A, D, D]``, zero at the

@@ -5,7 +5,8 @@ A MixFS step on a transition touches only the taken action's parameters of each 
 those slices alone (its defaults: no weight decay, no momentum, no AMSGrad, not centered), and
 keeps its state per slice:
 
-- ``sgd``: ``p -= lr g``. With ``lr = alpha`` it is the autograd rule of SPEC 5, bit for bit.
+- ``sgd``: ``p -= lr g``. With ``lr = alpha`` it is the plain autograd rule (one SGD step of size
+  ``alpha``), bit for bit.
 - ``adam``: ``m = b1 m + (1 - b1) g``, ``v = b2 v + (1 - b2) g^2``, each slice with its own
   step count ``t``, and ``p -= lr / (1 - b1^t) m / (sqrt(v) / sqrt(1 - b2^t) + eps)``.
 - ``rmsprop``: ``v = rho v + (1 - rho) g^2``, ``p -= lr g / (sqrt(v) + eps)``.
@@ -84,7 +85,7 @@ class SliceOptimizer:
             shape = (-1, *[1] * (g.dim() - 1))
             lr = self.lr * rates.get(name, 1.0)
             if self.kind is Optimizer.sgd:
-                # -(lr active) g: with lr = alpha, the autograd rule as SPEC 5 writes it
+                # -(lr active) g: with lr = alpha, the plain autograd rule (one SGD step of alpha)
                 increment = -(lr * on).view(shape) * g
             elif self.kind is Optimizer.rmsprop:
                 v_all = self._flat(self._buffer("v", name))

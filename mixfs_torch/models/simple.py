@@ -20,7 +20,7 @@ class SimpleDynamics(DynamicsModel):
     """``phi' ~ F_a phi(x)`` with ``F [R, A, K, K]``, zero at the start.
 
     Update (Alg. 1 line 13): ``F_a += alpha (phi' - F_a phi) phi^T``. Its transition matrix is
-    ``F_a`` as learned; ``constrain=True`` applies section 3.3.2 to it as well (SPEC 5).
+    ``F_a`` as learned; ``constrain=True`` applies section 3.3.2 to it as well.
     Unconstrained, the planner's transposed copy takes each update too instead of being copied
     again: after writing ``F`` directly once the model has planned, call ``forget_cache()``.
     """

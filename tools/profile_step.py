@@ -3,7 +3,7 @@
     python tools/profile_step.py                          # Dyna-MG(Simple), 25 runs x 300 episodes
     python tools/profile_step.py --agent dyna_mixfs --episodes 100 --kernels torch
     python tools/profile_step.py --exp                    # also: exp of near and of far arguments
-    python tools/profile_step.py --account                # the account in docs/performance.md
+    python tools/profile_step.py --account                # R = 1, 25, 200 (docs/performance.md)
 
 Each part is timed where it is called (a part called inside another, like the transition
 matrix inside the planner, counts in both), each by its own kernel: a job's compiled learn runs

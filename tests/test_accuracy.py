@@ -1,4 +1,4 @@
-"""Fig. 2's experiment (section 4, SPEC 2): the 1-D system, the RMS, the config and the app."""
+"""Fig. 2's experiment (section 4): the 1-D system, the RMS, the config and the app."""
 
 from __future__ import annotations
 

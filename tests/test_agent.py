@@ -1,4 +1,4 @@
-"""The learner (section 2, SPEC 4 and 6): linear Q, the Boltzmann policy, Q(0), the Dyna-MG
+"""The learner (section 2): linear Q, the Boltzmann policy, Q(0), the Dyna-MG
 planner and the real step that ties them together.
 
 Every expected value is computed here, by hand or by a few lines of plain Python that follow
@@ -35,7 +35,7 @@ def make_q(theta, alpha=ALPHA, gamma=GAMMA, tau=TAU) -> LinearQ:
     return q
 
 
-# --- Q(0): Alg. 1 lines 9-11, SPEC 4 ------------------------------------------------------------
+# --- Q(0): Alg. 1 lines 9-11 ----------------------------------------------------------------------
 
 def q0_by_hand(theta, phi, action, reward, phi_next, alpha=ALPHA, gamma=GAMMA):
     """One run: ``delta = R + gamma max_a theta_a . phi' - theta_an . phi``,
@@ -177,7 +177,7 @@ def test_a_runs_action_depends_only_on_its_own_uniform():
     assert int(a[1]) == int(b[1])
 
 
-# --- the planner: Alg. 1 lines 15-24, eqs. 6-7, SPEC 6 ------------------------------------------
+# --- the planner: Alg. 1 lines 15-24, eqs. 6-7 ----------------------------------------------------
 
 def make_planner(runs=1, k=4, n_plan=1, th1=0.2, th2=0.3, gamma=GAMMA, alpha=ALPHA,
                  order="sequential", queue=None) -> DynaMG:
@@ -523,7 +523,7 @@ def test_a_planner_without_models_is_refused():
         DynaAgent(q, planner=DynaMG(1, 4, 5, 0.2, 0.3, GAMMA, ALPHA))
 
 
-# --- the queue is agent state: it survives the end of an episode (SPEC 6) -----------------------
+# --- the queue is agent state: it survives the end of an episode ----------------------------------
 
 def test_the_queue_survives_an_episode_end():
     nav = helpers.rollout(helpers.compose("navigate", "agent=dyna_mixfs", runs=2, episodes=4))

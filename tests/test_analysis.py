@@ -309,7 +309,7 @@ def test_the_rows_keep_the_papers_order():
         "Dyna-MG(MixFS, autograd) + reward sources"]
 
 
-# the agents of a comparison of search control (SPEC 10) and of MixFS3 (SPEC 9)
+# the agents of a comparison of search control (Dyna-Random) and of MixFS3
 MIXFS3 = {**MIXFS, "model": "mixfs3"}
 MIXFS3_AUTOGRAD = {**MIXFS3, "update_rule": "autograd"}
 RANDOM_SIMPLE = {**SIMPLE, "planner": "dyna_random"}

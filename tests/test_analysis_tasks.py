@@ -1,9 +1,9 @@
-"""python -m mixfs_torch.analysis.navigation on tasks beyond the maze (SPEC 8): Mountain Car and
+"""python -m mixfs_torch.analysis.navigation on tasks beyond the maze: Mountain Car and
 Gymnasium envs.
 
 The jobs are written here as the control app writes them (``task``, ``returns``, ``terminated``,
 ``final_state.pt``), each with a ``theta`` chosen by hand so that its greedy policy is known.
-Every trajectory is checked against ``simulate``, SPEC 8.3's formulas in plain Python floats,
+Every trajectory is checked against ``simulate``, MountainCar-v0's formulas in plain Python floats,
 which shares no code with the environments.
 """
 
@@ -40,7 +40,7 @@ PNG = b"\x89PNG\r\n\x1a\n"
 
 
 def simulate(policy, p: float, v: float, repeat: int = 4, max_steps: int = 200):
-    """SPEC 8.3 by hand: ``policy(p, v)`` held for ``repeat`` Gymnasium steps per decision.
+    """Mountain Car by hand: ``policy(p, v)`` held for ``repeat`` Gymnasium steps per decision.
     Returns ``(p, v, steps, terminated, truncated, actions)``."""
     steps, actions = 0, []
     while True:
@@ -215,7 +215,8 @@ def test_mountain_car_figures_and_table(tmp_path, capsys, saved_figures, option)
 
 def test_a_gym_mountain_car_job(tmp_path, saved_figures):
     """MountainCar-v0 through the bridge: the trajectory starts from ``reset(seed=0)`` and
-    follows SPEC 8.3 from Gymnasium's own start state, with the action repeated 4 times."""
+    follows MountainCar-v0's formulas from Gymnasium's own start state, with the action repeated
+    4 times."""
     job = control_job(tmp_path / "m" / "0", GYM_MOUNTAIN_CAR, always(RIGHT, 9),
                       grid_basis(LOW, HIGH))
     env = gymnasium.make("MountainCar-v0")

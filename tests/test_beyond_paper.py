@@ -1,5 +1,5 @@
-"""MixFS3 (SPEC 9) and Dyna-Random (SPEC 10) against hand computations, and the learner's own
-diagnostics: the model's one-step feature RMS on the real transitions."""
+"""MixFS3 and Dyna-Random (uniform random search control) against hand computations, and the
+learner's own diagnostics: the model's one-step feature RMS on the real transitions."""
 
 from __future__ import annotations
 
@@ -44,8 +44,8 @@ def test_mixfs3_two_step_by_hand():
     dF, W, d, A = np.zeros((2, 2)), np.zeros((1, 2)), np.zeros(1), np.zeros((1, 1))
     for x, x_next in ((0.4, 0.9), (-0.2, 0.5), (0.7, -0.3)):
         model.update(one_run(x, x_next))
-        # SPEC 9: predictions before the update, then W, d, A from the state error, dF from the
-        # feature error
+        # MixFS3's two-step rule: predictions before the update, then W, d, A from the state
+        # error, dF from the feature error
         phi, target = phi_hand(x), phi_hand(x_next)
         x_pred = x + A @ [x] + W @ phi + d
         phi_pred = dF @ phi + phi_hand(float(x_pred[0]))
@@ -168,7 +168,7 @@ def test_one_random_backup_by_hand():
     th = torch.tensor(theta[None], dtype=F64)
     planner.plan(th, fixed_transition_matrix(torch.tensor(F[None], dtype=F64)),
                  torch.tensor(b[None], dtype=F64), torch.tensor([True]))
-    # the run's draw, from its own stream (SPEC 10): j = floor(u K)
+    # the run's draw, from its own stream: j = floor(u K)
     u = torch.rand(1, generator=torch.Generator().manual_seed(run_seed(7, 0, PLANNER_STREAM)),
                    dtype=F64)
     j = int(u * 4)

@@ -1,4 +1,4 @@
-"""NGnet features (eq. 3, SPEC 1) against densities worked out by hand."""
+"""NGnet features (eq. 3) against densities worked out by hand."""
 
 from __future__ import annotations
 

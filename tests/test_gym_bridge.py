@@ -1,4 +1,4 @@
-"""The Gymnasium bridge (SPEC 8.4): each run steps like a copy of the env made and seeded by
+"""The Gymnasium bridge: each run steps like a copy of the env made and seeded by
 hand, with action repeat and inactive runs; every refusal ends the app cleanly, naming its key;
 checkpoints continue bit for bit where the env's state can be read, and what happens where it
 cannot; and a short job through the bridge beside the Mountain Car twin.

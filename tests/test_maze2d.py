@@ -1,4 +1,4 @@
-"""The 2-D navigation task (SPEC 3): hand-worked moves, the Gymnasium API, the batched twin.
+"""The 2-D navigation task (section 5.1): hand-worked moves, the Gymnasium API, the batched twin.
 
 The default wall runs from a = (-0.1, 1.0) to b = (0.1, -0.2): w = b - a = (0.2, -1.2),
 |w|^2 = 1.48, and at height y it stands at x = -0.1 + (1 - y) / 6. A right sub-step (0.03, 0)

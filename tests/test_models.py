@@ -1,4 +1,4 @@
-"""Dynamics and reward models (SPEC 5) against steps worked out by hand on 2-unit examples."""
+"""Dynamics and reward models against steps worked out by hand on 2-unit examples."""
 
 from __future__ import annotations
 
@@ -48,7 +48,8 @@ def step_actions(step: int, n_actions: int) -> list[int]:
 
 def transition(step: int, runs: int, n_actions: int, active=None, terminal=()) -> Transition:
     """Step ``step`` as a Transition whose features come from ``phi_hand``; runs in
-    ``terminal`` have the zero target ``phi'`` (SPEC 4) while ``x'`` stays the real state."""
+    ``terminal`` have the zero target ``phi'`` (as in linear Dyna) while ``x'`` stays the real
+    state."""
     s = STEPS[step]
     phi_next = [np.zeros(2) if r in terminal else phi_hand(s["x_next"][r], r)
                 for r in range(runs)]
@@ -248,7 +249,7 @@ def test_autograd_dF_step_equals_the_two_step_rule(lambda_x):
 
 
 def loss_hand(dF, W, d, x, x_next, phi_next, run, lambda_x):
-    """``0.5 |phi' - f_a(phi, x)|^2 + lambda_x 0.5 |x' - x~'|^2`` (SPEC 5), by hand."""
+    """``0.5 |phi' - f_a(phi, x)|^2 + lambda_x 0.5 |x' - x~'|^2``, by hand."""
     phi = phi_hand(x, run)
     x_pred = x + W @ phi + d
     err = phi_next - (dF @ phi + phi_hand(x_pred, run))

@@ -1,4 +1,4 @@
-"""``BatchedMountainCar``, the torch twin of Gymnasium's ``MountainCar-v0`` (SPEC 8.3): step for
+"""``BatchedMountainCar``, the torch twin of Gymnasium's ``MountainCar-v0``: step for
 step against Gymnasium's env, with and without action repeat, through resets and truncation;
 its start states; the batched task protocol; a job stopped and resumed; and Dyna-MG(MixFS)
 learning to reach the goal."""
@@ -298,7 +298,7 @@ def test_a_stopped_mountain_car_job_resumes_to_the_same_end(tmp_path, monkeypatc
 def test_dyna_mg_mixfs_learns_to_reach_the_goal(full):
     # Dyna-MG(MixFS) first reaches the goal after 20 to 60 episodes and ends about half of its
     # episodes there by episode 80, nearly all by episode 240.
-    # full: 25 runs x 300 episodes (SPEC 8.3), most runs at the goal in half their last 20
+    # full: 25 runs x 300 episodes (the preset's), most runs at the goal in half their last 20
     # episodes (about 50 s here); reduced: 4 runs x 100 episodes, at the goal in at least a
     # quarter of their last 20 (about 10 s here)
     runs, episodes, share = (25, 300, 0.5) if full else (4, 100, 0.25)

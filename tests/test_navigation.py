@@ -1,4 +1,4 @@
-"""Figs. 4 and 5's experiment (section 5, SPEC 3-7): the config, the job, the app, learning."""
+"""Figs. 4 and 5's experiment (section 5): the config, the job, the app, learning."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from mixfs_torch.models import MixFS, SimpleDynamics, UpdateRule
 F64 = torch.float64
 KEYS = {"status", "agent", "task", "returns", "lengths", "auc_mean", "auc_ci95", "runs_kept",
         "dropped_runs", "config"}
-GOAL, OUT, COST = 1.0, -0.5, -0.003  # SPEC 3
+GOAL, OUT, COST = 1.0, -0.5, -0.003  # the maze's rewards
 
 
 def compose_cfg(*overrides: str, runs=2, episodes=2, tensorboard=False):
@@ -312,7 +312,7 @@ def test_a_job_without_tensorboard_creates_its_output_dir(tmp_path):
 
 
 def test_walls_and_sources_with_integer_coordinates_are_accepted(tmp_path):
-    # SPEC 3: any list of segments can be given; validate() itself accepts ints as numbers
+    # any list of segments can be given as walls; validate() itself accepts ints as numbers
     cfg = compose_cfg("env.walls=[[0,-1,0,0.5]]", "reward_sources=true",
                       "sources.states=[[0.75,0]]")
     nav = helpers.rollout(cfg)

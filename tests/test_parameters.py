@@ -124,7 +124,8 @@ def test_sgd_with_lr_alpha_is_the_autograd_rule_bit_for_bit():
     model = MixFS(features, 4, 0.1, update_rule="autograd", optimizer="sgd")  # lr = alpha
     params = {n: p.detach().clone() for n, p in model.named_parameters()}
     for tr in trs:
-        # SPEC 5: one SGD step of size alpha on the action's slice, the gradient by autograd
+        # the plain autograd rule: one SGD step of size alpha on the action's slice, the gradient
+        # by autograd
         pairs = torch.arange(3) * 4 + tr.action
         slices = {n: p.view(-1, *p.shape[2:]).index_select(0, pairs) for n, p in params.items()}
         grads, _ = model.loss_gradient(tr, slices)

@@ -1,8 +1,8 @@
-"""The planner's orders (SPEC 6, Alg. 1 lines 18-24): ``reference``, the sweep written out as
+"""The planner's orders (Alg. 1 lines 18-24): ``reference``, the sweep written out as
 Alg. 1 reads, holds ``sequential``, the fast one, equal; ``parallel`` is an approximation that
 differs from both where the order matters.
 
-The hand example's expected values are worked out here from SPEC 6's formulas, not taken from
+The hand example's expected values are worked out here from Alg. 1's formulas, not taken from
 the library.
 """
 

@@ -14,7 +14,8 @@ from mixfs_torch.experiments.control import train
 
 AGENT_DIR, EXPERIMENT_DIR = helpers.ROOT / "conf" / "agent", helpers.ROOT / "conf" / "experiment"
 
-# what each agent preset is (SPEC 7 and the README), written out: metrics.json's "agent"
+# what each agent preset is (as the README and docs/results.md name them), written out:
+# metrics.json's "agent"
 AGENTS = {
     "q0": {"planner": "none", "model": None, "update_rule": None},
     "dyna_mixfs3": {"planner": "dyna_mg", "model": "mixfs3", "update_rule": "two_step"},
@@ -107,6 +108,6 @@ def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
         assert {m["agent"]["reward_sources"] for m in jobs if m["agent"]["model"]} == sources
         assert {m["task"]["env"] for m in jobs} == {TASKS.get(preset, "maze2d")}
         if preset.startswith("mountain_car"):
-            assert {m["config"]["gamma"] for m in jobs} == {0.99}  # SPEC 8.3
+            assert {m["config"]["gamma"] for m in jobs} == {0.99}  # Mountain Car's discount
             assert {m["task"]["action_repeat"] for m in jobs} == {4}
     assert found == expected

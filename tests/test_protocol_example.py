@@ -1,5 +1,5 @@
-"""The README's example of a task of one's own (``protocol_example.py``, this folder): it is a
-batched task, a short job learns it, it resumes bit for bit, and the README shows its code."""
+"""The example of a task of one's own (``protocol_example.py``, this folder): it is a batched
+task, a short job learns it, it resumes bit for bit, and ``docs/own-task.md`` shows its code."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from mixfs_torch.experiments.control import rollout_from_config, train
 from mixfs_torch.logging import load_checkpoint, save_checkpoint
 
 EXAMPLE = helpers.ROOT / "tests" / "protocol_example.py"
-README = helpers.ROOT / "README.md"
+PAGE = helpers.ROOT / "docs" / "own-task.md"
 BEGIN, END = "<!-- protocol example -->", "<!-- /protocol example -->"
 
 
@@ -71,8 +71,8 @@ def test_a_rollout_of_the_example_resumes_bit_for_bit(tmp_path):
 
 
 def readme_example() -> str | None:
-    """The code between the README's markers, without its fence; None without the markers."""
-    text = README.read_text()
+    """The code between the page's markers, without its fence; None without the markers."""
+    text = PAGE.read_text()
     found = re.search(re.escape(BEGIN) + r"(.*?)" + re.escape(END), text, flags=re.S)
     if found is None:
         return None
@@ -83,5 +83,5 @@ def readme_example() -> str | None:
 
 def test_the_readme_shows_the_example_as_it_is():
     shown = readme_example()
-    assert shown is not None, f"README.md has no protocol example between {BEGIN} and {END}"
+    assert shown is not None, f"{PAGE.name} has no protocol example between {BEGIN} and {END}"
     assert shown == EXAMPLE.read_text().strip()

@@ -14,7 +14,8 @@ defaults:
   - env: maze2d      # maze2d | mountain_car | gym
   # optimizer=sgd|adam|rmsprop: the autograd rule's optimizer with its settings (into model)
   - optimizer: null
-  # agent=q0|dyna_simple|dyna_mixfs|dyna_mixfs_autograd picks planner and model together
+  # agent=q0|dyna_simple|dyna_mixfs|dyna_mixfs_autograd|dyna_mixfs3|dyna_random_simple|
+  #       dyna_random_mixfs picks planner and model together
   - agent: null
   # the output folders, job names and logging both apps share
   - hydra: default

@@ -311,9 +311,10 @@ def test_the_autograd_rule_amplifies_a_last_bit_change_on_the_torch_path_alone()
 
 def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
     """The autograd rule's model steps on torch (its twin has the two-step rule only); Q, the
-    reward model and the planner are compiled. Its learner amplifies any last-bit difference (a 1e-17 change in dF reaches 1e-8
-    in theta within 90 steps on the torch path alone), so the two paths are held to 1e-12 over
-    the first 40 transitions of a job, where the planner already plans."""
+    reward model and the planner are compiled. Its learner amplifies any last-bit difference
+    (a 1e-17 change in dF reaches 1e-8 in theta within 90 steps on the torch path alone), so
+    the two paths are held to 1e-12 over the first 40 transitions of a job, where the planner
+    already plans."""
     cfg = job_cfg("dyna_mixfs_autograd", "seed=3", runs=5, episodes=100)
     sequence = recorded_transitions(cfg, 40)
     compiled = rollout(cfg).agent

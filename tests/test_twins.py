@@ -89,7 +89,7 @@ def assert_learners_agree(a, b, tol: float = TOL) -> None:
             assert (x - y).abs().max() <= tol, name
 
 
-# --- the registry ---------------------------------------------------------------------------------
+# --- the registry --------------------------------------------------------------------------------
 
 def test_the_registry_has_the_fingerprints_of_the_code_as_it_is():
     """Whoever changes a method that has a twin changes the twin, then its fingerprint
@@ -123,7 +123,7 @@ def test_a_fingerprint_ignores_docstrings_and_comments_but_not_code():
     assert twins.fingerprint(one) == twins.fingerprint(two) != twins.fingerprint(three)
 
 
-# --- the job as written: all compiled -------------------------------------------------------------
+# --- the job as written: all compiled ------------------------------------------------------------
 
 @pytest.mark.parametrize("agent", AGENTS)
 def test_the_package_as_it_is_steps_compiled_and_says_so(agent):
@@ -158,7 +158,7 @@ def test_metrics_and_the_start_line_say_which_path_each_part_ran(tmp_path, caplo
     assert set(asked_torch["agent"]["kernels"].values()) == {"torch"}
 
 
-# --- a subclass that overrides a member, in turn ---------------------------------------------------
+# --- a subclass that overrides a member, in turn -------------------------------------------------
 
 def _override(base: type, member: str, calls: list[str]) -> object:
     """A subclass's own version of ``member``: the same behaviour through ``super()``, counted."""
@@ -223,7 +223,7 @@ def test_a_subclass_that_declares_it_keeps_everything_steps_compiled():
     assert ro.agent.model.kernels is None and not ro.agent.fused()
 
 
-# --- the issue's cases, held to the torch path ----------------------------------------------------
+# --- the issue's cases, held to the torch path ---------------------------------------------------
 
 class HalvedTranspose(MixFS):
     """The planner sees half of F (the public ``transition_matrix`` overridden)."""
@@ -314,7 +314,7 @@ def test_the_readme_shows_the_own_model_example_as_it_is():
     assert block == (helpers.ROOT / "tests" / "own_model_example.py").read_text().strip()
 
 
-# --- the code itself edited: a copy of the package ---------------------------------------------------
+# --- the code itself edited: a copy of the package -----------------------------------------------
 
 _EDITED_JOB = textwrap.dedent("""
     import json, sys
@@ -378,7 +378,7 @@ def test_a_setting_the_twin_does_not_honour_sends_its_part_to_torch():
     assert ro.agent.model.kernels is None and ro.agent.planner.kernels is KERNELS
 
 
-# --- every option of the configs, on both paths -----------------------------------------------------
+# --- every option of the configs, on both paths --------------------------------------------------
 
 OPTIONS = [f"{group}={path.stem}" for group in ("agent", "model", "planner")
            for path in sorted((helpers.ROOT / "conf" / group).glob("*.yaml"))]

@@ -317,13 +317,14 @@ def test_the_readme_shows_the_own_model_example_as_it_is():
 # --- the code itself edited: a copy of the package -----------------------------------------------
 
 _EDITED_JOB = textwrap.dedent("""
-    import json, sys
+    import json, logging, sys
     import mixfs_torch
     from omegaconf import open_dict
     from helpers import compose
     from mixfs_torch.experiments.control import train
 
     assert mixfs_torch.__file__.startswith(sys.argv[1]), mixfs_torch.__file__
+    logging.basicConfig(level=logging.INFO)
     found = {}
     for path in ("compiled", "torch"):
         cfg = compose("navigate", "agent=dyna_mixfs", f"kernels={path}", runs=3, episodes=20,
@@ -353,6 +354,11 @@ def test_an_edited_method_and_a_new_setting_in_the_package_itself_step_on_torch(
         r"\1\2    if name == 'W' and not self.learn_W:\n\2        continue\n", text)
     assert (n_sig, n_init, n_step) == (1, 1, 1), "MixFS's code moved: update the edit"
     source.write_text(text)
+    schema = copy / "mixfs_torch" / "schema.py"  # the new key, as the configs take it
+    text, n_key = re.subn(r"(\n    rms_decay: float = key\(.*\)\n)",
+                          r"\1    learn_W: bool = True\n", schema.read_text(), count=1)
+    assert n_key == 1, "MixFSConfig moved: update the edit"
+    schema.write_text(text)
     env = {**os.environ, "PYTHONPATH": f"{copy}{os.pathsep}{helpers.ROOT / 'tests'}"}
     done = subprocess.run([sys.executable, "-c", _EDITED_JOB, str(copy)], env=env,
                           capture_output=True, text=True, timeout=300, cwd=tmp_path)
@@ -366,8 +372,13 @@ def test_an_edited_method_and_a_new_setting_in_the_package_itself_step_on_torch(
         in done.stderr
     assert compiled["lengths"] == reference["lengths"]
     assert close(compiled["returns"], reference["returns"])
+    assert close(compiled["model_errors"]["state_error"],
+                 reference["model_errors"]["state_error"])
     plain = train(job_cfg("agent=dyna_mixfs", runs=3, episodes=20))
-    assert plain["lengths"] != compiled["lengths"]  # the edit mattered
+    # the edit mattered: W = 0 predicts the states worse
+    state = {name: torch.tensor(m["model_errors"]["state_error"])
+             for name, m in (("plain", plain), ("edited", compiled))}
+    assert bool((state["edited"] > state["plain"] + 1e-6).all()), state
 
 
 def test_a_setting_the_twin_does_not_honour_sends_its_part_to_torch():

@@ -212,3 +212,32 @@ def test_a_resumed_config_is_checked_against_the_schema():
         validate(plain, schema.ControlConfig)
     with pytest.raises(TypeError, match="structured config"):
         validate(plain)
+
+
+def test_a_class_path_that_does_not_import_says_the_modules_own_error(tmp_path):
+    """``_target_`` of a module that fails to import: its own error line, the file and line of
+    a syntax error, before any job starts."""
+    (tmp_path / "broken_import.py").write_text("import no_such_package\nclass Model: pass\n")
+    (tmp_path / "broken_syntax.py").write_text("class Model:\n    def f(self) return 1\n")
+    (tmp_path / "fine.py").write_text("VALUE = 1\n")
+    rule, paths = rules.importable(), ("broken_import.Model", "broken_syntax.Model",
+                                       "fine.Model", "fine.VALUE", "Model")
+    sys.path.insert(0, str(tmp_path))
+    try:
+        said = {path: rule.words(path) for path in paths}
+        assert not any(rule.ok(path) for path in said)
+    finally:
+        sys.path.remove(str(tmp_path))
+    assert said["broken_import.Model"].endswith(
+        "(importing broken_import failed: ModuleNotFoundError: No module named "
+        "'no_such_package')")
+    assert f"SyntaxError: expected ':' ({tmp_path / 'broken_syntax.py'}, line 2)" in \
+        said["broken_syntax.Model"]
+    assert said["fine.Model"].endswith("(module fine has no Model)")
+    assert said["fine.VALUE"].endswith("(fine.VALUE is not a class)")
+    assert "a module and a class" in said["Model"]
+    done = helpers.run_app("navigate", tmp_path, "model._target_=broken_import.Model",
+                           "runs=1", "episodes=1")
+    assert done.returncode == 2 and "Traceback" not in done.stderr
+    assert "No module named 'no_such_package'" in done.stderr
+    assert not (tmp_path / "job").exists()

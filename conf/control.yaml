@@ -54,8 +54,6 @@ per_run_curves: true   # TensorBoard: each run's curve beside the mean
 log_every: 200         # batched steps between the speed, planner and model scalars
 image_every: 50        # episodes (of the slowest run) between pictures of run 0's value function
                        # (images/value_function, also at the end; 0: none)
-images_by: auto        # who draws them: helper (a process of its own, while the job steps on), job
-                       # (the job itself), auto (the helper, unless a sweep runs its jobs at once)
 checkpoint_every: 50   # episodes (of the slowest run) between checkpoints; also on SIGINT/SIGTERM
 guard_every: 32        # batched steps between two looks of the numerical guard (it also looks
                        # before anything is written, and a hit is replayed to its exact step)

@@ -104,8 +104,6 @@ class Job:
             ``hydra.sweep.dir``); a job whose folder has a fresh timestamp looks for its earlier
             folder on ``resume=auto``.
         argv: the command line, for the message that says how to continue.
-        crowded: whether the job's sweep runs several jobs at once (any launcher but Hydra's
-            ``basic``, which runs them one after another), each on cores of its own.
     """
 
     output_dir: Path | None = None
@@ -113,7 +111,6 @@ class Job:
     sweep_dir: Path | None = None
     pinned: bool = True
     argv: list[str] = field(default_factory=lambda: list(sys.argv))
-    crowded: bool = False
     _log_moved: bool = False
 
     @classmethod
@@ -121,12 +118,10 @@ class Job:
         hydra_cfg = HydraConfig.get()
         sweep = hydra_cfg.mode == RunMode.MULTIRUN
         pin = "hydra.sweep.dir=" if sweep else "hydra.run.dir="
-        launcher = str(hydra_cfg.launcher.get("_target_", ""))
         return cls(output_dir=Path(hydra_cfg.runtime.output_dir),
                    overrides=list(hydra_cfg.overrides.task),
                    sweep_dir=Path(hydra_cfg.sweep.dir) if sweep else None,
-                   pinned=any(o.startswith(pin) for o in hydra_cfg.overrides.hydra),
-                   crowded=sweep and not launcher.endswith(".BasicLauncher"))
+                   pinned=any(o.startswith(pin) for o in hydra_cfg.overrides.hydra))
 
     @property
     def stop_file(self) -> Path | None:

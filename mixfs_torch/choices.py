@@ -59,17 +59,5 @@ class KernelPath(str, Enum):
     torch = "torch"
 
 
-class ImagePainter(str, Enum):
-    """Who draws a job's value pictures (``experiments.images``). ``helper``: a helper process,
-    while the job steps on (``experiments.painter``); ``job``: the job itself, between two
-    steps. ``auto``: the helper where a core is left for it (a single job, or a sweep that runs
-    its jobs one after another), the job where a sweep runs its jobs at once, every core a
-    job's (there the helper only takes the jobs' time)."""
-
-    auto = "auto"
-    helper = "helper"
-    job = "job"
-
-
 #: the names of torch's dtypes a config may ask for
 DTYPES = ("float32", "float64")

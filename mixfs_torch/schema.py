@@ -20,7 +20,6 @@ from hydra.core.config_store import ConfigStore
 
 from mixfs_torch.choices import (
     DTYPES,
-    ImagePainter,
     KernelPath,
     OnNonFinite,
     Optimizer,
@@ -227,7 +226,6 @@ class ControlConfig(CommonConfig):
     planner: Any = key()
     log_every: int = key(integer(1))
     image_every: int = key(integer(0))
-    images_by: str = key(one_of(ImagePainter))
     checkpoint_every: int = key(integer(1))
     guard_every: int = key(integer(1))
     last_episodes: int = key(integer(1))

@@ -546,7 +546,7 @@ def draw_box_panel(ax, task: dict, theta, features, title: str, grid: int = 101,
 def value_panel(task: dict, theta, features, grid: int = 101,
                 env_factory=None) -> panels.ValuePanel:
     """One run's value panel of ``task`` computed (``maze_panel`` or ``box_panel``): what
-    ``panels.paint_value_panel`` draws."""
+    ``panels.paint_value_panel`` draws, and a job's picture (``experiments.raster``)."""
     compute = maze_panel if task.get("env") == "maze2d" else box_panel
     return compute(task, theta, features, grid, env_factory)
 
@@ -559,7 +559,8 @@ def draw_value_panel(ax, task: dict, theta, features, title: str, grid: int = 10
     ``settings()``), with the maze's walls and goal (``draw_maze_panel``) or a box's goal line
     (``draw_box_panel``) and one greedy path, titled ``title`` (in ``color``) and how the path
     ended. The README's value figures (``plot_maze``, ``plot_box_values``) are these panels;
-    the job's TensorBoard picture (``experiments.images``) is one of them."""
+    the job's TensorBoard picture (``experiments.images``) shows the same panel, drawn without
+    matplotlib."""
     draw = draw_maze_panel if task.get("env") == "maze2d" else draw_box_panel
     draw(ax, task, theta, features, title, grid, env_factory, color)
 

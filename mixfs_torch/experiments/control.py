@@ -37,7 +37,7 @@ from mixfs_torch import kernels
 from mixfs_torch.agent import DynaAgent, LinearQ
 from mixfs_torch.analysis.style import label
 from mixfs_torch.app import Job
-from mixfs_torch.choices import ImagePainter, KernelPath
+from mixfs_torch.choices import KernelPath
 from mixfs_torch.config import (
     ConfigError,
     keys,
@@ -537,8 +537,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
                                        hparams=hparams(cfg, start.overrides, identity, task),
                                        metrics=partial(hparams_metrics,
                                                        last=cfg.last_episodes)))
-            hooks.append(ValueImage(writer, cfg.image_every, task, name,
-                                    helper=helper_draws(cfg, job)))
+            hooks.append(ValueImage(writer, cfg.image_every, task, name))
         hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
                   H.Results(out)]
     what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else "")
@@ -549,13 +548,6 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     loop = Loop(rollout, hooks, H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite), record,
                 progress)
     return loop.fit()
-
-
-def helper_draws(cfg: DictConfig, job: Job) -> bool:
-    """Whether a helper process draws the job's pictures (``cfg.images_by``; ``auto``: unless
-    the job's sweep runs jobs at once)."""
-    by = ImagePainter(cfg.get("images_by", ImagePainter.auto))
-    return by == ImagePainter.helper or (by == ImagePainter.auto and not job.crowded)
 
 
 def _rollout_state(checkpoint: dict[str, Any]) -> dict[str, Any]:

@@ -9,8 +9,8 @@
     python tools/bench.py jobs --against ../other-checkout   # whole jobs and presets, side by side
     python tools/bench.py cores           # one job on two threads against two jobs at once
     python tools/bench.py float32         # a job in float32 against float64: time and AUC
-    python tools/bench.py fixed           # a job's fixed costs: who draws its pictures, one
-                                          # picture, TensorBoard's checksum, the process's end
+    python tools/bench.py fixed           # a job's fixed costs: its pictures, one picture,
+                                          # TensorBoard's checksum, the process's end
 
 Each figure is the median over ``--repeats`` runs; ratios are taken within one invocation, since
 the machines this runs on are shared and noisy.
@@ -129,10 +129,10 @@ def bench_float32(repeats: int, agents: list[str]) -> None:
 
 def bench_fixed(repeats: int) -> None:
     """What a job spends besides its steps, and what this project does about it: the value
-    pictures drawn by a helper process or by the job (``images_by``, whole processes,
-    alternating), one picture drawn anew against repainted (``panels.Pictures``), TensorBoard's
-    record checksum in Python against the kernels', and the end of a process with torch with
-    and without the garbage collector frozen (``app.quick_exit``)."""
+    pictures (whole processes with and without them, alternating), one picture laid out and
+    redrawn (``raster.Frame``) and written (PNG, ``Writer.image``), TensorBoard's record
+    checksum in Python against the kernels', and the end of a process with torch with and
+    without the garbage collector frozen (``app.quick_exit``)."""
     import os
     import timeit
 
@@ -141,21 +141,23 @@ def bench_fixed(repeats: int) -> None:
     from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
 
     from mixfs_torch import kernels
-    from mixfs_torch.analysis import navigation, panels
+    from mixfs_torch.analysis import navigation
+    from mixfs_torch.experiments import raster
+    from mixfs_torch.logging import Writer
 
     names = ["experiment=fig4 (3 jobs)", "Dyna-MG(MixFS) (fig4)"]
     times: dict[tuple[str, str], list[float]] = {}
     for _ in range(repeats):
         for name in names:
-            for by in ("helper", "job"):
-                times.setdefault((name, by), []).append(
-                    run_job([*JOBS[name], f"images_by={by}"])[0])
-    print(f"who draws the value pictures, whole-process wall time, median of {repeats}:")
-    print("| job | images_by=helper | images_by=job |")
+            for every in ("50", "0"):
+                times.setdefault((name, every), []).append(
+                    run_job([*JOBS[name], f"image_every={every}"])[0])
+    print(f"the value pictures, whole-process wall time, median of {repeats}:")
+    print("| job | image_every=50 | image_every=0 |")
     print("| --- | ---: | ---: |")
     for name in names:
-        print(f"| {name} | {statistics.median(times[name, 'helper']):.2f} s | "
-              f"{statistics.median(times[name, 'job']):.2f} s |")
+        print(f"| {name} | {statistics.median(times[name, '50']):.2f} s | "
+              f"{statistics.median(times[name, '0']):.2f} s |")
 
     _, nav = rollout("dyna_mixfs", 25, 30)
     while not nav.finished:  # a learner with a value map and a path worth drawing
@@ -164,20 +166,23 @@ def bench_fixed(repeats: int) -> None:
     theta, features = navigation.one_run(nav.agent.q.theta, nav.features.centres,
                                          nav.features.covariances, 0)
     panel = navigation.value_panel(task, theta, features)
-    pictures = panels.Pictures(task)
-    pictures.draw(panel, "the first, laid out")
-
-    def anew() -> None:
-        fig = panels.value_figure(task, panel, "drawn anew")
-        panels.use_layout(fig, pictures.layout)
-        panels.render(fig)
-
     number = 10
-    fresh = min(timeit.repeat(anew, number=number, repeat=repeats)) / number
-    repainted = min(timeit.repeat(lambda: pictures.draw(panel, "repainted"), number=number,
-                                  repeat=repeats)) / number
-    print(f"one value picture (maze, in the first one's layout), best of {repeats}: "
-          f"drawn anew {1e3 * fresh:.1f} ms, repainted {1e3 * repainted:.1f} ms")
+    computed = min(timeit.repeat(lambda: navigation.value_panel(task, theta, features),
+                                 number=number, repeat=repeats)) / number
+    first = min(timeit.repeat(lambda: raster.Frame(task).draw(panel, "laid out"), number=number,
+                              repeat=repeats)) / number
+    frame = raster.Frame(task)
+    image = frame.draw(panel, "the first")
+    redrawn = min(timeit.repeat(lambda: frame.draw(panel, "redrawn"), number=number,
+                                repeat=repeats)) / number
+    with tempfile.TemporaryDirectory() as tmp:
+        writer = Writer(tmp)
+        written = min(timeit.repeat(lambda: writer.image("bench", image, 0), number=number,
+                                    repeat=repeats)) / number
+        writer.close()
+    print(f"one value picture (maze), best of {repeats}: panel computed {1e3 * computed:.1f} ms"
+          f", drawn with its frame laid out {1e3 * first:.1f} ms, redrawn "
+          f"{1e3 * redrawn:.1f} ms, written as PNG {1e3 * written:.1f} ms")
 
     compiled = kernels.load(torch.float64)
     data = os.urandom(150_000)  # about one value picture's record

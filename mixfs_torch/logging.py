@@ -11,6 +11,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 log = logging.getLogger(__name__)
@@ -102,9 +103,22 @@ class Writer:
 
     def image(self, tag: str, image: Any, step: int) -> None:
         """A picture ``image [H, W, 3]`` (RGB, ``np.uint8``) as ``tag`` at ``step``, in
-        TensorBoard's Images tab (encoded as PNG, which takes Pillow)."""
-        if self._tb is not None:
-            self._tb.add_image(tag, image, step, dataformats="HWC")
+        TensorBoard's Images tab: the event ``add_image`` writes, encoded as PNG by Pillow at
+        zlib's level 1 (its default, 6, took three times as long: 15 ms against 5 ms for a
+        value picture, for files a fifth smaller)."""
+        if self._tb is None:
+            return
+        from PIL import Image
+        from tensorboard.compat.proto.summary_pb2 import Summary
+
+        pixels = np.ascontiguousarray(image, dtype=np.uint8)
+        buffer = io.BytesIO()
+        Image.fromarray(pixels).save(buffer, format="PNG", compress_level=1)
+        height, width, channels = pixels.shape
+        picture = Summary.Image(height=height, width=width, colorspace=channels,
+                                encoded_image_string=buffer.getvalue())
+        self._tb._get_file_writer().add_summary(
+            Summary(value=[Summary.Value(tag=tag, image=picture)]), step)
 
     def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
         """HParams into this job's own run (so a sweep compares in the HParams tab), each metric

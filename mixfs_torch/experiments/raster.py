@@ -538,9 +538,8 @@ class Frame:
         size, icon, gap, row_height = 10, 24, 14, 17
         ncols = lay.legend_columns
         rows = [entries[i:i + ncols] for i in range(0, len(entries), ncols)]
-        widths = [max(icon + 5 + font(size).getlength(words) for row in rows
-                      if k < len(row) for words in [row[k][1]])
-                  for k in range(min(ncols, len(entries)))]
+        widths = [max(icon + 5 + font(size).getlength(row[k][1]) for row in rows if k < len(row))
+                  for k in range(min(ncols, len(entries)))]  # each column as wide as its widest
         total = sum(widths) + gap * (len(widths) - 1)
         x0 = round((lay.width - total) / 2)
         y0 = lay.legend_top

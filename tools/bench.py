@@ -175,8 +175,9 @@ def bench_fixed(repeats: int) -> None:
     image = frame.draw(panel, "the first")
     redrawn = min(timeit.repeat(lambda: frame.draw(panel, "redrawn"), number=number,
                                 repeat=repeats)) / number
+    compiled = kernels.load(torch.float64)
     with tempfile.TemporaryDirectory() as tmp:
-        writer = Writer(tmp)
+        writer = Writer(tmp, kernels=compiled)  # as a job's: the kernels' record checksum
         written = min(timeit.repeat(lambda: writer.image("bench", image, 0), number=number,
                                     repeat=repeats)) / number
         writer.close()
@@ -184,7 +185,6 @@ def bench_fixed(repeats: int) -> None:
           f", drawn with its frame laid out {1e3 * first:.1f} ms, redrawn "
           f"{1e3 * redrawn:.1f} ms, written as PNG {1e3 * written:.1f} ms")
 
-    compiled = kernels.load(torch.float64)
     data = os.urandom(150_000)  # about one value picture's record
     python = min(timeit.repeat(lambda: masked_crc32c(data), number=1, repeat=repeats))
     line = f"TensorBoard's checksum of 150 KB, best of {repeats}: Python {1e3 * python:.2f} ms"

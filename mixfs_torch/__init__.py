@@ -1,11 +1,12 @@
 """mixfs_torch: MixFS dynamics models inside linear Dyna-MG, every run a slice of one tensor.
 
 Importing the package registers the maze with Gymnasium (``gymnasium.make(
-"mixfs_torch/Maze2D-v0")``), the ``mixfs.range`` config resolver and the config schemas; it
-imports torch only when one of its classes is first used, so that the process that launches a
-sweep's jobs starts fast.
+"mixfs_torch/Maze2D-v0")``), the ``mixfs.range`` and ``mixfs.groups`` config resolvers and
+the config schemas; it imports torch only when one of its classes is first used, so that the
+process that launches a sweep's jobs starts fast.
 """
 
+from mixfs_torch import cli as _cli  # noqa: F401  (registers --help's resolver)
 from mixfs_torch import config as _config  # noqa: F401  (registers the resolver)
 from mixfs_torch import envs as _envs  # noqa: F401  (registers mixfs_torch/Maze2D-v0)
 from mixfs_torch import schema as _schema  # noqa: F401  (registers the config schemas)

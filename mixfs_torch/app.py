@@ -17,7 +17,9 @@ from __future__ import annotations
 import atexit
 import functools
 import gc
+import json
 import logging
+import os
 import shlex
 import shutil
 import signal
@@ -43,6 +45,8 @@ CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 
 #: in a sweep's folder while the sweep is being stopped; it holds the signal's name
 STOP_FILE = ".stop"
+#: in a sweep's folder: one line (a JSON object) for each of its jobs that was refused or raised
+FAILED_FILE = "failed.jsonl"
 
 
 class BadConfig(CompactHydraException):
@@ -81,6 +85,19 @@ def _program(argv: list[str]) -> tuple[list[str], list[str]]:
     return [program.name], list(argv[1:])
 
 
+def command_line(argv: list[str], hydra_cfg: Any = None) -> str:
+    """The command line that started this process, ready to paste; in a process that a launcher
+    started (submitit), the command that runs its job, from Hydra's record (``hydra_cfg``)."""
+    program, args = _program(argv)
+    ours = program[:2] == ["python", "-m"] or program[0].startswith("mixfs-")
+    if not ours and hydra_cfg is not None:
+        program = ["python", "-m", f"mixfs_torch.{hydra_cfg.job.name}"]
+        flags = ["-m"] if hydra_cfg.mode == RunMode.MULTIRUN else []
+        args = [*flags, *(o for o in hydra_cfg.overrides.hydra if not o.startswith("hydra.mode=")),
+                *hydra_cfg.overrides.task]
+    return " ".join([*program, *map(shlex.quote, args)])
+
+
 def continue_command(argv: list[str], where: dict[str, Path]) -> str:
     """The command that continues a stopped sweep: ``argv`` with ``resume=auto`` and its folder
     pinned (``where``: ``{"hydra.sweep.dir": ...}``), ready to paste."""
@@ -106,6 +123,8 @@ class Job:
         argv: the command line, for the message that says how to continue.
         crowded: whether the job's sweep runs several jobs at once (any launcher but Hydra's
             ``basic``, which runs them one after another), each on cores of its own.
+        command: the command line that started it (``command_line``), for its provenance.
+        number: the job's number in its sweep (Hydra's ``hydra.job.num``).
     """
 
     output_dir: Path | None = None
@@ -114,6 +133,8 @@ class Job:
     pinned: bool = True
     argv: list[str] = field(default_factory=lambda: list(sys.argv))
     crowded: bool = False
+    command: str = field(default_factory=lambda: command_line(sys.argv))
+    number: int | None = None
     _log_moved: bool = False
 
     @classmethod
@@ -126,7 +147,9 @@ class Job:
                    overrides=list(hydra_cfg.overrides.task),
                    sweep_dir=Path(hydra_cfg.sweep.dir) if sweep else None,
                    pinned=any(o.startswith(pin) for o in hydra_cfg.overrides.hydra),
-                   crowded=sweep and not launcher.endswith(".BasicLauncher"))
+                   crowded=sweep and not launcher.endswith(".BasicLauncher"),
+                   command=command_line(sys.argv, hydra_cfg),
+                   number=hydra_cfg.job.num if sweep else None)
 
     @property
     def stop_file(self) -> Path | None:
@@ -231,6 +254,7 @@ def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any] | None]) -> dic
             log.error("%s", line)
         remove_if_empty(job.output_dir, job.sweep_dir if sweep else job.output_dir.parent)
         if sweep:
+            record_failure(job, "; ".join(str(err).splitlines()))
             raise BadConfig(f"job {hydra_cfg.job.num} ({hydra_cfg.job.override_dirname}): "
                             f"{err}") from None
         sys.exit(2)
@@ -242,8 +266,32 @@ def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any] | None]) -> dic
         if sweep:
             raise
         sys.exit(err.exit_code)
+    except Exception as err:
+        if sweep:
+            first = next(iter(str(err).splitlines()), "")
+            record_failure(job, f"{type(err).__name__}: {first}" if first
+                           else type(err).__name__)
+        raise
     finally:
         job.leave()
+
+
+def record_failure(job: Job, reason: str) -> None:
+    """One line in the sweep's ``FAILED_FILE`` for a job that was refused or raised: its
+    number, its overrides and the reason (the analysis reads it: ``analysis.data``). A line is
+    one write to a file opened for appending, so jobs in other processes add theirs whole."""
+    if job.sweep_dir is None:
+        return
+    from mixfs_torch.provenance import utc_now
+
+    line = json.dumps({"job": job.number, "overrides": _without_resume(job.overrides),
+                       "status": "failed", "reason": reason, "at": utc_now()})
+    job.sweep_dir.mkdir(parents=True, exist_ok=True)
+    fd = os.open(job.sweep_dir / FAILED_FILE, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
+    try:
+        os.write(fd, (line + "\n").encode())
+    finally:
+        os.close(fd)
 
 
 def remove_if_empty(output_dir: Path | None, top: Path) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import difflib
 import json
 import re
 import typing
@@ -62,8 +63,24 @@ def _schema_of(node: Any) -> type | None:
     return kind if kind is not None and dataclasses.is_dataclass(kind) else None
 
 
+def _added(node: DictConfig, schema: type, prefix: str, found: list[str]) -> None:
+    """Keys of a composed node that its schema does not have: only ``+key`` and ``++key``
+    override add them (Hydra refuses any other), and they would be recorded as if they had been
+    used. A plain node (a resumed job's config, as it ran) is not held to today's schema."""
+    if OmegaConf.get_type(node) is not schema:
+        return
+    names = [f.name for f in dataclasses.fields(schema)]
+    for key in node.keys():
+        if key not in names:
+            near = difflib.get_close_matches(str(key), names, n=1, cutoff=0.0)
+            found.append(f"config key '{prefix}{key}' is not a key of "
+                         f"{prefix.rstrip('.') or 'the config'}"
+                         + (f"; the nearest is '{prefix}{near[0]}'" if near else ""))
+
+
 def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
           root: DictConfig) -> None:
+    _added(node, schema, prefix, found)
     hints = typing.get_type_hints(schema)
     for f in dataclasses.fields(schema):
         name, full = f.name, prefix + f.name
@@ -114,8 +131,26 @@ def validate(cfg: DictConfig, schema: type | None = None) -> None:
                         "the schema to check it against")
     found: list[str] = []
     _walk(cfg, schema, "", found, cfg)
+    _env_of_the_app(cfg, schema, found)
     if found:
         raise ConfigError("\n".join(found))
+
+
+def _env_of_the_app(cfg: DictConfig, schema: type, found: list[str]) -> None:
+    """An ``env`` whose schema the app does not take (``schema.ENVS``: the 1-D system in the
+    control app, a control task in the accuracy app), however it was chosen."""
+    from mixfs_torch import cli
+    from mixfs_torch.schema import ENVS
+
+    envs = ENVS.get(schema)
+    node = cfg.get("env") if envs else None
+    kind = _schema_of(node) if isinstance(node, DictConfig) else None
+    if kind is None or kind in envs:
+        return
+    takes = sorted(n.stem for n in (cli.CONF / "env").glob("*.yaml")
+                   if cli.option_schema("env", n.stem) in envs)
+    found.append(f"config key 'env' is not allowed: this app takes env={'|'.join(takes)}, "
+                 f"not a task of {kind.__name__}")
 
 
 @contextlib.contextmanager

@@ -12,6 +12,7 @@ import hydra
 from omegaconf import DictConfig
 
 from mixfs_torch.app import CONFIG_DIR, run_job
+from mixfs_torch.cli import checked
 
 
 def control(cfg: DictConfig) -> float | None:
@@ -26,6 +27,7 @@ def control(cfg: DictConfig) -> float | None:
     return metrics["auc_mean"]
 
 
+@checked("control")
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="control")
 def main(cfg: DictConfig) -> float | None:
     return control(cfg)

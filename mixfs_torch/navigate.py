@@ -10,9 +10,11 @@ import hydra
 from omegaconf import DictConfig
 
 from mixfs_torch.app import CONFIG_DIR
+from mixfs_torch.cli import checked
 from mixfs_torch.control import control
 
 
+@checked("navigate")
 @hydra.main(version_base="1.3", config_path=CONFIG_DIR, config_name="navigate")
 def main(cfg: DictConfig) -> float | None:
     return control(cfg)  # defined here, so that Hydra names the job (and its folders) navigate

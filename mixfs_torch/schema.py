@@ -248,6 +248,11 @@ GROUPS: dict[str, dict[str, type]] = {
 }
 PRIMARY: dict[str, type] = {"accuracy_schema": AccuracyConfig,
                             "control_schema": ControlConfig}
+#: the env options each app takes, by their schemas: another app's env is refused by name
+ENVS: dict[type, tuple[type, ...]] = {
+    AccuracyConfig: (Line1DConfig,),
+    ControlConfig: (Maze2DConfig, MountainCarConfig, GymConfig),
+}
 
 
 def register() -> None:

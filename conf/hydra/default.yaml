@@ -25,3 +25,21 @@ callbacks:
   # launching process prints the command that continues it (resume=auto)
   sweep_stop:
     _target_: mixfs_torch.app.SweepStop
+help:
+  # the groups and options this app takes (Hydra's own list names every file of conf/, the
+  # other apps' options and the schemas among them)
+  template: |-
+    ${hydra.help.header}
+    == Configuration groups ==
+    Compose your configuration from those groups (group=option)
+
+    ${mixfs.groups:${hydra.job.config_name}}
+
+
+    == Config ==
+    Override any key below (key=value)
+
+    $CONFIG
+
+
+    ${hydra.help.footer}

@@ -1,6 +1,9 @@
-"""Figures and tables from finished jobs and sweeps.
+"""Figures and tables from finished jobs and sweeps, and their results as data.
 
-Each module with a figure or a table runs as ``python -m mixfs_torch.analysis.<name>``.
+``load(path)`` gives a sweep's results as one tidy ``pandas.DataFrame`` (a row per job, run and
+episode, or per job, run and N_smp1), ``jobs(path)`` one row per job with its status
+(``data``). Each module with a figure or a table runs as
+``python -m mixfs_torch.analysis.<name>``, and computes from that frame.
 
 Jobs say what they are in ``metrics.json`` (``agent``, ``task``, ``config``); every module here
 reads identity from those fields, and makes display labels from them for figures and tables only
@@ -10,9 +13,11 @@ Modules:
 
 - ``style``: labels, colours and line styles per agent (from its identity fields), the tables'
   row order, Markdown tables, and the mean-with-bootstrap-band plot every figure uses.
-- ``sweeps``: jobs loaded from sweep directories (their overrides, the keys that vary), grouped
-  into settings (an agent and the values of the grouping keys, ``--group-by``), what was left
-  out and why, and the pairing of two agents' runs by seed and run index.
+- ``data``: the jobs of sweep directories, every one a sweep's record plans with its status,
+  and ``load``'s frame of their observations.
+- ``sweeps``: the jobs grouped into settings (an agent and the values of the grouping keys,
+  ``--group-by``; a run that several jobs of a setting hold counted once), what was left out
+  and why, and the pairing of two agents' runs by seed and run index.
 - ``sweep``: any sweep as a table, one row per setting, best first, and its curves::
 
       python -m mixfs_torch.analysis.sweep outputs/multirun/alpha --plot alpha.png
@@ -43,3 +48,16 @@ Modules:
       python -m mixfs_torch.analysis.ablation outputs/multirun/abl_acc outputs/multirun/abl_nav \\
           --out outputs/ablation.png
 """
+
+
+__all__ = ["jobs", "load"]
+
+
+def __getattr__(name: str):
+    # pandas loads on first use: a job imports this package for its value pictures, and must not
+    # wait for pandas
+    if name in __all__:
+        from mixfs_torch.analysis import data
+
+        return getattr(data, name)
+    raise AttributeError(f"module 'mixfs_torch.analysis' has no attribute {name!r}")

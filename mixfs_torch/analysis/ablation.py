@@ -45,10 +45,10 @@ TASK_NAME = {"fig2": "Fig. 2 (1-D)", "fig4": "Fig. 4 (maze)",
 
 # --- loading -----------------------------------------------------------------------------------
 
-def by_rule(agents: list[sweeps.Agent], where: str) -> dict[str, sweeps.Agent]:
+def by_rule(agents: list[sweeps.Setting], where: str) -> dict[str, sweeps.Setting]:
     """The two MixFS agents of a sweep, by the update rule their metrics name; any other agent
     is left out."""
-    found: dict[str, sweeps.Agent] = {}
+    found: dict[str, sweeps.Setting] = {}
     for agent in agents:
         rule = agent.identity.get("update_rule")
         if agent.identity.get("model") != "mixfs" or rule not in RULES:
@@ -68,14 +68,14 @@ def by_rule(agents: list[sweeps.Agent], where: str) -> dict[str, sweeps.Agent]:
     return found
 
 
-def load(root: Path, kind: str, argname: str) -> list[sweeps.Job]:
+def load(root: Path, kind: str, argname: str) -> sweeps.Sweep:
     """The jobs of one sweep directory, with an error that names the argument."""
     try:
-        return sweeps.load_jobs([root], kind)
+        return sweeps.load([root], kind)
     except sweeps.SweepError as e:
         other = sweeps.NAVIGATION if kind == sweeps.ACCURACY else sweeps.ACCURACY
         try:
-            sweeps.load_jobs([root], other)
+            sweeps.load([root], other, left_out=[])
         except sweeps.SweepError:
             raise sweeps.SweepError(f"{argname} {root}: {e}") from None
         raise sweeps.SweepError(f"{argname} {root} holds {other} jobs, not {kind} jobs; the "
@@ -96,16 +96,16 @@ def accuracy_panel(root: Path) -> dict[str, dict]:
 def navigation_panels(root: Path, last: int | None) -> tuple[dict[str, dict[str, dict]], int]:
     """``{"fig4": {rule: curve}, "fig5": {rule: curve}}``, the curves of
     ``navigation.learning_curves``, and the window of their "last episodes" summaries."""
-    jobs = load(root, sweeps.NAVIGATION, "NAVIGATION_SWEEP_DIR")
-    last = sweeps.last_episodes(jobs, last)
+    sweep = load(root, sweeps.NAVIGATION, "NAVIGATION_SWEEP_DIR")
+    last = sweeps.last_episodes(sweep.finished(), last)
     panels = {}
     for task, sources in (("fig4", False), ("fig5", True)):
-        part = [j for j in jobs if bool(j.identity["reward_sources"]) == sources]
+        part = [j for j in sweep.finished() if bool(j.identity["reward_sources"]) == sources]
         where = f"NAVIGATION_SWEEP_DIR {root} (reward_sources={str(sources).lower()})"
         if not part:
             raise sweeps.SweepError(f"{where}: no jobs; run the navigation sweep with "
                                     "reward_sources=false,true to get Figs. 4 and 5")
-        agents = by_rule(sweeps.group_agents(part), where)
+        agents = by_rule(sweeps.group_agents(sweep, part), where)
         panels[task] = {rule: navigation.learning_curves([agent], last)[0]
                         for rule, agent in agents.items()}
     return panels, last

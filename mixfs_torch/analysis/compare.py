@@ -4,7 +4,8 @@
 
 An agent of one sweep is compared with the agent of the other that has the same planner, model
 and update rule, whether or not either starts from reward sources. Runs are paired by seed and
-run index (``sweeps.pair_runs``): both share the basis and the random streams of (seed, run).
+run index (``sweeps.pair_runs``): both share the basis and the random streams of (seed, run); a
+run that several jobs of one agent hold is their mean, counted once.
 For every such agent it prints a Markdown table of the paired AUC difference (second minus
 first) with its bootstrap interval over pairs, the runs that improved, the median episode of the
 first goal, and the first episode where the 10-episode moving average of the mean return passes
@@ -42,10 +43,10 @@ def plain(identity: dict) -> dict:
     return {**identity, "reward_sources": False}
 
 
-def by_agent(root: str) -> dict[tuple, sweeps.Agent]:
+def by_agent(root: str) -> dict[tuple, sweeps.Setting]:
     """The agents of one sweep by ``plain`` identity."""
-    found: dict[tuple, sweeps.Agent] = {}
-    for agent in sweeps.group_agents(sweeps.load_jobs([root], sweeps.NAVIGATION)):
+    found: dict[tuple, sweeps.Setting] = {}
+    for agent in sweeps.group_agents(sweeps.load([root], sweeps.NAVIGATION)):
         key = tuple(sorted(plain(agent.identity).items()))
         if key in found:
             raise sweeps.SweepError(f"{root}: {found[key].label} and {agent.label} are both in "
@@ -54,7 +55,7 @@ def by_agent(root: str) -> dict[tuple, sweeps.Agent]:
     return found
 
 
-def rows(first: dict[tuple, sweeps.Agent], second: dict[tuple, sweeps.Agent],
+def rows(first: dict[tuple, sweeps.Setting], second: dict[tuple, sweeps.Setting],
          level: float) -> list[list[str]]:
     """One table row per agent in both sweeps, in the tables' order."""
     body = []

@@ -5,7 +5,7 @@
 Plots the mean RMS over runs per model with its 95% percentile-bootstrap band, and prints a
 Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval. A curve and a
 row stand for a setting: a model with one value of each key the sweep varies (``--group-by``
-names the keys; ``sweeps.settings``).
+names the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs.
 """
 
 from __future__ import annotations
@@ -23,21 +23,20 @@ log = logging.getLogger(__name__)
 TABLE_N = (10, 100, 500, 2000)
 
 
-def accuracy_curves(agents: list[sweeps.Agent]) -> list[dict]:
-    """Per model: its ``agent``, ``n [N]``, the RMS of every run ``rms [R, N]`` and the mean
-    over runs with its interval, ``mean, lo, hi [N]``."""
+def accuracy_curves(settings: list[sweeps.Setting]) -> list[dict]:
+    """Per model: its setting (``agent``), ``n [N]``, the RMS of every run ``rms [R, N]`` (a
+    row per distinct seed and run index) and the mean over runs with its interval,
+    ``mean, lo, hi [N]``."""
     curves = []
-    for agent in agents:
-        n = [np.asarray(j.metrics["n_samples"], dtype=np.float64) for j in agent.jobs]
-        if any(m.shape != n[0].shape or not np.array_equal(m, n[0]) for m in n):
-            raise sweeps.SweepError(f"{agent.label}: the jobs were evaluated at different "
+    for setting in settings:
+        table = setting.table("rms")  # [R, N]
+        rms = table.to_numpy(dtype=np.float64)
+        if np.isnan(rms).any():
+            raise sweeps.SweepError(f"{setting.label}: the jobs were evaluated at different "
                                     "n_samples")
-        rms = agent.stack("rms_runs")
-        if rms.shape[1] != n[0].size:
-            raise sweeps.SweepError(f"{agent.label}: rms_runs has {rms.shape[1]} entries per run "
-                                    f"but n_samples has {n[0].size}")
         mean, lo, hi = style.mean_ci(rms)
-        curves.append({"agent": agent, "label": agent.label, "n": n[0], "rms": rms,
+        curves.append({"agent": setting, "label": setting.label,
+                       "n": table.columns.to_numpy(dtype=np.float64), "rms": rms,
                        "mean": mean, "lo": lo, "hi": hi})
     return curves
 
@@ -129,11 +128,16 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     sweeps.setup_logging()
     try:
-        jobs = sweeps.load_jobs(args.dirs, sweeps.ACCURACY)
-        curves = accuracy_curves(sweeps.settings(jobs, args.group_by)[1])
+        sweep = sweeps.load(args.dirs, sweeps.ACCURACY)
+        settings = sweeps.settings(sweep, args.group_by)[1]
+        curves = accuracy_curves(settings)
     except sweeps.SweepError as e:
         parser.error(str(e))
     print(table(curves))
+    averaged = sweeps.averaged_lines(settings, sweep)
+    if averaged:
+        print()
+        print(sweeps.averaged_text(averaged))
     if not args.table_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         plot(curves, args.out, args.title, log_x=not args.linear_x, log_y=not args.linear_y)

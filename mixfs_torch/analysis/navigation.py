@@ -14,7 +14,7 @@ value function ``max_a Q(x, a)`` over the task's state box and its greedy path f
 state: in the maze from the maze's start, on Mountain Car from ``p = -0.5, v = 0``, in a
 Gymnasium env from its ``reset(seed=0)``; the task's state box must be 2-D. A curve and a row
 stand for a setting: an agent with one value of each key the sweep varies (``--group-by`` names
-the keys; ``sweeps.settings``).
+the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs.
 """
 
 from __future__ import annotations
@@ -25,10 +25,14 @@ import logging
 import textwrap
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from mixfs_torch.analysis import panels, style, sweeps
+
+if TYPE_CHECKING:
+    from mixfs_torch.analysis import data
 
 log = logging.getLogger(__name__)
 
@@ -114,12 +118,13 @@ def moving_average(x: np.ndarray, n: int) -> np.ndarray:
     return c / np.minimum(np.arange(1, x.shape[-1] + 1), n)
 
 
-def learning_curves(agents: list[sweeps.Agent], last: int) -> list[dict]:
-    """Per agent: its ``agent``, ``returns [R, E]`` and the table's summaries, each
-    ``(mean, lo, hi)`` over runs: ``auc`` (a run's mean return over all episodes) and ``last``
-    (over its last ``last`` episodes, or all of them if it has fewer: ``last_n``)."""
+def learning_curves(settings: list[sweeps.Setting], last: int) -> list[dict]:
+    """Per setting: the setting (``agent``), ``returns [R, E]`` (a row per distinct seed and run
+    index: ``Setting.table``) and the table's summaries, each ``(mean, lo, hi)`` over runs:
+    ``auc`` (a run's mean return over all episodes) and ``last`` (over its last ``last``
+    episodes, or all of them if it has fewer: ``last_n``)."""
     curves = []
-    for agent in agents:
+    for agent in settings:
         returns = agent.stack("returns")
         last_n = min(last, returns.shape[1])
         curves.append({"agent": agent, "label": agent.label, "returns": returns,
@@ -191,7 +196,7 @@ def plot_curves(curves: list[dict], out: Path, title: str, smooth: int) -> None:
 
 # --- the maze figure -------------------------------------------------------------------------
 
-def load_final_state(job: sweeps.Job, run: int = 0):
+def load_final_state(job: data.Job, run: int = 0):
     """``(theta [A, K], features)`` of one run of ``job``: its Q(x, a) = theta[a] . phi(x)."""
     import torch
 
@@ -232,7 +237,7 @@ def q_values(theta, features, x: np.ndarray) -> np.ndarray:
 MAZE_KEYS = ("walls", "start", "goal", "goal_radius")  # what the figure draws from ``task``
 
 
-def maze_task(job: sweeps.Job) -> dict:
+def maze_task(job: data.Job) -> dict:
     """The job's task (``metrics["task"]``), which must be a maze: its walls, start, goal and
     every constant of the environment."""
     task = job.metrics.get("task")
@@ -343,7 +348,7 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
 MOUNTAIN_CAR_START = (-0.5, 0.0)  # (p, v) of the greedy trajectory: mid start range, at rest
 
 
-def box_task(job: sweeps.Job) -> dict:
+def box_task(job: data.Job) -> dict:
     """The job's task, which must be one the value figure can roll out (``mountain_car``,
     ``gym``) on a 2-D state box ``[low, high]``."""
     task = job.metrics.get("task")
@@ -654,14 +659,19 @@ def main(argv: list[str] | None = None) -> None:
     args = check_episode_options(parser, parser.parse_args(argv))
     sweeps.setup_logging()
     try:
-        jobs = sweeps.load_jobs(args.dirs, sweeps.NAVIGATION)
-        last = sweeps.last_episodes(jobs, args.last)
-        curves = learning_curves(sweeps.settings(jobs, args.group_by)[1], last)
+        sweep = sweeps.load(args.dirs, sweeps.NAVIGATION)
+        last = sweeps.last_episodes(sweep.finished(), args.last)
+        settings = sweeps.settings(sweep, args.group_by)[1]
+        curves = learning_curves(settings, last)
         # before anything is drawn: a task without a value figure fails here
         kind = None if args.values is None or args.table_only else value_figure(curves)
     except sweeps.SweepError as e:
         parser.error(str(e))
     print(table(curves, last))
+    averaged = sweeps.averaged_lines(settings, sweep)
+    if averaged:
+        print()
+        print(sweeps.averaged_text(averaged))
     if args.table_only:
         return
     for out in (args.out, args.values):

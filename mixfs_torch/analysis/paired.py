@@ -24,11 +24,14 @@ from __future__ import annotations
 
 import argparse
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mixfs_torch.analysis import fig2, navigation, style, sweeps
+
+if TYPE_CHECKING:
+    from mixfs_torch.analysis import data
 from mixfs_torch.analysis.sweep import parse_at
 from mixfs_torch.stats import bootstrap_ci
 
@@ -85,7 +88,7 @@ class Selector:
     def keys(self) -> list[str]:
         return [k for k, _ in self.terms]
 
-    def select(self, jobs: list[sweeps.Job], role: str, where: str) -> list[sweeps.Job]:
+    def select(self, jobs: list[data.Job], role: str, where: str) -> list[data.Job]:
         """The jobs that match; fails, naming the first term that no job matches and the values
         its key has there, where none does."""
         found = jobs
@@ -101,11 +104,11 @@ class Selector:
         return found
 
 
-def one_setting(jobs: list[sweeps.Job], selector: Selector, keys: list[str], role: str,
-                where: str, left_out: list[sweeps.LeftOut]) -> sweeps.Agent:
+def one_setting(sweep: sweeps.Sweep, jobs: list[data.Job], selector: Selector, keys: list[str],
+                role: str, where: str) -> sweeps.Setting:
     """The one setting (``sweeps.group_settings`` by ``keys``) of the jobs ``selector``
     selects; fails where they make none or several."""
-    found = sweeps.group_settings(selector.select(jobs, role, where), keys, left_out)
+    found = sweeps.group_settings(sweep, keys, selector.select(jobs, role, where))
     if len(found) > 1:
         raise sweeps.SweepError(
             f"{role} {selector.text!r} matches {len(found)} agents{where}: "
@@ -120,8 +123,8 @@ def one_setting(jobs: list[sweeps.Job], selector: Selector, keys: list[str], rol
 class Pair:
     """Two settings compared at one value of ``--by`` (``by``: ``"key=value"``, or "")."""
 
-    first: sweeps.Agent
-    second: sweeps.Agent
+    first: sweeps.Setting
+    second: sweeps.Setting
     selectors: tuple[Selector, Selector]
     by: str
     # per quantity: quantity, first, second, diff (each mean, lo, hi), pairs, better, ties,
@@ -129,27 +132,6 @@ class Pair:
     rows: list[dict]
     runs: tuple[int, int]  # of first and second
     paired: str  # which runs pair up
-
-
-def _spans(runs: list[int]) -> str:
-    """``0, 2 to 24``: sorted run indices, consecutive ones as a span."""
-    spans, start, prev = [], runs[0], runs[0]
-    for run in runs[1:]:
-        if run != prev + 1:
-            spans.append((start, prev))
-            start = run
-        prev = run
-    spans.append((start, prev))
-    return ", ".join(f"{a}" if a == b else f"{a} to {b}" for a, b in spans)
-
-
-def runs_text(ids: list[tuple[int, int]]) -> str:
-    """``seed 0: runs 0, 2 to 24; seed 1: run 3``."""
-    parts = []
-    for seed in sorted({s for s, _ in ids}):
-        runs = sorted(r for s, r in ids if s == seed)
-        parts.append(f"seed {seed}: run{'s' if len(runs) > 1 else ''} {_spans(runs)}")
-    return "; ".join(parts)
 
 
 def quantity_row(quantity: str, first: np.ndarray, second: np.ndarray,
@@ -164,7 +146,7 @@ def quantity_row(quantity: str, first: np.ndarray, second: np.ndarray,
             "ties": int(np.sum(diff == 0))}
 
 
-def compare(first: sweeps.Agent, second: sweeps.Agent, selectors: tuple[Selector, Selector],
+def compare(first: sweeps.Setting, second: sweeps.Setting, selectors: tuple[Selector, Selector],
             by: str, last: int | None, at: tuple[int, ...]) -> Pair:
     """``second - first`` over their paired runs: the AUC and the mean return over the last
     ``last`` episodes (``None``: the jobs' ``config.last_episodes``) of navigation jobs, the RMS
@@ -182,9 +164,7 @@ def compare(first: sweeps.Agent, second: sweeps.Agent, selectors: tuple[Selector
                                 "seed and run index)")
     i, j = pairs
     ids = first.run_ids(key)
-    paired = (f"by seed and run index, {len(i)} runs ({runs_text([ids[k] for k in i])})"
-              if ids is not None and second.run_ids(key) is not None
-              else f"by position (the configs do not name seed and first_run), {len(i)} runs")
+    paired = f"by seed and run index, {len(i)} runs ({sweeps.runs_text([ids[k] for k in i])})"
     rows = []
     if accuracy:
         curves = fig2.accuracy_curves([first]) + fig2.accuracy_curves([second])
@@ -244,11 +224,11 @@ difference the runs' spread does not explain. "second better in": pairs in which
 higher return or the lower RMS."""
 
 
-def pairs(jobs: list[sweeps.Job], given: list[tuple[Selector, Selector]], keys: list[str],
-          by: str | None, last: int | None, at: tuple[int, ...],
-          left_out: list[sweeps.LeftOut]) -> list[Pair]:
+def pairs(sweep: sweeps.Sweep, given: list[tuple[Selector, Selector]], keys: list[str],
+          by: str | None, last: int | None, at: tuple[int, ...]) -> list[Pair]:
     """Every ``--pair``, at every value of ``by`` that its two have (each, if by is None, once);
     ``keys`` group the selected jobs into settings (``by`` is never among them)."""
+    jobs = sweep.finished()
     found = []
     for selectors in given:
         if by is None:
@@ -260,7 +240,7 @@ def pairs(jobs: list[sweeps.Job], given: list[tuple[Selector, Selector]], keys: 
                      in sweeps.split_by([j for j in jobs if id(j) in chosen], by)]
         for where, part in parts:
             at_by = f" with {where}" if where else ""
-            first, second = (one_setting(part, s, keys, role, at_by, left_out)
+            first, second = (one_setting(sweep, part, s, keys, role, at_by)
                              for s, role in zip(selectors, ROLES, strict=True))
             found.append(compare(first, second, selectors, where, last, at))
     return found
@@ -299,27 +279,33 @@ def main(argv: list[str] | None = None) -> None:
     left_out: list[sweeps.LeftOut] = []
     try:
         given = [(Selector.parse(a), Selector.parse(b)) for a, b in args.pair]
-        jobs = sweeps.load_jobs(args.dirs, left_out=left_out)
-        kind = jobs[0].kind
+        sweep = sweeps.load(args.dirs, left_out=left_out)
+        kind, jobs = sweep.kind, sweep.finished()
         if kind == sweeps.NAVIGATION and args.at is not None:
             parser.error("--at is for accuracy sweeps; these are navigation jobs")
         if kind == sweeps.ACCURACY and args.last is not None:
             parser.error("--last is for navigation sweeps; these are accuracy jobs")
-        sweeps.check_keys(jobs, [k for pair in given for s in pair for k in s.keys], "--pair")
+        sweeps.check_keys(sweep, jobs, [k for pair in given for s in pair for k in s.keys],
+                          "--pair")
         if args.by is not None:
-            sweeps.check_keys(jobs, [args.by], "--by")
+            sweeps.check_keys(sweep, jobs, [args.by], "--by")
             for selector in (s for pair in given for s in pair):
                 if args.by in selector.keys:
                     parser.error(f"--by {args.by}: --pair {selector.text!r} fixes it; leave "
                                  f"{args.by} out of the selectors to compare at each value")
         # the keys that vary, seed excepted: a selector picks one setting of them
-        keys = [k for k in sweeps.varying_keys(jobs) if k != args.by]
-        found = pairs(jobs, given, keys, args.by, args.last, at, left_out)
+        keys = [k for k in sweep.swept if k != args.by]
+        found = pairs(sweep, given, keys, args.by, args.last, at)
     except sweeps.SweepError as e:
         parser.error(str(e))
     print("\n\n".join(map(report, found)))
     print()
     print(NOTE)
+    compared = list({id(s): s for p in found for s in (p.first, p.second)}.values())
+    averaged = sweeps.averaged_lines(compared, sweep)
+    if averaged:
+        print()
+        print(sweeps.averaged_text(averaged))
     unique = list({str(item): item for item in left_out}.values())
     if unique:
         print()

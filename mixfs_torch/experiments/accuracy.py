@@ -9,6 +9,7 @@ with N samples).
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 from typing import Any
 
@@ -25,6 +26,9 @@ from mixfs_torch.experiments.control import job_kernels
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, write_json
 from mixfs_torch.models.base import DynamicsModel, Transition
+from mixfs_torch.provenance import KEY as PROVENANCE
+from mixfs_torch.provenance import Provenance
+from mixfs_torch.provenance import table as provenance_table
 from mixfs_torch.seeding import run_generators
 from mixfs_torch.stats import bootstrap_ci
 
@@ -44,12 +48,14 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     ``output_dir/metrics.json`` with the TensorBoard curves, when ``output_dir`` is given).
 
     Every value is checked first (``ConfigError`` before any work). ``job`` (from the app) gives
-    the folder and the overrides, which ``metrics.json`` records."""
+    the folder and the overrides, which ``metrics.json`` records. The job logs a start line and
+    an end line, as the control app's jobs do."""
     if job is not None:
         output_dir = job.output_dir
     overrides = [] if job is None else list(job.overrides)
     validate(cfg)
     device, dtype = runtime(cfg)
+    made = Provenance(device, (job or Job()).command)
     runs = cfg.runs
     n_samples = sorted(set(cfg.n_samples))
     with keys("env.system."):
@@ -74,6 +80,13 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
 
     writer = Writer(output_dir if output_dir is not None and cfg.tensorboard else None,
                     per_run=cfg.per_run_curves, kernels=compiled)
+    writer.text(PROVENANCE, provenance_table(made.record))
+    where = "" if output_dir is None else f", in {output_dir}"
+    log.info("start: %s on %s, %d runs x %d samples (the RMS at %d values of N_smp1, %d to %d), "
+             "overrides [%s]%s", name, system.settings().get("env", "line1d"), runs,
+             n_samples[-1], len(n_samples), n_samples[0], n_samples[-1], " ".join(overrides),
+             where)
+    clock = time.perf_counter()
     zeros = torch.zeros(runs, dtype=torch.long, device=device)
     active = torch.ones(runs, dtype=torch.bool, device=device)
     no_reward = torch.zeros(runs, dtype=dtype, device=device)
@@ -102,9 +115,13 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
         "rms_runs": rms_runs.tolist(),
         "overrides": overrides,
         "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
+        PROVENANCE: made.tick(),
     }
-    log.info("%s: mean RMS %.4g after %d samples, %.4g after %d", name,
-             metrics["rms_mean"][0], n_samples[0], metrics["rms_mean"][-1], n_samples[-1])
+    log.info("end: %s: mean RMS %.4f  95%% CI [%.4f, %.4f] after %d samples (%.4f after %d) over "
+             "%d runs; %d samples per run in %.1f s%s", name, metrics["rms_mean"][-1],
+             metrics["rms_ci95"][0][-1], metrics["rms_ci95"][1][-1], n_samples[-1],
+             metrics["rms_mean"][0], n_samples[0], runs, n_samples[-1],
+             time.perf_counter() - clock, where)
     if output_dir is not None:
         writer.hparams({**_flat_hparams(cfg), **overridden(cfg, overrides),
                         "model": name, **{f"task.{k}": v for k, v in metrics["task"].items()}},
@@ -112,6 +129,20 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
         write_json(Path(output_dir) / "metrics.json", metrics)
     writer.close()
     return metrics
+
+
+def summary(metrics: dict[str, Any], at: tuple[int, ...] = (10, 100, 2000)) -> str:
+    """A few lines for the terminal: the mean RMS with its interval at a few N_smp1 (the nearest
+    N evaluated) and the overrides."""
+    n = metrics["n_samples"]
+    lines = [f"{label(metrics)}: {len(metrics['rms_runs'])} runs, N_smp1 = {n[0]} to {n[-1]}"]
+    for target in sorted({min(n, key=lambda v, t=t: abs(v - t)) for t in at}):
+        i = n.index(target)
+        lines.append(f"  RMS at N_smp1 = {target}: {metrics['rms_mean'][i]:.4f}  95% CI "
+                     f"[{metrics['rms_ci95'][0][i]:.4f}, {metrics['rms_ci95'][1][i]:.4f}]")
+    if metrics.get("overrides"):
+        lines.append(f"  overrides: {' '.join(metrics['overrides'])}")
+    return "\n".join(lines)
 
 
 def _flat_hparams(cfg: DictConfig) -> dict[str, Any]:

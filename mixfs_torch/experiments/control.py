@@ -53,6 +53,9 @@ from mixfs_torch.features import NGnet
 from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.logging import Writer, load_checkpoint
 from mixfs_torch.models import RewardModel, Transition
+from mixfs_torch.provenance import KEY as PROVENANCE
+from mixfs_torch.provenance import Provenance
+from mixfs_torch.provenance import table as provenance_table
 from mixfs_torch.seeding import RunStreams, run_generators
 from mixfs_torch.stats import bootstrap_ci
 
@@ -521,6 +524,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
         return start.done
     validate(cfg, schema)
     device, dtype = runtime(cfg)
+    made = Provenance(device, job.command, (start.checkpoint or {}).get(PROVENANCE))
     rollout = rollout_from_config(cfg, device, dtype, builder)
     progress = H.Progress()
     if start.checkpoint is not None:
@@ -528,14 +532,16 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
         progress = H.Progress.from_state(start.checkpoint["progress"])
         log.info("resuming %s at batched step %d", out, rollout.steps)
     record = {"overrides": start.overrides,
-              "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True)}
+              "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
+              PROVENANCE: made.record}
     identity, task = rollout.agent.identity(), rollout.task.settings()
     name = label(identity)
-    hooks: list[H.Hook] = []
+    hooks: list[H.Hook] = [H.WallClock(made)]  # first: the others save what it keeps
     if out is not None:
         if cfg.tensorboard:
             # the curves' and the pictures'
             writer = Writer(out, per_run=cfg.per_run_curves, kernels=rollout.kernels)
+            writer.text(PROVENANCE, provenance_table(made.record))
             hooks.append(H.TensorBoard(writer, cfg.log_every,
                                        hparams=hparams(cfg, start.overrides, identity, task),
                                        metrics=partial(hparams_metrics,

@@ -325,6 +325,25 @@ class Results(Hook):
         write_json(self.out / METRICS, loop.result)
 
 
+class WallClock(Hook):
+    """Keeps the wall time of the job's provenance (``provenance.Provenance``) up to date: after
+    each step in which an episode ended (a checkpoint is due only then) and as the job ends or
+    stops, before the hooks after it save the record."""
+
+    def __init__(self, provenance: Any) -> None:
+        self.provenance = provenance
+
+    def on_step_end(self, loop: Loop) -> None:
+        if loop.rollout.ended:
+            self.provenance.tick()
+
+    def on_fit_end(self, loop: Loop) -> None:
+        self.provenance.tick()
+
+    def on_stop(self, loop: Loop, stop: JobStopped) -> None:
+        self.provenance.tick()
+
+
 class StopOnSignal(Hook):
     """SIGINT and SIGTERM become a stop between two steps: the job saves what it has (every
     hook's ``on_stop``) and raises ``Stopped``, whose message says how to continue (``hint``).

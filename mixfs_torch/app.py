@@ -90,8 +90,9 @@ def command_line(argv: list[str], hydra_cfg: Any = None) -> str:
     started (submitit), the command that runs its job, from Hydra's record (``hydra_cfg``)."""
     program, args = _program(argv)
     ours = program[:2] == ["python", "-m"] or program[0].startswith("mixfs-")
-    if not ours and hydra_cfg is not None:
-        program = ["python", "-m", f"mixfs_torch.{hydra_cfg.job.name}"]
+    name = None if hydra_cfg is None else OmegaConf.select(hydra_cfg, "job.name", default=None)
+    if not ours and name is not None:
+        program = ["python", "-m", f"mixfs_torch.{name}"]
         flags = ["-m"] if hydra_cfg.mode == RunMode.MULTIRUN else []
         args = [*flags, *(o for o in hydra_cfg.overrides.hydra if not o.startswith("hydra.mode=")),
                 *hydra_cfg.overrides.task]
@@ -149,7 +150,8 @@ class Job:
                    pinned=any(o.startswith(pin) for o in hydra_cfg.overrides.hydra),
                    crowded=sweep and not launcher.endswith(".BasicLauncher"),
                    command=command_line(sys.argv, hydra_cfg),
-                   number=hydra_cfg.job.num if sweep else None)
+                   number=OmegaConf.select(hydra_cfg, "job.num", default=None) if sweep
+                   else None)
 
     @property
     def stop_file(self) -> Path | None:

@@ -80,3 +80,14 @@ def run_app(app: str, tmp_path: Path, *overrides: str,
     return subprocess.run([sys.executable, "-m", f"mixfs_torch.{app}", *overrides,
                            f"hydra.run.dir={tmp_path / 'job'}"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=timeout)
+
+
+def doc_block(page: Path, name: str) -> str:
+    """The code block of a page between ``<!-- name -->`` and ``<!-- /name -->``, without its
+    fences."""
+    text = page.read_text()
+    begin, end = f"<!-- {name} -->", f"<!-- /{name} -->"
+    assert begin in text and end in text, f"{page.name} has no {name} block"
+    block = text.split(begin, 1)[1].split(end, 1)[0].strip()
+    assert block.startswith("```python\n") and block.endswith("```"), block[:40]
+    return block.removeprefix("```python\n").removesuffix("```").strip()

@@ -174,14 +174,15 @@ def test_jobs_of_one_identity_pool_their_runs(tmp_path, capsys):
     assert row[1] == "1.6000 [1.2000, 2.0000]"
 
 
-def test_a_job_with_runs_the_agent_already_holds_is_left_out(tmp_path, capsys, caplog):
+def test_a_run_that_two_jobs_hold_is_one_run_their_mean(tmp_path, capsys):
     accuracy_job(tmp_path / "a" / "0", "simple", None, np.full((2, 5), 1.0))
     accuracy_job(tmp_path / "b" / "0", "simple", None, np.full((2, 5), 2.0))  # the same runs
-    with caplog.at_level(logging.WARNING):
-        fig2.main([str(tmp_path / "a"), str(tmp_path / "b"), "--table-only"])
-    row = table_rows(capsys.readouterr().out)["Simple"]
-    assert row[0] == "2" and row[1] == "1.0000 [1.0000, 1.0000]"
-    assert "same seed and run index" in caplog.text and "left out" in caplog.text
+    fig2.main([str(tmp_path / "a"), str(tmp_path / "b"), "--table-only"])
+    out = capsys.readouterr().out
+    # two runs (seed 0, runs 0 and 1), each the mean of 1 and 2
+    row = table_rows(out)["Simple"]
+    assert row[0] == "2" and row[1] == "1.5000 [1.5000, 1.5000]"
+    assert "- Simple: 2 jobs (a/0; b/0) hold the same 2 runs (seed 0: runs 0 to 1)" in out
 
 
 # --- Figs. 4 and 5 ---------------------------------------------------------------------------
@@ -258,8 +259,8 @@ def test_moving_average():
 def test_reward_sources_are_their_own_agent(tmp_path):
     navigation_job(tmp_path / "fig4" / "0", MIXFS, np.zeros((2, 10)))
     navigation_job(tmp_path / "fig5" / "0", sources(MIXFS), np.ones((2, 10)))
-    jobs = sweeps.load_jobs([tmp_path / "fig5", tmp_path / "fig4"], sweeps.NAVIGATION)
-    agents = sweeps.group_agents(jobs)
+    agents = sweeps.group_agents(sweeps.load([tmp_path / "fig5", tmp_path / "fig4"],
+                                             sweeps.NAVIGATION))
     assert [a.label for a in agents] == ["Dyna-MG(MixFS)", "Dyna-MG(MixFS) + reward sources"]
     styles = [style.agent_style(a.identity) for a in agents]
     assert styles[0] == {"color": "tab:red", "linestyle": "-"}
@@ -289,7 +290,7 @@ def test_identity_comes_from_the_fields_never_from_a_label(tmp_path, capsys):
     second = navigation_job(tmp_path / "m" / "1", Q0, np.full((2, 10), -0.5), seed=1)
     edit_metrics(second, label="Q(0)")
     navigation_job(tmp_path / "m" / "2", MIXFS, np.zeros((2, 10)), seed=2)
-    agents = sweeps.group_agents(sweeps.load_jobs([tmp_path / "m"], sweeps.NAVIGATION))
+    agents = sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.NAVIGATION))
     assert [a.identity for a in agents] == [Q0, MIXFS, AUTOGRAD]
     assert style.agent_style(agents[2].identity)["color"] == "tab:purple"
     assert style.agent_style(agents[0].identity)["color"] == "0.45"
@@ -369,7 +370,7 @@ def test_maze_figure_with_a_stand_in_environment(tmp_path):
     for i, agent in enumerate([Q0, SIMPLE, MIXFS]):
         navigation_job(tmp_path / "m" / str(i), agent, np.zeros((2, 10)), theta_seed=i)
     curves = navigation.learning_curves(
-        sweeps.group_agents(sweeps.load_jobs([tmp_path / "m"], sweeps.NAVIGATION)), last=20)
+        sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.NAVIGATION)), last=20)
     out_png = tmp_path / "maze.png"
     navigation.plot_maze(curves, out_png, "synthetic", grid=41, env_factory=StandInMaze)
     assert out_png.stat().st_size > 10_000
@@ -412,25 +413,26 @@ def test_a_directory_without_metrics_is_an_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         fig2.main([str(tmp_path / "m")])
     assert exit_info.value.code == 2
-    assert "no metrics.json" in capsys.readouterr().err
+    assert "no finished job" in capsys.readouterr().err
     with pytest.raises(sweeps.SweepError, match="not a directory"):
-        sweeps.load_jobs([tmp_path / "missing"], sweeps.ACCURACY)
+        sweeps.load([tmp_path / "missing"], sweeps.ACCURACY)
 
 
 def test_unfinished_jobs_are_skipped_with_a_warning(tmp_path, caplog):
     accuracy_job(tmp_path / "m" / "0", "simple", None, np.ones((2, 3)))
     (tmp_path / "m" / "1").mkdir()
     with caplog.at_level(logging.WARNING):
-        jobs = sweeps.load_jobs([tmp_path / "m"], sweeps.ACCURACY)
-    assert [j.path.name for j in jobs] == ["0"]
-    assert "no metrics.json, skipped" in caplog.text
+        sweep = sweeps.load([tmp_path / "m"], sweeps.ACCURACY)
+    assert [j.path.name for j in sweep.finished()] == ["0"]
+    assert [j.status for j in sweep.jobs] == ["finished", "unfinished"]
+    assert "1: unfinished: no metrics.json" in caplog.text
 
 
 def test_mixed_or_wrong_kind_of_jobs_is_an_error(tmp_path, capsys):
     accuracy_job(tmp_path / "m" / "0", "simple", None, np.ones((2, 3)))
     navigation_job(tmp_path / "m" / "1", Q0, np.zeros((2, 3)))
     with pytest.raises(sweeps.SweepError, match="mixed"):
-        sweeps.load_jobs([tmp_path / "m"], sweeps.ACCURACY)
+        sweeps.load([tmp_path / "m"], sweeps.ACCURACY)
     navigation_job(tmp_path / "nav" / "0", Q0, np.zeros((2, 3)))
     with pytest.raises(SystemExit):
         fig2.main([str(tmp_path / "nav")])
@@ -462,7 +464,7 @@ def test_an_old_metrics_json_is_a_clear_error(tmp_path, capsys, kind):
 def test_ragged_returns_are_an_error(tmp_path):
     job = navigation_job(tmp_path / "m" / "0", Q0, np.zeros((2, 2)))
     edit_metrics(job, returns=[[0.0, 1.0], [0.0]])
-    agents = sweeps.group_agents(sweeps.load_jobs([tmp_path / "m"], sweeps.NAVIGATION))
+    agents = sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.NAVIGATION))
     with pytest.raises(sweeps.SweepError, match="ragged"):
         navigation.learning_curves(agents, last=20)
 
@@ -481,7 +483,7 @@ def test_pooling_jobs_with_different_configs_warns(tmp_path, caplog):
         accuracy_job(tmp_path / "m" / str(i), "mixfs", "two_step", np.ones((1, 3)),
                      first_run=i, config={"model": {"alpha": alpha}})
     with caplog.at_level(logging.WARNING):
-        agents = sweeps.group_agents(sweeps.load_jobs([tmp_path / "m"], sweeps.ACCURACY))
+        agents = sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.ACCURACY))
     assert len(agents) == 1 and len(agents[0].jobs) == 3
     assert "differ in model.alpha," in caplog.text and "first_run" not in caplog.text
 
@@ -490,15 +492,19 @@ def test_fig4_and_fig5_together(tmp_path, capsys):
     """Q(0) is one agent (its Fig. 5 job repeats Fig. 4's runs); the Dyna agents are two each."""
     for fig, with_sources in (("fig4", False), ("fig5", True)):
         for i, agent in enumerate([Q0, MIXFS]):
-            # Q(0) has no reward model: its identity says no reward sources, whatever the config
+            # Q(0) has no reward model: its identity says no reward sources, whatever the config,
+            # and its Fig. 5 runs are its Fig. 4 runs
             identity = sources(agent) if with_sources and agent is MIXFS else agent
             navigation_job(tmp_path / fig / str(i), identity,
-                           np.full((2, 10), float(with_sources)), reward_sources=with_sources)
+                           np.full((2, 10), float(with_sources and agent is MIXFS)),
+                           reward_sources=with_sources)
     navigation.main([str(tmp_path / "fig4"), str(tmp_path / "fig5"), "--table-only"])
-    rows = table_rows(capsys.readouterr().out)
+    out = capsys.readouterr().out
+    rows = table_rows(out)
     assert list(rows) == ["Q(0)", "Dyna-MG(MixFS)", "Dyna-MG(MixFS) + reward sources"]
-    assert rows["Q(0)"][0] == "2" and rows["Q(0)"][2] == "0.0000"  # Fig. 4's job, read once
+    assert rows["Q(0)"][0] == "2" and rows["Q(0)"][2] == "0.0000"  # its two runs, each once
     assert rows["Dyna-MG(MixFS) + reward sources"][2] == "1.0000"
+    assert "- Q(0): 2 jobs (fig4/0; fig5/0) hold the same 2 runs (seed 0: runs 0 to 1)" in out
 
 
 # --- pairing -----------------------------------------------------------------------------------
@@ -510,27 +516,22 @@ def test_pair_runs_pairs_two_sweeps_by_seed_and_run_index(tmp_path):
     navigation_job(tmp_path / "b" / "0", sources(MIXFS), 10 + returns[2:], first_run=2)
     navigation_job(tmp_path / "b" / "1", sources(MIXFS), 10 + returns[[0]], runs_kept=[0],
                    runs=2)
-    (first,) = sweeps.group_agents(sweeps.load_jobs([tmp_path / "a"], sweeps.NAVIGATION))
-    (second,) = sweeps.group_agents(sweeps.load_jobs([tmp_path / "b"], sweeps.NAVIGATION))
-    assert second.run_ids("returns") == [(0, 2), (0, 3), (0, 0)]
+    (first,) = sweeps.group_agents(sweeps.load([tmp_path / "a"], sweeps.NAVIGATION))
+    (second,) = sweeps.group_agents(sweeps.load([tmp_path / "b"], sweeps.NAVIGATION))
+    assert second.run_ids("returns") == [(0, 0), (0, 2), (0, 3)]  # sorted, whatever the jobs
     i, j = sweeps.pair_runs(first, second, "returns", "test")
-    # first's rows are runs 0..3; second's rows are runs 2, 3, 0; run 1 has no partner
-    assert i.tolist() == [0, 2, 3] and j.tolist() == [2, 0, 1]
+    # first's rows are runs 0..3; second's rows are runs 0, 2, 3; run 1 has no partner
+    assert i.tolist() == [0, 2, 3] and j.tolist() == [0, 1, 2]
     a, b = first.stack("returns"), second.stack("returns")
     assert (b[j] - a[i]).tolist() == [[10.0] * 3] * 3
 
 
-def test_pair_runs_without_run_ids_pairs_by_position_or_not_at_all(tmp_path, caplog):
-    for name, rows in (("a", 2), ("b", 2), ("c", 3)):
-        job = navigation_job(tmp_path / name / "0", MIXFS, np.zeros((rows, 3)))
-        edit_metrics(job, config={"last_episodes": 20})
-    a, b, c = (sweeps.group_agents(sweeps.load_jobs([tmp_path / n], sweeps.NAVIGATION))[0]
-               for n in "abc")
-    with caplog.at_level(logging.WARNING):
-        i, j = sweeps.pair_runs(a, b, "returns", "test")
-        assert sweeps.pair_runs(a, c, "returns", "test") is None
-    assert i.tolist() == j.tolist() == [0, 1]
-    assert "paired by position" in caplog.text and "cannot be paired" in caplog.text
+def test_a_job_that_does_not_say_which_runs_it_holds_is_an_error(tmp_path, capsys):
+    job = navigation_job(tmp_path / "a" / "0", MIXFS, np.zeros((2, 3)))
+    edit_metrics(job, config={"last_episodes": 20})
+    with pytest.raises(SystemExit):
+        navigation.main([str(tmp_path / "a"), "--table-only"])
+    assert f"{job / 'metrics.json'}: no config.seed" in capsys.readouterr().err
 
 
 # --- compare -----------------------------------------------------------------------------------

@@ -1,10 +1,9 @@
 """python -m mixfs_torch.analysis.sweep and ``--group-by`` on synthetic sweeps.
 
 The jobs are written here as the apps write them now, each with ``overrides`` (Hydra's task
-overrides of the job); a few are written without, as jobs were before, to hold the fallback to
-the differences of their configs. Every expected mean is worked out here with numpy from the
-returns (or RMS values) the test wrote; the intervals are ``mixfs_torch.stats.bootstrap_ci`` of
-the same runs, as the tables' are.
+overrides of the job). Every expected mean is worked out here with numpy from the returns (or
+RMS values) the test wrote; the intervals are ``mixfs_torch.stats.bootstrap_ci`` of the same
+runs, as the tables' are, or worked out by hand where a few runs make them exact.
 """
 
 from __future__ import annotations
@@ -175,10 +174,10 @@ def test_a_job_without_metrics_is_reported(alpha_sweep, capsys):
     _, rows, notes = run(capsys, root)
     assert len(rows) == 2
     (note,) = notes
-    assert note.startswith(f"- {failed}: no metrics.json") and "failed" in note
+    assert note.startswith(f"- {failed}: unfinished: no metrics.json") and "failed" in note
 
 
-def test_runs_held_twice_and_dropped_runs_are_reported(alpha_sweep, capsys):
+def test_runs_held_twice_are_one_run_and_dropped_runs_are_reported(alpha_sweep, capsys):
     root, returns = alpha_sweep
     # the same seed and runs as alpha=0.1/seed=0, in another folder of the same setting
     twice = navigation_job(root / "rerun" / "alpha=0.1" / "seed=0", np.zeros((3, EPISODES)),
@@ -188,15 +187,19 @@ def test_runs_held_twice_and_dropped_runs_are_reported(alpha_sweep, capsys):
                              ["alpha=0.2", "seed=0"], alpha=0.2, runs_kept=[0, 2])
     _, rows, notes = run(capsys, root)
     by_alpha = {row[0]: row for row in rows}
+    # seed 0's three runs are each the mean of the first job's and the rerun's zeros
+    held = returns[0.1].copy()
+    held[:3] /= 2
     assert by_alpha["0.1"][2] == "6"
-    assert parse_cell(by_alpha["0.1"][3])[0] == pytest.approx(returns[0.1].mean(), abs=1e-4)
+    assert parse_cell(by_alpha["0.1"][3]) == pytest.approx(summary(held.mean(axis=1)), abs=1e-4)
     assert by_alpha["0.2"][2] == "2"
-    assert len(notes) == 2
-    twice_note = next(n for n in notes if str(twice) in n)
-    assert "same seed and run index: seed 0, runs 0 to 2" in twice_note
-    assert str(root / "alpha=0.1" / "seed=0") in twice_note
-    dropped_note = next(n for n in notes if str(dropped) in n)
-    assert "1 of its 3 runs dropped" in dropped_note and "run 1: non-finite theta" in dropped_note
+    # the table says where it averaged (which jobs, which runs), and the runs a job dropped
+    averaged, note = notes
+    assert averaged == ("- Dyna-MG(MixFS), alpha=0.1: 2 jobs (alpha=0.1/seed=0; "
+                        "rerun/alpha=0.1/seed=0) hold the same 3 runs (seed 0: runs 0 to 2)")
+    assert str(dropped) in note
+    assert "1 of its 3 runs dropped" in note and "run 1: non-finite theta" in note
+    assert str(twice) not in note  # in a row, not left out
 
 
 # --- --group-by ------------------------------------------------------------------------------
@@ -232,16 +235,20 @@ def test_group_by_two_keys_gives_four_rows(grid_sweep, capsys):
         assert notes == []
 
 
-def test_group_by_one_key_pools_the_other(grid_sweep, capsys, caplog):
-    root, returns = grid_sweep
+def test_group_by_one_key_pools_the_other_counting_each_run_once(grid_sweep, capsys, caplog):
+    root, _ = grid_sweep
     with caplog.at_level(logging.WARNING):
         header, rows, _ = run(capsys, root, "--group-by", "alpha")
     assert header[:2] == ["alpha", "agent"]
-    assert [(r[0], r[2]) for r in rows] == [("0.1", "8"), ("0.05", "8")]
-    pooled = np.concatenate([returns[0.05, 0.0], returns[0.05, 0.5]])
-    assert parse_cell(rows[1][3])[0] == pytest.approx(pooled.mean(), abs=1e-4)
-    # the pooled jobs differ in what they ran, and the log says so; their runs with the same
-    # seed and run index are different runs, all of them kept
+    # the two lambda_x jobs of a seed hold the same two runs: four runs per alpha, not eight.
+    # alpha = 0.05: lambda_x 0 returns 0.001 seed, 0.5 returns 0.01 + 0.001 seed; each run is
+    # their mean, 0.005 + 0.001 seed: runs 0.005, 0.005, 0.006, 0.006. A resample of four has
+    # mean 0.005 + 0.00025 k, k ~ Bin(4, 1/2): P(k = 0) = 1/16 > 2.5%, so the interval is
+    # [0.005, 0.006] (eight runs, counted twice, would give P(k = 0) = 1/256 and a narrower one)
+    assert [(r[0], r[2]) for r in rows] == [("0.1", "4"), ("0.05", "4")]
+    assert parse_cell(rows[1][3]) == pytest.approx((0.0055, 0.005, 0.006), abs=1e-9)
+    assert parse_cell(rows[0][3]) == pytest.approx((0.1055, 0.105, 0.106), abs=1e-9)
+    # the pooled jobs differ in what they ran, and the log says so
     assert "differ in model.lambda_x" in caplog.text
 
 
@@ -259,8 +266,7 @@ def test_labels_leave_out_what_the_agent_says_and_shades_tell_settings_apart(tmp
             navigation_job(tmp_path / "m" / f"agent={agent},alpha={alpha}" / "seed=0",
                            np.zeros((1, 5)), [f"agent={agent}", f"alpha={alpha}"],
                            agent=AGENTS[agent], alpha=alpha)
-    jobs = sweeps.load_jobs([tmp_path / "m"])
-    keys, settings = sweeps.settings(jobs)
+    keys, settings = sweeps.settings(sweeps.load([tmp_path / "m"]))
     assert keys == ["agent", "alpha"]
     assert [s.label for s in settings] == [
         "Q(0), alpha=0.05", "Q(0), alpha=0.1", "Dyna-MG(MixFS), alpha=0.05",
@@ -296,12 +302,12 @@ def test_group_by_an_identity_field(tmp_path, capsys):
 
 # --- Figs. 4 and 5: the default grouping keeps today's three agents ----------------------------
 
-def fig_sweep(root: Path, fig: str, overrides: bool = True) -> None:
+def fig_sweep(root: Path, fig: str) -> None:
     """A Fig. 4 (or 5) sweep as ``-m experiment=fig4`` writes it: one job per agent."""
     for i, agent in enumerate(("q0", "dyna_simple", "dyna_mixfs")):
         navigation_job(root / f"agent={agent},experiment={fig}" / "seed=0",
                        np.full((2, 10), i + (0.5 if fig == "fig5" and i else 0.0)),
-                       [f"agent={agent}", f"experiment={fig}"] if overrides else None,
+                       [f"agent={agent}", f"experiment={fig}"],
                        agent=AGENTS[agent], reward_sources=fig == "fig5")
 
 
@@ -319,45 +325,26 @@ def test_a_fig4_sweep_gives_its_three_agents(tmp_path, capsys):
         "Q(0)", "Dyna-MG(Simple)", "Dyna-MG(MixFS)"]
 
 
-@pytest.mark.parametrize("fig4_overrides", [True, False])
-def test_fig4_and_fig5_together_hold_q0_once(tmp_path, capsys, fig4_overrides):
-    """With Fig. 4 written before jobs listed their overrides, or after: the same rows."""
-    fig_sweep(tmp_path / "fig4", "fig4", overrides=fig4_overrides)
+def test_fig4_and_fig5_together_hold_q0_once(tmp_path, capsys):
+    fig_sweep(tmp_path / "fig4", "fig4")
     fig_sweep(tmp_path / "fig5", "fig5")
     navigation.main([str(tmp_path / "fig4"), str(tmp_path / "fig5"), "--table-only"])
-    rows = [[c.strip() for c in line.strip("|").split("|")]
-            for line in capsys.readouterr().out.splitlines()[2:]]
+    out = capsys.readouterr().out.splitlines()
+    rows = [[c.strip() for c in line.strip("|").split("|")] for line in out[2:]
+            if line.startswith("|")]
     assert [(r[0], r[1], r[3]) for r in rows] == [
         ("Q(0)", "2", "0.0000"),
         ("Dyna-MG(Simple)", "2", "1.0000"), ("Dyna-MG(Simple) + reward sources", "2", "1.5000"),
         ("Dyna-MG(MixFS)", "2", "2.0000"), ("Dyna-MG(MixFS) + reward sources", "2", "2.5000")]
+    # Q(0)'s Fig. 5 job repeats its Fig. 4 runs: each run once, and the table says so
+    assert "- Q(0): 2 jobs (experiment=fig4; experiment=fig5) hold the same 2 runs (seed 0: " \
+           "runs 0 to 1)" in out
     _, rows, notes = run(capsys, tmp_path / "fig4", tmp_path / "fig5")
     assert sum(r.count("Q(0)") for r in rows) == 1
-    (note,) = notes
-    assert str(tmp_path / "fig5" / "agent=q0,experiment=fig5" / "seed=0") in note
-    assert "same seed and run index" in note
-
-
-def test_jobs_without_overrides_fall_back_to_their_configs(tmp_path, capsys, caplog):
-    for agent in ("q0", "dyna_mixfs"):
-        for alpha in (0.05, 0.1):
-            for seed in (0, 1):
-                navigation_job(tmp_path / "old" / f"agent={agent},alpha={alpha}" / f"seed={seed}",
-                               np.full((2, 10), alpha + (agent == "q0")), None,
-                               agent=AGENTS[agent], seed=seed, alpha=alpha)
-    with caplog.at_level(logging.WARNING):
-        header, rows, _ = run(capsys, tmp_path / "old")
-    assert "no 'overrides'" in caplog.text
-    # model.alpha and planner.alpha (${alpha}) vary with it and say no more; planner.* and
-    # model.* say what the agent is, which its label says
-    assert header[:2] == ["alpha", "agent"]
-    assert [(r[0], r[1], r[2]) for r in rows] == [
-        ("0.1", "Q(0)", "4"), ("0.05", "Q(0)", "4"),
-        ("0.1", "Dyna-MG(MixFS)", "4"), ("0.05", "Dyna-MG(MixFS)", "4")]
-    navigation.main([str(tmp_path / "old"), "--table-only"])
-    labels = [line.split("|")[1].strip() for line in capsys.readouterr().out.splitlines()[2:]]
-    assert labels == ["Q(0), alpha=0.05", "Q(0), alpha=0.1", "Dyna-MG(MixFS), alpha=0.05",
-                      "Dyna-MG(MixFS), alpha=0.1"]
+    (q0,) = [r for r in rows if "Q(0)" in r]
+    assert q0[:3] == ["q0", "fig4 / fig5", "Q(0)"] and q0[3] == "2"
+    assert notes == ["- Q(0): 2 jobs (experiment=fig4; experiment=fig5) hold the same 2 runs "
+                     "(seed 0: runs 0 to 1)"]
 
 
 def test_the_figure_tools_leave_a_stopped_job_out_with_a_warning(alpha_sweep, capsys, caplog):
@@ -369,7 +356,7 @@ def test_the_figure_tools_leave_a_stopped_job_out_with_a_warning(alpha_sweep, ca
     rows = [line.split("|") for line in capsys.readouterr().out.splitlines()[2:]]
     assert [(r[1].strip(), r[2].strip()) for r in rows] == [
         ("Dyna-MG(MixFS), alpha=0.05", "6"), ("Dyna-MG(MixFS), alpha=0.1", "6")]
-    assert "stopped by SIGINT after 4 to 5 of 30 episodes, skipped" in caplog.text
+    assert "stopped by SIGINT after 4 to 5 of 30 episodes; 'resume=" in caplog.text
 
 
 # --- accuracy sweeps -------------------------------------------------------------------------
@@ -441,23 +428,12 @@ def test_plot_writes_a_png_of_either_kind(alpha_sweep, tmp_path, capsys):
 
 # --- overrides -------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("text, key, value, op", [
-    ("alpha=0.1", "alpha", "0.1", ""),
-    ("+tag=a=b", "tag", "a=b", "+"),
-    ("++model.lambda_x=0.5", "model.lambda_x", "0.5", "++"),
-    ("~sources", "sources", None, "~"),
-    ("hydra/launcher=local", "hydra/launcher", "local", ""),
-])
-def test_overrides_parse(text, key, value, op):
-    assert sweeps.Override.parse(text) == sweeps.Override(key, value, op)
-
-
 def test_bad_overrides_name_the_file(tmp_path, capsys):
-    job = navigation_job(tmp_path / "m" / "0", np.zeros((1, 3)), ["alpha"])
+    job = navigation_job(tmp_path / "m" / "0", np.zeros((1, 3)), ["alpha=[0.1"])
     with pytest.raises(SystemExit):
         sweep.main([str(tmp_path / "m")])
     err = capsys.readouterr().err
-    assert str(job / "metrics.json") in err and "'alpha' is not an override" in err
+    assert str(job / "metrics.json") in err and "its overrides cannot be read" in err
 
 
 def test_run_keys_and_hydra_keys_never_group(tmp_path):
@@ -466,5 +442,4 @@ def test_run_keys_and_hydra_keys_never_group(tmp_path):
             navigation_job(tmp_path / "m" / f"{device}-{seed}", np.zeros((1, 3)),
                            [f"seed={seed}", f"device={device}", "hydra/launcher=local"],
                            seed=seed)
-    jobs = sweeps.load_jobs([tmp_path / "m"], left_out=[])
-    assert sweeps.varying_keys(jobs) == []
+    assert sweeps.load([tmp_path / "m"], left_out=[]).swept == []

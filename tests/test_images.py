@@ -77,7 +77,7 @@ def final_picture(run, picture, pictures: int):
     theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
                                          run.features.covariances, 0)
     fig = images.value_figure(run.task.settings(), theta, features,
-                              f"{picture.name}, run 0, episode {run.slowest}")
+                              f"{picture.name}, run 0, episode {run.slowest - 1}")
     if pictures > 1:
         panels.use_layout(fig, picture.layout)
     return fig, images.render(fig)
@@ -90,7 +90,9 @@ def is_viridis(colour: np.ndarray, tol: float = 0.03) -> bool:
     return float(np.abs(table - colour).max(axis=1).min()) < tol
 
 
-@pytest.mark.parametrize(("every", "steps"), [(2, [2, 4]), (3, [3, 4]), (0, [])])
+# at the index of the last episode done, the step of its charts/episodic_return: a job of 4
+# episodes logs those at 0 to 3, and with every=2 its pictures after episodes 2 and 4 at 1 and 3
+@pytest.mark.parametrize(("every", "steps"), [(2, [1, 3]), (3, [2, 3]), (0, [])])
 def test_a_maze_job_writes_run_0s_value_function(tmp_path, every, steps):
     run, picture, events = job(tmp_path, every=every)
     shown = events.Images(images.TAG) if steps else []
@@ -118,7 +120,7 @@ def test_a_maze_job_writes_run_0s_value_function(tmp_path, every, steps):
 def test_a_mountain_car_job_writes_its_value_function(tmp_path, env):
     run, picture, events = job(tmp_path, *env)
     shown = events.Images(images.TAG)
-    assert [e.step for e in shown] == [2, 4]
+    assert [e.step for e in shown] == [1, 3]
     assert {(e.width, e.height) for e in shown} == {(560, 440)}
     fig, expected = final_picture(run, picture, len(shown))
     last = decode(shown[-1])
@@ -151,7 +153,7 @@ def test_the_helper_draws_the_pictures_the_job_would_draw(tmp_path):
     _, hooked, helped = job(tmp_path / "helper", every=1)
     _, _, alone = job(tmp_path / "alone", every=1, helper=False)
     drawn, expected = pictures(helped), pictures(alone)
-    assert list(drawn) == [1, 2, 3, 4] == list(expected)
+    assert list(drawn) == [0, 1, 2, 3] == list(expected)
     for step in expected:
         np.testing.assert_array_equal(drawn[step], expected[step])
     assert hooked.painter is None  # ended with the job
@@ -167,7 +169,7 @@ def test_a_helper_that_fails_leaves_every_picture_to_the_job(tmp_path, caplog, m
     assert len(said) == 1 and "the job draws the pictures itself" in said[0]
     _, _, alone = job(tmp_path / "alone", every=1, helper=False)
     drawn, expected = pictures(helped), pictures(alone)
-    assert list(drawn) == [1, 2, 3, 4] == list(expected)
+    assert list(drawn) == [0, 1, 2, 3] == list(expected)
     for step in expected:
         np.testing.assert_array_equal(drawn[step], expected[step])
 
@@ -184,11 +186,11 @@ class StopAt(H.Hook):
 
 
 def test_a_stopped_job_writes_the_picture_still_being_drawn(tmp_path):
-    # the stop comes in the step that asks for the picture of episode 2, long before a
-    # helper can have drawn it
+    # the stop comes in the step that asks for the picture after episode 2 (at its index 1),
+    # long before a helper can have drawn it
     run, _, events = job(tmp_path, every=2, episodes=4, after=[StopAt(2)])
     assert run.slowest == 2 and not run.finished
-    assert [e.step for e in events.Images(images.TAG)] == [2]
+    assert [e.step for e in events.Images(images.TAG)] == [1]
 
 
 def fresh_panel(grid: int = 11):

@@ -20,6 +20,7 @@ from mixfs_torch.envs.mountain_car import BatchedMountainCar
 from mixfs_torch.experiments.control import Rollout, train
 from mixfs_torch.experiments.hooks import CHECKPOINT, FINAL_STATE, METRICS, Stopped
 from mixfs_torch.logging import load_checkpoint, save_checkpoint
+from mixfs_torch.provenance import without_provenance
 
 #: the largest difference allowed between the twin's float64 state and Gymnasium's: torch's
 #: ``cos`` and the C library's may differ in the last bit, and an episode adds up such bits
@@ -285,8 +286,9 @@ def test_a_stopped_mountain_car_job_resumes_to_the_same_end(tmp_path, monkeypatc
     monkeypatch.setattr(Rollout, "step", count)
     resumed = train(mountain_car(*overrides, f"resume={tmp_path / 'stopped'}"))
     assert steps == list(range(k + 1, total + 1))  # only the steps that were left
-    assert resumed == whole
-    read = [json.loads((tmp_path / job / METRICS).read_text()) for job in ("stopped", "whole")]
+    assert without_provenance(resumed) == without_provenance(whole)
+    read = [without_provenance(json.loads((tmp_path / job / METRICS).read_text()))
+            for job in ("stopped", "whole")]
     assert read[0] == read[1] and read[0]["status"] == "complete"
     final = [torch.load(tmp_path / job / FINAL_STATE) for job in ("stopped", "whole")]
     assert torch.equal(final[0]["theta"], final[1]["theta"])

@@ -20,6 +20,7 @@ from mixfs_torch.config import ConfigError
 from mixfs_torch.envs.maze2d import MAPS
 from mixfs_torch.experiments.control import train
 from mixfs_torch.models import MixFS, SimpleDynamics, UpdateRule
+from mixfs_torch.provenance import without_provenance
 
 F64 = torch.float64
 KEYS = {"status", "agent", "task", "returns", "lengths", "auc_mean", "auc_ci95", "runs_kept",
@@ -220,7 +221,8 @@ def test_same_seed_same_metrics_json(tmp_path):
     overrides = ["agent=dyna_mixfs", "seed=3"]
     _, a = run_job(compose_cfg(*overrides, episodes=4), tmp_path / "a")
     _, b = run_job(compose_cfg(*overrides, episodes=4), tmp_path / "b")
-    assert a == b
+    assert without_provenance(a) == without_provenance(b)
+    assert a["provenance"]["command"] == b["provenance"]["command"]  # how each ran, beside
     assert torch.equal(final_theta(tmp_path / "a"), final_theta(tmp_path / "b"))
     _, c = run_job(compose_cfg("agent=dyna_mixfs", "seed=4", episodes=4), tmp_path / "c")
     assert c["returns"] != a["returns"]

@@ -23,6 +23,7 @@ from mixfs_torch.config import ConfigError, validate
 from mixfs_torch.experiments.control import Rollout, summary, train
 from mixfs_torch.experiments.hooks import CHECKPOINT, NonFiniteError, Stopped
 from mixfs_torch.logging import load_checkpoint, save_checkpoint, write_json
+from mixfs_torch.provenance import without_provenance
 
 ROOT = helpers.ROOT
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -102,7 +103,7 @@ def test_sigterm_then_resume_gives_the_uninterrupted_job(tmp_path):
 
     after, uninterrupted = read_json(a / "metrics.json"), read_json(b / "metrics.json")
     assert after["status"] == "complete"
-    assert after == uninterrupted
+    assert without_provenance(after) == without_provenance(uninterrupted)
     for part, full in zip(at_stop["returns"], uninterrupted["returns"], strict=True):
         assert part == full[:len(part)]
 
@@ -169,8 +170,9 @@ def test_sigterm_in_process_saves_and_resume_continues(tmp_path, monkeypatch):
     patch_step(monkeypatch, lambda nav: steps.append(nav.steps))
     resumed = train(compose_cfg(f"resume={tmp_path / 'a'}"))
     assert steps == list(range(k + 1, total + 1))  # only the steps that were left
-    assert resumed == whole
-    assert read_json(tmp_path / "a" / "metrics.json") == read_json(tmp_path / "b" / "metrics.json")
+    assert without_provenance(resumed) == without_provenance(whole)
+    assert without_provenance(read_json(tmp_path / "a" / "metrics.json")) == \
+        without_provenance(read_json(tmp_path / "b" / "metrics.json"))
 
 
 def test_train_creates_its_output_dir(tmp_path):

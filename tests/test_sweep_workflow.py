@@ -20,6 +20,7 @@ from tensorboard.plugins.hparams import plugin_data_pb2
 from mixfs_torch.app import Job
 from mixfs_torch.config import ConfigError
 from mixfs_torch.experiments.control import train
+from mixfs_torch.provenance import without_provenance
 
 APP = [sys.executable, "-m", "mixfs_torch.navigate"]
 ENV = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -113,7 +114,8 @@ def wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
 
 
 def job_metrics(sweep: Path) -> dict[str, dict]:
-    return {p.parent.name: read(p) for p in sorted(sweep.rglob("metrics.json"))}
+    """Each job's metrics.json but its provenance (how it ran, not what it gave)."""
+    return {p.parent.name: without_provenance(read(p)) for p in sorted(sweep.rglob("metrics.json"))}
 
 
 @pytest.mark.parametrize("launcher, sig, seeds", [("basic", signal.SIGINT, (0, 1)),

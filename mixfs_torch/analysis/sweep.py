@@ -119,10 +119,11 @@ def data_rows(kind: str, rows: list[dict], keys: list[str], last: int, at: tuple
               sweep, used: set[str]) -> list[dict[str, Any]]:
     """The table's rows as records (``status`` ``finished``), then a record for every job of
     the sweep that no row holds, with its status and its keys' values."""
+    name = _label_header("agent" if kind == sweeps.NAVIGATION else "model", keys)
     records = []
     for r in rows:
         record: dict[str, Any] = {k: _value(r["values"][k]) for k in keys}
-        record.update(agent=r["agent"], runs=r["runs"])
+        record.update({name: r["agent"], "runs": r["runs"]})
         if kind == sweeps.NAVIGATION:
             for name, triple in (("AUC", r["AUC"]), (f"last{last}_return", r["last"])):
                 record.update({name: _number(triple[0]), f"{name}_lo": _number(triple[1]),
@@ -140,8 +141,8 @@ def data_rows(kind: str, rows: list[dict], keys: list[str], last: int, at: tuple
         if job.id in used:
             continue
         record = {k: _value((job.value(k),)) for k in keys}
-        record.update(agent=job.label if job.metrics is not None else None, runs=None,
-                      status=job.status, job=job.id)
+        record.update({name: job.label if job.metrics is not None else None, "runs": None,
+                       "status": job.status, "job": job.id})
         records.append(record)
     columns = list(dict.fromkeys(k for record in records for k in record))
     return [{c: record.get(c) for c in columns} for record in records]

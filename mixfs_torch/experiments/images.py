@@ -60,8 +60,9 @@ def value_figure(task: dict[str, Any], theta, features, title: str, grid: int = 
 class ValueImage(Hook):
     """``images/value_function`` every ``every`` episodes and once at the end (0: never).
 
-    The step is the episodes every kept run has finished (``loop.rollout.slowest``): the
-    picture comes once that count reaches the next multiple of ``every``, after the numerical
+    The picture comes once the episodes every kept run has finished (``loop.rollout.slowest``)
+    reach the next multiple of ``every``, at the index of the last of them (the step of its
+    ``charts/episodic_return``: episode 49 for the first 50), after the numerical
     guard has looked at the learner, and at the end unless the last one already shows the
     final learner. It shows run 0 (``loop.rollout.agent.q.theta[0]`` on run 0's basis) on
     ``task``, the task's ``settings()``; ``name`` (default: the agent's label) titles it. The
@@ -131,7 +132,7 @@ class ValueImage(Hook):
             self._collect(wait=False)
 
     def on_fit_end(self, loop: Loop) -> None:
-        if self.on and self._written != loop.rollout.slowest:
+        if self.on and self._written != loop.rollout.slowest - 1:
             self.write(loop)
         self._collect(wait=True)
 
@@ -144,8 +145,10 @@ class ValueImage(Hook):
             self.painter = None
 
     def write(self, loop: Loop) -> None:
-        """Draw run 0 now (or have it drawn) and write it at the step ``loop.rollout.slowest``."""
-        run, step = loop.rollout, loop.rollout.slowest
+        """Draw run 0 now (or have it drawn) and write it at the index of the last episode every
+        kept run has finished, ``loop.rollout.slowest - 1``: the step of that episode's scalars
+        (``charts/episodic_return`` runs 0 to E - 1)."""
+        run, step = loop.rollout, loop.rollout.slowest - 1
         if bool(run.dropped[0]):
             log.info("no more %s: run 0 was dropped", TAG)
             self.on = False

@@ -305,6 +305,18 @@ def test_the_app_end_to_end(tmp_path):
     assert metrics["n_samples"] == [10, 20] and np.array(metrics["rms_runs"]).shape == (2, 2)
     assert list(job.glob("events.out.tfevents.*"))
     assert (job / ".hydra" / "config.yaml").exists()
+    # a start line and an end line, as the control app's jobs say them, and the summary
+    assert (f"start: MixFS on line1d, 2 runs x 20 samples (the RMS at 2 values of N_smp1, 10 "
+            f"to 20), overrides [runs=2 n_samples=[10,20]], in {job}") in done.stderr
+    lo, hi = (side[-1] for side in metrics["rms_ci95"])
+    assert (f"end: MixFS: mean RMS {metrics['rms_mean'][-1]:.4f}  95% CI [{lo:.4f}, {hi:.4f}] "
+            f"after 20 samples ({metrics['rms_mean'][0]:.4f} after 10) over 2 runs") in done.stderr
+    assert done.stdout.splitlines() == [
+        "MixFS: 2 runs, N_smp1 = 10 to 20",
+        f"  RMS at N_smp1 = 10: {metrics['rms_mean'][0]:.4f}  95% CI "
+        f"[{metrics['rms_ci95'][0][0]:.4f}, {metrics['rms_ci95'][1][0]:.4f}]",
+        f"  RMS at N_smp1 = 20: {metrics['rms_mean'][1]:.4f}  95% CI [{lo:.4f}, {hi:.4f}]",
+        "  overrides: runs=2 n_samples=[10,20]"]
 
 
 def test_the_app_refuses_a_bad_value(tmp_path):

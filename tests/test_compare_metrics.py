@@ -41,3 +41,15 @@ def test_it_finds_what_changed_and_what_left_its_interval(tmp_path, capsys):
     # a job on one side only is a problem too
     assert compare.main([str(before), str(after)]) == 1
     assert "MISSING agent=a/seed=0: only in before" in capsys.readouterr().out
+
+
+def test_provenance_is_left_out(tmp_path, capsys):
+    compare = load_tool("compare_metrics")
+    nav = {"returns": [[1.0, 2.0]], "lengths": [[3, 4]], "auc_mean": 0.5,
+           "auc_ci95": [0.4, 0.6], "status": "complete"}
+    write(tmp_path / "before", "agent=a", **nav,
+          provenance={"started": "2026-12-16T10:00:00Z", "wall_s": 3.0, "host": "one"})
+    write(tmp_path / "after", "agent=a", **nav,
+          provenance={"started": "2026-12-17T09:00:00Z", "wall_s": 5.5, "host": "two"})
+    assert compare.main([str(tmp_path / "before"), str(tmp_path / "after"), "--exact"]) == 0
+    assert capsys.readouterr().out.splitlines()[0] == "ok  agent=a/seed=0: identical"

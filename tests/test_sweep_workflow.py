@@ -17,6 +17,7 @@ import pytest
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 from tensorboard.plugins.hparams import plugin_data_pb2
 
+from mixfs_torch.analysis import jobs
 from mixfs_torch.app import Job
 from mixfs_torch.config import ConfigError
 from mixfs_torch.experiments.control import train
@@ -139,6 +140,13 @@ def test_a_signal_stops_the_whole_sweep_and_resume_auto_finishes_it(tmp_path, la
     assert not (setting / f"seed={seeds[-1]}").exists()  # the last job never started
     statuses = {name: m["status"] for name, m in job_metrics(stopped).items()}
     assert f"stopped by {sig.name}" in statuses.values()
+    # read back, the sweep holds every job it planned, each with its status
+    found = jobs(stopped)
+    assert found["job"].tolist() == [f"{setting.name}/seed={s}" for s in seeds]
+    assert found["status"].iloc[-1] == "not started" and "stopped" in set(found["status"])
+    assert set(found["status"]) <= {"finished", "stopped", "not started"}
+    reasons = found[found["status"] == "stopped"]["reason"]
+    assert all(r.startswith(f"stopped by {sig.name} after ") for r in reasons)
 
     again = run_sweep(tmp_path, stopped, *args, "resume=auto")
     assert again.returncode == 0, again.stderr[-3000:]
@@ -147,6 +155,7 @@ def test_a_signal_stops_the_whole_sweep_and_resume_auto_finishes_it(tmp_path, la
     resumed, never = job_metrics(stopped), job_metrics(whole)
     assert sorted(resumed) == [f"seed={s}" for s in seeds]
     assert resumed == never
+    assert set(jobs(stopped)["status"]) == {"finished"}
     assert not (stopped / ".stop").exists()
 
 

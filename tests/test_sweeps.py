@@ -112,6 +112,24 @@ def test_each_job_logs_hparams_with_a_metric(sweep, app, launcher):
             assert math.isfinite(value.value), f"{name}: {metric} = {value.value}"
 
 
+@both
+@apps
+def test_the_sweep_reads_back_with_every_job_and_its_command(sweep, app, launcher):
+    from mixfs_torch.analysis import jobs
+
+    s = sweep(app, launcher)
+    s.check_ok()
+    found = jobs(s.dir)
+    assert found["job"].tolist() == sorted(s.jobs())  # seed 0's job, then seed 1's
+    assert found["status"].tolist() == ["finished"] * len(SEEDS)
+    assert found["number"].tolist() == list(range(len(SEEDS)))
+    for command, seed in zip(found["provenance.command"], SEEDS, strict=True):
+        # the command that started the job: the sweep's own, or where a launcher started the
+        # job's process (submitit), the command of that job
+        assert command.startswith(f"python -m mixfs_torch.{app} -m ")
+        assert f"seed={seed}" in command or f"seed={','.join(map(str, SEEDS))}" in command
+
+
 def _pid(event_file: Path) -> int:
     """The writer's pid, from ``events.out.tfevents.<time>.<host>.<pid>.<n>``."""
     return int(event_file.name.rsplit(".", 2)[1])

@@ -6,8 +6,9 @@
 ``BEFORE`` and ``AFTER`` are folders of sweeps (e.g. each ``hydra.sweep.dir`` of the presets
 run before and after a change). Jobs are matched by their path below the folder; an override
 that only AFTER's command had (say ``kernels=torch``) is dropped from its folder names with
-``--ignore kernels=torch``. Each job gets one line; the last line counts the problems, and the
-exit status is 1 where there are any.
+``--ignore kernels=torch``. Only results are compared (``NUMBERS``): a job's ``provenance``
+(its commit, versions, start, wall time, host) says how it ran and is left out. Each job gets
+one line; the last line counts the problems, and the exit status is 1 where there are any.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import json
 import sys
 from pathlib import Path
 
-#: what a job's metrics.json says of its results
+#: what a job's metrics.json says of its results (never its provenance)
 NUMBERS = ("returns", "lengths", "auc_mean", "auc_ci95", "runs_kept", "dropped_runs",
            "rms_mean", "rms_ci95", "rms_runs", "status")
 

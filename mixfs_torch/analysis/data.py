@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mixfs_torch.analysis import sweeps
+from mixfs_torch.analysis import style, sweeps
 from mixfs_torch.analysis.sweeps import (
     ACCURACY,
     AGENT_FIELDS,
@@ -131,8 +131,6 @@ class Job:
 
     @property
     def label(self) -> str:
-        from mixfs_torch.analysis import style
-
         return style.label(self.identity)
 
     def value(self, key: str) -> Any:
@@ -520,13 +518,13 @@ def _flat_dict(prefix: str, value: Any) -> dict[str, Any]:
 
 
 def job_frame(sweep: Sweep) -> pd.DataFrame:
-    """One row per job: ``job``, ``status``, ``reason``, the keys that vary (``swept``, then
-    the other config keys that differ), the identity fields, the task, the provenance, and
+    """One row per job: ``job``, ``status``, the keys that vary (``swept``, then the other
+    config keys that differ), the identity fields, the task, the provenance, and ``reason``,
     ``sweep``, ``path``, ``overrides``, ``number`` (its place in its sweep)."""
     keys = list(dict.fromkeys([*sweep.swept, *sweep.differing()]))
     rows = []
     for job in sweep.jobs:
-        row: dict[str, Any] = {"job": job.id, "status": job.status, "reason": job.reason}
+        row: dict[str, Any] = {"job": job.id, "status": job.status}
         row.update({k: _cell(job.value(k)) for k in keys})
         identity = job.identity
         row.update({f"agent.{k}": _cell(v) for k, v in identity.items()})
@@ -537,7 +535,8 @@ def job_frame(sweep: Sweep) -> pd.DataFrame:
         provenance = (job.metrics or {}).get("provenance")
         if isinstance(provenance, dict):
             row.update(_flat_dict("provenance", provenance))
-        row.update({"sweep": str(job.sweep), "path": None if job.path is None else str(job.path),
+        row.update({"reason": job.reason, "sweep": str(job.sweep),
+                    "path": None if job.path is None else str(job.path),
                     "overrides": " ".join(job.overrides), "number": job.number})
         rows.append(row)
     frame = pd.DataFrame(rows)

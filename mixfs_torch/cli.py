@@ -176,11 +176,12 @@ def nearest(key: str, among: typing.Iterable[str]) -> str | None:
     return found[0] if found else None
 
 
-def refusals(config_name: str, overrides: list[str]) -> list[str]:
+def refusals(config_name: str, overrides: list[str], elsewhere: bool = False) -> list[str]:
     """What is wrong with the command line's ``overrides`` for the app ``config_name``: a line
     for each group it does not take, each option of a group that is not the app's and each key
     that none of its schemas knows; empty where all is well (or where Hydra's parser will say
-    what is wrong)."""
+    what is wrong). With configs ``elsewhere`` too (``--config-dir``, ``hydra.searchpath``), an
+    option that no file of ``conf/`` names may be one of theirs, and is left to Hydra."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
     from hydra.errors import HydraException
 
@@ -190,15 +191,19 @@ def refusals(config_name: str, overrides: list[str]) -> list[str]:
         return []  # Hydra says what is wrong with its own syntax
     kind, app_groups = primary(config_name)
     app = config_name
+    elsewhere = elsewhere or any(o.key_or_group == "hydra.searchpath" for o in parsed)
     lines: list[str] = []
     chosen: dict[str, list[str]] = {}  # the options the command line picks, and what they imply
     for o in parsed:
         if o.is_hydra_override() or o.package is not None or o.key_or_group not in app_groups:
             continue
         values = (list(o.sweep_string_iterator()) if o.is_discrete_sweep()
-                  else [] if o.is_sweep_override() or o.is_delete() else [str(o.value())])
+                  else [] if o.is_sweep_override() or o.is_delete()
+                  else ["null" if o.value() is None else str(o.value())])
         for value in values:
-            if value == "null" or value in options(app, o.key_or_group):
+            ours = (CONF / o.key_or_group / f"{value}.yaml").is_file()
+            if value == "null" or value in options(app, o.key_or_group) or \
+                    (elsewhere and not ours):
                 chosen.setdefault(o.key_or_group, []).append(value)
                 for group, option in implied(o.key_or_group, value).items():
                     chosen.setdefault(group, []).append(option)
@@ -247,7 +252,8 @@ def checked(config_name: str) -> Callable[[Callable[..., Any]], Callable[..., An
 
                 parsed, _ = get_args_parser().parse_known_args(sys.argv[1:])
                 if not parsed.shell_completion:
-                    lines = refusals(parsed.config_name or config_name, parsed.overrides)
+                    lines = refusals(parsed.config_name or config_name, parsed.overrides,
+                                     elsewhere=parsed.config_dir is not None)
                     if lines:
                         sys.stderr.write("".join(f"{line}\n" for line in lines))
                         sys.exit(2)

@@ -93,6 +93,19 @@ def test_help_lists_only_what_the_app_takes(results):
     assert "ablation_update_rule" in experiments
 
 
+def test_options_of_a_config_dir_of_ones_own_are_left_to_hydra():
+    assert cli.refusals("navigate", ["experiment=null", "agent=null"]) == []
+    assert cli.refusals("navigate", ["experiment=mine"]) == [
+        "experiment=mine is not an option of navigate: experiment takes ablation_autograd, "
+        "ablation_update_rule, beyond_paper, beyond_paper_mountain_car, fig4, fig5, "
+        "mountain_car, mountain_car_bridge"]
+    assert cli.refusals("navigate", ["hydra.searchpath=[file://elsewhere]",
+                                     "experiment=mine"]) == []
+    assert cli.refusals("navigate", ["experiment=mine"], elsewhere=True) == []
+    # another app's option is refused all the same
+    assert cli.refusals("navigate", ["experiment=fig2"], elsewhere=True) != []
+
+
 def test_keys_under_an_open_dictionary_stay_free():
     assert cli.refusals("control", ["env=gym", "env.id=my_module:MyEnv-v0",
                                     "+env.kwargs.size=5", "+env.kwargs.shape.width=2"]) == []

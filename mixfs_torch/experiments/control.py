@@ -343,9 +343,9 @@ class Loop:
 
     Before any hook writes, the numerical guard looks at the learner (and may take the job back
     to an earlier step, from which it steps again); see ``mixfs_torch.experiments.hooks``.
-    ``record`` is what the job was asked (``{"overrides": [...], "config": {...}}``): it goes
-    into the metrics and the checkpoints. ``fit()`` returns the metrics (``Rollout.metrics``
-    with the record) and leaves them in ``result``.
+    ``record`` is what the job was asked (``{"overrides": [...], "config": {...}}``) and where
+    it came from (``"provenance"``): it goes into the metrics and the checkpoints. ``fit()``
+    returns the metrics (``Rollout.metrics`` with the record) and leaves them in ``result``.
     """
 
     def __init__(self, rollout: Rollout, hooks: Sequence[H.Hook] = (),
@@ -510,7 +510,8 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     folder (``output_dir``, or ``job.output_dir`` when the app starts it): ``metrics.json``,
     TensorBoard curves, ``final_state.pt`` and ``checkpoint.pt`` (every ``checkpoint_every``
     episodes of the slowest run, on SIGINT / SIGTERM, and at the end unless
-    ``keep_checkpoint`` is false). ``cfg.resume`` continues a stopped job (``starting_point``).
+    ``keep_checkpoint`` is false). ``cfg.resume`` continues a stopped job (``starting_point``),
+    and its provenance keeps the first start and adds the segment (``provenance.Provenance``).
     """
     job = job if job is not None else Job(Path(output_dir) if output_dir is not None else None)
     schema = OmegaConf.get_type(cfg)  # the resumed config is plain: check it against this

@@ -73,7 +73,7 @@ INTEGERS = ("seed", "run", "episode", "length", "N_smp1")
 
 # --- one job ----------------------------------------------------------------------------------
 
-@dataclass
+@dataclass(eq=False)  # a job is itself: two folders with equal records are two jobs
 class Job:
     """One job of a sweep, found on disk or only planned by the sweep's record.
 
@@ -295,14 +295,15 @@ def _found(path: Path, root: Path, label: str) -> Job:
     else:
         job.status = UNFINISHED
         job.reason = "no metrics.json: the job failed or has not finished (see its log)"
-    if (path / ".hydra" / "hydra.yaml").is_file():
-        job.number = _job_number(path)
     return job
 
 
 def _job_number(path: Path) -> int | None:
+    """The job's number in its sweep, from Hydra's record in its folder."""
     from omegaconf import OmegaConf
 
+    if not (path / ".hydra" / "hydra.yaml").is_file():
+        return None
     try:
         num = OmegaConf.select(OmegaConf.load(path / ".hydra" / "hydra.yaml"), "hydra.job.num")
     except Exception:  # noqa: BLE001  (a record that cannot be read names no number)
@@ -399,7 +400,7 @@ def read_root(root: Path) -> list[Job]:
             here = [j for j in by_overrides.get(key, []) if j not in ordered]
             if here:
                 for job in here:
-                    job.number = number if job.number is None else job.number
+                    job.number = number
                 ordered += here
                 continue
             folder = _planned_folder(cfg, overrides, number) or " ".join(overrides)
@@ -409,7 +410,10 @@ def read_root(root: Path) -> list[Job]:
                 job.status = FAILED
                 job.reason = str(failures[key].get("reason") or "failed, without a reason")
             ordered.append(job)
-    ordered += [j for j in jobs if j not in ordered]
+    for job in jobs:
+        if job not in ordered:  # a folder the record does not plan (or there is no record)
+            job.number = None if single or job.path is None else _job_number(job.path)
+            ordered.append(job)
     for job in ordered:
         key = tuple(sorted(job.overrides))
         if job.status == UNFINISHED and key in failures:

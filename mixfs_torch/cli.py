@@ -189,7 +189,10 @@ def refusals(config_name: str, overrides: list[str], elsewhere: bool = False) ->
         parsed = OverridesParser.create().parse_overrides(overrides)
     except HydraException:
         return []  # Hydra says what is wrong with its own syntax
-    kind, app_groups = primary(config_name)
+    try:
+        kind, app_groups = primary(config_name)
+    except ValueError:  # a primary config of the user's own: Hydra checks its keys
+        return []
     app = config_name
     elsewhere = elsewhere or any(o.key_or_group == "hydra.searchpath" for o in parsed)
     lines: list[str] = []

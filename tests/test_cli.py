@@ -104,6 +104,8 @@ def test_options_of_a_config_dir_of_ones_own_are_left_to_hydra():
     assert cli.refusals("navigate", ["experiment=mine"], elsewhere=True) == []
     # another app's option is refused all the same
     assert cli.refusals("navigate", ["experiment=fig2"], elsewhere=True) != []
+    # a primary config of one's own is Hydra's to check
+    assert cli.refusals("my_own_app", ["alpah=0.05"]) == []
 
 
 def test_keys_under_an_open_dictionary_stay_free():

@@ -143,6 +143,33 @@ def test_a_2x2_sweep_gives_a_row_per_setting_pooling_its_seeds(alpha_sweep, caps
         assert auc[1] < auc[0] < auc[2]  # six different runs: a real interval
 
 
+def test_csv_and_json_give_the_rows_at_full_precision(alpha_sweep, capsys):
+    import csv
+    import io
+    import json
+
+    root, returns = alpha_sweep
+    sweep.main([str(root), "--csv"])
+    rows = list(csv.DictReader(io.StringIO(capsys.readouterr().out)))
+    sweep.main([str(root), "--json"])
+    records = json.loads(capsys.readouterr().out)
+    assert [r["alpha"] for r in rows] == ["0.1", "0.05"] and [r["alpha"] for r in records] == [
+        0.1, 0.05]
+    for row, record in zip(rows, records, strict=True):
+        r = returns[record["alpha"]]
+        assert row["agent"] == record["agent"] == "Dyna-MG(MixFS)"
+        assert row["runs"] == "6" and record["runs"] == 6 and record["status"] == "finished"
+        lo, hi = bootstrap_ci(r.mean(axis=1))
+        assert (record["AUC"], record["AUC_lo"], record["AUC_hi"]) == pytest.approx(
+            (r.mean(), lo, hi), rel=1e-12)
+        assert float(row["AUC"]) == record["AUC"]  # every digit, in both
+        lo, hi = bootstrap_ci(r[:, -20:].mean(axis=1))
+        assert (record["last20_return"], record["last20_return_lo"],
+                record["last20_return_hi"]) == pytest.approx((r[:, -20:].mean(), lo, hi),
+                                                             rel=1e-12)
+        assert record["job"] == ";".join(f"alpha={record['alpha']}/seed={s}" for s in (0, 1))
+
+
 def test_last_sets_the_window_and_the_header_says_it(alpha_sweep, capsys):
     root, returns = alpha_sweep
     header, rows, _ = run(capsys, root, "--last", "5")

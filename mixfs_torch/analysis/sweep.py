@@ -125,9 +125,9 @@ def data_rows(kind: str, rows: list[dict], keys: list[str], last: int, at: tuple
         record: dict[str, Any] = {k: _value(r["values"][k]) for k in keys}
         record.update({name: r["agent"], "runs": r["runs"]})
         if kind == sweeps.NAVIGATION:
-            for name, triple in (("AUC", r["AUC"]), (f"last{last}_return", r["last"])):
-                record.update({name: _number(triple[0]), f"{name}_lo": _number(triple[1]),
-                               f"{name}_hi": _number(triple[2])})
+            for column, triple in (("AUC", r["AUC"]), (f"last{last}_return", r["last"])):
+                record.update({column: _number(triple[0]), f"{column}_lo": _number(triple[1]),
+                               f"{column}_hi": _number(triple[2])})
             record["last_episodes"] = r["last_episodes"]
         else:
             for n in at:

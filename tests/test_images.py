@@ -83,12 +83,14 @@ def final_picture(run, picture) -> np.ndarray:
                                          run.features.covariances, 0)
     panel = navigation.value_panel(run.task.settings(), theta, features, images.GRID)
     return raster.Frame(run.task.settings()).draw(
-        panel, f"{picture.name}, run 0, episode {run.slowest}")
+        panel, f"{picture.name}, run 0, episode {run.slowest - 1}")
 
 
 # --- the job's pictures --------------------------------------------------------------------------
 
-@pytest.mark.parametrize(("every", "steps"), [(2, [2, 4]), (3, [3, 4]), (0, [])])
+# at the index of the last episode done, the step of its charts/episodic_return: a job of 4
+# episodes logs those at 0 to 3, and with every=2 its pictures after episodes 2 and 4 at 1 and 3
+@pytest.mark.parametrize(("every", "steps"), [(2, [1, 3]), (3, [2, 3]), (0, [])])
 def test_a_maze_job_writes_run_0s_value_function(tmp_path, every, steps):
     run, picture, events = job(tmp_path, every=every)
     shown = events.Images(images.TAG) if steps else []
@@ -115,7 +117,7 @@ def test_a_maze_job_writes_run_0s_value_function(tmp_path, every, steps):
 def test_a_mountain_car_job_writes_its_value_function(tmp_path, env):
     run, picture, events = job(tmp_path, *env)
     shown = events.Images(images.TAG)
-    assert [e.step for e in shown] == [2, 4]
+    assert [e.step for e in shown] == [1, 3]
     assert {(e.width, e.height) for e in shown} == {(560, 440)}
     last = decode(shown[-1])
     np.testing.assert_array_equal(last, final_picture(run, picture))
@@ -136,7 +138,7 @@ def test_a_job_draws_its_pictures_without_matplotlib(tmp_path, caplog, monkeypat
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now fails
     with caplog.at_level(logging.INFO, logger=images.__name__):
         _, _, events = job(tmp_path, episodes=2, every=1)
-    assert [e.step for e in events.Images(images.TAG)] == [1, 2]
+    assert [e.step for e in events.Images(images.TAG)] == [0, 1]  # at the index of each episode done
     assert [r for r in caplog.records if r.name == images.__name__] == []
 
 
@@ -164,10 +166,10 @@ class StopAt(H.Hook):
 
 
 def test_a_stopped_job_has_written_the_picture_of_its_last_step(tmp_path):
-    # the stop comes in the step that draws the picture of episode 2
+    # the stop comes in the step that draws the picture after episode 2 (at its index 1)
     run, _, events = job(tmp_path, every=2, episodes=4, after=[StopAt(2)])
     assert run.slowest == 2 and not run.finished
-    assert [e.step for e in events.Images(images.TAG)] == [2]
+    assert [e.step for e in events.Images(images.TAG)] == [1]
 
 
 def test_a_writer_without_tensorboard_records_no_picture(tmp_path, monkeypatch):

@@ -48,8 +48,9 @@ def cannot_draw(task: dict[str, Any]) -> str | None:
 class ValueImage(Hook):
     """``images/value_function`` every ``every`` episodes and once at the end (0: never).
 
-    The step is the episodes every kept run has finished (``loop.rollout.slowest``): the
-    picture comes once that count reaches the next multiple of ``every``, after the numerical
+    The picture comes once the episodes every kept run has finished (``loop.rollout.slowest``)
+    reach the next multiple of ``every``, at the index of the last of them (the step of its
+    ``charts/episodic_return``: episode 49 for the first 50), after the numerical
     guard has looked at the learner, and at the end unless the last one already shows the
     final learner. It shows run 0 (``loop.rollout.agent.q.theta[0]`` on run 0's basis) on
     ``task``, the task's ``settings()``; ``name`` (default: the agent's label) titles it. The
@@ -101,12 +102,14 @@ class ValueImage(Hook):
             self.write(loop)
 
     def on_fit_end(self, loop: Loop) -> None:
-        if self.on and self._written != loop.rollout.slowest:
+        if self.on and self._written != loop.rollout.slowest - 1:
             self.write(loop)
 
     def write(self, loop: Loop) -> None:
-        """Draw run 0 now and write it at the step ``loop.rollout.slowest``."""
-        run, step = loop.rollout, loop.rollout.slowest
+        """Draw run 0 now and write it at the index of the last episode every kept run has
+        finished, ``loop.rollout.slowest - 1``: the step of that episode's scalars
+        (``charts/episodic_return`` runs 0 to E - 1)."""
+        run, step = loop.rollout, loop.rollout.slowest - 1
         if bool(run.dropped[0]):
             log.info("no more %s: run 0 was dropped", TAG)
             self.on = False

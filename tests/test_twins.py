@@ -413,3 +413,15 @@ def test_every_option_of_the_configs_gives_the_torch_paths_curves(option):
     assert torch.equal(compiled.lengths, reference.lengths)
     assert (compiled.returns - reference.returns).abs().max() <= TOL
     assert compiled.finished or chaotic
+
+
+def test_a_class_changed_after_the_kernels_were_attached_leaves_the_fused_learn(monkeypatch):
+    """A method the fused learn skips, replaced on its class in a running process: the learn
+    calls the parts in turn again, so the replacement runs."""
+    ro = rollout(job_cfg("agent=dyna_mixfs"))
+    assert ro.agent.fused()
+    seen, update = [], MixFS.update
+    monkeypatch.setattr(MixFS, "update", lambda self, tr: seen.append(1) or update(self, tr))
+    assert not ro.agent.fused()
+    ro.step()
+    assert seen == [1]

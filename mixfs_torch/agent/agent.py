@@ -7,7 +7,7 @@ from torch import nn
 
 from mixfs_torch.agent.dyna_mg import DynaMG
 from mixfs_torch.agent.q import LinearQ
-from mixfs_torch.kernels.twins import has_twin
+from mixfs_torch.kernels.twins import has_twin, unchanged
 from mixfs_torch.models.base import DynamicsModel, Transition
 from mixfs_torch.models.reward import RewardModel
 
@@ -113,9 +113,14 @@ class DynaAgent(nn.Module):
         Otherwise each part is called in turn, on its own path."""
         if self.kernels is None or not self.plans:
             return False
-        return (self.q.kernels is not None and self.reward.kernels is not None
-                and self.model.kernels is not None and self.planner.kernels is not None
-                and isinstance(self.planner, DynaMG))
+        q, model, reward, planner = self.q, self.model, self.reward, self.planner
+        return (q.kernels is not None and reward.kernels is not None
+                and model.kernels is not None and planner.kernels is not None
+                and isinstance(planner, DynaMG)
+                # the methods the one call skips, still as they were (no class patched since)
+                and unchanged(self, "learn") and unchanged(q, "update")
+                and unchanged(reward, "update") and unchanged(model, "update")
+                and unchanged(planner, "put_features", "plan"))
 
     def _learn_fused(self, tr: Transition) -> torch.Tensor:
         """``learn`` as ``mixfs_torch.kernels``' ``dyna_learn``: the same parts in the same

@@ -377,6 +377,20 @@ def refusal(obj: Any) -> str | None:
     return None
 
 
+def unchanged(obj: Any, *names: str) -> bool:
+    """Whether the members ``names`` of ``obj``'s class are still those it was made with: a
+    check cheap enough for every step, of the methods a compiled call skips (a class changed
+    in a running process, after the kernels were attached, is caught there)."""
+    base = registered_base(type(obj))
+    defined = _DEFINED[base] if base is not None else None
+    return defined is not None and all(getattr(type(obj), name) is _bound(defined[name])
+                                       for name in names)
+
+
+def _bound(member: Any) -> Any:
+    return member.__func__ if isinstance(member, (staticmethod, classmethod)) else member
+
+
 def part_of(obj: Any) -> str | None:
     """The part of a job ``obj`` is, as its class's twin says (None: no twin)."""
     base = registered_base(type(obj))

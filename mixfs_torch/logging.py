@@ -49,25 +49,14 @@ class Writer:
 
     ``runs(tag, values, step)`` logs the mean over runs as ``tag`` and each run as
     ``tag/run_XX``, against one x-axis. ``log_dir=None`` gives a writer that records nothing.
-
-    ``kernels`` (the job's compiled kernels, ``mixfs_torch.kernels``): TensorBoard's writer
-    checksums every record in Python, a loop per byte (about 0.1 us a byte, 0.1 s of a job's
-    1 MB of curves and pictures, on a thread that holds the GIL the job steps with). With
-    kernels, every writer of the process takes their checksum instead: the same CRC-32C
-    (``Kernels.masked_crc32c``), so the records are those TensorBoard would write.
     """
 
-    def __init__(self, log_dir: str | os.PathLike | None, per_run: bool = True,
-                 kernels: Any = None) -> None:
+    def __init__(self, log_dir: str | os.PathLike | None, per_run: bool = True) -> None:
         self.per_run = per_run
         self._tb = None
         if log_dir is not None:
             from torch.utils.tensorboard import SummaryWriter
 
-            if kernels is not None:
-                from tensorboard.summary.writer import record_writer
-
-                record_writer.masked_crc32c = kernels.masked_crc32c
             self._tb = SummaryWriter(log_dir=str(log_dir))
 
     def scalar(self, tag: str, value: float, step: int) -> None:

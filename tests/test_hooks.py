@@ -291,6 +291,11 @@ def test_tensorboard_in_a_job_matches_its_metrics(tmp_path):
     assert "planner/updates" not in tags  # Q(0) does not plan
     np.testing.assert_allclose([p.value for p in events.Scalars("charts/episodic_return")],
                                np.mean(metrics["returns"], axis=0), rtol=1e-6)
+    # the records carry TensorBoard's own checksum: the job replaced nothing of TensorBoard's
+    from tensorboard.compat.tensorflow_stub import pywrap_tensorflow
+    from tensorboard.summary.writer import record_writer
+
+    assert record_writer.masked_crc32c is pywrap_tensorflow.masked_crc32c
 
 
 # --- a signal ------------------------------------------------------------------------------------

@@ -131,16 +131,14 @@ def bench_fixed(repeats: int) -> None:
     """What a job spends besides its steps, and what this project does about it: the value
     pictures drawn by a helper process or by the job (``images_by``, whole processes,
     alternating), one picture drawn anew against repainted (``panels.Pictures``), TensorBoard's
-    record checksum in Python against the kernels', and the end of a process with torch with
+    record checksum (its own, in Python), and the end of a process with torch with
     and without the garbage collector frozen (``app.quick_exit``)."""
     import os
     import timeit
 
-    import torch
     from profile_step import rollout
     from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
 
-    from mixfs_torch import kernels
     from mixfs_torch.analysis import navigation, panels
 
     names = ["experiment=fig4 (3 jobs)", "Dyna-MG(MixFS) (fig4)"]
@@ -179,16 +177,10 @@ def bench_fixed(repeats: int) -> None:
     print(f"one value picture (maze, in the first one's layout), best of {repeats}: "
           f"drawn anew {1e3 * fresh:.1f} ms, repainted {1e3 * repainted:.1f} ms")
 
-    compiled = kernels.load(torch.float64)
     data = os.urandom(150_000)  # about one value picture's record
     python = min(timeit.repeat(lambda: masked_crc32c(data), number=1, repeat=repeats))
-    line = f"TensorBoard's checksum of 150 KB, best of {repeats}: Python {1e3 * python:.2f} ms"
-    if compiled is not None:
-        assert compiled.masked_crc32c(data) == masked_crc32c(data)
-        fast = min(timeit.repeat(lambda: compiled.masked_crc32c(data), number=10,
-                                 repeat=repeats)) / 10
-        line += f", compiled {1e3 * fast:.3f} ms ({python / fast:.0f}x)"
-    print(line)
+    print(f"TensorBoard's checksum of 150 KB (its own, in Python), best of {repeats}: "
+          f"{1e3 * python:.2f} ms")
 
     ends = {}
     for frozen in (False, True):
@@ -278,9 +270,10 @@ def bench_tasks(repeats: int, episodes: int, overrides: list[str], runs: int = 2
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", nargs="*", default=["fig2", "fig4", "agents", "tasks"],
-                        choices=["fig2", "fig4", "agents", "tasks", "jobs", "cores", "float32",
-                                 "fixed"])
+    # no ``choices``: with them argparse (3.11) refuses an empty ``*`` and this default alike
+    what = ["fig2", "fig4", "agents", "tasks", "jobs", "cores", "float32", "fixed"]
+    parser.add_argument("what", nargs="*", metavar="{" + ",".join(what) + "}",
+                        help="default: fig2 fig4 agents tasks")
     parser.add_argument("--against", type=Path, default=None,
                         help="another checkout (e.g. a git worktree of main) to time the jobs in")
     parser.add_argument("--jobs", nargs="+", default=list(JOBS), choices=list(JOBS),
@@ -295,6 +288,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="a config override for the steps-per-second tables (repeatable)")
     args = parser.parse_args(argv)
+    args.what = args.what or ["fig2", "fig4", "agents", "tasks"]
+    if set(args.what) - set(what):
+        parser.error(f"what: one of {what}, not {args.what}")
     if "fig2" in args.what:
         bench_multirun("fig2", "mixfs_torch.accuracy", args.repeats)
     if "fig4" in args.what:

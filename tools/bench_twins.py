@@ -1,20 +1,30 @@
-"""What each compiled twin saves: whole jobs with it and with it switched off, alternating.
+"""What each compiled twin saves: jobs with it and with it switched off, alternating.
 
-    python tools/bench_twins.py                        # every twin below, 3 repeats
-    python tools/bench_twins.py --twins fused --repeats 5
+    python tools/bench_twins.py                        # every twin below, both ways, 3 repeats
+    python tools/bench_twins.py jobs --twins fused --repeats 5
+    python tools/bench_twins.py steps                  # the step loops alone, interleaved
 
 A twin is switched off alone: after the job's kernels are attached, the part that holds it gets
 ``kernels = None`` and runs its torch code (the definition) while everything else stays
-compiled. Each job is a whole process as ``make run`` starts it (start-up, TensorBoard and the
-pictures included); the jobs of one repeat alternate, their order turned each repeat, so that
-the sides see the same machine. Printed per twin: the medians with and without it, the time it
-saves as a share of the job with it, the child processes' CPU time the same way, and whether
-the job's ``metrics.json`` came out the same.
+compiled.
+
+``jobs``: whole processes as ``make run`` starts them (start-up, TensorBoard and the pictures
+included); the jobs of one repeat alternate, their order turned each repeat. Printed per twin:
+the medians with and without it, the time it saves as a share of the job with it, the
+processes' CPU time the same way, and whether the job's ``metrics.json`` came out the same.
+
+``steps``: the same job twice in one process, with the twin and without, stepped in turn (the
+first to step swaps every step), each step timed on its side: on a shared machine both sides see
+the same moments, so the difference is the twin's to within far less than between whole
+processes. Printed: each side's step loop (median of the repeats), what the twin saves, and
+that as a share of the whole job's wall time (``jobs``' median, where it ran; else the step loop
+with the twin, a lower bound of the job's).
 """
 
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import resource
 import statistics
@@ -27,7 +37,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: name -> (the job's overrides, what it is, the parts switched off: attribute paths from the
-#: rollout, "" the rollout itself; "writer": TensorBoard's checksum)
+#: rollout, "" the rollout itself; "writer": TensorBoard's checksum, for whole jobs only)
 TWINS = {
     "records": ([], "Kernels.record (Rollout.step's bookkeeping)", [""]),
     "maze": ([], "Kernels.maze_step (BatchedMaze2D.step)", ["task"]),
@@ -39,7 +49,8 @@ TWINS = {
                ["agent.model"]),
 }
 
-#: the child: the navigate app as ``python -m mixfs_torch.navigate``, with parts switched off
+#: the child of ``jobs``: the navigate app as ``python -m mixfs_torch.navigate``, with parts
+#: switched off
 CHILD = """
 import runpy, sys
 from mixfs_torch.experiments import control
@@ -50,13 +61,15 @@ def switched(*args, **kwargs):
     rollout = build(*args, **kwargs)
     job_kernels.append(rollout.kernels)
     for path in off:
-        if path == "writer":
-            continue
-        part = rollout
-        for name in filter(None, path.split(".")):
-            part = getattr(part, name)
-        part.kernels = None
+        if path != "writer":
+            switch_off(rollout, path)
     return rollout
+
+def switch_off(rollout, path):
+    part = rollout
+    for name in filter(None, path.split(".")):
+        part = getattr(part, name)
+    part.kernels = None
 
 def writer_of_job(*args, kernels=None, **kwargs):  # the job's kernels, whatever the rollout's
     return writer(*args, kernels=None if "writer" in off else job_kernels[0], **kwargs)
@@ -65,6 +78,14 @@ control.rollout_from_config, control.Writer = switched, writer_of_job
 sys.argv = ["mixfs_torch.navigate", *{overrides!r}]
 runpy.run_module("mixfs_torch.navigate", run_name="__main__", alter_sys=True)
 """
+
+
+def switch_off(rollout, path: str) -> None:
+    """``kernels = None`` on the part at ``path`` (attribute names from the rollout)."""
+    part = rollout
+    for name in filter(None, path.split(".")):
+        part = getattr(part, name)
+    part.kernels = None
 
 
 def run_job(overrides: list[str], off: list[str]) -> tuple[float, float, dict]:
@@ -84,40 +105,34 @@ def run_job(overrides: list[str], off: list[str]) -> tuple[float, float, dict]:
         return wall, cpu, metrics
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--twins", nargs="+", default=list(TWINS), choices=list(TWINS))
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--warmup", type=int, default=1, help="untimed jobs first")
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                        help="a config override for every job (repeatable)")
-    args = parser.parse_args(argv)
-    # the jobs: each distinct job with everything compiled, and each twin's job without it
+def bench_jobs(names: list[str], repeats: int, extra: list[str], warmup: int) -> dict:
+    """Whole jobs, alternating; prints the table and returns each job's median wall time with
+    every twin, by its overrides."""
     sides = {}
-    for name in args.twins:
+    for name in names:
         overrides, _, off = TWINS[name]
-        job = tuple([*overrides, *args.set])
+        job = tuple([*overrides, *extra])
         sides.setdefault((job, ()), None)
         sides[job, tuple(off)] = None
     order = list(sides)
     samples: dict[tuple, list[tuple[float, float]]] = {side: [] for side in order}
     metrics: dict[tuple, dict] = {}
-    for _ in range(args.warmup):  # the caches: files, the compiled library
-        run_job([*args.set], [])
-    for repeat in range(args.repeats):
+    for _ in range(warmup):  # the caches: files, the compiled library
+        run_job([*extra], [])
+    for repeat in range(repeats):
         turn = order[repeat % len(order):] + order[:repeat % len(order)]
         for side in turn if repeat % 2 == 0 else turn[::-1]:
             wall, cpu, result = run_job(list(side[0]), list(side[1]))
             samples[side].append((wall, cpu))
             metrics.setdefault(side, result)
-    print(f"whole jobs, median of {args.repeats} (start-up included), alternating"
-          + (f"; {' '.join(args.set)}" if args.set else "") + ":")
+    print(f"whole jobs, median of {repeats} (start-up included), alternating"
+          + (f"; {' '.join(extra)}" if extra else "") + ":")
     print("| twin | job | with it | without it | saved | share | CPU with | CPU without | "
           "CPU share | same metrics.json |")
     print("| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |")
-    for name in args.twins:
+    for name in names:
         overrides, what, off = TWINS[name]
-        job = tuple([*overrides, *args.set])
+        job = tuple([*overrides, *extra])
         on, without = samples[job, ()], samples[job, tuple(off)]
         wall_on, wall_off = (statistics.median(t for t, _ in s) for s in (on, without))
         cpu_on, cpu_off = (statistics.median(c for _, c in s) for s in (on, without))
@@ -130,6 +145,87 @@ def main(argv: list[str] | None = None) -> None:
         job, off = side
         print(f"- {' '.join(job) or 'defaults'}, off {list(off) or 'nothing'}: "
               + ", ".join(f"{w:.2f}/{c:.2f}" for w, c in samples[side]))
+    return {job: statistics.median(t for t, _ in samples[job, off])
+            for job, off in order if not off}
+
+
+def interleaved(overrides: list[str], off: list[str]) -> tuple[float, float, bool]:
+    """One job's step loop twice, with the twin and with ``off`` switched off, stepped in turn
+    (the guard's sentinel every ``guard_every`` steps, as in a job): each side's seconds, and
+    whether the two ended with the same records."""
+    import torch
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    from mixfs_torch.experiments.control import rollout_from_config
+
+    torch.set_num_threads(1)
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("navigate", overrides=overrides)
+    sides = [rollout_from_config(cfg, torch.device("cpu"), torch.float64) for _ in range(2)]
+    for path in off:
+        switch_off(sides[1], path)
+    spent = [0.0, 0.0]
+    gc.collect()
+    gc.freeze()  # as a job does
+    while not all(side.finished for side in sides):
+        turn = (0, 1) if sides[0].steps % 2 == 0 else (1, 0)
+        for i in turn:
+            side = sides[i]
+            if side.finished:
+                continue
+            t0 = time.perf_counter()
+            side.step()
+            if side.steps % cfg.guard_every == 0:
+                side.nonfinite()
+            spent[i] += time.perf_counter() - t0
+    gc.unfreeze()
+    same = all(torch.equal(getattr(sides[0], name), getattr(sides[1], name))
+               for name in ("returns", "lengths", "terminations"))
+    return spent[0], spent[1], same
+
+
+def bench_steps(names: list[str], repeats: int, extra: list[str], jobs: dict) -> None:
+    rows = []
+    for name in names:
+        overrides, what, off = TWINS[name]
+        if "writer" in off:
+            continue  # not in the step loop
+        runs = [interleaved([*overrides, *extra], off) for _ in range(repeats)]
+        on, without = (statistics.median(r[i] for r in runs) for i in (0, 1))
+        saved = statistics.median(r[1] - r[0] for r in runs)
+        whole = jobs.get(tuple([*overrides, *extra]))
+        rows.append((what, " ".join([*overrides, *extra]) or "defaults", on, without, saved,
+                     saved / (whole or on), "job" if whole else "step loop",
+                     all(r[2] for r in runs)))
+    print(f"\nthe step loops, the two sides stepped in turn, median of {repeats}"
+          + (f"; {' '.join(extra)}" if extra else "") + ":")
+    print("| twin | job | loop with it | loop without it | saved | share of the job | "
+          "of | same records |")
+    print("| --- | --- | ---: | ---: | ---: | ---: | --- | --- |")
+    for what, job, on, without, saved, share, of, same in rows:
+        print(f"| {what} | {job} | {on:.2f} s | {without:.2f} s | {saved:+.2f} s | "
+              f"{share:+.1%} | {of} | {'yes' if same else 'no'} |")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("what", nargs="*", metavar="{jobs,steps}",
+                        help="whole jobs, the step loops (default both)")
+    parser.add_argument("--twins", nargs="+", default=list(TWINS), choices=list(TWINS))
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--warmup", type=int, default=1, help="untimed jobs first")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="a config override for every job (repeatable)")
+    args = parser.parse_args(argv)
+    args.what = args.what or ["jobs", "steps"]
+    if set(args.what) - {"jobs", "steps"}:
+        parser.error(f"what: jobs or steps, not {args.what}")
+    jobs = bench_jobs(args.twins, args.repeats, args.set, args.warmup) \
+        if "jobs" in args.what else {}
+    if "steps" in args.what:
+        bench_steps(args.twins, args.repeats, args.set, jobs)
 
 
 if __name__ == "__main__":

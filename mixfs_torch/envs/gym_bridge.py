@@ -186,6 +186,6 @@ def _set_env_state(env: Any, state: dict[str, Any]) -> None:
     if "np_random" in state:
         generator = np.random.Generator(getattr(np.random, state["np_random"]["bit_generator"])())
         generator.bit_generator.state = state["np_random"]
-        inner._np_random = generator
+        inner.np_random = generator  # Gymnasium's setter
     if limit is not None and "elapsed_steps" in state:
         limit._elapsed_steps = state["elapsed_steps"]

@@ -73,7 +73,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     grid_phi, grid_target = features(grid), features(system.step(grid))
 
     writer = Writer(output_dir if output_dir is not None and cfg.tensorboard else None,
-                    per_run=cfg.per_run_curves, kernels=compiled)
+                    per_run=cfg.per_run_curves)
     zeros = torch.zeros(runs, dtype=torch.long, device=device)
     active = torch.ones(runs, dtype=torch.bool, device=device)
     no_reward = torch.zeros(runs, dtype=dtype, device=device)

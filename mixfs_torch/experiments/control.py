@@ -532,7 +532,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     if out is not None:
         if cfg.tensorboard:
             # the curves' and the pictures'
-            writer = Writer(out, per_run=cfg.per_run_curves, kernels=rollout.kernels)
+            writer = Writer(out, per_run=cfg.per_run_curves)
             hooks.append(H.TensorBoard(writer, cfg.log_every,
                                        hparams=hparams(cfg, start.overrides, identity, task),
                                        metrics=partial(hparams_metrics,

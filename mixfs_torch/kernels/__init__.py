@@ -362,12 +362,6 @@ class Kernels:
 
     # --- the maze --------------------------------------------------------------------------
 
-    def masked_crc32c(self, data: bytes) -> int:
-        """TensorBoard's checksum of a record (``record_writer.masked_crc32c``): CRC-32C,
-        rotated right by 15 bits plus 0xa282ead8, modulo 2^32."""
-        crc = self._fn["crc32c"](data, len(data))
-        return (((crc >> 15) | (crc << 17)) + 0xA282EAD8) & 0xFFFFFFFF
-
     def maze_step(self, position, t, action, active, walls, task, n_substeps, max_steps):
         """``BatchedMaze2D.step`` in float64: returns the new ``position``, ``reward``,
         ``terminated`` and ``truncated``; ``t`` advances in place."""

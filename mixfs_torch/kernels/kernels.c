@@ -168,28 +168,3 @@ EXPORT void maze_step(i64 R, const double *position, double *moved, i64 *t, cons
         truncated[r] = (u8)(t[r] >= max_steps && !ended);
     }
 }
-
-/* --- TensorBoard's record checksum ---------------------------------------------------------- */
-
-/* CRC-32C (Castagnoli, reflected polynomial 0x82F63B78) of n bytes: the checksum TensorBoard
- * puts on every record of an event file, which its writer computes in Python a byte at a time
- * (mixfs_torch.logging hands it this one). Unmasked; the caller masks it as TensorBoard does. */
-static uint32_t crc32c_table[256];
-
-__attribute__((constructor)) static void crc32c_init(void)
-{
-    for (uint32_t b = 0; b < 256; b++) {
-        uint32_t c = b;
-        for (int k = 0; k < 8; k++)
-            c = (c & 1) ? (c >> 1) ^ 0x82F63B78u : c >> 1;
-        crc32c_table[b] = c;
-    }
-}
-
-EXPORT i64 crc32c(const u8 *data, i64 n)
-{
-    uint32_t c = 0xFFFFFFFFu;
-    for (i64 i = 0; i < n; i++)
-        c = crc32c_table[(c ^ data[i]) & 0xFF] ^ (c >> 8);
-    return (i64)(c ^ 0xFFFFFFFFu);
-}

@@ -37,14 +37,14 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 #: name -> (the job's overrides, what it is, the parts switched off: attribute paths from the
-#: rollout, "" the rollout itself; "writer": TensorBoard's checksum, for whole jobs only)
+#: rollout, "" the rollout itself)
 TWINS = {
     "records": ([], "Kernels.record (Rollout.step's bookkeeping)", [""]),
     "maze": ([], "Kernels.maze_step (BatchedMaze2D.step)", ["task"]),
-    "crc": ([], "Kernels.masked_crc32c (TensorBoard's checksum)", ["writer"]),
     "fused": ([], "Kernels.dyna_learn against its compiled parts one by one", ["agent"]),
     "random_backups": (["agent=dyna_random_mixfs"], "Kernels.random_backups (DynaRandom.plan)",
                        ["agent.planner"]),
+    # without them the learn is not fused either (DynaAgent.fused)
     "mixfs3": (["agent=dyna_mixfs3"], "Kernels.mixfs_update and mixfs_refresh (MixFS3)",
                ["agent.model"]),
 }
@@ -54,27 +54,16 @@ TWINS = {
 CHILD = """
 import runpy, sys
 from mixfs_torch.experiments import control
-off = {off!r}
-build, writer, job_kernels = control.rollout_from_config, control.Writer, []
+from tools.bench_twins import switch_off
+off, build = {off!r}, control.rollout_from_config
 
 def switched(*args, **kwargs):
     rollout = build(*args, **kwargs)
-    job_kernels.append(rollout.kernels)
     for path in off:
-        if path != "writer":
-            switch_off(rollout, path)
+        switch_off(rollout, path)
     return rollout
 
-def switch_off(rollout, path):
-    part = rollout
-    for name in filter(None, path.split(".")):
-        part = getattr(part, name)
-    part.kernels = None
-
-def writer_of_job(*args, kernels=None, **kwargs):  # the job's kernels, whatever the rollout's
-    return writer(*args, kernels=None if "writer" in off else job_kernels[0], **kwargs)
-
-control.rollout_from_config, control.Writer = switched, writer_of_job
+control.rollout_from_config = switched
 sys.argv = ["mixfs_torch.navigate", *{overrides!r}]
 runpy.run_module("mixfs_torch.navigate", run_name="__main__", alter_sys=True)
 """
@@ -190,8 +179,6 @@ def bench_steps(names: list[str], repeats: int, extra: list[str], jobs: dict) ->
     rows = []
     for name in names:
         overrides, what, off = TWINS[name]
-        if "writer" in off:
-            continue  # not in the step loop
         runs = [interleaved([*overrides, *extra], off) for _ in range(repeats)]
         on, without = (statistics.median(r[i] for r in runs) for i in (0, 1))
         saved = statistics.median(r[1] - r[0] for r in runs)
@@ -220,6 +207,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="a config override for every job (repeatable)")
     args = parser.parse_args(argv)
     args.what = args.what or ["jobs", "steps"]
+    sys.path.insert(0, str(ROOT))  # the steps of this checkout's package, as the jobs' are
     if set(args.what) - {"jobs", "steps"}:
         parser.error(f"what: jobs or steps, not {args.what}")
     jobs = bench_jobs(args.twins, args.repeats, args.set, args.warmup) \

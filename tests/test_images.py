@@ -138,7 +138,7 @@ def test_a_job_draws_its_pictures_without_matplotlib(tmp_path, caplog, monkeypat
     monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib now fails
     with caplog.at_level(logging.INFO, logger=images.__name__):
         _, _, events = job(tmp_path, episodes=2, every=1)
-    assert [e.step for e in events.Images(images.TAG)] == [0, 1]  # at the index of each episode done
+    assert [e.step for e in events.Images(images.TAG)] == [0, 1]
     assert [r for r in caplog.records if r.name == images.__name__] == []
 
 

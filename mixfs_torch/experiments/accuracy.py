@@ -79,7 +79,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     grid_phi, grid_target = features(grid), features(system.step(grid))
 
     writer = Writer(output_dir if output_dir is not None and cfg.tensorboard else None,
-                    per_run=cfg.per_run_curves, kernels=compiled)
+                    per_run=cfg.per_run_curves)
     writer.text(PROVENANCE, provenance_table(made.record))
     where = "" if output_dir is None else f", in {output_dir}"
     log.info("start: %s on %s, %d runs x %d samples (the RMS at %d values of N_smp1, %d to %d), "

@@ -4,9 +4,9 @@ A compiled kernel is a second implementation of some torch methods. It may stand
 only where the object would run exactly the code the kernel was written against; anywhere else
 the torch code runs, and the job says so. ``TWINS`` is the one registry of that: for each class
 with a twin, the part of a job it is (``features``, ``q``, ``reward``, ``model``, ``planner``,
-``task``, ``agent``), every method and class attribute of the torch code the twin stands for,
-each with the fingerprint of the code it was written against, and the constructor's settings,
-each with the values the twin honours.
+``task``, ``agent``, ``records``), every method and class attribute of the torch code the twin
+stands for (``FINGERPRINTS`` has the fingerprint of the code it was written against), and the
+constructor's settings, each with the values the twin honours.
 
 An object steps compiled (``refusal(obj)`` is None) only where all of this holds:
 
@@ -16,14 +16,20 @@ An object steps compiled (``refusal(obj)`` is None) only where all of this holds
   and its code still has the registered fingerprint, so an edit of ``MixFS.update`` in its
   file counts as much as a subclass's override;
 - no attribute of the object itself replaces a member (``model.update = ...``), also after the
-  kernels were attached: the part then goes back to torch ;
+  kernels were attached: the part then goes back to torch;
 - the constructor takes exactly the registered settings (a new argument is one the twin does
   not know) and each has a value the twin honours (MixFS's ``update_rule`` must be
-  ``two_step``, Dyna-MG's ``order`` ``sequential``).
+  ``two_step``, Dyna-MG's ``order`` ``sequential``);
+- whatever else of the object its kernels repeat steps compiled too (``Twin.uses``: MixFS's
+  kernels evaluate its features' Gaussians).
+
+A class changed in a running process after the kernels were attached is seen at the next
+``kernels.attach``; the fused learn checks at every step that the methods it skips are still
+their classes' own (``unchanged``).
 
 A fingerprint is a hash of the member's source with its docstrings and comments left out (so
-rewording a docstring keeps it); ``python -m mixfs_torch.kernels.twins`` prints the registered
-and the current one of every member. Whoever changes a torch method that has a twin changes
+rewording a docstring keeps it); ``python -m mixfs_torch.kernels.twins`` prints every member's
+current one, marking those that differ from ``FINGERPRINTS``. Whoever changes a torch method that has a twin changes
 the twin to match, then the fingerprint here: ``tests/test_twins.py`` fails until both agree.
 """
 

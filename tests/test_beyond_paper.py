@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 
+from mixfs_torch import kernels
 from mixfs_torch.agent import PLANNER_STREAM, DynaRandom, fixed_transition_matrix
 from mixfs_torch.features import NGnet
 from mixfs_torch.models import MixFS, MixFS3, Transition, constrain_columns
@@ -258,6 +259,10 @@ def test_feature_rms_is_the_rms_of_the_predictions_before_each_update(monkeypatc
         return update(self, tr)
 
     monkeypatch.setattr(type(model), "update", spy)
+    # the kernels were attached before the spy replaced the method: attached again, the model
+    # (its update replaced) and so the learn step on torch, through the spy
+    kernels.attach(nav.agent, kernels=model.kernels)
+    assert not nav.agent.fused() and model.kernels is None
     for _ in range(30):
         nav.step()
     rms = nav.agent.feature_rms().numpy()

@@ -14,6 +14,7 @@ import torch
 from hydra.errors import HydraException
 from omegaconf.errors import OmegaConfBaseException
 
+from mixfs_torch import kernels
 from mixfs_torch.agent import DynaMG, PlanOrder
 from mixfs_torch.analysis.style import label
 from mixfs_torch.config import ConfigError
@@ -38,6 +39,29 @@ def run_job(cfg, out: Path) -> tuple[dict, dict]:
     out.mkdir(parents=True, exist_ok=True)
     returned = train(cfg, output_dir=out)
     return returned, json.loads((out / "metrics.json").read_text())
+
+
+def identity(agent: dict) -> dict:
+    """metrics.json's ``agent`` without ``kernels``, which says the path each part ran
+    (``expected_paths``)."""
+    return {k: v for k, v in agent.items() if k != "kernels"}
+
+
+def expected_paths(model, rule, order) -> dict:
+    """``agent.kernels`` of a maze job, written out: every part compiled where the kernels
+    build (the maze too), except the parts whose twin does not honour a setting (MixFS's
+    autograd rule, the planner's parallel and reference orders); the learn is one compiled call
+    only where every part is compiled. Q(0) has no reward model, model or planner."""
+    built = kernels.load(torch.float64) is not None
+    path = "compiled" if built else "torch"
+    if model is None:
+        return {"features": path, "q": path, "reward": None, "model": None, "planner": None,
+                "task": path, "learn": "torch"}
+    model_path = "torch" if rule is UpdateRule.autograd else path
+    planner_path = path if order == "sequential" else "torch"
+    fused = model_path == planner_path == "compiled"
+    return {"features": path, "q": path, "reward": path, "model": model_path,
+            "planner": planner_path, "task": path, "learn": "compiled" if fused else "torch"}
 
 
 def final_theta(out: Path) -> torch.Tensor:
@@ -109,11 +133,13 @@ def test_every_option_composes_builds_and_runs(tmp_path, overrides, name, model,
     out = tmp_path / "job"
     returned, metrics = run_job(cfg, out)
     assert KEYS <= metrics.keys() and label(metrics["agent"]) == name
-    assert returned["agent"] == metrics["agent"] == {
+    assert returned["agent"] == metrics["agent"]
+    assert identity(metrics["agent"]) == {
         "planner": "none" if model is None else "dyna_mg",
         "model": None if model is None else model.name,
         "update_rule": None if rule is None else rule.value,
         "reward_sources": model is not None and "experiment=fig5" in overrides}
+    assert metrics["agent"]["kernels"] == expected_paths(model, rule, order)
     assert metrics["task"]["env"] == "maze2d" and metrics["task"]["map"] == cfg.env.map
     walls = MAPS[cfg.env.map] if cfg.env.walls is None else cfg.env.walls
     np.testing.assert_allclose(np.reshape(metrics["task"]["walls"], (-1, 4)),
@@ -273,7 +299,8 @@ def test_q0_ignores_reward_sources(tmp_path):
                               tmp_path / "a")
     _, without = run_job(compose_cfg("agent=q0", episodes=4), tmp_path / "b")
     assert with_sources["returns"] == without["returns"]
-    assert with_sources["agent"] == without["agent"] == {
+    assert with_sources["agent"] == without["agent"]
+    assert identity(without["agent"]) == {
         "planner": "none", "model": None, "update_rule": None, "reward_sources": False}
     assert torch.equal(final_theta(tmp_path / "a"), final_theta(tmp_path / "b"))
 

@@ -9,7 +9,9 @@ import sys
 
 import helpers
 import pytest
+import torch
 
+from mixfs_torch import kernels
 from mixfs_torch.experiments.control import train
 
 AGENT_DIR, EXPERIMENT_DIR = helpers.ROOT / "conf" / "agent", helpers.ROOT / "conf" / "experiment"
@@ -40,7 +42,20 @@ def test_metrics_say_what_the_agent_and_the_task_are(tmp_path, agent, sources):
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     # Q(0) has no reward model for sources to set: it is the same agent either way
     expected = {**AGENTS[agent], "reward_sources": sources and agent != "q0"}
-    assert metrics["agent"] == expected
+    assert {k: v for k, v in metrics["agent"].items() if k != "kernels"} == expected
+    # which path each part ran: every part compiled where the kernels build, but the autograd
+    # rule's model (its twin has the two-step rule only); the learn is one compiled call where
+    # Dyna-MG's planner and every other part are compiled
+    path = "torch" if kernels.load(torch.float64) is None else "compiled"
+    parts = {"features": path, "q": path, "task": path}
+    if agent == "q0":
+        parts.update(reward=None, model=None, planner=None, learn="torch")
+    else:
+        model = "torch" if agent == "dyna_mixfs_autograd" else path
+        fused = model == path == "compiled" and AGENTS[agent]["planner"] == "dyna_mg"
+        parts.update(reward=path, model=model, planner=path,
+                     learn="compiled" if fused else "torch")
+    assert metrics["agent"]["kernels"] == parts
     assert metrics["task"] == {
         "env": "maze2d", "map": "wall", "walls": [[-0.1, 1.0, 0.1, -0.2]], "start": [-0.8, 0.1],
         "goal": [0.75, 0.0], "goal_radius": 0.15, "bound": 1.0, "substep": 0.03,

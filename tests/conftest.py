@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import helpers
 import pytest
 from hydra.core.global_hydra import GlobalHydra
 
@@ -23,3 +24,13 @@ def _clear_hydra():
     yield
     GlobalHydra.instance().clear()
 
+
+
+@pytest.fixture(params=["torch", "compiled"])
+def kernel_path(request: pytest.FixtureRequest) -> str:
+    """The path a hand-worked example runs on: ``torch`` (the definition, ``kernels=torch``) or
+    ``compiled`` (the C twins, a job's default on a CPU); ``helpers.on_path`` puts parts on it.
+    ``compiled`` is skipped where no C compiler builds the kernels."""
+    if request.param == "compiled" and helpers.compiled_kernels() is None:
+        pytest.skip("no C compiler builds the kernels here: the compiled path cannot run")
+    return request.param

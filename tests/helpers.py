@@ -36,6 +36,32 @@ def compose(app: str, *overrides: str, hydra: bool = False, **values: Any) -> Di
     return cfg
 
 
+def compiled_kernels():
+    """The float64 compiled kernels, or None where no C compiler builds them."""
+    from mixfs_torch import kernels
+
+    return kernels.load(F64)
+
+
+def on_path(path: str, *parts):
+    """``parts`` (modules, with their submodules) put on ``path``: ``"torch"`` or
+    ``"compiled"``; every part that has a twin is checked to have taken it, so that a part
+    whose twin refused it cannot run torch in a test that means the compiled path. Returns the
+    parts (the one part where one is given)."""
+    from mixfs_torch import kernels
+
+    chosen = {"torch": None, "compiled": compiled_kernels()}[path]
+    assert path == "torch" or chosen is not None, "no compiled kernels here"
+    kernels.attach(*parts, kernels=chosen)
+    for part in parts:
+        for sub in part.modules() if isinstance(part, torch.nn.Module) else [part]:
+            if hasattr(sub, "kernels"):
+                assert sub.kernels is chosen, (
+                    f"{type(sub).__name__} is not on the {path} path: "
+                    f"{kernels.twins.refusal(sub)}")
+    return parts[0] if len(parts) == 1 else parts
+
+
 def rollout(cfg: DictConfig):
     """The ``Rollout`` of a navigation config, on the CPU in float64, without a job around it."""
     from mixfs_torch.experiments.control import rollout_from_config

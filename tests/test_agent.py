@@ -2,7 +2,9 @@
 planner and the real step that ties them together.
 
 Every expected value is computed here, by hand or by a few lines of plain Python that follow
-Alg. 1 line by line; none is the library's own output.
+Alg. 1 line by line; none is the library's own output. Each example runs on both paths
+(``kernel_path``: the torch definition and the compiled twins); the same examples through
+``DynaAgent.learn``, fused, are in ``test_learn_by_hand.py``.
 """
 
 from __future__ import annotations
@@ -27,12 +29,12 @@ def t(values, dtype=F64) -> torch.Tensor:
     return torch.tensor(values, dtype=dtype)
 
 
-def make_q(theta, alpha=ALPHA, gamma=GAMMA, tau=TAU) -> LinearQ:
+def make_q(theta, alpha=ALPHA, gamma=GAMMA, tau=TAU, path="torch") -> LinearQ:
     theta = t(theta)
     r, a, k = theta.shape
     q = LinearQ(r, a, k, alpha, gamma, tau, F64, "cpu")
     q.theta.copy_(theta)
-    return q
+    return helpers.on_path(path, q)
 
 
 # --- Q(0): Alg. 1 lines 9-11 ----------------------------------------------------------------------
@@ -54,10 +56,10 @@ PHI_NEXT = [0.0, 0.2, 0.5, 0.3]
 ZERO = [0.0, 0.0, 0.0, 0.0]
 
 
-def test_q0_step_by_hand_one_run():
+def test_q0_step_by_hand_one_run(kernel_path):
     # written out once: Q(phi', 0) = -0.04 + 0.05 + 0.09 = 0.10, Q(phi', 1) = 0.12 + 0.10 - 0.03
     # = 0.19, Q(phi, 1) = -0.04 + 0.36 + 0.06 = 0.38, so delta = -0.003 + 0.9 * 0.19 - 0.38
-    q = make_q([THETA_A])
+    q = make_q([THETA_A], path=kernel_path)
     delta = q.update(t([PHI]), torch.tensor([1]), t([-0.003]), t([PHI_NEXT]),
                      torch.tensor([True]))
     assert delta.shape == (1,)
@@ -72,9 +74,9 @@ def test_q0_step_by_hand_one_run():
     ([THETA_B, THETA_A], [0, 1], [-0.503, -0.003], [PHI_NEXT, PHI_NEXT]),  # max Q(phi') < 0
     ([THETA_B, THETA_B], [1, 1], [-0.503, -0.503], [ZERO, PHI_NEXT]),  # terminal vs bootstrapped
 ])
-def test_q0_step_by_hand_two_runs(case):
+def test_q0_step_by_hand_two_runs(case, kernel_path):
     theta, actions, rewards, phi_next = case
-    q = make_q(theta)
+    q = make_q(theta, path=kernel_path)
     phi = [PHI, [0.0, 0.25, 0.25, 0.5]]
     delta = q.update(t(phi), torch.tensor(actions), t(rewards), t(phi_next),
                      torch.tensor([True, True]))
@@ -87,8 +89,8 @@ def test_q0_step_by_hand_two_runs(case):
         assert float(delta[0]) == pytest.approx(rewards[0] - np.dot(theta[0][actions[0]], PHI))
 
 
-def test_q0_inactive_runs_are_unchanged():
-    q = make_q([THETA_A, THETA_B, THETA_A])
+def test_q0_inactive_runs_are_unchanged(kernel_path):
+    q = make_q([THETA_A, THETA_B, THETA_A], path=kernel_path)
     before = q.theta.clone()
     delta = q.update(t([PHI, PHI, PHI]), torch.tensor([1, 0, 0]), t([-0.5, 1.0, -0.5]),
                      t([PHI_NEXT, PHI_NEXT, ZERO]), torch.tensor([False, True, False]))
@@ -131,11 +133,11 @@ def boltzmann_by_hand(theta=THETA_POLICY, phi=PHI_POLICY, tau=TAU) -> np.ndarray
     return np.array([x / sum(e) for x in e])
 
 
-def test_boltzmann_frequencies_match_softmax_q_over_tau():
+def test_boltzmann_frequencies_match_softmax_q_over_tau(kernel_path):
     p = boltzmann_by_hand()
     assert p.min() > 0.05 and p.max() < 0.6  # a policy worth testing: no action dominates
     n = 100_000
-    q = make_q([THETA_POLICY] * n)
+    q = make_q([THETA_POLICY] * n, path=kernel_path)
     phi = t([PHI_POLICY]).expand(n, 3)
     u = torch.rand(n, generator=torch.Generator().manual_seed(7), dtype=F64)
     actions = q.act(phi, u)
@@ -148,29 +150,29 @@ def test_boltzmann_frequencies_match_softmax_q_over_tau():
     assert np.all(np.abs(counts - n * p) <= 1), (counts, n * p)
 
 
-def test_inverse_cdf_picks_the_first_action_whose_cumulative_probability_exceeds_u():
+def test_inverse_cdf_picks_the_first_action_whose_cumulative_probability_exceeds_u(kernel_path):
     c = np.cumsum(boltzmann_by_hand())  # 4 actions
     eps = 1e-9
     us = [0.0, c[0] - eps, c[0] + eps, c[1] - eps, c[1] + eps, c[2] - eps, c[2] + eps,
           np.nextafter(1.0, 0.0)]
     expected = [0, 0, 1, 1, 2, 2, 3, 3]
-    q = make_q([THETA_POLICY] * len(us))
+    q = make_q([THETA_POLICY] * len(us), path=kernel_path)
     got = q.act(t([PHI_POLICY]).expand(len(us), 3), t(us))
     assert got.tolist() == expected
 
 
-def test_inverse_cdf_at_exact_boundaries():
+def test_inverse_cdf_at_exact_boundaries(kernel_path):
     # equal values: the cumulative probabilities are exactly 1/4, 1/2, 3/4, 1 in floats, and a
     # uniform equal to one of them is not below it, so it picks the next action
     us = [0.0, 0.25, 0.5, 0.75, np.nextafter(0.25, 0.0), np.nextafter(0.75, 0.0),
           np.nextafter(1.0, 0.0)]
-    q = make_q([[[0.0, 0.0]] * 4] * len(us))
+    q = make_q([[[0.0, 0.0]] * 4] * len(us), path=kernel_path)
     got = q.act(t([[0.5, 0.5]]).expand(len(us), 2), t(us))
     assert got.tolist() == [0, 1, 2, 3, 0, 2, 3]
 
 
-def test_a_runs_action_depends_only_on_its_own_uniform():
-    q = make_q([THETA_POLICY] * 3)
+def test_a_runs_action_depends_only_on_its_own_uniform(kernel_path):
+    q = make_q([THETA_POLICY] * 3, path=kernel_path)
     phi = t([PHI_POLICY]).expand(3, 3)
     a = q.act(phi, t([0.1, 0.5, 0.9]))
     b = q.act(phi, t([0.95, 0.5, 0.01]))
@@ -180,11 +182,26 @@ def test_a_runs_action_depends_only_on_its_own_uniform():
 # --- the planner: Alg. 1 lines 15-24, eqs. 6-7 ----------------------------------------------------
 
 def make_planner(runs=1, k=4, n_plan=1, th1=0.2, th2=0.3, gamma=GAMMA, alpha=ALPHA,
-                 order="sequential", queue=None) -> DynaMG:
+                 order="sequential", queue=None, path="torch") -> DynaMG:
     planner = DynaMG(runs, k, n_plan, th1, th2, gamma, alpha, order=order)
     if queue is not None:
         planner.queue.copy_(t(queue))
-    return planner
+    return helpers.on_path(path, planner)
+
+
+#: the planner's orders and paths: the compiled twin has the sequential order only
+ORDER_PATHS = [("sequential", "torch"), ("sequential", "compiled"), ("parallel", "torch")]
+
+
+def order_path(order, path):
+    """A parametrization over ``ORDER_PATHS``, skipped where ``path`` cannot run here."""
+    marks = []
+    if path == "compiled" and helpers.compiled_kernels() is None:
+        marks = [pytest.mark.skip(reason="no C compiler builds the kernels here")]
+    return pytest.param(order, path, id=f"{order}-{path}", marks=marks)
+
+
+ORDERS_ON_PATHS = [order_path(o, p) for o, p in ORDER_PATHS]
 
 
 def test_put_keeps_the_larger_priority():
@@ -195,12 +212,12 @@ def test_put_keeps_the_larger_priority():
                                   [[0.0, 0.6, 0.5, 0.0, 0.0], [0.2, 0.0, 0.0, 0.7, 0.1]])
 
 
-def test_put_features_queues_only_phi_above_th1_with_abs_delta_phi():
+def test_put_features_queues_only_phi_above_th1_with_abs_delta_phi(kernel_path):
     # run 0: phi[1] = th1 exactly is not queued (strictly greater); phi[2], phi[3] are, with
     # |delta phi|; the existing 0.7 at 0 (phi below th1) stays, 0.4 at 3 beats 0.15, 0.1 at 2
     # loses to 0.225. Run 1 is inactive, run 2 has delta = 0.
     planner = make_planner(runs=3, queue=[[0.7, 0.0, 0.1, 0.4], [0.0, 0.3, 0.0, 0.0],
-                                          [0.0, 0.0, 0.2, 0.0]])
+                                          [0.0, 0.0, 0.2, 0.0]], path=kernel_path)
     phi = t([[0.05, 0.2, 0.45, 0.3], [0.1, 0.1, 0.7, 0.1], [0.0, 0.0, 0.9, 0.1]])
     planner.put_features(phi, t([-0.5, 2.0, 0.0]), torch.tensor([True, False, True]))
     np.testing.assert_allclose(planner.queue.numpy(),
@@ -246,13 +263,14 @@ HAND_RESULT = {
 }
 
 
-@pytest.mark.parametrize("order", ["sequential", "parallel"])
-def test_one_pop_by_hand(order):
-    planner = make_planner(n_plan=1, alpha=ALPHA_HAND, order=order, queue=[QUEUE_HAND])
+@pytest.mark.parametrize("order, path", ORDERS_ON_PATHS)
+def test_one_pop_by_hand(order, path):
+    planner = make_planner(n_plan=1, alpha=ALPHA_HAND, order=order, queue=[QUEUE_HAND],
+                           path=path)
     theta = t([THETA_HAND])
     calls = []
 
-    def transition_matrix(transposed=False):
+    def transition_matrix(transposed=False, lazy=False):
         calls.append(transposed)
         F = t([F_HAND])
         return F.transpose(-1, -2).contiguous() if transposed else F
@@ -262,7 +280,7 @@ def test_one_pop_by_hand(order):
     np.testing.assert_allclose(theta[0].numpy(), expected_theta, rtol=0, atol=1e-12)
     np.testing.assert_allclose(planner.queue[0].numpy(), expected_queue, rtol=0, atol=1e-12)
     assert planner.updates.tolist() == [2]  # j = 1 and j = 2
-    assert calls == [False, True]  # F and its transpose, each asked for once
+    assert sorted(calls) == [False, True]  # F and its transpose, each asked for once
 
 
 def test_sequential_and_parallel_differ_noticeably_on_the_hand_example():
@@ -271,9 +289,10 @@ def test_sequential_and_parallel_differ_noticeably_on_the_hand_example():
     assert DynaMG(1, 4, 1, 0.2, 0.3, GAMMA, ALPHA).order is PlanOrder.sequential  # the default
 
 
-def test_a_predecessors_new_priority_replaces_a_smaller_one():
+def test_a_predecessors_new_priority_replaces_a_smaller_one(kernel_path):
     # j = 1's new priority beats an existing smaller one (the other half of the "larger" rule)
-    planner = make_planner(n_plan=1, alpha=ALPHA_HAND, queue=[[0.9, 0.3, 0.1, 0.8]])
+    planner = make_planner(n_plan=1, alpha=ALPHA_HAND, queue=[[0.9, 0.3, 0.1, 0.8]],
+                           path=kernel_path)
     theta = t([THETA_HAND])
     planner.plan(theta, fixed_transition_matrix(t([F_HAND])), t([B_HAND]), torch.tensor([True]))
     assert float(planner.queue[0, 1]) == pytest.approx(0.476, abs=1e-12)
@@ -321,11 +340,11 @@ def random_problem(seed, runs, n_actions=3, k=7, queued=3):
     return theta, F, b, queue
 
 
-@pytest.mark.parametrize("order", ["sequential", "parallel"])
+@pytest.mark.parametrize("order, path", ORDERS_ON_PATHS)
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_n_plan_pops_match_alg_1_by_hand(order, seed):
+def test_n_plan_pops_match_alg_1_by_hand(order, path, seed):
     theta, F, b, queue = random_problem(seed, runs=1)
-    planner = make_planner(k=7, n_plan=5, order=order, queue=queue)
+    planner = make_planner(k=7, n_plan=5, order=order, queue=queue, path=path)
     th = t(theta)
     planner.plan(th, fixed_transition_matrix(t(F)), t(b), torch.tensor([True]))
     want_theta, want_queue, popped, updates = plan_by_hand(
@@ -346,9 +365,9 @@ def test_the_two_orders_differ_over_several_pops():
     assert np.abs(np.array(seq) - np.array(par)).max() > 1e-3
 
 
-def test_n_plan_pops_in_priority_order():
+def test_n_plan_pops_in_priority_order(kernel_path):
     # no predecessors anywhere (F = 0): each pop only removes the highest-priority feature
-    planner = make_planner(k=5, n_plan=3, queue=[[0.3, 0.9, 0.5, 0.7, 0.1]])
+    planner = make_planner(k=5, n_plan=3, queue=[[0.3, 0.9, 0.5, 0.7, 0.1]], path=kernel_path)
     theta = t([[[0.1] * 5, [0.2] * 5]])
     before = theta.clone()
     zero = fixed_transition_matrix(torch.zeros(1, 2, 5, 5, dtype=F64))
@@ -356,17 +375,17 @@ def test_n_plan_pops_in_priority_order():
     np.testing.assert_array_equal(planner.queue.numpy(), [[0.3, 0.0, 0.0, 0.0, 0.1]])
     assert torch.equal(theta, before) and planner.updates.tolist() == [0]
     # fewer entries than n_plan: the queue empties and planning stops
-    planner = make_planner(k=5, n_plan=5, queue=[[0.0, 0.2, 0.0, 0.4, 0.0]])
+    planner = make_planner(k=5, n_plan=5, queue=[[0.0, 0.2, 0.0, 0.4, 0.0]], path=kernel_path)
     zero = fixed_transition_matrix(torch.zeros(1, 2, 5, 5, dtype=F64))
     planner.plan(theta, zero, t([[[0.0] * 5] * 2]), torch.tensor([True]))
     assert not planner.queue.any()
 
 
-def test_pops_follow_priority_through_requeued_predecessors():
+def test_pops_follow_priority_through_requeued_predecessors(kernel_path):
     # after the first pop the queue is (0, 0.5, 0.57384, 0.8): 3 comes next (it has no
     # predecessors but itself), then 2, re-queued by the first pop, ahead of 1
     theta, F, b = [THETA_HAND], [F_HAND], [B_HAND]
-    planner = make_planner(n_plan=3, alpha=ALPHA_HAND, queue=[QUEUE_HAND])
+    planner = make_planner(n_plan=3, alpha=ALPHA_HAND, queue=[QUEUE_HAND], path=kernel_path)
     th = t(theta)
     planner.plan(th, fixed_transition_matrix(t(F)), t(b), torch.tensor([True]))
     want_theta, want_queue, popped, _ = plan_by_hand(THETA_HAND, F_HAND, B_HAND, QUEUE_HAND, 3,
@@ -376,11 +395,11 @@ def test_pops_follow_priority_through_requeued_predecessors():
     np.testing.assert_allclose(planner.queue[0].numpy(), want_queue, rtol=0, atol=1e-12)
 
 
-def test_an_empty_queue_plans_nothing_and_never_asks_for_the_transition_matrix():
-    def transition_matrix(transposed=False):
+def test_an_empty_queue_plans_nothing_and_never_asks_for_the_transition_matrix(kernel_path):
+    def transition_matrix(transposed=False, lazy=False):
         raise AssertionError("the transition matrix was asked for with nothing to pop")
 
-    planner = make_planner(runs=2, n_plan=5)
+    planner = make_planner(runs=2, n_plan=5, path=kernel_path)
     theta = t([THETA_HAND, THETA_HAND])
     before = theta.clone()
     planner.plan(theta, transition_matrix, t([B_HAND, B_HAND]), torch.tensor([True, True]))
@@ -391,19 +410,22 @@ def test_an_empty_queue_plans_nothing_and_never_asks_for_the_transition_matrix()
     assert torch.equal(theta, before) and float(planner.queue[1, 2]) == 0.5
 
 
-def test_n_plan_zero_plans_nothing():
-    planner = make_planner(n_plan=0, queue=[QUEUE_HAND])
+def test_n_plan_zero_plans_nothing(kernel_path):
+    planner = make_planner(n_plan=0, queue=[QUEUE_HAND], path=kernel_path)
     theta = t([THETA_HAND])
-    planner.plan(theta, lambda transposed=False: pytest.fail("asked for F"), t([B_HAND]),
-                 torch.tensor([True]))
+    # the torch path never asks for F; the compiled one looks at the queue, not at n_plan,
+    # before it asks (a learn never gets here: with n_plan = 0 the agent does not plan)
+    matrix = (lambda transposed=False, lazy=False: pytest.fail("asked for F")) \
+        if kernel_path == "torch" else fixed_transition_matrix(t([F_HAND]))
+    planner.plan(theta, matrix, t([B_HAND]), torch.tensor([True]))
     assert torch.equal(theta, t([THETA_HAND]))
     np.testing.assert_array_equal(planner.queue[0].numpy(), QUEUE_HAND)
 
 
-@pytest.mark.parametrize("order", ["sequential", "parallel"])
-def test_inactive_runs_do_not_plan(order):
+@pytest.mark.parametrize("order, path", ORDERS_ON_PATHS)
+def test_inactive_runs_do_not_plan(order, path):
     theta, F, b, queue = random_problem(3, runs=2)
-    planner = make_planner(runs=2, k=7, n_plan=5, order=order, queue=queue)
+    planner = make_planner(runs=2, k=7, n_plan=5, order=order, queue=queue, path=path)
     th = t(theta)
     planner.plan(th, fixed_transition_matrix(t(F)), t(b), torch.tensor([True, False]))
     np.testing.assert_array_equal(th[1].numpy(), theta[1])
@@ -416,15 +438,16 @@ def test_inactive_runs_do_not_plan(order):
     np.testing.assert_allclose(planner.queue[0].numpy(), want_queue, rtol=0, atol=1e-13)
 
 
-@pytest.mark.parametrize("order", ["sequential", "parallel"])
-def test_a_batch_of_three_planners_equals_three_single_ones(order):
+@pytest.mark.parametrize("order, path", ORDERS_ON_PATHS)
+def test_a_batch_of_three_planners_equals_three_single_ones(order, path):
     theta, F, b, queue = random_problem(4, runs=3)
     queue[1] = 0.0  # one run with nothing to pop, beside two that plan
-    batched = make_planner(runs=3, k=7, n_plan=5, order=order, queue=queue)
+    batched = make_planner(runs=3, k=7, n_plan=5, order=order, queue=queue, path=path)
     th = t(theta)
     batched.plan(th, fixed_transition_matrix(t(F)), t(b), torch.ones(3, dtype=torch.bool))
     for r in range(3):
-        single = make_planner(runs=1, k=7, n_plan=5, order=order, queue=queue[r:r + 1])
+        single = make_planner(runs=1, k=7, n_plan=5, order=order, queue=queue[r:r + 1],
+                              path=path)
         th_r = t(theta[r:r + 1])
         single.plan(th_r, fixed_transition_matrix(t(F[r:r + 1])), t(b[r:r + 1]),
                     torch.ones(1, dtype=torch.bool))
@@ -432,6 +455,8 @@ def test_a_batch_of_three_planners_equals_three_single_ones(order):
         torch.testing.assert_close(batched.queue[r], single.queue[0], rtol=0, atol=1e-14)
         assert int(batched.updates[r]) == int(single.updates[0])
     assert int(batched.updates[1]) == 0 and int(batched.updates[0]) > 0
+    np.testing.assert_array_equal(th[1].numpy(), theta[1])  # the empty run is left as it was
+    np.testing.assert_array_equal(batched.queue[1].numpy(), queue[1])
 
 
 def test_bad_planner_values_are_refused():
@@ -447,15 +472,18 @@ def test_bad_planner_values_are_refused():
 
 # --- the real step: Alg. 1 lines 9-24 ------------------------------------------------------------
 
-def small_agent(runs=2, plan=True):
+def small_agent(runs=2, plan=True, path="torch"):
     features = NGnet.from_centres([[-1.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], 0.25,
                                   runs=runs)
     q = LinearQ(runs, 2, 4, ALPHA, GAMMA, TAU)
     if not plan:
-        return DynaAgent(q), features
+        return helpers.on_path(path, DynaAgent(q)), features
     model = SimpleDynamics(features, 2, ALPHA)
     reward = RewardModel(features, 2, ALPHA)
-    return DynaAgent(q, model, reward, DynaMG(runs, 4, 5, 0.2, 0.3, GAMMA, ALPHA)), features
+    agent = DynaAgent(q, model, reward, DynaMG(runs, 4, 5, 0.2, 0.3, GAMMA, ALPHA))
+    helpers.on_path(path, agent)
+    assert agent.fused() is (path == "compiled")  # every part compiled: the learn is one call
+    return agent, features
 
 
 def transition(features, x, action, reward, x_next, terminated, active):
@@ -466,8 +494,8 @@ def transition(features, x, action, reward, x_next, terminated, active):
                       x_next=x_next, phi_next=target, active=torch.tensor(active))
 
 
-def test_learn_is_q0_then_models_then_queue_then_plan():
-    agent, features = small_agent()
+def test_learn_is_q0_then_models_then_queue_then_plan(kernel_path):
+    agent, features = small_agent(path=kernel_path)
     g = torch.Generator().manual_seed(1)
     agent.q.theta.copy_(torch.randn(2, 2, 4, generator=g, dtype=F64) * 0.3)
     agent.model.F.copy_(torch.rand(2, 2, 4, 4, generator=g, dtype=F64))
@@ -492,8 +520,8 @@ def test_learn_is_q0_then_models_then_queue_then_plan():
     assert int(agent.planner.updates.sum()) > 0  # the example does plan
 
 
-def test_without_a_planner_learn_is_q0():
-    agent, features = small_agent(plan=False)
+def test_without_a_planner_learn_is_q0(kernel_path):
+    agent, features = small_agent(plan=False, path=kernel_path)
     tr = transition(features, [[-0.9, 0.1], [0.1, 0.9]], [1, 0], [-0.003, 1.0],
                     [[-0.6, 0.1], [0.2, 0.7]], [False, False], [True, True])
     q = copy.deepcopy(agent.q)
@@ -504,9 +532,9 @@ def test_without_a_planner_learn_is_q0():
     assert not agent.plans
 
 
-def test_a_step_with_nothing_queued_never_computes_a_transition_matrix():
+def test_a_step_with_nothing_queued_never_computes_a_transition_matrix(kernel_path):
     # theta = 0, b = 0 and reward 0: delta = 0, so nothing enters the queue (priority 0)
-    agent, features = small_agent()
+    agent, features = small_agent(path=kernel_path)
     tr = transition(features, [[-0.9, 0.1], [0.1, 0.9]], [1, 0], [0.0, 0.0],
                     [[-0.6, 0.1], [0.2, 0.7]], [False, False], [True, True])
     agent.learn(tr)

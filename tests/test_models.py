@@ -1,9 +1,12 @@
-"""Dynamics and reward models against steps worked out by hand on 2-unit examples."""
+"""Dynamics and reward models against steps worked out by hand on 2-unit examples, each on
+both paths (``kernel_path``: the torch definition and the compiled twins; the autograd rule
+has no twin, and stays on torch)."""
 
 from __future__ import annotations
 
 import math
 
+import helpers
 import numpy as np
 import pytest
 import torch
@@ -66,13 +69,16 @@ def transition(step: int, runs: int, n_actions: int, active=None, terminal=()) -
 
 
 RUNS_ACTIONS = [(1, 1), (1, 2), (2, 1), (2, 2)]
+#: each kind on each path it has
+KINDS_ON_PATHS = [*[(k, p) for k in ("simple", "two_step", "reward")
+                    for p in ("torch", "compiled")], ("autograd", "torch")]
 
 
 # --- Simple: F_a += alpha (phi' - F_a phi) phi^T ------------------------------------------------
 
 @pytest.mark.parametrize("runs, n_actions", RUNS_ACTIONS)
-def test_simple_update_matches_hand(runs, n_actions):
-    model = SimpleDynamics(basis(runs), n_actions, ALPHA)
+def test_simple_update_matches_hand(runs, n_actions, kernel_path):
+    model = helpers.on_path(kernel_path, SimpleDynamics(basis(runs), n_actions, ALPHA))
     F = np.zeros((runs, n_actions, 2, 2))
     for step in range(3):
         s = STEPS[step]
@@ -88,8 +94,8 @@ def test_simple_update_matches_hand(runs, n_actions):
 # --- reward: b_a += alpha (R - b_a . phi) phi -----------------------------------------------------
 
 @pytest.mark.parametrize("runs, n_actions", RUNS_ACTIONS)
-def test_reward_update_matches_hand(runs, n_actions):
-    model = RewardModel(basis(runs), n_actions, ALPHA)
+def test_reward_update_matches_hand(runs, n_actions, kernel_path):
+    model = helpers.on_path(kernel_path, RewardModel(basis(runs), n_actions, ALPHA))
     b = np.zeros((runs, n_actions, 2))
     for step in range(3):
         s = STEPS[step]
@@ -120,8 +126,9 @@ def alg2_hand(dF, W, d, x, x_next, phi_next, run):
 
 @pytest.mark.parametrize("terminal", [(), (0,)], ids=["bootstrap", "terminal"])
 @pytest.mark.parametrize("runs, n_actions", RUNS_ACTIONS)
-def test_mixfs_two_step_matches_alg2_by_hand(runs, n_actions, terminal):
-    model = MixFS(basis(runs), n_actions, ALPHA, update_rule="two_step")
+def test_mixfs_two_step_matches_alg2_by_hand(runs, n_actions, terminal, kernel_path):
+    model = helpers.on_path(kernel_path,
+                            MixFS(basis(runs), n_actions, ALPHA, update_rule="two_step"))
     dF = np.zeros((runs, n_actions, 2, 2))
     W = np.zeros((runs, n_actions, 2))  # D = 1: W_a is 1 x K, kept as a K-vector here
     d = np.zeros((runs, n_actions))
@@ -157,11 +164,11 @@ def test_mixfs_predict_is_eq_10():
         np.testing.assert_allclose(pred[r].numpy(), expected, rtol=1e-12)
 
 
-@pytest.mark.parametrize("kind", ["simple", "two_step", "autograd", "reward"])
-def test_the_step_size_keeps_float64(kind):
+@pytest.mark.parametrize("kind, path", KINDS_ON_PATHS)
+def test_the_step_size_keeps_float64(kind, path):
     # one step from zero with phi = e_0, phi' = e_1, x' - x = 1, R = 1: every changed entry is
     # alpha times an exact 1 (or exactly computable), so float64 must give 0.1 to the last bit
-    model = make_model(kind, runs=1, n_actions=1)
+    model = make_model(kind, runs=1, n_actions=1, path=path)
     tr = Transition(x=torch.zeros(1, 1, dtype=F64), phi=torch.tensor([[1.0, 0.0]], dtype=F64),
                     action=torch.zeros(1, dtype=torch.long), reward=torch.ones(1, dtype=F64),
                     x_next=torch.ones(1, 1, dtype=F64),
@@ -183,12 +190,17 @@ def test_the_step_size_keeps_float64(kind):
 
 # --- every model: inactive runs and untaken actions stay unchanged ------------------------------
 
-def make_model(kind: str, runs: int, n_actions: int):
+def make_model(kind: str, runs: int, n_actions: int, path: str = "torch"):
+    """A model of ``kind`` on ``path`` (the autograd rule has the torch path only)."""
+    if path == "compiled" and helpers.compiled_kernels() is None:
+        pytest.skip("no C compiler builds the kernels here")
     if kind == "simple":
-        return SimpleDynamics(basis(runs), n_actions, ALPHA)
-    if kind == "reward":
-        return RewardModel(basis(runs), n_actions, ALPHA)
-    return MixFS(basis(runs), n_actions, ALPHA, update_rule=kind)
+        model = SimpleDynamics(basis(runs), n_actions, ALPHA)
+    elif kind == "reward":
+        model = RewardModel(basis(runs), n_actions, ALPHA)
+    else:
+        model = MixFS(basis(runs), n_actions, ALPHA, update_rule=kind)
+    return helpers.on_path(path, model)
 
 
 def parameters(model) -> dict[str, torch.Tensor]:
@@ -199,9 +211,9 @@ def parameters(model) -> dict[str, torch.Tensor]:
 KINDS = ["simple", "two_step", "autograd", "reward"]
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_inactive_runs_stay_unchanged(kind):
-    model = make_model(kind, runs=2, n_actions=2)
+@pytest.mark.parametrize("kind, path", KINDS_ON_PATHS)
+def test_inactive_runs_stay_unchanged(kind, path):
+    model = make_model(kind, runs=2, n_actions=2, path=path)
     model.update(transition(0, 2, 2))
     before = parameters(model)
     model.update(transition(1, 2, 2, active=[True, False]))
@@ -211,9 +223,9 @@ def test_inactive_runs_stay_unchanged(kind):
     assert any(not torch.equal(after[n][0], before[n][0]) for n in before)
 
 
-@pytest.mark.parametrize("kind", KINDS)
-def test_only_the_taken_action_changes(kind):
-    model = make_model(kind, runs=2, n_actions=3)
+@pytest.mark.parametrize("kind, path", KINDS_ON_PATHS)
+def test_only_the_taken_action_changes(kind, path):
+    model = make_model(kind, runs=2, n_actions=3, path=path)
     tr = transition(0, 2, 3)
     tr.action = torch.tensor([1, 2])
     before = parameters(model)
@@ -337,7 +349,7 @@ def phi3(x: float) -> np.ndarray:
 
 
 @pytest.mark.parametrize("constrain", [False, True])
-def test_mixfs_transition_matrix_by_hand(constrain):
+def test_mixfs_transition_matrix_by_hand(constrain, kernel_path):
     """``F[j, i] = dF[j, i] + phi(mu_i + W[:, i] + d)[j]`` (eq. 9), with dF chosen so that the
     raw matrix is RAW."""
     centres, variances = THREE
@@ -346,15 +358,20 @@ def test_mixfs_transition_matrix_by_hand(constrain):
     dF = RAW - phi_part
     net = NGnet(torch.tensor([[[m] for m in centres]], dtype=F64),
                 torch.tensor([[[[v]] for v in variances]], dtype=F64))
-    model = MixFS(net, 1, ALPHA, constrain=constrain)
+    model = helpers.on_path(kernel_path, MixFS(net, 1, ALPHA, constrain=constrain))
     model.dF[0, 0] = torch.tensor(dF)
     model.W[0, 0, 0] = torch.tensor(W)
     model.d[0, 0, 0] = d
+    # every action at once (the compiled refresh on that path), then the one action
+    expected = CONSTRAINED if constrain else RAW
+    np.testing.assert_allclose(model.transition_matrix()[0, 0].numpy(), expected,
+                               rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(model.transition_matrix(transposed=True)[0, 0].numpy(),
+                               expected.T, rtol=1e-12, atol=1e-15)
+    model.forget_cache()
     F = model.transition_matrix(0)
     assert F.shape == (1, 3, 3)
-    np.testing.assert_allclose(F[0].numpy(), CONSTRAINED if constrain else RAW,
-                               rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(model.transition_matrix()[0, 0].numpy(), F[0].numpy(), rtol=0)
+    np.testing.assert_allclose(F[0].numpy(), expected, rtol=1e-12, atol=1e-15)
 
 
 def predicted_columns(model, centres: torch.Tensor, action: int) -> torch.Tensor:
@@ -369,7 +386,7 @@ def predicted_columns(model, centres: torch.Tensor, action: int) -> torch.Tensor
 
 
 @pytest.mark.parametrize("kind", ["two_step", "simple_constrained"])
-def test_transition_matrix_columns_are_predictions_then_constrained(kind):
+def test_transition_matrix_columns_are_predictions_then_constrained(kind, kernel_path):
     rng = np.random.default_rng(3)
     runs, n_actions, k, dim = 2, 2, 4, 2
     centres = torch.tensor(rng.uniform(-1, 1, size=(runs, k, dim)))
@@ -384,6 +401,7 @@ def test_transition_matrix_columns_are_predictions_then_constrained(kind):
         model.dF.copy_(torch.tensor(rng.normal(scale=0.8, size=model.dF.shape)))
         model.W.copy_(torch.tensor(rng.normal(scale=0.5, size=model.W.shape)))
         model.d.copy_(torch.tensor(rng.normal(scale=0.3, size=model.d.shape)))
+    helpers.on_path(kernel_path, model)
     F = model.transition_matrix()
     assert F.shape == (runs, n_actions, k, k)
     raw_seen = []
@@ -400,9 +418,11 @@ def test_transition_matrix_columns_are_predictions_then_constrained(kind):
     assert F.sum(dim=-2).max() <= 1 + 1e-12
 
 
-@pytest.mark.parametrize("kind", ["simple", "two_step", "autograd"])
-def test_transition_matrix_is_recomputed_only_where_parameters_changed(kind):
-    model = make_model(kind, runs=2, n_actions=2)
+@pytest.mark.parametrize("kind, path", [
+    *[(k, p) for k in ("simple", "two_step") for p in ("torch", "compiled")],
+    ("autograd", "torch")])
+def test_transition_matrix_is_recomputed_only_where_parameters_changed(kind, path):
+    model = make_model(kind, runs=2, n_actions=2, path=path)
     first = model.transition_matrix().clone()
     assert model.recomputed.tolist() == [[1, 1], [1, 1]]
     model.transition_matrix()
@@ -434,19 +454,21 @@ def test_transition_matrix_is_recomputed_only_where_parameters_changed(kind):
     assert model.recomputed.tolist() == [[1, 2], [3, 1]]
 
 
-def test_simple_transition_matrix_is_F_as_learned():
-    model = SimpleDynamics(basis(2), 2, ALPHA)
+def test_simple_transition_matrix_is_F_as_learned(kernel_path):
+    model = helpers.on_path(kernel_path, SimpleDynamics(basis(2), 2, ALPHA))
     F0 = torch.tensor([[-0.4, 1.7], [0.9, 0.8]], dtype=F64)  # negative, > 1, a column sum > 1
     model.F[0, 1] = F0
     torch.testing.assert_close(model.transition_matrix(1)[0], F0, rtol=0, atol=0)
     for step in range(3):
         model.update(transition(step, 2, 2))
         torch.testing.assert_close(model.transition_matrix(), model.F, rtol=0, atol=0)
-    constrained = SimpleDynamics(basis(1), 1, ALPHA, constrain=True)
+    constrained = helpers.on_path(kernel_path, SimpleDynamics(basis(1), 1, ALPHA, constrain=True))
     constrained.F[0, 0] = F0
     expected = constrain_hand(F0.numpy())
     np.testing.assert_allclose(expected, [[0.0, 1 / 1.8], [0.9, 0.8 / 1.8]], rtol=1e-15)
-    np.testing.assert_allclose(constrained.transition_matrix(0)[0].numpy(), expected, rtol=1e-15)
+    np.testing.assert_allclose(constrained.transition_matrix()[0, 0].numpy(), expected, rtol=1e-15)
+    np.testing.assert_allclose(constrained.transition_matrix(transposed=True)[0, 0].numpy(),
+                               expected.T, rtol=1e-15)
 
 
 # --- reward sources (section 5.3, eqs. 13-14) -----------------------------------------------------
@@ -525,8 +547,8 @@ def test_the_cache_is_not_saved_and_is_rebuilt_after_loading(kind):
     assert torch.equal(F_t, F.transpose(-1, -2))
 
 
-def test_simple_keeps_its_transpose_in_step_bit_for_bit():
-    model = SimpleDynamics(basis(2), 2, ALPHA)
+def test_simple_keeps_its_transpose_in_step_bit_for_bit(kernel_path):
+    model = helpers.on_path(kernel_path, SimpleDynamics(basis(2), 2, ALPHA))
     g = torch.Generator().manual_seed(3)
     model.F.copy_(torch.randn(2, 2, 2, 2, generator=g, dtype=F64))  # before any planning
     assert torch.equal(model.transition_matrix(transposed=True), model.F.transpose(-1, -2))

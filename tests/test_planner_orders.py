@@ -8,6 +8,7 @@ the library.
 
 from __future__ import annotations
 
+import helpers
 import numpy as np
 import pytest
 import torch
@@ -25,10 +26,11 @@ def t(values) -> torch.Tensor:
     return torch.tensor(values, dtype=F64)
 
 
-def plan(order, theta, F, b, queue, active, n_plan=5, alpha=ALPHA):
-    """``plan`` on copies; returns theta, the queue and the updates per run."""
+def plan(order, theta, F, b, queue, active, n_plan=5, alpha=ALPHA, path="torch"):
+    """``plan`` on copies, on ``path`` (the compiled twin has the sequential order only);
+    returns theta, the queue and the updates per run."""
     runs, k = np.shape(queue)
-    planner = DynaMG(runs, k, n_plan, TH1, TH2, GAMMA, alpha, order=order)
+    planner = helpers.on_path(path, DynaMG(runs, k, n_plan, TH1, TH2, GAMMA, alpha, order=order))
     planner.queue.copy_(t(queue))
     theta = t(theta)
     planner.plan(theta, fixed_transition_matrix(t(F)), t(b), torch.tensor(active))
@@ -87,11 +89,20 @@ PARALLEL = ([[[0.3815, -0.2, 0.3], [0.1, 0.4, 0.0485]],
             [[0.1422, 0.0, 0.6485], [0.7596, 0.3, 0.0]])
 HAND = {"reference": IN_ORDER, "sequential": IN_ORDER, "parallel": PARALLEL}
 
+_NO_KERNELS = pytest.mark.skipif(helpers.compiled_kernels() is None,
+                                 reason="no C compiler builds the kernels here")
+#: every order on the torch path, and the sequential one on the compiled path too
+ORDERS_ON_PATHS = [pytest.param("reference", "torch", id="reference-torch"),
+                   pytest.param("sequential", "torch", id="sequential-torch"),
+                   pytest.param("sequential", "compiled", id="sequential-compiled",
+                                marks=_NO_KERNELS),
+                   pytest.param("parallel", "torch", id="parallel-torch")]
 
-@pytest.mark.parametrize("order", ["reference", "sequential", "parallel"])
-def test_one_pop_per_run_by_hand(order):
+
+@pytest.mark.parametrize("order, path", ORDERS_ON_PATHS)
+def test_one_pop_per_run_by_hand(order, path):
     theta, queue, updates = plan(order, THETA_HAND, F_HAND, B_HAND, QUEUE_HAND, [True, True],
-                                 n_plan=1, alpha=ALPHA_HAND)
+                                 n_plan=1, alpha=ALPHA_HAND, path=path)
     want_theta, want_queue = HAND[order]
     np.testing.assert_allclose(theta, want_theta, rtol=0, atol=1e-12)
     np.testing.assert_allclose(queue, want_queue, rtol=0, atol=1e-12)
@@ -107,9 +118,10 @@ def test_parallel_differs_from_reference_where_the_order_matters():
     assert np.abs(ref[1] - par[1]).max() > 0.01
 
 
-def test_reference_leaves_an_inactive_run_as_it_was():
-    theta, queue, updates = plan("reference", THETA_HAND, F_HAND, B_HAND, QUEUE_HAND,
-                                 [True, False], n_plan=1, alpha=ALPHA_HAND)
+@pytest.mark.parametrize("order, path", [p for p in ORDERS_ON_PATHS if p.values[0] != "parallel"])
+def test_an_inactive_run_is_left_as_it_was(order, path):
+    theta, queue, updates = plan(order, THETA_HAND, F_HAND, B_HAND, QUEUE_HAND,
+                                 [True, False], n_plan=1, alpha=ALPHA_HAND, path=path)
     np.testing.assert_array_equal(theta[1], THETA_HAND[1])
     np.testing.assert_array_equal(queue[1], QUEUE_HAND[1])
     np.testing.assert_allclose(theta[0], IN_ORDER[0][0], rtol=0, atol=1e-12)
@@ -140,13 +152,15 @@ CASES = [
 ]
 
 
+@pytest.mark.parametrize("path", [pytest.param("torch"),
+                                  pytest.param("compiled", marks=_NO_KERNELS)])
 @pytest.mark.parametrize("seed, k, active, empty", CASES)
-def test_reference_and_sequential_agree_on_random_problems(seed, k, active, empty):
+def test_reference_and_sequential_agree_on_random_problems(seed, k, active, empty, path):
     theta, F, b, queue = random_problem(seed, k)
     if empty is not None:
         queue[empty] = 0.0
     ref = plan("reference", theta, F, b, queue, active)
-    seq = plan("sequential", theta, F, b, queue, active)
+    seq = plan("sequential", theta, F, b, queue, active, path=path)
     np.testing.assert_allclose(ref[0], seq[0], rtol=RTOL, atol=ATOL)
     np.testing.assert_allclose(ref[1], seq[1], rtol=RTOL, atol=ATOL)
     assert ref[2] == seq[2]

@@ -14,10 +14,11 @@ from mixfs_torch.rules import check_args
 
 def fixed_transition_matrix(F: torch.Tensor) -> Callable[..., torch.Tensor]:
     """Fixed matrices ``F [R, A, K, K]`` in the form ``DynaMG.plan`` asks for them, like a
-    model's ``transition_matrix(transposed=False)`` method (for planning on a given model)."""
+    model's ``transition_matrix(transposed=False, lazy=False)`` method (for planning on a given
+    model; ``lazy``, which the compiled planner passes, changes nothing: ``F`` is at hand)."""
     F_t = F.transpose(-1, -2).contiguous()
 
-    def transition_matrix(transposed: bool = False) -> torch.Tensor:
+    def transition_matrix(transposed: bool = False, lazy: bool = False) -> torch.Tensor:
         return F_t if transposed else F
 
     return transition_matrix

@@ -68,12 +68,15 @@ def test_q0_step_by_hand_one_run(kernel_path):
     np.testing.assert_allclose(q.theta[0].numpy(), expected, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("case", [
+Q0_CASES = [
     # (theta per run, action per run, reward per run, phi' per run)
     ([THETA_A, THETA_B], [1, 0], [-0.003, 0.997], [PHI_NEXT, ZERO]),  # bootstrapped, terminal
     ([THETA_B, THETA_A], [0, 1], [-0.503, -0.003], [PHI_NEXT, PHI_NEXT]),  # max Q(phi') < 0
     ([THETA_B, THETA_B], [1, 1], [-0.503, -0.503], [ZERO, PHI_NEXT]),  # terminal vs bootstrapped
-])
+]
+
+
+@pytest.mark.parametrize("case", Q0_CASES)
 def test_q0_step_by_hand_two_runs(case, kernel_path):
     theta, actions, rewards, phi_next = case
     q = make_q(theta, path=kernel_path)

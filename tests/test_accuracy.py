@@ -247,15 +247,14 @@ def test_cuda_without_a_gpu_fails_before_any_work(compose_cfg, tmp_path):
     assert not out.exists()
 
 
-def test_a_negative_seed_trains_or_is_refused_by_name(compose_cfg, tmp_path):
+def test_a_negative_seed_is_refused_by_name_before_any_work(compose_cfg, tmp_path):
+    # a seed is an integer >= 0 (the schema's rule); 0 is the smallest that trains
     out = tmp_path / "job"
-    try:
-        metrics = train(compose_cfg("seed=-1"), output_dir=out)
-    except ConfigError as err:
-        assert "'seed'" in str(err)
-        assert not out.exists()
-    else:
-        assert np.all(np.isfinite(metrics["rms_runs"]))
+    with pytest.raises(ConfigError, match=r"'seed' = -1 is not allowed: an integer >= 0"):
+        train(compose_cfg("seed=-1"), output_dir=out)
+    assert not out.exists()
+    metrics = train(compose_cfg("seed=0"), output_dir=out)
+    assert np.all(np.isfinite(metrics["rms_runs"])) and out.exists()
 
 
 def test_an_unknown_model_is_refused_by_hydra(compose_cfg):

@@ -31,10 +31,6 @@ STATE_TOL = 1e-12
 PUMP = np.array([0.0, 0.4, 0.7, 0.9, 1.0])
 RUNS = len(PUMP)
 
-#: the rollout gives every new episode the feature vector of the job's first start
-#: (``Rollout._phi_start``): right for a task with one start state (the maze), wrong for
-#: Mountain Car's random starts; a loaded rollout also computes it from a later start than the
-#: original did, so a resumed job parts from the uninterrupted one at its next episode
 def gymnasium_copies(task: BatchedMountainCar) -> list[gymnasium.Env]:
     """One ``MountainCar-v0`` per run, each put at the twin's start."""
     envs = [gymnasium.make("MountainCar-v0") for _ in range(task.runs)]
@@ -225,10 +221,20 @@ def mountain_car(*overrides: str, runs: int = 2, episodes: int = 5):
 
 
 def test_every_episode_starts_from_its_own_features():
+    # Mountain Car's starts are random, so each new episode's features are those of its own
+    # start, not the first start's (which only a task with one start state, the maze, keeps:
+    # it says ``fixed_start``); a resumed job therefore equals the uninterrupted one
+    # (``test_a_mountain_car_rollout_resumes_bit_for_bit``)
     rollout = helpers.rollout(mountain_car())
+    first, restarts = rollout.phi.clone(), 0
     while not rollout.finished:
-        if rollout.step().any():
+        done = rollout.step()
+        if done.any():
             assert torch.equal(rollout.phi, rollout.features(rollout.x))
+            restarted = done & rollout.active
+            restarts += int(restarted.sum())
+            assert not (rollout.phi[restarted] == first[restarted]).all(dim=1).any()
+    assert restarts >= 4
 
 
 def test_a_mountain_car_rollout_resumes_bit_for_bit(tmp_path):

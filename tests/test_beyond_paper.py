@@ -39,9 +39,10 @@ def one_run(x, x_next, action=0, active=True) -> Transition:
 
 # --- MixFS3 -------------------------------------------------------------------------------------
 
-def test_mixfs3_two_step_by_hand():
+def test_mixfs3_two_step_by_hand(kernel_path):
     alpha, a_rate = 0.5, 0.3
-    model = MixFS3(NGnet.from_centres([[m] for m in MUS], VAR), 1, alpha, a_rate=a_rate)
+    model = helpers.on_path(kernel_path, MixFS3(NGnet.from_centres([[m] for m in MUS], VAR), 1,
+                                                alpha, a_rate=a_rate))
     dF, W, d, A = np.zeros((2, 2)), np.zeros((1, 2)), np.zeros(1), np.zeros((1, 1))
     for x, x_next in ((0.4, 0.9), (-0.2, 0.5), (0.7, -0.3)):
         model.update(one_run(x, x_next))
@@ -57,6 +58,12 @@ def test_mixfs3_two_step_by_hand():
     for name, hand in (("dF", dF), ("W", W), ("d", d), ("A", A)):
         np.testing.assert_allclose(getattr(model, name)[0, 0].numpy(), hand, rtol=1e-12,
                                    atol=1e-15, err_msg=name)
+    # the transition matrix's columns (eq. 9): dF_a e_i + phi(mu_i + A_a mu_i + W_a e_i + d_a)
+    columns = np.stack([dF[:, i] + phi_hand(float((MUS[i] + A @ [MUS[i]] + W[:, i] + d)[0]))
+                        for i in range(2)], axis=1)
+    np.testing.assert_allclose(model.transition_matrix()[0, 0].numpy(),
+                               np.clip(columns, 0, 1) / np.maximum(np.clip(columns, 0, 1).sum(0),
+                                                                   1), rtol=1e-12, atol=1e-15)
     # the prediction is eq. (10) with the linear state term
     x = 0.1
     expected = dF @ phi_hand(x) + phi_hand(float((x + A @ [x] + W @ phi_hand(x) + d)[0]))
@@ -156,7 +163,7 @@ def test_mixfs3_learns_a_at_a_rate_times_alpha_in_the_autograd_rule():
 
 # --- Dyna-Random -------------------------------------------------------------------------------
 
-def test_one_random_backup_by_hand():
+def test_one_random_backup_by_hand(kernel_path):
     # K = 4, A = 2, one run, n_plan = 1; the draw is the first number of the run's planner stream
     gamma, alpha = 0.9, 0.5
     F = np.array([[[0.1, 0.0, 0.2, 0.3], [0.5, 0.1, 0.0, 0.2], [0.3, 0.6, 0.1, 0.0],
@@ -165,7 +172,7 @@ def test_one_random_backup_by_hand():
                    [0.1, 0.2, 0.1, 0.3]]])  # F[a, i, j]: from j to i
     theta = np.array([[0.2, -0.1, 0.4, 0.3], [0.5, 0.1, -0.2, 0.6]])
     b = np.array([[0.0, 0.1, 0.2, 0.0], [0.3, 0.0, 0.1, 0.2]])
-    planner = DynaRandom(1, 4, 1, gamma, alpha, seed=7)
+    planner = helpers.on_path(kernel_path, DynaRandom(1, 4, 1, gamma, alpha, seed=7))
     th = torch.tensor(theta[None], dtype=F64)
     planner.plan(th, fixed_transition_matrix(torch.tensor(F[None], dtype=F64)),
                  torch.tensor(b[None], dtype=F64), torch.tensor([True]))
@@ -184,13 +191,13 @@ def test_one_random_backup_by_hand():
     assert {tuple(c) for c in changed} <= {(0, j), (1, j)}
 
 
-def test_the_order_of_the_actions_matters():
+def test_the_order_of_the_actions_matters(kernel_path):
     # action 1's backup sees action 0's update: with theta_0[j] raised first, the max over a'
     # that action 1 bootstraps from is larger than from the theta before the step
     F = torch.full((1, 2, 2, 2), 0.5, dtype=F64)
     b = torch.tensor([[[1.0, 1.0], [0.0, 0.0]]], dtype=F64)
     theta = torch.zeros(1, 2, 2, dtype=F64)
-    planner = DynaRandom(1, 2, 1, 0.9, 1.0, seed=0)
+    planner = helpers.on_path(kernel_path, DynaRandom(1, 2, 1, 0.9, 1.0, seed=0))
     planner.plan(theta, fixed_transition_matrix(F), b, torch.tensor([True]))
     j = int(torch.nonzero(theta[0, 0]).flatten()[0])
     assert theta[0, 0, j] == 1.0  # b_0[j] + 0.9 * 0 - 0

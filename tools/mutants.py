@@ -174,6 +174,10 @@ BOUNDARIES = [
     Mutant("c-plan-argmax-tie", STEP, "if (row_a[j * step] > F_i[j]) {",
            "if (row_a[j * step] >= F_i[j]) {",
            "the compiled argmax_a: of equal F_a[i, j] the last action", PLANNER_TESTS),
+    Mutant("c-plan-drop-j-ne-i", STEP, "if (j == i || !(F_i[j] > (REAL)th2))",
+           "if (!(F_i[j] > (REAL)th2))",
+           "the compiled planner: i is its own predecessor (eq. 6's j != i dropped)",
+           PLANNER_TESTS),
     Mutant("c-plan-n-plan-le", STEP, "for (i64 pop = 0; pop < n_plan; pop++)",
            "for (i64 pop = 0; pop <= n_plan; pop++)",
            "the compiled planner: n_plan + 1 pops", PLANNER_TESTS),
@@ -193,6 +197,12 @@ BOUNDARIES = [
     Mutant("torch-plan-live-ge", DYNA_MG, "live = (priority > 0) & active",
            "live = (priority >= 0) & active",
            "the torch pop: an empty queue pops feature 0", PLANNER_TESTS),
+    Mutant("torch-plan-n-plan-plus-one", DYNA_MG,
+           """        rows = None
+        for _ in range(self.n_plan):""",
+           """        rows = None
+        for _ in range(self.n_plan + 1):""",
+           "the torch planner: n_plan + 1 pops", PLANNER_TESTS),
     Mutant("torch-act-cdf-lt", Q, "below = probs.cumsum(-1) <= u.unsqueeze(-1)",
            "below = probs.cumsum(-1) < u.unsqueeze(-1)",
            "the torch policy: a uniform equal to a cumulative probability stays below it",
@@ -203,7 +213,8 @@ BOUNDARIES = [
 TERMS = [
     Mutant("torch-seq-no-coupling", DYNA_MG,
            "                q.scatter_add_(2, a_m[n], delta.view(r, 1, 1) * coupling_m[n])\n",
-           "", "the torch sequential sweep: later predecessors do not see earlier updates",
+           "                pass\n",
+           "the torch sequential sweep: later predecessors do not see earlier updates",
            PLANNER_TESTS),
     Mutant("torch-reference-drop-gamma", DYNA_MG,
            "delta = b[runs, a, j] + self.gamma * q_next - theta_a_j",
@@ -350,7 +361,8 @@ def refingerprint(copy: Path, env: dict[str, str]) -> None:
     done = subprocess.run([sys.executable, "-m", "mixfs_torch.kernels.twins"], cwd=copy,
                           env=env, capture_output=True, text=True)
     if done.returncode != 0:
-        raise RuntimeError(f"the fingerprints could not be printed: {done.stderr[-2000:]}")
+        last = " ".join(done.stderr.strip().splitlines()[-2:])
+        raise RuntimeError(f"the fingerprints could not be printed: {last[-300:]}")
     printed = re.sub(r"  # changed: registered \S+", "", done.stdout)
     block = _FINGERPRINTS.search(printed)
     twins = copy / "mixfs_torch" / "kernels" / "twins.py"

@@ -323,10 +323,21 @@ MUTANTS: list[Mutant] = [*REVIEWED, *BOUNDARIES, *TERMS]
 
 # --- the scratch copy ----------------------------------------------------------------------
 
+#: left out of the copy where the checkout is no git repository (else git's ignore rules say)
+_NOT_COPIED = {".git", ".venv", "outputs", "__pycache__", ".pytest_cache", ".ruff_cache",
+               "build", "dist", "multirun", "runs"}
+
+
 def checkout_files(root: Path) -> list[str]:
-    """The checkout's tracked files and its untracked ones that git does not ignore."""
-    done = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
-                          cwd=root, capture_output=True, check=True)
+    """The checkout's tracked files and its untracked ones that git does not ignore (without
+    git: every file outside ``_NOT_COPIED``)."""
+    try:
+        done = subprocess.run(["git", "ls-files", "-z", "--cached", "--others",
+                               "--exclude-standard"], cwd=root, capture_output=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()
+                      and not _NOT_COPIED & set(p.relative_to(root).parts)
+                      and not p.name.endswith(".egg-info"))
     return sorted({f for f in done.stdout.decode().split("\0") if f and (root / f).is_file()})
 
 

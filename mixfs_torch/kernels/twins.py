@@ -29,8 +29,9 @@ their classes' own (``unchanged``).
 
 A fingerprint is a hash of the member's source with its docstrings and comments left out (so
 rewording a docstring keeps it); ``python -m mixfs_torch.kernels.twins`` prints every member's
-current one, marking those that differ from ``FINGERPRINTS``. Whoever changes a torch method that has a twin changes
-the twin to match, then the fingerprint here: ``tests/test_twins.py`` fails until both agree.
+current one, marking those that differ from ``FINGERPRINTS``. Whoever changes a torch method
+that has a twin changes the twin to match, then the fingerprint here: ``tests/test_twins.py``
+fails until both agree.
 """
 
 from __future__ import annotations

@@ -6,16 +6,16 @@ held at every one of the ten seeds; the smallest margin seen is said beside it. 
 are 95% percentile-bootstrap intervals of the mean over runs, computed here (``interval``).
 
 - Fig. 4, section 5.2: Dyna-MG(MixFS)'s AUC above Dyna-MG(Simple)'s above Q(0)'s, the intervals
-  apart. MixFS against Simple is decided by 6 runs x 100 episodes (a gap of at least 0.19
+  apart. MixFS against Simple is decided by 6 runs x 100 episodes (a gap of at least 0.18
   between the intervals); Simple against Q(0) needs 25 runs x 250 episodes (a gap of at least
-  0.03; Simple learns no faster than Q(0) over the first 150 episodes, so fewer episodes do not
-  separate them at any number of runs up to 50, and at 25 runs x 200 the gap falls to 0.007).
+  0.03; Simple learns no faster than Q(0) over the first 100 episodes, where no number of runs
+  up to 50 separates them, and at 25 runs x 200 the gap falls to 0.007).
 - Fig. 5, section 5.3: with reward sources MixFS's AUC is higher than without, paired over runs
   (same seed, same run: the same basis and random streams): 5 runs x 30 episodes give every
-  run's difference above 0 and the paired interval above 0.29.
+  run's difference above 0 and the paired interval above 0.28.
 - Fig. 2, section 4: MixFS's RMS below Simple's at every N_smp1 = 10, 20, .., 2000: even one
   run decides it (in every run of the ten seeds' 100, MixFS's worst run was below Simple's best
-  at every N, by at least 0.036).
+  at every N, by at least 0.035).
 
 The quick pass runs the cheap halves; the slow test runs all of Fig. 4 and 5's claims together
 at 25 x 250 (the paper's 25 x 300 with ``pytest --full``).

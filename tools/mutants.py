@@ -115,6 +115,18 @@ PLANNER_TESTS = ("tests/test_planner_oracle.py", "tests/test_agent.py",
 MODEL_TESTS = ("tests/test_models.py", "tests/test_learn_by_hand.py", "tests/test_kernels.py")
 LEARN_TESTS = ("tests/test_learn_by_hand.py", "tests/test_agent.py", "tests/test_kernels.py")
 
+
+def _c_after_plan(name: str, text: str, inside: str, what: str) -> Mutant:
+    """The fused learn with ``text`` moved after the pops: where nothing is queued, to just
+    before the early return (``inside``: the text as it stands in that block), else after the
+    plan."""
+    return Mutant(name, STEP, text + "\n", "", what, LEARN_TESTS,
+                  more=((_C_RETURN, "    if (!NAME(any_queued)(R, K, queue, active)) {\n"
+                         + inside + "\n        return;\n    }"),
+                        (_C_PLAN, _C_PLAN + "\n" + text)))
+
+
+
 #: the seven bugs a reviewer put in by hand first
 REVIEWED = [
     Mutant("torch-mixfs-dF-post-update", MIXFS,
@@ -295,23 +307,14 @@ TERMS = [
     Mutant("torch-learn-put-after-plan", AGENT, _PUT + "\n", "",
            "torch learn: the step's features queued after the pops (Alg. 1 lines 15-17, 18-24)",
            LEARN_TESTS, more=((_PLAN, _PLAN + "\n" + _PUT),)),
-    Mutant("c-learn-put-after-plan", STEP, _C_PUT + "\n", "",
-           "the fused learn: the step's features queued after the pops", LEARN_TESTS,
-           more=((_C_RETURN, "    if (!NAME(any_queued)(R, K, queue, active)) {\n"
-                  "        " + _C_PUT.strip() + "\n        return;\n    }"),
-                 (_C_PLAN, _C_PLAN + "\n" + _C_PUT))),
-    Mutant("c-learn-reward-after-plan", STEP, _C_REWARD + "\n", "",
-           "the fused learn: the reward model learns after the pops (they plan on the old b)",
-           LEARN_TESTS,
-           more=((_C_RETURN, "    if (!NAME(any_queued)(R, K, queue, active)) {\n"
-                  "        " + _C_REWARD.strip() + "\n        return;\n    }"),
-                 (_C_PLAN, _C_PLAN + "\n" + _C_REWARD))),
-    Mutant("c-learn-model-after-plan", STEP, _C_MODEL + "\n", "",
-           "the fused learn: the model learns after the pops (they plan on the old matrices)",
-           LEARN_TESTS,
-           more=((_C_RETURN, "    if (!NAME(any_queued)(R, K, queue, active)) {\n"
-                  + _C_MODEL + "\n        return;\n    }"),
-                 (_C_PLAN, _C_PLAN + "\n" + _C_MODEL))),
+    _c_after_plan("c-learn-put-after-plan", _C_PUT, "        " + _C_PUT.strip(),
+                  "the fused learn: the step's features queued after the pops"),
+    _c_after_plan("c-learn-reward-after-plan", _C_REWARD, "        " + _C_REWARD.strip(),
+                  "the fused learn: the reward model learns after the pops (they plan on the "
+                  "old b)"),
+    _c_after_plan("c-learn-model-after-plan", _C_MODEL, _C_MODEL,
+                  "the fused learn: the model learns after the pops (they plan on the old "
+                  "matrices)"),
     Mutant("c-record-drop-length", STEP, "        episode_length[r] += active[r];\n", "",
            "the compiled episode records: lengths not counted",
            ("tests/test_learn_by_hand.py", "tests/test_kernels.py")),

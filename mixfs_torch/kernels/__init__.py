@@ -167,13 +167,19 @@ def paths(task: object, features: object, agent: object) -> dict[str, str | None
     such part, as Q(0) has no model), as ``metrics.json``'s ``agent.kernels`` says it:
     ``features``, ``q``, ``reward``, ``model``, ``planner``, ``task``, and ``learn``, which is
     ``compiled`` where the whole learning step is the one fused call (``DynaAgent.fused``)."""
-    plans = agent.plans
-    parts = {"features": features, "q": agent.q, "reward": agent.reward if plans else None,
-             "model": agent.model if plans else None,
-             "planner": agent.planner if plans else None, "task": task}
-    found = {name: None if part is None else _path_of(part) for name, part in parts.items()}
+    found = {name: None if part is None else _path_of(part)
+             for name, part in _parts(task, features, agent).items()}
     found["learn"] = "compiled" if agent.fused() else "torch"
     return found
+
+
+def _parts(task: object, features: object, agent: object) -> dict[str, object | None]:
+    """A job's parts by name, in the order the start line names them (None: the job has none,
+    as Q(0) has no model)."""
+    plans = agent.plans
+    return {"features": features, "q": agent.q, "reward": agent.reward if plans else None,
+            "model": agent.model if plans else None,
+            "planner": agent.planner if plans else None, "task": task}
 
 
 def _path_of(part: object) -> str:
@@ -184,9 +190,7 @@ def describe(task: object, features: object, agent: object, asked: bool) -> str:
     """The parts and their paths in words, for the job's start line: ``compiled for NGnet,
     LinearQ, RewardModel, MixFS, DynaMG (the learn fused); torch for BatchedGym (BatchedGym
     has no compiled twin)``. ``asked``: whether the job asked for the compiled kernels."""
-    plans = agent.plans
-    parts = [features, agent.q, *((agent.reward, agent.model, agent.planner) if plans else ()),
-             task]
+    parts = [part for part in _parts(task, features, agent).values() if part is not None]
     if not asked:
         return "torch for every part (kernels=torch)"
     if all(_path_of(p) == "torch" for p in parts if twins.refusal(p) is None):

@@ -8,56 +8,167 @@
 
 /* --- NGnet features (features.NGnet.forward) ------------------------------------------------ */
 
-/* The features of one state x [D] of one run: coef [M, K] with M = D*D + D + 1 (the run's
- * `coefficients`, monomial-major), out [K]. The log-densities are the monomials
- * (x_d x_e, x_d, 1) times the coefficients; a unit more than -floor below the largest is 0. */
-/* out[k] = sum_m mono[m] coef[m, k] (m in order) and *top their largest; inlined, so that a
- * constant M unrolls the sum over m. */
-static inline __attribute__((always_inline)) void NAME(logits)(const REAL *coef,
-                                                               const REAL *mono, i64 M, i64 K,
-                                                               REAL *out, REAL *top_)
+/* The log-density of unit k is a sum over the monomials (x_d x_e, x_d, 1) of x [D] times the
+ * run's coefficients coef [M, K] (monomial-major), M = D*D + D + 1. A monomial whose
+ * coefficient is 0 at every unit adds exactly nothing to any sum (fma(m, 0, s) is s for every
+ * finite m and every partial sum, which is never -0), so only the others are summed, in the
+ * same order: for axis-aligned covariances, D*D - D of the products drop out (2D + 1 terms
+ * are left of D*D + D + 1). used [M] out: their indices; returns their count. */
+static i64 NAME(used_monomials)(const REAL *coef, i64 D, i64 K, i64 *used)
 {
-    REAL top = *top_;
-#pragma omp simd reduction(max : top)
-    for (i64 k = 0; k < K; k++) {
-        REAL logit = 0;
-        for (i64 m = 0; m < M; m++)
-            logit = MADD(mono[m], coef[m * K + k], logit);
-        out[k] = logit;
-        top = logit > top ? logit : top;
+    i64 U = 0;
+    for (i64 m = 0; m < D * D + D + 1; m++) {
+        i64 k = 0;
+        while (k < K && coef[m * K + k] == 0)
+            k++;
+        if (k < K)
+            used[U++] = m;
     }
-    *top_ = top;
+    return U;
 }
 
-static void NAME(features_one)(const REAL *coef, i64 D, i64 K, const REAL *x, REAL *out,
-                               REAL floor_, REAL exp_floor)
+/* The used monomials of x [D]: out[u] for monomial used[u]. */
+static void NAME(monomials)(const REAL *x, i64 D, const i64 *used, i64 U, REAL *out)
 {
-    i64 M = D * D + D + 1;
-    REAL mono[M];
-    for (i64 d = 0; d < D; d++)
-        for (i64 e = 0; e < D; e++)
-            mono[d * D + e] = x[d] * x[e];
-    for (i64 d = 0; d < D; d++)
-        mono[D * D + d] = x[d];
-    mono[M - 1] = 1;
+    for (i64 u = 0; u < U; u++) {
+        i64 m = used[u];
+        out[u] = m < D * D ? x[m / D] * x[m % D] : (m < D * D + D ? x[m - D * D] : 1);
+    }
+}
+
+/* POINTS states at once (the rows of a transition matrix): out[b * stride + k] = the
+ * log-density of unit k at state b, sum_u mono[b * U + u] coef[used[u], k] in the order of u.
+ * Inlined with a constant U (logits_block, below), the sums over u and b unroll: each
+ * coefficient is read once for all the states, and their partial sums stay in registers. */
+#define POINTS 8
+static inline __attribute__((always_inline)) void NAME(logits_block_u)(
+    const REAL *coef, const i64 *used, i64 U, i64 K, const REAL *mono, REAL *out, i64 stride)
+{
+#pragma omp simd
+    for (i64 k = 0; k < K; k++) {
+        REAL acc[POINTS];
+        for (i64 b = 0; b < POINTS; b++)
+            acc[b] = 0;
+#pragma GCC unroll 16
+        for (i64 u = 0; u < U; u++) {
+            const REAL c = coef[used[u] * K + k];
+#pragma GCC unroll 8
+            for (i64 b = 0; b < POINTS; b++)
+                acc[b] = MADD(mono[b * U + u], c, acc[b]);
+        }
+        for (i64 b = 0; b < POINTS; b++)
+            out[b * stride + k] = acc[b];
+    }
+}
+
+/* One state's log-densities out [K]: the same sums. */
+static inline __attribute__((always_inline)) void NAME(logits_u)(
+    const REAL *coef, const i64 *used, i64 U, i64 K, const REAL *mono, REAL *out)
+{
+#pragma omp simd
+    for (i64 k = 0; k < K; k++) {
+        REAL logit = 0;
+#pragma GCC unroll 16
+        for (i64 u = 0; u < U; u++)
+            logit = MADD(mono[u], coef[used[u] * K + k], logit);
+        out[k] = logit;
+    }
+}
+
+/* Each count of used monomials that occurs in a grid's basis, compiled with the count
+ * constant: axis-aligned covariances in D = 1 to 6 (2D + 1) and full ones in 2-D (7); any
+ * other count runs the same loops with it variable. */
+#define WITH_CONSTANT_COUNT(U, call)                                                           \
+    switch (U) {                                                                               \
+    case 3: call(3); break;                                                                    \
+    case 5: call(5); break;                                                                    \
+    case 7: call(7); break;                                                                    \
+    case 9: call(9); break;                                                                    \
+    case 11: call(11); break;                                                                  \
+    case 13: call(13); break;                                                                  \
+    default: call(U);                                                                          \
+    }
+
+static void NAME(logits_block)(const REAL *coef, const i64 *used, i64 U, i64 K,
+                               const REAL *mono, REAL *out, i64 stride)
+{
+#define BLOCK(n) NAME(logits_block_u)(coef, used, n, K, mono, out, stride)
+    WITH_CONSTANT_COUNT(U, BLOCK)
+#undef BLOCK
+}
+
+static void NAME(logits)(const REAL *coef, const i64 *used, i64 U, i64 K, const REAL *mono,
+                         REAL *out)
+{
+#define ONE(n) NAME(logits_u)(coef, used, n, K, mono, out)
+    WITH_CONSTANT_COUNT(U, ONE)
+#undef ONE
+}
+
+/* The log-densities out [K] into exp(z) with z = out[k] - top (top: their largest), 0 for a
+ * unit more than -floor below the largest (NGnet.forward); returns nothing, the sum is left to
+ * the caller (in the order of k, below). */
+static void NAME(exp_shifted)(REAL *out, i64 K, REAL floor_, REAL exp_floor)
+{
     REAL top = -INFINITY;
-    if (M == 7) /* D = 2, the maze's and Mountain Car's: the monomials' loop unrolled */
-        NAME(logits)(coef, mono, 7, K, out, &top);
-    else
-        NAME(logits)(coef, mono, M, K, out, &top);
-    REAL total = 0;
-#pragma omp simd reduction(+ : total)
+#pragma omp simd reduction(max : top)
+    for (i64 k = 0; k < K; k++)
+        top = out[k] > top ? out[k] : top;
+#pragma omp simd
     for (i64 k = 0; k < K; k++) {
         REAL z = out[k] - top;
         REAL g = (REAL)exp_below_zero((double)(z < floor_ ? floor_ : z));
-        g = (z < floor_ || !(g > exp_floor)) ? 0 : g;
-        out[k] = g;
-        total += g;
+        g = g > exp_floor ? g : 0; /* two selects (not one with ||): the loop vectorizes */
+        out[k] = z < floor_ ? 0 : g;
     }
-    REAL scale = 1 / total; /* one division: out[k] / total to within an ulp */
+}
+
+/* out [K] divided by its sum: one division, then out[k] * (1 / total), within an ulp of
+ * out[k] / total. */
+static void NAME(scale)(REAL *out, i64 K, REAL total)
+{
+    REAL scale = 1 / total;
 #pragma omp simd
     for (i64 k = 0; k < K; k++)
         out[k] *= scale;
+}
+
+/* The log-densities out [K] into the features, in place: the softmax. The sum runs in the
+ * order of k, so that the features do not depend on the machine's vector width. */
+static void NAME(normalise)(REAL *out, i64 K, REAL floor_, REAL exp_floor)
+{
+    NAME(exp_shifted)(out, K, floor_, exp_floor);
+    REAL total = 0;
+    for (i64 k = 0; k < K; k++)
+        total += out[k];
+    NAME(scale)(out, K, total);
+}
+
+/* normalise for POINTS rows (stride K), their sums interleaved: the same sums, in the same
+ * order, without waiting on one addition at a time. */
+static void NAME(normalise_block)(REAL *rows, i64 K, REAL floor_, REAL exp_floor)
+{
+    REAL total[POINTS];
+    for (i64 b = 0; b < POINTS; b++) {
+        NAME(exp_shifted)(rows + b * K, K, floor_, exp_floor);
+        total[b] = 0;
+    }
+    for (i64 k = 0; k < K; k++)
+        for (i64 b = 0; b < POINTS; b++)
+            total[b] += rows[b * K + k];
+    for (i64 b = 0; b < POINTS; b++)
+        NAME(scale)(rows + b * K, K, total[b]);
+}
+
+/* The features of one state x [D] of one run: out [K], the coefficients' used monomials
+ * given (used_monomials). */
+static void NAME(features_one)(const REAL *coef, const i64 *used, i64 U, i64 D, i64 K,
+                               const REAL *x, REAL *out, REAL floor_, REAL exp_floor)
+{
+    REAL mono[U > 0 ? U : 1];
+    NAME(monomials)(x, D, used, U, mono);
+    NAME(logits)(coef, used, U, K, mono, out);
+    NAME(normalise)(out, K, floor_, exp_floor);
 }
 
 /* NGnet.forward for N states per run: x [R, N, D] -> out [R, N, K]. */
@@ -66,10 +177,12 @@ EXPORT void NAME(features)(i64 R, i64 N, i64 D, i64 K, const REAL *coef, const R
 {
     i64 M = D * D + D + 1;
     PARALLEL_RUNS(threads)
-    for (i64 r = 0; r < R; r++)
+    for (i64 r = 0; r < R; r++) {
+        i64 used[M], U = NAME(used_monomials)(coef + r * M * K, D, K, used);
         for (i64 n = 0; n < N; n++)
-            NAME(features_one)(coef + r * M * K, D, K, x + (r * N + n) * D,
+            NAME(features_one)(coef + r * M * K, used, U, D, K, x + (r * N + n) * D,
                                out + (r * N + n) * K, (REAL)floor_, (REAL)exp_floor);
+    }
 }
 
 static inline REAL NAME(dot)(const REAL *a, const REAL *b, i64 n)
@@ -236,14 +349,21 @@ EXPORT void NAME(mixfs_update)(i64 R, i64 A, i64 K, i64 D, REAL *dF, REAL *W, RE
         REAL *dFa = dF + pair * K * K, *Wa = W + pair * D * K, *da = d + pair * D;
         REAL *Aa = Am ? Am + pair * D * D : 0;
         const REAL *xr = x + r * D, *p = phi + r * K, *target = phi_next + r * K;
-        REAL x_pred[D], phi_pred[K], error[K], state_error[D], sq = 0, state_sq = 0;
+        REAL x_pred[D], phi_pred[K], state_error[D], sq = 0, state_sq = 0;
+        i64 used[M], U = NAME(used_monomials)(coef + r * M * K, D, K, used);
         NAME(next_state)(xr, p, Wa, da, Aa, D, K, -1, x_pred);                 /* line 1 */
-        NAME(features_one)(coef + r * M * K, D, K, x_pred, phi_pred, (REAL)floor_,
+        NAME(features_one)(coef + r * M * K, used, U, D, K, x_pred, phi_pred, (REAL)floor_,
                            (REAL)exp_floor);
-        for (i64 j = 0; j < K; j++) {                                           /* line 2 */
-            REAL residual = target[j] - (NAME(dot)(dFa + j * K, p, K) + phi_pred[j]);
+        /* lines 2 and 5, row by row: row j's error needs only row j, so each row of dF_a is
+         * read once and updated while it is in cache */
+        for (i64 j = 0; j < K; j++) {
+            REAL *row = dFa + j * K;
+            REAL residual = target[j] - (NAME(dot)(row, p, K) + phi_pred[j]);
             sq += residual * residual;
-            error[j] = residual * (REAL)alpha;
+            const REAL error = residual * (REAL)alpha;
+#pragma omp simd
+            for (i64 k = 0; k < K; k++)
+                row[k] += error * p[k];
         }
         for (i64 e = 0; e < D; e++) {
             REAL residual = x_next[r * D + e] - x_pred[e];
@@ -259,7 +379,6 @@ EXPORT void NAME(mixfs_update)(i64 R, i64 A, i64 K, i64 D, REAL *dF, REAL *W, RE
                 for (i64 f = 0; f < D; f++)
                     Aa[e * D + f] += ((REAL)a_rate * state_error[e]) * xr[f];
         }
-        NAME(outer_add)(dFa, 0, error, p, K);                                   /* line 5 */
         stale[pair] = 1;
         feature_sq[r] = sq;
         state[r] = (REAL)sqrt((double)state_sq);
@@ -297,16 +416,6 @@ static void NAME(transpose)(const REAL *Ft, REAL *F, i64 K)
                     F[j * K + i] = Ft[i * K + j];
 }
 
-/* out[i, j] = F[j, i] + out[i, j] for F, out [K, K], tile by tile. */
-static void NAME(add_transposed)(const REAL *F, REAL *out, i64 K)
-{
-    for (i64 i0 = 0; i0 < K; i0 += TILE)
-        for (i64 j0 = 0; j0 < K; j0 += TILE)
-            for (i64 i = i0; i < i0 + TILE && i < K; i++)
-                for (i64 j = j0; j < j0 + TILE && j < K; j++)
-                    out[i * K + j] = F[j * K + i] + out[i * K + j];
-}
-
 /* MixFS's transition matrices where stale [R, A] (DynamicsModel._refresh with
  * MixFS._transition_columns): F_a[j, i] = dF_a[j, i] + phi(mu_i + A_a mu_i + W_a[:, i] + d_a)[j],
  * constrained where asked, written to matrix_t (F^T); the pair is then marked in behind [R, A]
@@ -326,16 +435,37 @@ EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, cons
                 continue;
             const REAL *dFa = dF + pair * K * K, *Wa = W + pair * D * K, *da = d + pair * D;
             const REAL *Aa = Am ? Am + pair * D * D : 0, *mu = centres + r * K * D;
+            const REAL *coef_r = coef + r * M * K;
             REAL *Ft = matrix_t + pair * K * K, point[D];
-            for (i64 i = 0; i < K; i++) {
-                NAME(next_state)(mu + i * D, 0, Wa, da, Aa, D, K, i, point);
-                NAME(features_one)(coef + r * M * K, D, K, point, Ft + i * K, (REAL)floor_,
-                                   (REAL)exp_floor);
+            i64 used[M], U = NAME(used_monomials)(coef_r, D, K, used);
+            REAL mono[POINTS * (U > 0 ? U : 1)];
+            /* POINTS columns at a time: their log-densities with the coefficients read once,
+             * then each column's softmax, dF_a's columns added (one read of dF_a in all) and
+             * the constraint, while the block's rows of F^T are in cache */
+            for (i64 i0 = 0; i0 < K; i0 += POINTS) {
+                i64 n = K - i0 < POINTS ? K - i0 : POINTS;
+                REAL *rows = Ft + i0 * K;
+                for (i64 b = 0; b < n; b++) {
+                    NAME(next_state)(mu + (i0 + b) * D, 0, Wa, da, Aa, D, K, i0 + b, point);
+                    NAME(monomials)(point, D, used, U, mono + b * U);
+                }
+                if (n == POINTS) {
+                    NAME(logits_block)(coef_r, used, U, K, mono, rows, K);
+                    NAME(normalise_block)(rows, K, (REAL)floor_, (REAL)exp_floor);
+                } else
+                    for (i64 b = 0; b < n; b++) {
+                        NAME(logits)(coef_r, used, U, K, mono + b * U, rows + b * K);
+                        NAME(normalise)(rows + b * K, K, (REAL)floor_, (REAL)exp_floor);
+                    }
+                for (i64 j = 0; j < K; j++) {
+                    const REAL *column = dFa + j * K + i0; /* dF_a[j, i0:i0 + n] */
+                    for (i64 b = 0; b < n; b++)
+                        rows[b * K + j] = column[b] + rows[b * K + j];
+                }
+                if (constrain)
+                    for (i64 b = 0; b < n; b++)
+                        NAME(constrain_row)(rows + b * K, K);
             }
-            NAME(add_transposed)(dFa, Ft, K);
-            if (constrain)
-                for (i64 i = 0; i < K; i++)
-                    NAME(constrain_row)(Ft + i * K, K);
             behind[pair] = 1;
             stale[pair] = 0;
             recomputed[pair] += 1;

@@ -41,6 +41,7 @@ static void NAME(monomials)(const REAL *x, i64 D, const i64 *used, i64 U, REAL *
  * Inlined with a constant U (logits_block, below), the sums over u and b unroll: each
  * coefficient is read once for all the states, and their partial sums stay in registers. */
 #define POINTS 8
+#define PREFETCH_ROWS 16 /* how far ahead the refresh reads dF_a's rows */
 static inline __attribute__((always_inline)) void NAME(logits_block_u)(
     const REAL *coef, const i64 *used, i64 U, i64 K, const REAL *mono, REAL *out, i64 stride)
 {
@@ -459,6 +460,10 @@ EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, cons
                     }
                 for (i64 j = 0; j < K; j++) {
                     const REAL *column = dFa + j * K + i0; /* dF_a[j, i0:i0 + n] */
+                    /* a row of dF_a ahead: each row lies on another page, where the
+                     * hardware's prefetch does not reach */
+                    __builtin_prefetch(column + PREFETCH_ROWS * K);
+                    __builtin_prefetch(column + PREFETCH_ROWS * K + POINTS - 1);
                     for (i64 b = 0; b < n; b++)
                         rows[b * K + j] = column[b] + rows[b * K + j];
                 }
@@ -676,11 +681,15 @@ EXPORT i64 NAME(record)(i64 R, i64 E, i64 K, const REAL *reward, const u8 *termi
 /* --- the agent's learning step, fused (agent.DynaAgent.learn) -------------------------------- */
 
 /* DynaAgent.learn with Q, a model, the reward model and Dyna-MG's sequential planner all
- * compiled, in one call and in its order: Q's TD update (delta [R] out), the model's update
- * (kind 0: Simple's F, kind 1: MixFS's dF, W, d and MixFS3's Am), its errors added to the
- * agent's sums, the reward model's update, the queue's puts and, where an active run has a
- * feature queued, the refresh of the stale matrices and the pops. Each part is the function
- * above of its name; see those for the arrays. */
+ * compiled, in one call: Q's TD update (delta [R] out), the reward model's update and the
+ * queue's puts for every run; then, run by run, the model's update (kind 0: Simple's F, kind 1:
+ * MixFS's dF, W, d and MixFS3's Am), its errors added to the agent's sums and, where some
+ * active run has a feature queued, the refresh of the run's stale matrices and its pops. Each
+ * part is the function above of its name (called for one run; see those for the arrays). The
+ * runs are independent and the parts of one run touch one another's arrays only in the order
+ * of DynaAgent.learn (the reward model's b before the pops, the model's before its refresh), so
+ * this is its order for every run; a run's matrices are refreshed and read while they are still
+ * in cache from its update. */
 EXPORT void NAME(dyna_learn)(
     i64 R, i64 A, i64 K, i64 D, const REAL *x, const REAL *phi, const i64 *action,
     const REAL *reward, const REAL *x_next, const REAL *phi_next, const u8 *active,
@@ -694,33 +703,43 @@ EXPORT void NAME(dyna_learn)(
 {
     NAME(q_update)(R, A, K, theta, phi, action, reward, phi_next, active, q_alpha, q_gamma,
                    delta);
-    if (kind == 0)
-        NAME(simple_update)(R, A, K, F, constrain ? 0 : matrix_t, phi, action, phi_next,
-                            active, m_alpha, stale, feature_sq, threads);
-    else
-        NAME(mixfs_update)(R, A, K, D, F, W, d, Am, a_rate, coef, x, phi, action, x_next,
-                           phi_next, active, m_alpha, stale, feature_sq, state, floor_,
-                           exp_floor, threads);
+    NAME(reward_update)(R, A, K, b, phi, action, reward, active, r_alpha);
+    NAME(put_features)(R, K, queue, phi, delta, active, th1);
+    const i64 plan = NAME(any_queued)(R, K, queue, active);
+    const i64 M = D * D + D + 1;
+    PARALLEL_RUNS(threads)
     for (i64 r = 0; r < R; r++) {
+        const i64 RA = r * A, matrices = RA * K * K;
+        if (kind == 0)
+            NAME(simple_update)(1, A, K, F + matrices, constrain ? 0 : matrix_t + matrices,
+                                phi + r * K, action + r, phi_next + r * K, active + r, m_alpha,
+                                stale + RA, feature_sq + r, 1);
+        else
+            NAME(mixfs_update)(1, A, K, D, F + matrices, W + RA * D * K, d + RA * D,
+                               Am ? Am + RA * D * D : 0, a_rate, coef + r * M * K, x + r * D,
+                               phi + r * K, action + r, x_next + r * D, phi_next + r * K,
+                               active + r, m_alpha, stale + RA, feature_sq + r, state + r,
+                               floor_, exp_floor, 1);
         sum_feature_sq[r] += feature_sq[r];
         sum_feature_steps[r] += active[r];
         job_feature_sq[r] += feature_sq[r];
         job_steps[r] += active[r];
         if (kind == 1)
             job_state[r] += state[r];
+        if (!plan)
+            continue;
+        const REAL *rows = 0;
+        if (kind == 0) {
+            NAME(simple_refresh)(1, A, K, F + matrices, stale + RA, mirrored + RA,
+                                 recomputed + RA, constrain, matrix + matrices,
+                                 matrix_t + matrices);
+            rows = constrain ? matrix + matrices : F + matrices;
+        } else
+            NAME(mixfs_refresh)(1, A, K, D, F + matrices, W + RA * D * K, d + RA * D,
+                                Am ? Am + RA * D * D : 0, centres + r * K * D,
+                                coef + r * M * K, stale + RA, recomputed + RA, constrain,
+                                matrix_t + matrices, behind + RA, floor_, exp_floor, 1);
+        NAME(plan)(1, A, K, theta + RA * K, rows, matrix_t + matrices, b + RA * K, queue + r * K,
+                   active + r, updates + r, 0, n_plan, th2, p_gamma, p_alpha, 1);
     }
-    NAME(reward_update)(R, A, K, b, phi, action, reward, active, r_alpha);
-    NAME(put_features)(R, K, queue, phi, delta, active, th1);
-    if (!NAME(any_queued)(R, K, queue, active))
-        return;
-    const REAL *rows = 0;
-    if (kind == 0) {
-        NAME(simple_refresh)(R, A, K, F, stale, mirrored, recomputed, constrain, matrix,
-                             matrix_t);
-        rows = constrain ? matrix : F;
-    } else
-        NAME(mixfs_refresh)(R, A, K, D, F, W, d, Am, centres, coef, stale, recomputed,
-                            constrain, matrix_t, behind, floor_, exp_floor, threads);
-    NAME(plan)(R, A, K, theta, rows, matrix_t, b, queue, active, updates, 0, n_plan, th2,
-               p_gamma, p_alpha, threads);
 }

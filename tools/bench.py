@@ -7,6 +7,7 @@
     python tools/bench.py agents --agents dyna_simple dyna_mixfs --set planner.order=parallel
     python tools/bench.py tasks           # Mountain Car: the torch twin against the bridge
     python tools/bench.py jobs --against ../other-checkout   # whole jobs and presets, side by side
+    python tools/bench.py large --against ../other-checkout  # the large-K jobs' step rates
     python tools/bench.py cores           # one job on two threads against two jobs at once
     python tools/bench.py float32         # a job in float32 against float64: time and AUC
     python tools/bench.py fixed           # a job's fixed costs: its pictures, one picture,
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import statistics
 import subprocess
 import sys
@@ -83,6 +85,62 @@ def bench_jobs(repeats: int, against: Path | None, names: list[str]) -> None:
             print(f"| {name} | {there:.2f} s | {here:.2f} s | {there / here:.2f}x |")
         else:
             print(f"| {name} | {here:.2f} s |")
+
+
+#: jobs past the paper's 64 units, each ``(command, K, D)``: the maze on a finer grid and the
+#: classic-control tasks through the Gymnasium bridge, float64, dense features, one thread
+CARTPOLE = ["env=gym", "env.id=CartPole-v1", "env.low=[-2.4,-3,-0.21,-3]",
+            "env.high=[2.4,3,0.21,3]"]
+LARGE = {"maze, 24 per axis, 10 runs x 30 episodes":
+         (["-m", "mixfs_torch.navigate", "env.features.n_per_axis=24", "runs=10",
+           "episodes=30"], 576, 2),
+         "CartPole-v1, 5 per axis, 5 runs x 10 episodes":
+         (["-m", "mixfs_torch.control", *CARTPOLE, "env.features.n_per_axis=5", "runs=5",
+           "episodes=10"], 625, 4),
+         "Acrobot-v1, 3 per axis, 2 runs x 3 episodes":
+         (["-m", "mixfs_torch.control", "env=gym", "env.id=Acrobot-v1",
+           "env.features.n_per_axis=3", "runs=2", "episodes=3"], 729, 6)}
+END_LINE = re.compile(r"AUC (\S+) .* (\d+) real steps in ([\d.]+) s")
+
+
+def run_rate(args: list[str], cwd: Path) -> tuple[float, float]:
+    """One job in ``cwd``: its real steps per second and its AUC, from its end line."""
+    with tempfile.TemporaryDirectory() as tmp:
+        done = subprocess.run([sys.executable, *args, "tensorboard=false", "threads=1",
+                               f"hydra.run.dir={tmp}/run"], cwd=cwd, check=True,
+                              capture_output=True, text=True)
+    found = END_LINE.search(done.stdout + done.stderr)
+    if found is None:
+        raise RuntimeError(f"no end line in the output of {args}")
+    auc, steps, seconds = found.groups()
+    return int(steps) / float(seconds), float(auc)
+
+
+def bench_large(repeats: int, against: Path | None, agent: str) -> None:
+    """Real steps per second (the end line's: the loop's, start-up left out) of the large
+    jobs here and, with ``against``, in that checkout, alternating job by job; and each job's
+    AUC on both (the same seeds: the arithmetic's order may differ, the curves should not)."""
+    sides = {"this": ROOT, **({"against": against} if against else {})}
+    rates: dict[tuple[str, str], list[float]] = {}
+    aucs: dict[tuple[str, str], float] = {}
+    for _ in range(repeats):
+        for name, (job, _, _) in LARGE.items():
+            for side, cwd in sides.items():
+                rate, aucs[name, side] = run_rate([*job, f"agent={agent}"], cwd)
+                rates.setdefault((name, side), []).append(rate)
+    print(f"{agent}: real steps per second, median of {repeats}"
+          + (f"; against = {against}" if against else "") + ":")
+    print("| job | K | D | " + ("against | this | speed-up | AUC against | AUC this |"
+                              if against else "this | AUC |"))
+    print("| --- | ---: | ---: | " + ("---: | " * (5 if against else 2)))
+    for name, (_, k, d) in LARGE.items():
+        here = statistics.median(rates[name, "this"])
+        if against:
+            there = statistics.median(rates[name, "against"])
+            print(f"| {name} | {k} | {d} | {there:,.0f} | {here:,.0f} | {here / there:.1f}x | "
+                  f"{aucs[name, 'against']:.4f} | {aucs[name, 'this']:.4f} |")
+        else:
+            print(f"| {name} | {k} | {d} | {here:,.0f} | {aucs[name, 'this']:.4f} |")
 
 
 def bench_cores(repeats: int, agents: list[str]) -> None:
@@ -276,7 +334,7 @@ def bench_tasks(repeats: int, episodes: int, overrides: list[str], runs: int = 2
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     # no ``choices``: with them argparse (3.11) refuses an empty ``*`` and this default alike
-    what = ["fig2", "fig4", "agents", "tasks", "jobs", "cores", "float32", "fixed"]
+    what = ["fig2", "fig4", "agents", "tasks", "jobs", "large", "cores", "float32", "fixed"]
     parser.add_argument("what", nargs="*", metavar="{" + ",".join(what) + "}",
                         help="default: fig2 fig4 agents tasks")
     parser.add_argument("--against", type=Path, default=None,
@@ -284,6 +342,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--jobs", nargs="+", default=list(JOBS), choices=list(JOBS),
                         metavar="JOB", help=f"the jobs of 'jobs' (default all: {list(JOBS)})")
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--agent", default="dyna_mixfs", help="the agent of 'large'")
     parser.add_argument("--episodes", type=int, default=50,
                         help="episodes per run for the steps-per-second tables")
     parser.add_argument("--agents", nargs="+",
@@ -310,6 +369,8 @@ def main(argv: list[str] | None = None) -> None:
         bench_tasks(args.repeats, args.episodes, args.set)
     if "jobs" in args.what:
         bench_jobs(args.repeats, args.against, args.jobs)
+    if "large" in args.what:
+        bench_large(args.repeats, args.against, args.agent)
     if "cores" in args.what:
         bench_cores(args.repeats, ["dyna_simple", "dyna_mixfs"])
     if "float32" in args.what:

@@ -41,7 +41,6 @@ static void NAME(monomials)(const REAL *x, i64 D, const i64 *used, i64 U, REAL *
  * Inlined with a constant U (logits_block, below), the sums over u and b unroll: each
  * coefficient is read once for all the states, and their partial sums stay in registers. */
 #define POINTS 8
-#define PREFETCH_ROWS 16 /* how far ahead the refresh reads dF_a's rows */
 static inline __attribute__((always_inline)) void NAME(logits_block_u)(
     const REAL *coef, const i64 *used, i64 U, i64 K, const REAL *mono, REAL *out, i64 stride)
 {
@@ -106,22 +105,44 @@ static void NAME(logits)(const REAL *coef, const i64 *used, i64 U, i64 K, const 
 #undef ONE
 }
 
-/* The log-densities out [K] into exp(z) with z = out[k] - top (top: their largest), 0 for a
- * unit more than -floor below the largest (NGnet.forward); returns nothing, the sum is left to
- * the caller (in the order of k, below). */
+/* exp(z) for z = out[k] - top at n units, 0 for a unit more than -floor below the largest
+ * (NGnet.forward). Inlined with n constant for a whole chunk (exp_shifted, below). */
+static inline __attribute__((always_inline)) void NAME(exp_chunk)(REAL *out, i64 n, REAL top,
+                                                                  REAL floor_, REAL exp_floor)
+{
+#pragma omp simd
+    for (i64 k = 0; k < n; k++) {
+        REAL z = out[k] - top;
+        REAL g = (REAL)exp_below_zero((double)(z < floor_ ? floor_ : z));
+        g = g > exp_floor ? g : 0; /* two selects (not one with ||): the loop vectorizes */
+        out[k] = z < floor_ ? 0 : g;
+    }
+}
+
+/* The log-densities out [K] into exp(out[k] - top), top their largest, 0 for a unit more than
+ * -floor below it; the sum is left to the caller (normalise's, in the order of k). A chunk of
+ * EXP_CHUNK units that all lie below the floor, as the far units of a fine grid do (a third of
+ * the maze's 24 x 24), is set to 0 without its exps: the values that its exps would give. */
+#define EXP_CHUNK 8
 static void NAME(exp_shifted)(REAL *out, i64 K, REAL floor_, REAL exp_floor)
 {
     REAL top = -INFINITY;
 #pragma omp simd reduction(max : top)
     for (i64 k = 0; k < K; k++)
         top = out[k] > top ? out[k] : top;
-#pragma omp simd
-    for (i64 k = 0; k < K; k++) {
-        REAL z = out[k] - top;
-        REAL g = (REAL)exp_below_zero((double)(z < floor_ ? floor_ : z));
-        g = g > exp_floor ? g : 0; /* two selects (not one with ||): the loop vectorizes */
-        out[k] = z < floor_ ? 0 : g;
+    i64 k0 = 0;
+    for (; k0 + EXP_CHUNK <= K; k0 += EXP_CHUNK) {
+        REAL *chunk = out + k0;
+        i64 far = 1;
+        for (i64 k = 0; k < EXP_CHUNK; k++)
+            far &= chunk[k] - top < floor_;
+        if (far)
+            for (i64 k = 0; k < EXP_CHUNK; k++)
+                chunk[k] = 0;
+        else
+            NAME(exp_chunk)(chunk, EXP_CHUNK, top, floor_, exp_floor);
     }
+    NAME(exp_chunk)(out + k0, K - k0, top, floor_, exp_floor);
 }
 
 /* out [K] divided by its sum: one division, then out[k] * (1 / total), within an ulp of
@@ -143,22 +164,6 @@ static void NAME(normalise)(REAL *out, i64 K, REAL floor_, REAL exp_floor)
     for (i64 k = 0; k < K; k++)
         total += out[k];
     NAME(scale)(out, K, total);
-}
-
-/* normalise for POINTS rows (stride K), their sums interleaved: the same sums, in the same
- * order, without waiting on one addition at a time. */
-static void NAME(normalise_block)(REAL *rows, i64 K, REAL floor_, REAL exp_floor)
-{
-    REAL total[POINTS];
-    for (i64 b = 0; b < POINTS; b++) {
-        NAME(exp_shifted)(rows + b * K, K, floor_, exp_floor);
-        total[b] = 0;
-    }
-    for (i64 k = 0; k < K; k++)
-        for (i64 b = 0; b < POINTS; b++)
-            total[b] += rows[b * K + k];
-    for (i64 b = 0; b < POINTS; b++)
-        NAME(scale)(rows + b * K, K, total[b]);
 }
 
 /* The features of one state x [D] of one run: out [K], the coefficients' used monomials
@@ -281,14 +286,6 @@ static void NAME(add_outer)(REAL *M, const REAL *u, const REAL *v, i64 K)
     }
 }
 
-/* `Fa [K, K] += error phi^T` and, where given, `Ft [K, K] += phi error^T`: the same products. */
-static void NAME(outer_add)(REAL *Fa, REAL *Ft, const REAL *error, const REAL *phi, i64 K)
-{
-    NAME(add_outer)(Fa, error, phi, K);
-    if (Ft)
-        NAME(add_outer)(Ft, phi, error, K);
-}
-
 /* SimpleDynamics.update: F_a += alpha (phi' - F_a phi) phi^T; Ft (unconstrained) follows. */
 EXPORT void NAME(simple_update)(i64 R, i64 A, i64 K, REAL *F, REAL *Ft, const REAL *phi,
                                 const i64 *action, const REAL *phi_next, const u8 *active,
@@ -303,12 +300,17 @@ EXPORT void NAME(simple_update)(i64 R, i64 A, i64 K, REAL *F, REAL *Ft, const RE
         i64 pair = r * A + action[r];
         REAL *Fa = F + pair * K * K, error[K], sq = 0;
         const REAL *p = phi + r * K, *target = phi_next + r * K;
-        for (i64 j = 0; j < K; j++) {
-            REAL residual = target[j] - NAME(dot)(Fa + j * K, p, K);
+        for (i64 j = 0; j < K; j++) { /* row j's error needs only row j: updated in cache */
+            REAL *row = Fa + j * K;
+            REAL residual = target[j] - NAME(dot)(row, p, K);
             sq += residual * residual;
             error[j] = residual * (REAL)alpha;
+#pragma omp simd
+            for (i64 k = 0; k < K; k++)
+                row[k] += error[j] * p[k];
         }
-        NAME(outer_add)(Fa, Ft ? Ft + pair * K * K : 0, error, p, K);
+        if (Ft)
+            NAME(add_outer)(Ft + pair * K * K, p, error, K);
         stale[pair] = 1;
         feature_sq[r] = sq;
     }
@@ -417,6 +419,35 @@ static void NAME(transpose)(const REAL *Ft, REAL *F, i64 K)
                     F[j * K + i] = Ft[i * K + j];
 }
 
+/* The n <= POINTS rows of F^T from their log-densities (stride K): each row's softmax (as
+ * normalise's: its sum in the order of j; the rows' sums interleaved, so that none waits on
+ * one addition at a time) with dF_a's column added, dF_a[j, b] read at column[j * K + b], in
+ * one pass. Inlined with n constant for a whole block. */
+#define PREFETCH_ROWS 16 /* how far ahead dF_a's rows are read */
+static inline __attribute__((always_inline)) void NAME(softmax_add)(
+    REAL *rows, i64 n, i64 K, const REAL *column, REAL floor_, REAL exp_floor)
+{
+    REAL total[POINTS], scale[POINTS];
+    for (i64 b = 0; b < n; b++) {
+        NAME(exp_shifted)(rows + b * K, K, floor_, exp_floor);
+        total[b] = 0;
+    }
+    for (i64 j = 0; j < K; j++)
+        for (i64 b = 0; b < n; b++)
+            total[b] += rows[b * K + j];
+    for (i64 b = 0; b < n; b++)
+        scale[b] = 1 / total[b]; /* normalise's one division */
+    for (i64 j = 0; j < K; j++) {
+        const REAL *dF_j = column + j * K;
+        /* a row of dF_a ahead: each row lies on another page, where the hardware's
+         * prefetch does not reach */
+        __builtin_prefetch(dF_j + PREFETCH_ROWS * K);
+        __builtin_prefetch(dF_j + PREFETCH_ROWS * K + POINTS - 1);
+        for (i64 b = 0; b < n; b++)
+            rows[b * K + j] = dF_j[b] + rows[b * K + j] * scale[b];
+    }
+}
+
 /* MixFS's transition matrices where stale [R, A] (DynamicsModel._refresh with
  * MixFS._transition_columns): F_a[j, i] = dF_a[j, i] + phi(mu_i + A_a mu_i + W_a[:, i] + d_a)[j],
  * constrained where asked, written to matrix_t (F^T); the pair is then marked in behind [R, A]
@@ -450,23 +481,15 @@ EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, cons
                     NAME(next_state)(mu + (i0 + b) * D, 0, Wa, da, Aa, D, K, i0 + b, point);
                     NAME(monomials)(point, D, used, U, mono + b * U);
                 }
-                if (n == POINTS) {
+                if (n == POINTS)
                     NAME(logits_block)(coef_r, used, U, K, mono, rows, K);
-                    NAME(normalise_block)(rows, K, (REAL)floor_, (REAL)exp_floor);
-                } else
-                    for (i64 b = 0; b < n; b++) {
-                        NAME(logits)(coef_r, used, U, K, mono + b * U, rows + b * K);
-                        NAME(normalise)(rows + b * K, K, (REAL)floor_, (REAL)exp_floor);
-                    }
-                for (i64 j = 0; j < K; j++) {
-                    const REAL *column = dFa + j * K + i0; /* dF_a[j, i0:i0 + n] */
-                    /* a row of dF_a ahead: each row lies on another page, where the
-                     * hardware's prefetch does not reach */
-                    __builtin_prefetch(column + PREFETCH_ROWS * K);
-                    __builtin_prefetch(column + PREFETCH_ROWS * K + POINTS - 1);
+                else
                     for (i64 b = 0; b < n; b++)
-                        rows[b * K + j] = column[b] + rows[b * K + j];
-                }
+                        NAME(logits)(coef_r, used, U, K, mono + b * U, rows + b * K);
+                if (n == POINTS)
+                    NAME(softmax_add)(rows, POINTS, K, dFa + i0, (REAL)floor_, (REAL)exp_floor);
+                else
+                    NAME(softmax_add)(rows, n, K, dFa + i0, (REAL)floor_, (REAL)exp_floor);
                 if (constrain)
                     for (i64 b = 0; b < n; b++)
                         NAME(constrain_row)(rows + b * K, K);

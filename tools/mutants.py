@@ -80,25 +80,28 @@ _PLAN = """            self.planner.plan(self.q.theta, self.model.transition_mat
                               tr.active)"""
 _C_PUT = "    NAME(put_features)(R, K, queue, phi, delta, active, th1);"
 _C_REWARD = "    NAME(reward_update)(R, A, K, b, phi, action, reward, active, r_alpha);"
-_C_RETURN = """    if (!NAME(any_queued)(R, K, queue, active))
-        return;"""
-_C_PLAN = ("    NAME(plan)(R, A, K, theta, rows, matrix_t, b, queue, active, updates, 0, n_plan, "
-           "th2,\n               p_gamma, p_alpha, threads);")
-_C_MODEL = """    if (kind == 0)
-        NAME(simple_update)(R, A, K, F, constrain ? 0 : matrix_t, phi, action, phi_next,
-                            active, m_alpha, stale, feature_sq, threads);
-    else
-        NAME(mixfs_update)(R, A, K, D, F, W, d, Am, a_rate, coef, x, phi, action, x_next,
-                           phi_next, active, m_alpha, stale, feature_sq, state, floor_,
-                           exp_floor, threads);
-    for (i64 r = 0; r < R; r++) {
+_C_SKIP = """        if (!plan)
+            continue;"""
+_C_PLAN = ("        NAME(plan)(1, A, K, theta + RA * K, rows, matrix_t + matrices, b + RA * K, "
+           "queue + r * K,\n                   active + r, updates + r, 0, n_plan, th2, "
+           "p_gamma, p_alpha, 1);")
+_C_LOOP_END = _C_PLAN + "\n    }"
+_C_MODEL = """        if (kind == 0)
+            NAME(simple_update)(1, A, K, F + matrices, constrain ? 0 : matrix_t + matrices,
+                                phi + r * K, action + r, phi_next + r * K, active + r, m_alpha,
+                                stale + RA, feature_sq + r, 1);
+        else
+            NAME(mixfs_update)(1, A, K, D, F + matrices, W + RA * D * K, d + RA * D,
+                               Am ? Am + RA * D * D : 0, a_rate, coef + r * M * K, x + r * D,
+                               phi + r * K, action + r, x_next + r * D, phi_next + r * K,
+                               active + r, m_alpha, stale + RA, feature_sq + r, state + r,
+                               floor_, exp_floor, 1);
         sum_feature_sq[r] += feature_sq[r];
         sum_feature_steps[r] += active[r];
         job_feature_sq[r] += feature_sq[r];
         job_steps[r] += active[r];
         if (kind == 1)
-            job_state[r] += state[r];
-    }"""
+            job_state[r] += state[r];"""
 # the torch learn's model update and its errors' sums
 _MODEL = """            errors = self.model.update(tr)
             # add_, not +=: a module's += sets the attribute again, through nn.Module's slow path
@@ -116,15 +119,20 @@ MODEL_TESTS = ("tests/test_models.py", "tests/test_learn_by_hand.py", "tests/tes
 LEARN_TESTS = ("tests/test_learn_by_hand.py", "tests/test_agent.py", "tests/test_kernels.py")
 
 
-def _c_after_plan(name: str, text: str, inside: str, what: str) -> Mutant:
-    """The fused learn with ``text`` moved after the pops: where nothing is queued, to just
-    before the early return (``inside``: the text as it stands in that block), else after the
-    plan."""
+def _c_after_plan(name: str, text: str, what: str) -> Mutant:
+    """The fused learn with ``text`` (a call for every run, before the runs' loop) moved after
+    the loop, and so after the pops."""
     return Mutant(name, STEP, text + "\n", "", what, LEARN_TESTS,
-                  more=((_C_RETURN, "    if (!NAME(any_queued)(R, K, queue, active)) {\n"
-                         + inside + "\n        return;\n    }"),
-                        (_C_PLAN, _C_PLAN + "\n" + text)))
+                  more=((_C_LOOP_END, _C_LOOP_END + "\n" + text),))
 
+
+def _c_model_after_plan(what: str) -> Mutant:
+    """The fused learn with a run's model update moved after its pops: where nothing is
+    queued, to just before the loop goes on to the next run, else after the plan."""
+    inside = "\n".join("    " + line if line else line for line in _C_MODEL.splitlines())
+    return Mutant("c-learn-model-after-plan", STEP, _C_MODEL + "\n", "", what, LEARN_TESTS,
+                  more=((_C_SKIP, "        if (!plan) {\n" + inside + "\n            continue;"
+                         "\n        }"), (_C_PLAN, _C_PLAN + "\n" + _C_MODEL)))
 
 
 #: the seven bugs a reviewer put in by hand first
@@ -148,14 +156,26 @@ REVIEWED = [
 ''',
            "Alg. 2 on torch: dF learns from the prediction after W and d's update", MODEL_TESTS),
     Mutant("c-mixfs-dF-post-update", STEP,
-           "        NAME(outer_add)(dFa, 0, error, p, K);" + " " * 35 + "/* line 5 */",
-           '''        NAME(next_state)(xr, p, Wa, da, Aa, D, K, -1, x_pred);
-        NAME(features_one)(coef + r * M * K, D, K, x_pred, phi_pred, (REAL)floor_,
+           """            const REAL error = residual * (REAL)alpha;
+#pragma omp simd
+            for (i64 k = 0; k < K; k++)
+                row[k] += error * p[k];
+""", "",
+           "Alg. 2 compiled: dF learns from the prediction after W and d's update", MODEL_TESTS,
+           more=(("""        stale[pair] = 1;
+        feature_sq[r] = sq;
+        state[r]""", """        NAME(next_state)(xr, p, Wa, da, Aa, D, K, -1, x_pred);
+        NAME(features_one)(coef + r * M * K, used, U, D, K, x_pred, phi_pred, (REAL)floor_,
                            (REAL)exp_floor);
-        for (i64 j = 0; j < K; j++)
-            error[j] = (target[j] - (NAME(dot)(dFa + j * K, p, K) + phi_pred[j])) * (REAL)alpha;
-        NAME(outer_add)(dFa, 0, error, p, K);''',
-           "Alg. 2 compiled: dF learns from the prediction after W and d's update", MODEL_TESTS),
+        for (i64 j = 0; j < K; j++) {
+            REAL *row = dFa + j * K;
+            const REAL error = (target[j] - (NAME(dot)(row, p, K) + phi_pred[j])) * (REAL)alpha;
+            for (i64 k = 0; k < K; k++)
+                row[k] += error * p[k];
+        }
+        stale[pair] = 1;
+        feature_sq[r] = sq;
+        state[r]"""),)),
     Mutant("c-refresh-d-factor", STEP,
            "        out[e] = v + da[e];",
            "        out[e] = v + (W_col >= 0 ? (REAL)1.0001 : (REAL)1) * da[e];",
@@ -256,7 +276,7 @@ TERMS = [
            "residual = tr.phi_next + 0 * matvec(F.index_select(0, pairs), tr.phi)",
            "torch Simple: no - F_a phi (Alg. 1 line 13)", MODEL_TESTS),
     Mutant("c-simple-drop-prediction", STEP,
-           "REAL residual = target[j] - NAME(dot)(Fa + j * K, p, K);",
+           "REAL residual = target[j] - NAME(dot)(row, p, K);",
            "REAL residual = target[j];", "compiled Simple: no - F_a phi", MODEL_TESTS),
     Mutant("torch-simple-transpose-not-stepped", SIMPLE,
            '''            self._matrix_t.view(-1, k, k).index_add_(
@@ -264,8 +284,9 @@ TERMS = [
            '''            pass''',
            "torch Simple, unconstrained: F^T does not follow F's update", MODEL_TESTS),
     Mutant("c-simple-transpose-not-stepped", STEP,
-           "NAME(outer_add)(Fa, Ft ? Ft + pair * K * K : 0, error, p, K);",
-           "NAME(outer_add)(Fa, 0, error, p, K);",
+           """        if (Ft)
+            NAME(add_outer)(Ft + pair * K * K, p, error, K);
+""", "",
            "compiled Simple, unconstrained: F^T does not follow F's update", MODEL_TESTS),
     Mutant("torch-mixfs-drop-d", MIXFS, 'return x + matvec(p["W"], phi) + p["d"]',
            'return x + matvec(p["W"], phi)', "torch MixFS: no d_a in eq. 11", MODEL_TESTS),
@@ -283,7 +304,7 @@ TERMS = [
            '''            phi_pred = self.features(x_pred)  # line 2''',
            "torch Alg. 2: line 2 without dF_a phi", MODEL_TESTS),
     Mutant("c-mixfs-drop-dF-prediction", STEP,
-           "REAL residual = target[j] - (NAME(dot)(dFa + j * K, p, K) + phi_pred[j]);",
+           "REAL residual = target[j] - (NAME(dot)(row, p, K) + phi_pred[j]);",
            "REAL residual = target[j] - phi_pred[j];",
            "compiled Alg. 2: line 2 without dF_a phi", MODEL_TESTS),
     Mutant("torch-mixfs-points-drop-W", MIXFS,
@@ -291,7 +312,8 @@ TERMS = [
            'return mu + p["d"].unsqueeze(-2)',
            "torch MixFS's transition matrix: points mu_i + d_a, no W_a[:, i] (eq. 9)",
            MODEL_TESTS),
-    Mutant("c-refresh-drop-dF", STEP, "            NAME(add_transposed)(dFa, Ft, K);\n", "",
+    Mutant("c-refresh-drop-dF", STEP, "rows[b * K + j] = dF_j[b] + rows[b * K + j] * scale[b];",
+           "rows[b * K + j] = rows[b * K + j] * scale[b];",
            "the compiled refresh: F_a without dF_a (eq. 9)", MODEL_TESTS),
     Mutant("torch-constrain-no-normalise", BASE, "    return F.div_(total)", "    return F",
            "torch section 3.3.2: a column summing above 1 is not normalised", MODEL_TESTS),
@@ -307,14 +329,13 @@ TERMS = [
     Mutant("torch-learn-put-after-plan", AGENT, _PUT + "\n", "",
            "torch learn: the step's features queued after the pops (Alg. 1 lines 15-17, 18-24)",
            LEARN_TESTS, more=((_PLAN, _PLAN + "\n" + _PUT),)),
-    _c_after_plan("c-learn-put-after-plan", _C_PUT, "        " + _C_PUT.strip(),
+    _c_after_plan("c-learn-put-after-plan", _C_PUT,
                   "the fused learn: the step's features queued after the pops"),
-    _c_after_plan("c-learn-reward-after-plan", _C_REWARD, "        " + _C_REWARD.strip(),
+    _c_after_plan("c-learn-reward-after-plan", _C_REWARD,
                   "the fused learn: the reward model learns after the pops (they plan on the "
                   "old b)"),
-    _c_after_plan("c-learn-model-after-plan", _C_MODEL, _C_MODEL,
-                  "the fused learn: the model learns after the pops (they plan on the old "
-                  "matrices)"),
+    _c_model_after_plan("the fused learn: the model learns after the pops (they plan on the "
+                        "old matrices)"),
     Mutant("c-record-drop-length", STEP, "        episode_length[r] += active[r];\n", "",
            "the compiled episode records: lengths not counted",
            ("tests/test_learn_by_hand.py", "tests/test_kernels.py")),

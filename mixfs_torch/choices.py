@@ -59,5 +59,18 @@ class KernelPath(str, Enum):
     torch = "torch"
 
 
+class RewardSignal(str, Enum):
+    """What the Gymnasium bridge's learner learns from (``env.reward``).
+
+    ``gymnasium``: the env's own reward. ``failure``: the failure signal of Barto, Sutton and
+    Anderson (1983), -1 on the step that terminates the episode and 0 on every other (a
+    truncation included), for a task whose termination is a failure (CartPole's pole falling;
+    not Acrobot's or Mountain Car's, where it is the goal). Either way an episode's score (its
+    ``returns`` in ``metrics.json``) is the env's own return: CartPole's episode length."""
+
+    gymnasium = "gymnasium"
+    failure = "failure"
+
+
 #: the names of torch's dtypes a config may ask for
 DTYPES = ("float32", "float64")

@@ -69,12 +69,16 @@ def primary(config_name: str) -> tuple[type, dict[str, str | None]]:
 
 def option_schema(group: str, option: str) -> type | None:
     """The schema an option's yaml names in its defaults (``maze2d_schema``,
-    ``/env/mountain_car_schema@env``), None where it names none (a user's own yaml)."""
+    ``/env/mountain_car_schema@env``), or that of the option of the same group it starts from
+    (``env=cartpole``'s ``/env/gym@env``); None where it names none (a user's own yaml)."""
     for entry in _defaults(CONF / group / f"{option}.yaml"):
         if isinstance(entry, str):
-            name = entry.rsplit("/", 1)[-1].split("@", 1)[0]
+            path, name = entry.split("@", 1)[0], entry.rsplit("/", 1)[-1].split("@", 1)[0]
             if name in schema.GROUPS.get(group, {}):
                 return schema.GROUPS[group][name]
+            if path in (name, f"/{group}/{name}") and name != option and \
+                    (CONF / group / f"{name}.yaml").is_file():
+                return option_schema(group, name)
     return None
 
 

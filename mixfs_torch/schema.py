@@ -24,6 +24,7 @@ from mixfs_torch.choices import (
     OnNonFinite,
     Optimizer,
     PlanOrder,
+    RewardSignal,
     UpdateRule,
 )
 from mixfs_torch.envs.maps import MAPS
@@ -177,6 +178,7 @@ class GymConfig:
     id: str = key(text())
     kwargs: Any = key()  # add keys as +env.kwargs.size=5 (Hydra adds new keys with +)
     action_repeat: int = key(integer(1))
+    reward: str = key(one_of(RewardSignal))  # what the learner learns from (choices.RewardSignal)
     low: Optional[list[Any]] = key(number_list(), None, required=False)
     high: Optional[list[Any]] = key(number_list(), None, required=False)
     features: GridFeaturesConfig = key(factory=GridFeaturesConfig)

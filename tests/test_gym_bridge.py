@@ -309,3 +309,68 @@ def test_mountain_car_through_the_bridge_and_the_twin_both_learn_in_range(tmp_pa
     # a decision is up to 4 Gymnasium steps, each rewarded -1; a truncated episode took 200
     assert (lengths == np.ceil(-returns / 4)).all()
     assert (returns[~terminated] == -200).all()
+
+
+# --- the failure signal ------------------------------------------------------------------------
+
+#: a corridor in which going onward (action 2) always ends it: a stride of 3 from a start in
+#: [0, 1), clipped at the end, 3; staying (1) or going back (0) never does
+SHORT = {"id": CORRIDOR, "kwargs": {"stride": 3.0, "slip": 0.0}}
+
+
+def test_the_failure_signal_is_minus_one_on_termination_and_the_score_the_envs_own():
+    # by hand: a Gymnasium step that does not reach the end is rewarded -0.01, the one that
+    # does 1.0; with action_repeat 4 a decision sums its steps', and stops at the end
+    bridge = GymBridge(2, **SHORT, action_repeat=4, reward="failure")
+    assert bridge.settings()["reward"] == "failure"
+    both = torch.tensor([True, True])
+    # run 0 stays (4 steps), run 1 goes onward (1 step, terminated)
+    _, reward, terminated, truncated = bridge.step(torch.tensor([1, 2]), both)
+    assert reward.tolist() == [0.0, -1.0]
+    assert bridge.task_reward.tolist() == pytest.approx([-0.04, 1.0], abs=1e-15)
+    assert terminated.tolist() == [False, True] and not truncated.any()
+    bridge.reset(terminated)
+    # run 0: steps 5 to 20, the last one truncated by the TimeLimit (20 steps): still 0, as is
+    # every step of a run that does not move
+    for n in range(4):
+        _, reward, terminated, truncated = bridge.step(torch.tensor([0, 1]),
+                                                       torch.tensor([True, False]))
+        assert reward.tolist() == [0.0, 0.0]
+        assert bridge.task_reward.tolist() == pytest.approx([-0.04, 0.0], abs=1e-15)
+        assert truncated.tolist() == [n == 3, False] and not terminated.any()
+
+
+def test_gymnasiums_reward_leaves_the_learner_the_envs_own():
+    bridge = GymBridge(2, **SHORT, action_repeat=4)
+    _, reward, _, _ = bridge.step(torch.tensor([1, 2]), torch.tensor([True, True]))
+    assert reward.tolist() == pytest.approx([-0.04, 1.0], abs=1e-15)
+    assert bridge.task_reward is None and bridge.settings()["reward"] == "gymnasium"
+
+
+@pytest.mark.parametrize("signal", ["failure", "gymnasium"])
+def test_a_job_scores_the_envs_return_and_learns_from_its_signal(tmp_path, signal):
+    """Dyna-MG(Simple) in the short corridor: each episode is ``L - 1`` steps of staying or going
+    back, each -0.01, then one onward step, 1.0 (or 20 steps without one: -0.2, truncated), so
+    its score is ``1 - 0.01 (L - 1)`` or -0.2 whatever the signal. The reward model's ``b_a``
+    learns from the signal: under the failure signal actions 0 and 1 are always rewarded 0 and
+    their ``b_a`` stay exactly 0, and action 2's learns -1; under Gymnasium's they learn -0.01
+    and action 2's +1."""
+    cfg = helpers.compose("control", "env=gym", f"env.id={CORRIDOR}",
+                          "+env.kwargs={stride: 3.0, slip: 0.0}", f"env.reward={signal}",
+                          "agent=dyna_simple", runs=2, episodes=6, tensorboard=False)
+    metrics = train(cfg, tmp_path / "job")
+    assert metrics["task"]["reward"] == signal
+    returns, lengths = np.array(metrics["returns"]), np.array(metrics["lengths"])
+    terminated = np.array(metrics["terminated"])
+    assert terminated.any() and (lengths[~terminated] == corridor_env.MAX_STEPS).all()
+    np.testing.assert_allclose(returns, np.where(terminated, 1 - 0.01 * (lengths - 1), -0.2),
+                               rtol=0, atol=1e-12)
+    rollout = helpers.rollout(cfg)
+    while not rollout.finished:
+        rollout.step()
+    b = rollout.agent.reward.b  # [R, A, K]
+    np.testing.assert_array_equal(rollout.returns.numpy(), returns)  # the job's own runs
+    if signal == "failure":
+        assert (b[:, :2] == 0).all() and b[:, 2].sum() < 0
+    else:
+        assert (b[:, :2] != 0).any() and b[:, :2].sum() < 0 and b[:, 2].sum() > 0

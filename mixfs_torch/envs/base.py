@@ -32,7 +32,11 @@ class BatchedTask(Protocol):
         low, high: ``[D]`` each, finite: the box the features cover.
 
     Optional: ``fixed_start = True`` says that every episode starts from the same state, so the
-    loop computes that state's features once instead of at every episode's start.
+    loop computes that state's features once instead of at every episode's start. And
+    ``task_reward``: a task whose learner learns from another signal than the task's own reward
+    (the bridge's failure signal) keeps the task's own rewards of the last ``step`` there,
+    ``[R]`` (None where they are the rewards ``step`` returned): an episode's score, its
+    ``returns``, sums them.
     """
 
     n_actions: int

@@ -8,6 +8,14 @@ are unseeded, as Gymnasium intends. Terminated and truncated are Gymnasium's; ``
 as for Mountain Car: one decision is held for that many Gymnasium steps, its reward their sum,
 and it stops at the first step that ends the episode.
 
+The reward (``reward``, ``choices.RewardSignal``): ``gymnasium`` passes the env's own on to the
+learner; ``failure`` gives it the failure signal of Barto, Sutton and Anderson (1983) instead:
+-1 for the decision whose last Gymnasium step terminated the episode, 0 for every other (a
+truncation by the env's ``TimeLimit`` included). The env's own rewards of each decision stay in
+``task_reward`` (the batched task protocol's optional member), so an episode's score, its
+``returns``, is the env's own return either way (CartPole-v1's: the episode's length), and
+``settings()`` says which signal the learner had.
+
 Resuming: ``state_dict`` holds what Gymnasium lets a bridge read of a copy: its
 ``unwrapped.state`` (where the env keeps one), its random generator and its ``TimeLimit``
 step count. For the classic-control envs (``MountainCar-v0``, ``CartPole-v1``, ``Acrobot-v1``)
@@ -23,6 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mixfs_torch.choices import RewardSignal
 from mixfs_torch.envs.base import TASK_STREAM
 from mixfs_torch.rules import BadValue, check_args
 from mixfs_torch.seeding import run_generators
@@ -50,6 +59,8 @@ class GymBridge:
         id: any Gymnasium id, passed as is (``CartPole-v1``, ``my_module:MyEnv-v0``).
         kwargs: its keyword arguments.
         action_repeat: Gymnasium steps per decision.
+        reward: what the learner learns from: ``gymnasium`` (the env's reward) or ``failure``
+            (-1 on termination, 0 otherwise).
         low, high: the box the features cover, ``[D]`` each; by default the observation space's
             bounds, which must then be finite.
         seed, first_run: whose streams the copies' seeds come from (``mixfs_torch.seeding``).
@@ -59,7 +70,8 @@ class GymBridge:
     name = "gym"
 
     def __init__(self, runs: int, *, id: str, kwargs: dict[str, Any] | None = None,
-                 action_repeat: int = 1, low: list[float] | None = None,
+                 action_repeat: int = 1, reward: RewardSignal | str = RewardSignal.gymnasium,
+                 low: list[float] | None = None,
                  high: list[float] | None = None, seed: int = 0, first_run: int = 0,
                  dtype: torch.dtype = torch.float64, device: str | torch.device = "cpu") -> None:
         import gymnasium
@@ -67,8 +79,13 @@ class GymBridge:
         from mixfs_torch.schema import CommonConfig, GymConfig
 
         check_args(CommonConfig, runs=runs, seed=seed, first_run=first_run)
-        check_args(GymConfig, id=id, action_repeat=action_repeat, low=low, high=high)
+        check_args(GymConfig, id=id, action_repeat=action_repeat, reward=reward, low=low,
+                   high=high)
         self.id, self.kwargs = id, dict(kwargs or {})
+        self.reward = RewardSignal(reward)
+        #: the env's own rewards of the last decision ``[R]``, where the learner has another
+        #: signal (the batched task protocol): what an episode's score sums
+        self.task_reward: torch.Tensor | None = None
         self.runs, self.action_repeat = runs, int(action_repeat)
         self.dtype, self.device = dtype, torch.device(device)
         first = _make(id, self.kwargs)
@@ -140,11 +157,15 @@ class GymBridge:
             reward[index] = torch.tensor(rewards, dtype=self.dtype, device=self.device)
             terminated[index] = torch.tensor(ends, device=self.device)
             truncated[index] = torch.tensor(limits, device=self.device)
+        if self.reward is RewardSignal.failure:
+            self.task_reward = reward
+            reward = torch.zeros_like(reward).masked_fill_(terminated, -1.0)
         return self._obs.clone(), reward, terminated, truncated
 
     def settings(self) -> dict[str, Any]:
         return {"env": self.name, "id": self.id, "kwargs": self.kwargs,
-                "action_repeat": self.action_repeat, "low": self.low.tolist(),
+                "action_repeat": self.action_repeat, "reward": self.reward.value,
+                "low": self.low.tolist(),
                 "high": self.high.tolist()}
 
     # --- resuming -----------------------------------------------------------------------------

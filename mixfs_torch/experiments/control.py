@@ -187,10 +187,13 @@ class Rollout:
         self.agent.learn(Transition(x=self.x, phi=self.phi, action=action, reward=reward,
                                     x_next=x_next, phi_next=target, active=active))
         self.steps += 1
+        # an episode's score is the task's own return, also where the learner had another signal
+        scored = getattr(self.task, "task_reward", None)
+        scored = reward if scored is None else scored
         if self.kernels is not None:
             fixed = self._fixed_start  # then the kernel gives the new episodes their features
             done, self.ended, slowest = self.kernels.record(
-                reward, terminated, truncated, self.active, self.dropped, self.episode,
+                scored, terminated, truncated, self.active, self.dropped, self.episode,
                 self.episode_return, self.episode_length, self.returns, self.lengths,
                 self.terminations, self.real_steps, phi_next if fixed else None,
                 self._phi_start if fixed else None)
@@ -200,7 +203,7 @@ class Rollout:
                 x_next, phi_next = self._restart(done, x_next, phi_next, phi_restarted=fixed)
             self.x, self.phi = x_next, phi_next
             return done
-        self.episode_return += reward
+        self.episode_return += scored
         self.episode_length += active
         self.real_steps += active.sum()
         done = (terminated | truncated) & active

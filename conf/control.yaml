@@ -61,6 +61,8 @@ guard_every: 32        # batched steps between two looks of the numerical guard 
 last_episodes: 20      # the window of the "last episodes" summaries (the app's, the analysis')
 progress_every: 50     # without a terminal (nohup, Slurm, joblib): a log line every this many
                        # episodes (of the slowest run); on a terminal, a progress bar
+progress_seconds: 30   # and, on a terminal or not, a line every this many seconds of wall time:
+                       # the steps per second and about how long is left (0: none)
 keep_checkpoint: true  # a finished job keeps checkpoint.pt (false: removes it at the end)
 on_nonfinite: stop     # a run's parameters became NaN/inf: stop (after saving) | drop that run
 resume: null           # auto: continue (or skip, or start) each job in its own folder;

@@ -232,6 +232,7 @@ class ControlConfig(CommonConfig):
     guard_every: int = key(integer(1))
     last_episodes: int = key(integer(1))
     progress_every: int = key(integer(1))
+    progress_seconds: float = key(number(0))  # 0: no lines by wall time
     keep_checkpoint: bool = key()
     on_nonfinite: str = key(one_of(OnNonFinite))
     resume: Optional[str] = None  # auto, or a job's folder (checked when the job starts)

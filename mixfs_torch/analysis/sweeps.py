@@ -50,7 +50,7 @@ AGENT_FIELDS = ("planner", "model", "update_rule", "reward_sources")
 # ran, not what the agent is; never a grouping key unless asked for (--group-by)
 RUN_KEYS = {"seed", "first_run", "runs", "device", "dtype", "threads", "hydra", "tensorboard",
             "per_run_curves", "log_every", "checkpoint_every", "guard_every", "resume",
-            "progress_every", "keep_checkpoint"}
+            "progress_every", "progress_seconds", "keep_checkpoint"}
 # the config keys the identity fields are read from: where two jobs' identities are equal these
 # say nothing more (Q(0) has no reward sources whatever ``reward_sources`` says)
 IDENTITY_KEYS = {NAVIGATION: ("planner._target_", "model._target_", "model.update_rule",

@@ -557,6 +557,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     paths = kernels.describe(rollout.task, rollout.features, rollout.agent,
                              asked=cfg.get("kernels", KernelPath.compiled) == KernelPath.compiled)
     hooks += [H.ProgressBar(name, what, start.overrides, out, cfg.progress_every, paths),
+              H.Heartbeat(name, cfg.get("progress_seconds", 30)),
               # in a sweep the launching process says how to continue (app.SweepStop)
               H.StopOnSignal(hint=job.continue_hint(out) if out is not None and
                              job.sweep_dir is None else None, stop_file=job.stop_file)]

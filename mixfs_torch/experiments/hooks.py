@@ -452,6 +452,72 @@ class ProgressBar(Hook):
             self._bar.close()
 
 
+class Heartbeat(Hook):
+    """A line every ``seconds`` of wall time, whatever the episodes do: a job whose episodes take
+    minutes (Acrobot's first ones, at K = 729) says it is alive, how fast it steps and about how
+    long it has left. On a terminal and off one alike (the bar moves only when an episode ends).
+
+    The line: the batched steps so far, the episodes done over all runs, the real steps per
+    second (summed over runs) and the batched steps per second since the job (or its resume)
+    started, and the time left at the pace of the episodes done since then: the wall time so
+    far times the episodes left over those done (``time_left``); none before the first episode
+    has ended. ``seconds = 0``: no lines. ``clock`` gives the wall time in seconds (a test's own
+    clock in place of ``time.perf_counter``).
+    """
+
+    def __init__(self, name: str, seconds: float = 30.0,
+                 clock: Callable[[], float] = time.perf_counter) -> None:
+        self.name, self.seconds, self.clock = name, float(seconds), clock
+        self._start = self._next = 0.0
+        self._steps = self._real = self._done = 0
+
+    def on_fit_start(self, loop: Loop) -> None:
+        run = loop.rollout
+        self._start = self.clock()
+        self._next = self._start + self.seconds
+        self._steps, self._real, self._done = run.steps, int(run.real_steps), run.episodes_done
+
+    def on_step_end(self, loop: Loop) -> None:
+        if self.seconds <= 0:
+            return
+        now = self.clock()
+        if now < self._next:
+            return
+        self._next = now + self.seconds
+        log.info("%s", self.line(loop.rollout, now))
+
+    def line(self, run: Any, now: float) -> str:
+        """What the job says at wall time ``now``."""
+        elapsed = max(now - self._start, 1e-9)
+        real, total = int(run.real_steps) - self._real, run.runs * run.episodes
+        left = time_left(elapsed, run.episodes_done - self._done, episodes_left(run))
+        when = ("no episode has ended yet, so no estimate of the time left" if left is None
+                else f"about {duration_text(left)} left")
+        return (f"{self.name}: alive at batched step {run.steps}, {run.episodes_done} of "
+                f"{total} episodes done over all runs, {real / elapsed:.0f} real steps per "
+                f"second ({(run.steps - self._steps) / elapsed:.1f} batched), "
+                f"{duration_text(elapsed)} so far, {when}")
+
+
+def episodes_left(run: Any) -> int:
+    """The episodes the kept runs still have to do (a dropped run has none left)."""
+    left = (run.episodes - run.episode).clamp(min=0)
+    return int(torch.where(run.dropped, 0, left).sum())
+
+
+def time_left(elapsed: float, done: int, left: int) -> float | None:
+    """``elapsed * left / done``: the time the ``left`` episodes take at the pace of the ``done``
+    ones (None where none is done)."""
+    return None if done <= 0 else elapsed * left / done
+
+
+def duration_text(seconds: float) -> str:
+    """``42 s``, ``7.5 min``, ``2.3 h``."""
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    return f"{seconds / 60:.1f} min" if seconds < 7200 else f"{seconds / 3600:.1f} h"
+
+
 def auc_text(metrics: dict[str, Any]) -> str:
     """``0.5894  95% CI [0.5591, 0.6189]``, or why there is none."""
     if metrics["auc_mean"] is None:

@@ -33,7 +33,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from mixfs_torch import kernels
+from mixfs_torch import kernels, memory
 from mixfs_torch.agent import DynaAgent, LinearQ
 from mixfs_torch.analysis.style import label
 from mixfs_torch.app import Job
@@ -100,10 +100,12 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
                                                                        cfg.first_run,
                                                                        stream=BASIS_STREAM))
     n_actions, n_units = task.n_actions, features.n_units
+    plans = bool(cfg.planner.get("_target_") and cfg.planner.n_plan > 0)
+    fits_in_memory(cfg, n_units, n_actions, cfg.model if plans else None, dtype, device)
     with keys():
         q = LinearQ(runs, n_actions, n_units, cfg.alpha, cfg.gamma, cfg.tau, dtype, device)
     model = reward = planner = None
-    if cfg.planner.get("_target_") and cfg.planner.n_plan > 0:  # else Q(0): no model to learn
+    if plans:  # else Q(0): no model to learn
         with keys("model."):
             model = instantiate(cfg.model, features=features, n_actions=n_actions)
         with keys():
@@ -123,6 +125,23 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
                             else torch.full_like(rewards, float(src.priority)))
                 planner.put(index, priority.expand_as(index).clone())
     return Setup(task, features, DynaAgent(q, model, reward, planner))
+
+
+def fits_in_memory(cfg: DictConfig, n_units: int, n_actions: int, model: Any,
+                   dtype: torch.dtype, device: torch.device) -> None:
+    """Refuse ``runs`` (``ConfigError``, before anything of the learner is made) where the
+    model's ``R x A x K x K`` matrices would not fit in the memory available now
+    (``mixfs_torch.memory``); log the estimate where they do."""
+    need = memory.footprint(model, n_units, n_actions, torch.finfo(dtype).bits // 8)
+    room = memory.available(device)
+    if room is None or not need.per_run:
+        return
+    words = memory.refusal_words(need, cfg.runs, room)
+    if words is not None:
+        raise ConfigError(refusal("runs", cfg.runs, words))
+    log.info("memory: the model's matrices take about %s (%s per run: %s); %s available",
+             memory.size_text(need.total(cfg.runs)), memory.size_text(need.per_run),
+             need.words(), memory.size_text(room))
 
 
 @has_twin

@@ -1,7 +1,7 @@
 # Learning to control a task, every run at once: Figs. 4 and 5 on the maze, and any other task.
 #   python -m mixfs_torch.control                           # Dyna-MG(MixFS) in the maze, 25 runs, 300 episodes
 #   python -m mixfs_torch.control env=mountain_car          # Mountain Car (a batched twin)
-#   python -m mixfs_torch.control env=gym env.id=Acrobot-v1 # any Gymnasium env, through the bridge
+#   python -m mixfs_torch.control env=gym env.id=Acrobot-v1 env.features.n_per_axis=3  # any Gymnasium env, through the bridge
 #   python -m mixfs_torch.control planner=none              # Q(0)-learning
 #   python -m mixfs_torch.control -m experiment=fig4        # the three agents of Fig. 4
 # python -m mixfs_torch.navigate is the same app under the maze's name (conf/navigate.yaml).

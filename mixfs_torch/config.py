@@ -44,6 +44,19 @@ if not OmegaConf.has_resolver("mixfs.range"):
     OmegaConf.register_new_resolver("mixfs.range", _range)
 
 
+def _by_env(env: str, values: dict[str, Any]) -> Any:
+    """``${mixfs.by_env:${hydra:runtime.choices.env},{cartpole:100,acrobot:10}}`` -> the value
+    of the job's ``env`` option (a preset that sweeps tasks sets a key per task in one place)."""
+    if env not in values:
+        raise ConfigError(f"this preset sets a value for env={', env='.join(values)} only, not "
+                          f"env={env}: give the key on the command line")
+    return values[env]
+
+
+if not OmegaConf.has_resolver("mixfs.by_env"):
+    OmegaConf.register_new_resolver("mixfs.by_env", _by_env)
+
+
 def _plain(value: Any) -> Any:
     return OmegaConf.to_container(value, resolve=True) if isinstance(
         value, (DictConfig, ListConfig)) else value

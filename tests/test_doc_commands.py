@@ -1,0 +1,138 @@
+"""The commands the README, the docs and the configs' comments show run as written: each
+``python -m mixfs_torch.<app> ...`` line passes the app's command-line check, composes, and every
+value is allowed, down to the task and the features that a job builds first (``max_units``:
+8^4 units for CartPole or 8^6 for Acrobot would be refused there), for every job of a sweep the
+line itself writes out (``alpha=0.05,0.1``; a preset's own sweep is run by
+``test_presets.py``). Nothing is run: a job with one run is built and left. The analysis
+commands' modules exist."""
+
+from __future__ import annotations
+
+import importlib.util
+import itertools
+import re
+import shlex
+
+import helpers
+import pytest
+import torch
+from hydra.core.hydra_config import HydraConfig
+from hydra.core.override_parser.overrides_parser import OverridesParser
+from omegaconf import open_dict
+
+from mixfs_torch import cli
+from mixfs_torch.config import ConfigError, validate
+from mixfs_torch.experiments import control
+
+APPS = ("navigate", "control", "accuracy")
+PAGES = [helpers.ROOT / "README.md", *sorted((helpers.ROOT / "docs").glob("*.md"))]
+CONFIGS = sorted((helpers.ROOT / "conf").rglob("*.yaml"))
+
+
+def shown(path) -> list[str]:
+    """The ``python -m mixfs_torch.`` command lines of a page's code blocks (a ``$`` prompt
+    dropped) or of a config's comments (a ``#`` dropped), a line continued with ``\\`` joined;
+    a sentence that starts like one (``python -m mixfs_torch.navigate is ...``) is none."""
+    text = path.read_text()
+    if path.suffix == ".md":
+        lines = "\n".join(re.findall(r"```[a-z]*\n(.*?)```", text, re.S)).splitlines()
+        lines = [line.strip().removeprefix("$ ") for line in lines]
+    else:
+        lines = [line.lstrip("#").strip() for line in text.splitlines() if line.startswith("#")]
+    joined = "\n".join(lines).replace("\\\n", " ").splitlines()
+    return [line for line in joined if line.startswith("python -m mixfs_torch.") and
+            is_command(line)]
+
+
+def is_command(line: str) -> bool:
+    try:
+        words = shlex.split(line, comments=True)
+    except ValueError:  # an apostrophe of a sentence
+        return False
+    app = words[2].removeprefix("mixfs_torch.") in APPS
+    return not app or all("=" in w or w.startswith("-") for w in words[3:])
+
+
+#: what the pages show being refused (the app stops with status 2, naming the key)
+REFUSED = {"th1=5", "alpah=0.05", "env=line1d", "planner.th2=0.9"}
+#: a user's own module, which the pages name as a placeholder: its command line is checked
+USERS_OWN = ("my_module",)
+
+#: each line once, where it is shown first (the README and the docs repeat some)
+COMMANDS = list({line: (f"{path.relative_to(helpers.ROOT)}: {line}", line)
+                 for path in reversed([*PAGES, *CONFIGS]) for line in shown(path)}.values())
+
+
+def test_the_pages_show_the_suites_commands():
+    lines = [line for _, line in COMMANDS]
+    assert any("env.id=Acrobot-v1" in line for line in lines)
+    assert any("env.id=CartPole-v1" in line for line in lines)
+    assert any("experiment=classic_control" in line for line in lines)
+    assert len(lines) > 50
+
+
+def jobs(app: str, overrides: list[str]) -> list[list[str]]:
+    """The overrides of each job that a command line makes: its own sweeps (``a=1,2 b=3,4``)
+    and those of the preset it names (``hydra.sweeper.params``), its own winning a key both
+    sweep, as in Hydra's sweeper."""
+    given = OverridesParser.create().parse_overrides(overrides)
+    plain = [o.input_line for o in given if not o.is_sweep_override()]
+    swept = dict(helpers.compose(app, *plain, hydra=True).hydra.sweeper.params or {})
+    keys = {o.key_or_group for o in given}
+    preset = [f"{k}={v}" for k, v in swept.items() if k not in keys]
+    choices = []
+    for o in [*given, *OverridesParser.create().parse_overrides(preset)]:
+        if o.is_discrete_sweep():
+            prefix = "+" if o.is_add() else ""
+            choices.append([f"{prefix}{o.key_or_group}={v}" for v in o.sweep_string_iterator()])
+        else:
+            choices.append([o.input_line])
+    return [list(job) for job in itertools.product(*choices)]
+
+
+#: the jobs checked so far, by their overrides
+CHECKED: set[tuple[str, ...]] = set()
+
+
+def composed(app: str, overrides: list[str]):
+    """The config a job of the app gets: Hydra's own config set aside, where its resolver finds
+    it (``${hydra:runtime.choices.env}``), as in a job."""
+    cfg = helpers.compose(app, *overrides, hydra=True)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
+
+
+@pytest.mark.parametrize("where, line", COMMANDS, ids=[w for w, _ in COMMANDS])
+def test_a_shown_command_runs_as_written(where, line):
+    words = shlex.split(line, comments=True)
+    module = words[2]
+    app = module.removeprefix("mixfs_torch.")
+    if app not in APPS:
+        assert importlib.util.find_spec(module) is not None, module
+        return
+    overrides = [w for w in words[3:] if w not in ("-m", "--multirun")]
+    assert not [w for w in overrides if w.startswith("-")], "an option this test does not know"
+    if not torch.cuda.is_available():  # a GPU's command, checked as if on the CPU here
+        overrides = [re.sub(r"^device=cuda(:\d+)?$", "device=cpu", w) for w in overrides]
+    if set(overrides) & REFUSED:
+        with pytest.raises((AssertionError, ConfigError)):
+            assert cli.refusals(app, overrides) == []
+            validate(helpers.compose(app, *overrides))
+        return
+    assert cli.refusals(app, overrides) == []
+    if any(own in line for own in USERS_OWN):
+        return
+    multirun = "-m" in words or "--multirun" in words
+    own = [o for o in overrides if not o.startswith(("hydra.", "hydra/"))]
+    for job in jobs(app, own) if multirun else [own]:
+        if (app, *sorted(job)) in CHECKED:
+            continue  # the same job as another line's (another folder, the same preset)
+        CHECKED.add((app, *sorted(job)))
+        cfg = composed(app, job)
+        validate(cfg)
+        if app != "accuracy":
+            with open_dict(cfg):
+                cfg.runs = 1
+            control.build(cfg, helpers.CPU, helpers.F64)

@@ -572,7 +572,8 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
             hooks.append(ValueImage(writer, cfg.image_every, task, name))
         hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
                   H.Results(out)]
-    what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else "")
+    what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else
+                                   f" ({task['id']})" if "id" in task else "")
     paths = kernels.describe(rollout.task, rollout.features, rollout.agent,
                              asked=cfg.get("kernels", KernelPath.compiled) == KernelPath.compiled)
     hooks += [H.ProgressBar(name, what, start.overrides, out, cfg.progress_every, paths),

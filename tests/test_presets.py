@@ -87,14 +87,20 @@ PRESETS = {
     "beyond_paper_mountain_car": {"control": BEYOND},
     "ablation_autograd": {"accuracy": [("mixfs", "autograd")] * 8,
                           "navigate": ["dyna_mixfs_autograd"] * 8},
+    # CartPole-v1, Acrobot-v1 and Mountain Car, each with four agents
+    "classic_control": {"control": [a for a in ("q0", "dyna_simple", "dyna_mixfs",
+                                                "dyna_mixfs3") for _ in range(3)]},
     "beyond_paper_accuracy": {"accuracy": [("simple", None), ("mixfs", "two_step"),
                                            ("mixfs", "autograd"), ("mixfs3", "two_step"),
                                            ("mixfs3", "autograd")]},
 }
 TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"],
         "control": ["runs=2", "episodes=2"]}
-TASKS = {"mountain_car": "mountain_car", "mountain_car_bridge": "gym",
-         "beyond_paper_mountain_car": "mountain_car"}  # the rest: their app's
+#: a preset's own shrinking beside TINY: the suite's 6-D Acrobot at 3^6 units would take minutes
+SMALLER = {"classic_control": ["env.features.n_per_axis=2"]}
+TASKS = {"mountain_car": {"mountain_car"}, "mountain_car_bridge": {"gym"},
+         "beyond_paper_mountain_car": {"mountain_car"},
+         "classic_control": {"gym", "mountain_car"}}  # the rest: their app's
 
 
 def test_every_experiment_preset_is_in_the_table():
@@ -107,6 +113,7 @@ def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
     sweep = tmp_path / "sweep"
     done = subprocess.run([sys.executable, "-m", f"mixfs_torch.{app}", "-m",
                            f"experiment={preset}", "hydra/launcher=basic", *TINY[app],
+                           *SMALLER.get(preset, []),
                            f"hydra.sweep.dir={sweep}"],
                           cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -121,7 +128,12 @@ def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
                           for a in PRESETS[preset][app])
         sources = {"fig5": {True}, "beyond_paper": {False, True}}.get(preset, {False})
         assert {m["agent"]["reward_sources"] for m in jobs if m["agent"]["model"]} == sources
-        assert {m["task"]["env"] for m in jobs} == {TASKS.get(preset, "maze2d")}
+        assert {m["task"]["env"] for m in jobs} == TASKS.get(preset, {"maze2d"})
+        if preset == "classic_control":  # each task's discount; CartPole's failure signal
+            assert {m["config"]["gamma"] for m in jobs} == {0.99}
+            assert sorted((m["task"].get("id"), m["task"].get("reward")) for m in jobs) == \
+                sorted([("Acrobot-v1", "gymnasium"), ("CartPole-v1", "failure"),
+                        (None, None)] * 4)
         if preset.startswith("mountain_car"):
             assert {m["config"]["gamma"] for m in jobs} == {0.99}  # Mountain Car's discount
             assert {m["task"]["action_repeat"] for m in jobs} == {4}

@@ -43,6 +43,12 @@ Modules:
       python -m mixfs_torch.analysis.paired outputs/multirun/search_control \\
           --pair agent=dyna_mixfs agent=dyna_random_mixfs --by reward_sources
 
+- ``suite``: the classic-control suite (``experiment=classic_control``), per task the agents'
+  table, the paired differences along MixFS > Simple > Q(0) with their verdicts, and a figure::
+
+      python -m mixfs_torch.analysis.suite outputs/multirun/classic_control \\
+          --out outputs/classic_control.png
+
 - ``ablation``: the update-rule ablation, two-step (Alg. 2) against autograd::
 
       python -m mixfs_torch.analysis.ablation outputs/multirun/abl_acc outputs/multirun/abl_nav \\

@@ -27,7 +27,8 @@ REFUSED = [
     ("navigate", ["agent=dyna_simple", "+model.lambda_x=0.5"],
      "config key 'model.lambda_x' (in '+model.lambda_x=0.5') is not a key of model=simple"),
     ("navigate", ["env=line1d"],
-     "env=line1d is not an option of navigate: env takes gym, maze2d, mountain_car"),
+     "env=line1d is not an option of navigate: env takes acrobot, cartpole, gym, maze2d, "
+     "mountain_car"),
     ("control", ["experiment=fig2"], "experiment=fig2 is not an option of control: "),
     ("accuracy", ["env=maze2d"], "env=maze2d is not an option of accuracy: env takes line1d"),
     ("accuracy", ["agent=q0"],
@@ -80,7 +81,7 @@ def test_help_lists_only_what_the_app_takes(results):
     groups = {line.split(": ")[0]: line.split(": ")[1].split(", ")
               for line in navigate.splitlines() if ": " in line and line.split(": ")[0] in
               ("agent", "env", "experiment", "model", "optimizer", "planner")}
-    assert groups["env"] == ["gym", "maze2d", "mountain_car"]
+    assert groups["env"] == ["acrobot", "cartpole", "gym", "maze2d", "mountain_car"]
     assert groups["planner"] == ["dyna_mg", "dyna_random", "none"]
     assert "fig4" in groups["experiment"] and "fig2" not in groups["experiment"]
     assert "beyond_paper_accuracy" not in groups["experiment"]
@@ -97,7 +98,8 @@ def test_options_of_a_config_dir_of_ones_own_are_left_to_hydra():
     assert cli.refusals("navigate", ["experiment=null", "agent=null"]) == []
     assert cli.refusals("navigate", ["experiment=mine"]) == [
         "experiment=mine is not an option of navigate: experiment takes ablation_autograd, "
-        "ablation_update_rule, beyond_paper, beyond_paper_mountain_car, fig4, fig5, "
+        "ablation_update_rule, beyond_paper, beyond_paper_mountain_car, classic_control, fig4, "
+        "fig5, "
         "mountain_car, mountain_car_bridge"]
     assert cli.refusals("navigate", ["hydra.searchpath=[file://elsewhere]",
                                      "experiment=mine"]) == []

@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
-from omegaconf.errors import MissingMandatoryValue
+from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
 
 from mixfs_torch.rules import BadValue
 
@@ -104,6 +104,10 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
         except MissingMandatoryValue:
             found.append(f"config key '{full}' has no value (???): give it one")
             continue
+        except InterpolationResolutionError as err:  # a resolver's refusal, or a bad reference
+            found.append(f"config key '{full}' cannot be resolved: "
+                         f"{str(_first_cause(err)).splitlines()[0]}")
+            continue
         sub = hints[name] if dataclasses.is_dataclass(hints[name]) else _schema_of(value)
         if sub is not None and isinstance(value, DictConfig):
             _walk(value, sub, f"{full}.", found, root)
@@ -130,6 +134,16 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
                 match = _INTERPOLATION.match(str(child._value()))
                 source = match.group(1) if match else str(child._value())
             found.append(refusal(full, plain, rule.words(plain, **siblings), source))
+
+
+def _first_cause(err: BaseException) -> BaseException:
+    """The ``ConfigError`` a resolver raised beneath OmegaConf's wrappers, or ``err``."""
+    seen = err
+    while seen is not None:
+        if isinstance(seen, ConfigError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return err
 
 
 def validate(cfg: DictConfig, schema: type | None = None) -> None:

@@ -138,3 +138,32 @@ def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
             assert {m["config"]["gamma"] for m in jobs} == {0.99}  # Mountain Car's discount
             assert {m["task"]["action_repeat"] for m in jobs} == {4}
     assert found == expected
+
+
+def suite_config(*overrides: str):
+    """The suite's config of one job, Hydra's own set aside where its resolver finds it."""
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import open_dict
+
+    cfg = helpers.compose("control", "experiment=classic_control", *overrides, hydra=True)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return cfg
+
+
+def test_the_suite_sets_each_tasks_episodes_in_one_place():
+    from omegaconf import OmegaConf
+
+    from mixfs_torch.config import ConfigError, validate
+
+    table = OmegaConf.load(EXPERIMENT_DIR / "classic_control.yaml")._get_node("episodes")
+    written = str(table._value())  # the preset's one line, read here as a user reads it
+    for env in ("cartpole", "acrobot", "mountain_car"):
+        count = int(written.split(f"{env}:", 1)[1].split(",")[0].rstrip("}"))
+        assert suite_config(f"env={env}", "agent=q0").episodes == count
+    assert suite_config("env=acrobot", "episodes=7").episodes == 7  # the command line's, for all
+    with pytest.raises(ConfigError, match=r"^config key 'episodes' cannot be resolved: this "
+                                          r"preset sets a value for env=cartpole, env=acrobot, "
+                                          r"env=mountain_car only, not env=gym"):
+        validate(suite_config("env=gym"))

@@ -131,9 +131,9 @@ def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
         assert {m["task"]["env"] for m in jobs} == TASKS.get(preset, {"maze2d"})
         if preset == "classic_control":  # each task's discount; CartPole's failure signal
             assert {m["config"]["gamma"] for m in jobs} == {0.99}
-            assert sorted((m["task"].get("id"), m["task"].get("reward")) for m in jobs) == \
-                sorted([("Acrobot-v1", "gymnasium"), ("CartPole-v1", "failure"),
-                        (None, None)] * 4)
+            assert sorted((m["task"].get("id", ""), m["task"].get("reward", ""))
+                          for m in jobs) == sorted([("Acrobot-v1", "gymnasium"),
+                                                    ("CartPole-v1", "failure"), ("", "")] * 4)
         if preset.startswith("mountain_car"):
             assert {m["config"]["gamma"] for m in jobs} == {0.99}  # Mountain Car's discount
             assert {m["task"]["action_repeat"] for m in jobs} == {4}

@@ -1,7 +1,7 @@
 # Learning to control a task, every run at once: Figs. 4 and 5 on the maze, and any other task.
 #   python -m mixfs_torch.control                           # Dyna-MG(MixFS) in the maze, 25 runs, 300 episodes
 #   python -m mixfs_torch.control env=mountain_car          # Mountain Car (a batched twin)
-#   python -m mixfs_torch.control env=gym env.id=Acrobot-v1 # any Gymnasium env, through the bridge
+#   python -m mixfs_torch.control env=gym env.id=Acrobot-v1 env.features.n_per_axis=3  # any Gymnasium env, through the bridge
 #   python -m mixfs_torch.control planner=none              # Q(0)-learning
 #   python -m mixfs_torch.control -m experiment=fig4        # the three agents of Fig. 4
 # python -m mixfs_torch.navigate is the same app under the maze's name (conf/navigate.yaml).
@@ -61,6 +61,8 @@ guard_every: 32        # batched steps between two looks of the numerical guard 
 last_episodes: 20      # the window of the "last episodes" summaries (the app's, the analysis')
 progress_every: 50     # without a terminal (nohup, Slurm, joblib): a log line every this many
                        # episodes (of the slowest run); on a terminal, a progress bar
+progress_seconds: 30   # and, on a terminal or not, a line every this many seconds of wall time:
+                       # the steps per second and about how long is left (0: none)
 keep_checkpoint: true  # a finished job keeps checkpoint.pt (false: removes it at the end)
 on_nonfinite: stop     # a run's parameters became NaN/inf: stop (after saving) | drop that run
 resume: null           # auto: continue (or skip, or start) each job in its own folder;

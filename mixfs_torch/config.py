@@ -23,7 +23,7 @@ from collections.abc import Iterator
 from typing import TYPE_CHECKING, Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf
-from omegaconf.errors import MissingMandatoryValue
+from omegaconf.errors import InterpolationResolutionError, MissingMandatoryValue
 
 from mixfs_torch.rules import BadValue
 
@@ -42,6 +42,19 @@ def _range(start: int, stop: int, step: int = 1) -> list[int]:
 
 if not OmegaConf.has_resolver("mixfs.range"):
     OmegaConf.register_new_resolver("mixfs.range", _range)
+
+
+def _by_env(env: str, values: dict[str, Any]) -> Any:
+    """``${mixfs.by_env:${hydra:runtime.choices.env},{cartpole:100,acrobot:10}}`` -> the value
+    of the job's ``env`` option (a preset that sweeps tasks sets a key per task in one place)."""
+    if env not in values:
+        raise ConfigError(f"this preset sets a value for env={', env='.join(values)} only, not "
+                          f"env={env}: give the key on the command line")
+    return values[env]
+
+
+if not OmegaConf.has_resolver("mixfs.by_env"):
+    OmegaConf.register_new_resolver("mixfs.by_env", _by_env)
 
 
 def _plain(value: Any) -> Any:
@@ -91,6 +104,10 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
         except MissingMandatoryValue:
             found.append(f"config key '{full}' has no value (???): give it one")
             continue
+        except InterpolationResolutionError as err:  # a resolver's refusal, or a bad reference
+            found.append(f"config key '{full}' cannot be resolved: "
+                         f"{str(_first_cause(err)).splitlines()[0]}")
+            continue
         sub = hints[name] if dataclasses.is_dataclass(hints[name]) else _schema_of(value)
         if sub is not None and isinstance(value, DictConfig):
             _walk(value, sub, f"{full}.", found, root)
@@ -117,6 +134,16 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
                 match = _INTERPOLATION.match(str(child._value()))
                 source = match.group(1) if match else str(child._value())
             found.append(refusal(full, plain, rule.words(plain, **siblings), source))
+
+
+def _first_cause(err: BaseException) -> BaseException:
+    """The ``ConfigError`` a resolver raised beneath OmegaConf's wrappers, or ``err``."""
+    seen = err
+    while seen is not None:
+        if isinstance(seen, ConfigError):
+            return seen
+        seen = seen.__cause__ or seen.__context__
+    return err
 
 
 def validate(cfg: DictConfig, schema: type | None = None) -> None:

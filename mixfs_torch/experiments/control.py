@@ -33,7 +33,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from mixfs_torch import kernels
+from mixfs_torch import kernels, memory
 from mixfs_torch.agent import DynaAgent, LinearQ
 from mixfs_torch.analysis.style import label
 from mixfs_torch.app import Job
@@ -100,10 +100,12 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
                                                                        cfg.first_run,
                                                                        stream=BASIS_STREAM))
     n_actions, n_units = task.n_actions, features.n_units
+    plans = bool(cfg.planner.get("_target_") and cfg.planner.n_plan > 0)
+    fits_in_memory(cfg, n_units, n_actions, cfg.model if plans else None, dtype, device)
     with keys():
         q = LinearQ(runs, n_actions, n_units, cfg.alpha, cfg.gamma, cfg.tau, dtype, device)
     model = reward = planner = None
-    if cfg.planner.get("_target_") and cfg.planner.n_plan > 0:  # else Q(0): no model to learn
+    if plans:  # else Q(0): no model to learn
         with keys("model."):
             model = instantiate(cfg.model, features=features, n_actions=n_actions)
         with keys():
@@ -123,6 +125,23 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
                             else torch.full_like(rewards, float(src.priority)))
                 planner.put(index, priority.expand_as(index).clone())
     return Setup(task, features, DynaAgent(q, model, reward, planner))
+
+
+def fits_in_memory(cfg: DictConfig, n_units: int, n_actions: int, model: Any,
+                   dtype: torch.dtype, device: torch.device) -> None:
+    """Refuse ``runs`` (``ConfigError``, before anything of the learner is made) where the
+    model's ``R x A x K x K`` matrices would not fit in the memory available now
+    (``mixfs_torch.memory``); log the estimate where they do."""
+    need = memory.footprint(model, n_units, n_actions, torch.finfo(dtype).bits // 8)
+    room = memory.available(device)
+    if room is None or not need.per_run:
+        return
+    words = memory.refusal_words(need, cfg.runs, room)
+    if words is not None:
+        raise ConfigError(refusal("runs", cfg.runs, words))
+    log.info("memory: the model's matrices take about %s (%s per run: %s); %s available",
+             memory.size_text(need.total(cfg.runs)), memory.size_text(need.per_run),
+             need.words(), memory.size_text(room))
 
 
 @has_twin
@@ -187,10 +206,13 @@ class Rollout:
         self.agent.learn(Transition(x=self.x, phi=self.phi, action=action, reward=reward,
                                     x_next=x_next, phi_next=target, active=active))
         self.steps += 1
+        # an episode's score is the task's own return, also where the learner had another signal
+        scored = getattr(self.task, "task_reward", None)
+        scored = reward if scored is None else scored
         if self.kernels is not None:
             fixed = self._fixed_start  # then the kernel gives the new episodes their features
             done, self.ended, slowest = self.kernels.record(
-                reward, terminated, truncated, self.active, self.dropped, self.episode,
+                scored, terminated, truncated, self.active, self.dropped, self.episode,
                 self.episode_return, self.episode_length, self.returns, self.lengths,
                 self.terminations, self.real_steps, phi_next if fixed else None,
                 self._phi_start if fixed else None)
@@ -200,7 +222,7 @@ class Rollout:
                 x_next, phi_next = self._restart(done, x_next, phi_next, phi_restarted=fixed)
             self.x, self.phi = x_next, phi_next
             return done
-        self.episode_return += reward
+        self.episode_return += scored
         self.episode_length += active
         self.real_steps += active.sum()
         done = (terminated | truncated) & active
@@ -550,10 +572,12 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
             hooks.append(ValueImage(writer, cfg.image_every, task, name))
         hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
                   H.Results(out)]
-    what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else "")
+    what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else
+                                   f" ({task['id']})" if "id" in task else "")
     paths = kernels.describe(rollout.task, rollout.features, rollout.agent,
                              asked=cfg.get("kernels", KernelPath.compiled) == KernelPath.compiled)
     hooks += [H.ProgressBar(name, what, start.overrides, out, cfg.progress_every, paths),
+              H.Heartbeat(name, cfg.get("progress_seconds", 30)),
               # in a sweep the launching process says how to continue (app.SweepStop)
               H.StopOnSignal(hint=job.continue_hint(out) if out is not None and
                              job.sweep_dir is None else None, stop_file=job.stop_file)]

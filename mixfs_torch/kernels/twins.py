@@ -237,7 +237,7 @@ FINGERPRINTS: dict[str, dict[str, str]] = {
     },
     "mixfs_torch.experiments.control.Rollout": {
         "__init__": "3378ba528870",
-        "step": "a421328e58c0",
+        "step": "fe9201b49394",
         "_restart": "c436d37e8c77",
         "_count_slowest": "aef29a2c08b8",
     },

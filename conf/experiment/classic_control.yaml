@@ -20,7 +20,6 @@ hydra:
 
 # The episodes per run of each task: the one place to set them (episodes=N on the command line
 # sets every task's). A task's episodes differ in cost: CartPole's end after tens of decisions,
-# Acrobot's take up to 500 at K = 729, Mountain Car's at most 50 at K = 64. These are meant to
-# fit 30 minutes on 2 cores with kernels about 10x faster for MixFS than today's (today: hours;
-# docs/results.md has the costs measured).
-episodes: ${mixfs.by_env:${hydra:runtime.choices.env},{cartpole:300,acrobot:40,mountain_car:300}}
+# Acrobot's take up to 500 at K = 729, Mountain Car's at most 50 at K = 64. These fit about
+# 30 minutes on 2 cores (docs/results.md has the costs measured).
+episodes: ${mixfs.by_env:${hydra:runtime.choices.env},{cartpole:100,acrobot:8,mountain_car:300}}

@@ -20,6 +20,7 @@ from helpers import compose, rollout
 
 from mixfs_torch import kernels
 from mixfs_torch.experiments.control import train
+from mixfs_torch.features import NGnet
 from mixfs_torch.models import DynamicsModel, MixFS
 from mixfs_torch.models.base import Transition
 
@@ -274,6 +275,60 @@ def test_a_module_with_kernels_copies_and_pickles():
     for copied in (copy.deepcopy(ro.agent), pickle.loads(pickle.dumps(ro.agent))):
         assert copied.model.kernels is KERNELS
         assert_close(copied, ro.agent, tol=0.0)
+
+
+def skewed(basis: NGnet) -> NGnet:
+    """``basis`` with every covariance sheared: full matrices, every monomial in use."""
+    d = basis.state_dim
+    shear = torch.eye(d, dtype=torch.float64) + 0.3 * torch.ones(d, d, dtype=torch.float64).triu(1)
+    return NGnet(basis.centres, shear @ basis.covariances @ shear.T)
+
+
+#: grids whose sizes leave a block of the refresh's columns part full (K not a multiple of 8),
+#: in 1 to 6 dimensions (2D + 1 monomials in use, each count compiled as a constant), with
+#: full covariances (D^2 + D + 1 in use: 7 compiled as a constant, 21 not), and a fine 1-D
+#: grid whose far units lie more than 700 below a column's largest log-density
+SHAPES = {"1-D, 43 units, far units": ([43], False), "2-D, 5 x 5": ([5, 5], False),
+          "3-D, 27": ([3, 3, 3], False), "4-D, 3 x 2 x 2 x 2": ([3, 2, 2, 2], False),
+          "6-D, 2^6": ([2] * 6, False), "2-D, 5 x 5, full covariances": ([5, 5], True),
+          "4-D, 3 x 2 x 2 x 2, full covariances": ([3, 2, 2, 2], True), "one unit": ([1], False)}
+
+
+@pytest.mark.parametrize("shape", SHAPES)
+def test_the_update_and_refresh_agree_at_any_size_dimension_and_covariance(shape):
+    """MixFS's update and transition matrix, compiled and torch, after 30 random transitions
+    of 3 runs and 2 actions: within 1e-12, on grids that reach every branch of the compiled
+    features (the constant and the variable monomial counts, a part-full block of columns, the
+    chunks of far units left without their exps)."""
+    axes, full = SHAPES[shape]
+    d = len(axes)
+    gens = [torch.Generator().manual_seed(r) for r in range(3)]
+    basis = (NGnet.from_centres([[0.2]], 0.5, runs=3) if axes == [1]
+             else NGnet.grid(3, axes, [-1.0] * d, [1.0] * d, generators=gens))
+    basis = skewed(basis) if full else basis
+    compiled = MixFS(basis, 2, 0.1)
+    kernels.attach(compiled, kernels=KERNELS)
+    reference = torch_twin(compiled)
+    assert compiled.kernels is KERNELS and reference.kernels is None
+    g = torch.Generator().manual_seed(7)
+    x = torch.rand(3, d, generator=g, dtype=torch.float64) * 2 - 1
+    with torch.inference_mode():
+        for _ in range(30):
+            x_next = (x + 0.3 * torch.randn(3, d, generator=g, dtype=torch.float64)).clamp(-1, 1)
+            tr = Transition(x=x, phi=basis(x), action=torch.randint(2, (3,), generator=g),
+                            reward=torch.zeros(3, dtype=torch.float64), x_next=x_next,
+                            phi_next=basis(x_next), active=torch.ones(3, dtype=torch.bool))
+            compiled.update(tr)
+            reference.update(tr)
+            for transposed in (True, False):
+                gap = (compiled.transition_matrix(transposed=transposed)
+                       - reference.transition_matrix(transposed=transposed)).abs().max()
+                assert gap <= TOL
+            x = x_next
+    assert_close(compiled, reference)
+    if shape.endswith("far units"):  # the case it stands for: whole chunks of a column are 0
+        column = compiled.transition_matrix(transposed=True)[0, 0, 0] - compiled.dF[0, 0, :, 0]
+        assert int((column == 0).sum()) >= 8
 
 
 def test_the_untransposed_matrix_follows_a_compiled_refresh():

@@ -4,6 +4,7 @@
     python tools/profile_step.py --agent dyna_mixfs --episodes 100 --kernels torch
     python tools/profile_step.py --exp                    # also: exp of near and of far arguments
     python tools/profile_step.py --account                # R = 1, 25, 200 (docs/performance.md)
+    python tools/profile_step.py --growth                 # MixFS's cost against K, 2-D and 4-D
 
 Each part is timed where it is called (a part called inside another, like the transition
 matrix inside the planner, counts in both), each by its own kernel: a job's compiled learn runs
@@ -274,6 +275,103 @@ def print_account(agent: str, results: dict[int, dict]) -> None:
     print(f"| **step, as a job runs** | | | | | {fused} | |")
 
 
+# --- how the cost grows with the number of units ----------------------------------------------
+
+#: ``(D, K, app, overrides)``: the maze (2-D) and CartPole through the Gymnasium bridge (4-D,
+#: its failure signal) on grids of about the same sizes
+GROWTH = [(2, n * n, "navigate", [f"env.features.n_per_axis={n}"]) for n in (8, 12, 16, 24, 32)] \
+    + [(4, k, "control", ["env=cartpole", f"env.features.n_per_axis={axes}"])
+       for k, axes in ((64, "[4,4,2,2]"), (144, "[4,4,3,3]"), (256, "4"), (576, "[6,6,4,4]"),
+                       (1024, "[8,8,4,4]"))]
+
+
+def growth_row(app: str, overrides: list[str], runs: int, steps: int,
+               peaks: dict[str, float]) -> dict:
+    """Dyna-MG(MixFS) on ``app`` with ``overrides``, ``runs`` runs, each part by its own kernel
+    for ``steps`` batched steps (after 5 to warm up): each part's time per run-step, and the
+    floors of the two that grow as K^2 (the update and the refresh)."""
+    import torch
+    from hydra import compose, initialize_config_dir
+
+    from mixfs_torch.envs.gym_bridge import GymBridge
+    from mixfs_torch.experiments.control import rollout_from_config
+    from mixfs_torch.memory import footprint
+
+    torch.set_num_threads(1)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose(app, overrides=["agent=dyna_mixfs", f"runs={runs}", "episodes=100000",
+                                      "tensorboard=false", *overrides])
+    nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
+    nav.agent.kernels = None  # each part by its own kernel, so that each is timed
+    for _ in range(5):
+        nav.step()
+    model = nav.agent.model
+    refreshed, start = int(model.recomputed.sum()), int(nav.real_steps)
+    with timed([*parts(), (GymBridge, "step")]) as spent:
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            nav.step()
+        total = time.perf_counter() - t0
+    run_steps = int(nav.real_steps) - start
+    k, a = nav.features.n_units, nav.task.n_actions
+    pairs = (int(model.recomputed.sum()) - refreshed) / run_steps
+    us = {name: seconds / run_steps * 1e6 for name, seconds in spent.items()}
+    refresh = us.get("DynamicsModel.transition_matrix", 0.0)
+    bandwidth = peaks["bytes"]
+    # the update reads and writes dF_a; the refresh reads dF_a and writes F_a^T, and takes
+    # K^2 exps (the K x K Gaussians of its columns): the floors at this core's peaks
+    update_floor = 8 * 2 * k * k / bandwidth * 1e6
+    # ... and its K columns' features cost at least what K states' features do (NGnet.forward's
+    # kernel: the log-densities, exps and sums of K x K Gaussians, nothing else)
+    states = torch.rand(1, k, nav.x.shape[1], dtype=torch.float64) * 2 - 1
+    coefficients = nav.features.coefficients[:1]
+    fast = nav.features.kernels or kernels_load()
+    columns = min(timeit.repeat(lambda: fast.features(coefficients, states), number=3,
+                                repeat=5)) / 3
+    refresh_floor = pairs * max(columns, 8 * 2 * k * k / bandwidth) * 1e6
+    need = footprint(cfg.model, k, a)
+    return {"K": k, "A": a, "step": total / run_steps * 1e6,
+            "update": us.get("MixFS.update", 0.0), "update floor": update_floor,
+            "refresh": refresh, "refresh floor": refresh_floor,
+            "pops": us.get("DynaMG.plan", 0.0) - refresh, "pairs": pairs,
+            "per run": need.per_run}
+
+
+def kernels_load():
+    import torch
+
+    from mixfs_torch import kernels
+
+    return kernels.load(torch.float64, "cpu", 1)
+
+
+def print_growth(runs: int, steps: int) -> None:
+    """The cost table of docs/performance.md: time per run-step against K in 2-D and 4-D, each
+    growing part against its floor, and the largest K that 25 runs fit in memory."""
+    from mixfs_torch.memory import OVERHEAD, available, size_text
+
+    peaks = measure_peaks()
+    print(f"a 128 MB copy at {peaks['bytes'] / 1e9:.1f} GB/s; Dyna-MG(MixFS), {runs} runs, "
+          f"{steps} batched steps each, float64, one thread; us per run-step")
+    print("floors: the update reads and writes dF_a (at the copy's rate); the refresh reads dF_a "
+          "and writes F_a^T, and computes K states' features (NGnet's kernel's time)")
+    print("| D | K | step | model update | its floor | refresh | its floor | pops | "
+          "memory per run |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    room, largest = available(), {}
+    for d, _, app, overrides in GROWTH:
+        row = growth_row(app, overrides, runs, steps, peaks)
+        print(f"| {d} | {row['K']} | {row['step']:,.0f} | {row['update']:,.0f} | "
+              f"{row['update floor']:,.0f} | {row['refresh']:,.0f} | "
+              f"{row['refresh floor']:,.0f} | {row['pops']:,.0f} | "
+              f"{size_text(row['per run'])} |", flush=True)
+        largest[row["A"]] = row["per run"] / row["K"] ** 2  # bytes per run per unit^2
+    if room is not None:
+        for a, per_unit2 in sorted(largest.items()):
+            k = int(((room - OVERHEAD) / 25 / per_unit2) ** 0.5)
+            print(f"- 25 runs with {a} actions fit in {size_text(room)} up to K = {k:,}")
+
+
 def exp_paths() -> None:
     """``exp`` of 102,400 float64 numbers (one run-batch of a transition matrix) by range."""
     import torch
@@ -302,7 +400,14 @@ def main(argv: list[str] | None = None) -> None:
                                                         "dyna_mixfs3", "dyna_random_mixfs"])
     parser.add_argument("--sizes", nargs="+", type=int, default=[1, 25, 200],
                         help="the numbers of runs of the account")
+    parser.add_argument("--growth", action="store_true",
+                        help="Dyna-MG(MixFS)'s cost against K in 2-D and 4-D instead")
+    parser.add_argument("--steps", type=int, default=40,
+                        help="batched steps per size of --growth (4 runs each)")
     args = parser.parse_args(argv)
+    if args.growth:
+        print_growth(4, args.steps)
+        return
     if args.account:
         peaks = measure_peaks()
         print(f"peaks of one core: {peaks['flops'] / 1e9:.1f} GFLOP/s (float64 matmul), "

@@ -54,7 +54,11 @@ tensorboard: true
 per_run_curves: true   # TensorBoard: each run's curve beside the mean
 log_every: 200         # batched steps between the speed, planner and model scalars
 image_every: 50        # episodes (of the slowest run) between pictures of run 0's value function
-                       # (images/value_function, also at the end; 0: none)
+                       # (images/value_function, also at the end; 0: none), and of run 0's
+                       # transition-matrix error (images/model_error)
+model_error_every: 1   # episodes (of the slowest run) between the planner's matrix error against
+                       # the task (model/matrix_error, model/matrix_error_visited; also at the end;
+                       # 0: none)
 checkpoint_every: 50   # episodes (of the slowest run) between checkpoints; also on SIGINT/SIGTERM
 guard_every: 32        # batched steps between two looks of the numerical guard (it also looks
                        # before anything is written, and a hit is replayed to its exact step)

@@ -226,6 +226,7 @@ class ControlConfig(CommonConfig):
     planner: Any = key()
     log_every: int = key(integer(1))
     image_every: int = key(integer(0))
+    model_error_every: int = key(integer(0))
     checkpoint_every: int = key(integer(1))
     guard_every: int = key(integer(1))
     last_episodes: int = key(integer(1))

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
 from mixfs_torch.agent.dyna_mg import DynaMG
 from mixfs_torch.agent.q import LinearQ
 from mixfs_torch.kernels.twins import has_twin, unchanged
-from mixfs_torch.models.base import DynamicsModel, Transition
+from mixfs_torch.models.base import DynamicsModel, Transition, pair_index
 from mixfs_torch.models.reward import RewardModel
 
 
@@ -66,6 +68,13 @@ class DynaAgent(nn.Module):
         # checkpoints made before the job's model errors were kept have none: start them at 0
         for name in ("_job_feature_sq", "_job_state", "_job_steps"):
             state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        # the feature mass: counted from the resume on where the checkpoint has none, and
+        # taken (counted or not from now on) where it has one
+        mass = prefix + "_feature_mass"
+        if "_feature_mass" in self._buffers:
+            state_dict.setdefault(mass, torch.zeros_like(self._feature_mass))
+        elif mass in state_dict:
+            self.register_buffer("_feature_mass", torch.zeros_like(state_dict[mass]))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def identity(self) -> dict[str, str | bool | None]:
@@ -78,8 +87,41 @@ class DynaAgent(nn.Module):
         return {"planner": self.planner.name, **self.model.identity(),
                 "reward_sources": self.reward.has_sources}
 
+    #: where ``act`` finds the runs that step now (``count_feature_mass``); None: no counting
+    _stepping: Callable[[], torch.Tensor] | None = None
+
     def act(self, phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return self.q.act(phi, u)
+        """Every run's action ``[R]`` (``LinearQ.act``); with ``count_feature_mass`` on, the
+        step's ``phi`` also goes into the feature mass of the action taken, where a run steps."""
+        action = self.q.act(phi, u)
+        if self._stepping is not None:
+            k = phi.shape[-1]
+            self._feature_mass.view(-1, k).index_add_(
+                0, pair_index(action, self.q.theta.shape[1]),
+                phi * self._stepping().unsqueeze(-1))
+        return action
+
+    def count_feature_mass(self, stepping: Callable[[], torch.Tensor]) -> None:
+        """From now on, sum each real step's ``phi(x_n)`` into ``feature_mass [R, A, K]`` at its
+        run and action ``a_n``, for the runs ``stepping()`` gives (``[R]`` bool: the rollout's
+        ``active``, which ``act`` is called with, in ``Rollout.step``).
+
+        The sum is kept beside the learner, not in it: one ``index_add_`` per step that nothing
+        the learner computes reads, in checkpoints (so a resumed job goes on with it) and
+        cloned by the numerical guard with the rest. It weighs the planner's matrix error
+        (``models.matrix_error``). Counting where ``act`` is called keeps the learn step, which
+        one compiled call may be (``fused``), as it is.
+        """
+        if "_feature_mass" not in self._buffers:
+            theta = self.q.theta
+            self.register_buffer("_feature_mass", torch.zeros_like(theta))
+        self._stepping = stepping
+
+    @property
+    def feature_mass(self) -> torch.Tensor | None:
+        """``[R, A, K]``: ``sum_n phi_i(x_n)`` over each run's real steps that took action
+        ``a`` since the job started (``count_feature_mass``); None where nothing is counted."""
+        return self._buffers.get("_feature_mass")
 
     def learn(self, tr: Transition) -> torch.Tensor:
         """Alg. 1 lines 9-24 on one transition per run; returns the TD error ``[R]``.

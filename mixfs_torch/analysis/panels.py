@@ -24,10 +24,11 @@ class ValuePanel:
     """One run's value panel, computed: ``value [grid, grid]`` (``max_a Q``, row ``i`` at the
     ``i``-th ``x2``, ``imshow(origin="lower")``'s order), the greedy path's states ``[T + 1, D]``,
     how it ended (``how``), and for a box task its actions ``[T]`` and Mountain Car's goal
-    position (``goal_line``; None elsewhere)."""
+    position (``goal_line``; None elsewhere). A map without a path (the model-error picture)
+    has ``states`` None and its caption in ``how``."""
 
     value: np.ndarray
-    states: np.ndarray
+    states: np.ndarray | None
     how: str
     actions: np.ndarray | None = None
     goal_line: float | None = None

@@ -33,6 +33,17 @@ class BatchedTask(Protocol):
 
     Optional: ``fixed_start = True`` says that every episode starts from the same state, so the
     loop computes that state's features once instead of at every episode's start.
+
+    Optional: ``step_from(x, action)``, one decision from any states, ``x [R, N, D]`` and
+    ``action [R, N]`` (long) -> ``x_next [R, N, D]``, ``reward [R, N]``, ``terminated [R, N]``
+    (bool), as ``step`` would give them from those states at an episode's first decision (so
+    nothing is truncated), leaving the task's own state (its runs' states, counters and random
+    streams) as it was. What the planner's transition matrix is measured against
+    (``mixfs_torch.models.matrix_error``): a task without it (or whose ``cannot_step_from`` is
+    a reason, as a Gymnasium env's whose state the bridge cannot set) has no matrix error. A
+    task with noise in its steps draws it from a generator of its own, never from a run's
+    ``TASK_STREAM``, and says so with ``noisy_steps = True``: the matrix error then averages
+    ``step_from``'s outcomes (``matrix_error.NOISE_SAMPLES`` of them).
     """
 
     n_actions: int

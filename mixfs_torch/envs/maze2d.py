@@ -520,6 +520,28 @@ class BatchedMaze2D:
         self.position = position
         return position, reward, terminated, truncated
 
+    def step_from(self, x: torch.Tensor, action: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One action from any states, the task's own state untouched (the protocol's optional
+        ``step_from``): ``x [R, N, D]``, ``action [R, N]`` (long) -> ``x_next [R, N, D]``,
+        ``reward [R, N]`` and ``terminated [R, N]``.
+
+        The maze has no noise: this is the one outcome. It is ``step`` itself, of a robot of its
+        own per state (a ``BatchedMaze2D`` of ``R N`` runs on the torch path, started at
+        ``x`` with no action taken), so it gives ``Maze2DTask.act``'s positions, rewards and
+        flags, and truncation, which ``max_steps`` decides from an episode's count, never.
+        """
+        if x.shape[:-1] != action.shape or x.shape[-1] != 2:
+            raise ValueError(f"x must be [R, N, 2] and action [R, N], got {list(x.shape)} and "
+                             f"{list(action.shape)}")
+        settings = self.task.settings()
+        robots = BatchedMaze2D(action.numel(), dtype=self.dtype, device=self.device,
+                               **settings)
+        robots.position = x.reshape(-1, 2).to(dtype=self.dtype, device=self.device).clone()
+        position, reward, terminated, _ = robots.step(action.reshape(-1).to(self.device))
+        return (position.view(x.shape), reward.view(action.shape),
+                terminated.view(action.shape))
+
     def _redo(
         self,
         rows: torch.Tensor,

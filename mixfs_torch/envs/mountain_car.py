@@ -27,6 +27,17 @@ FORCE, GRAVITY = 0.001, 0.0025
 START_LOW, START_HIGH = -0.6, -0.4
 
 
+def gym_step(p: torch.Tensor, v: torch.Tensor, push: torch.Tensor
+             ) -> tuple[torch.Tensor, torch.Tensor]:
+    """One Gymnasium step of Mountain Car's physics, in its order (float64): ``v += push +
+    cos(3 p) (-gravity)`` clipped, ``p += v`` clipped, and the left wall stops a car that hits
+    it. Returns ``(p', v')``."""
+    v_new = (v + (push + torch.cos(3 * p) * (-GRAVITY))).clamp(-MAX_SPEED, MAX_SPEED)
+    p_new = (p + v_new).clamp(MIN_POSITION, MAX_POSITION)
+    v_new = torch.where((p_new == MIN_POSITION) & (v_new < 0), 0.0, v_new)
+    return p_new, v_new
+
+
 class BatchedMountainCar:
     """``R`` mountain cars, one per run, behind the batched task protocol.
 
@@ -94,10 +105,7 @@ class BatchedMountainCar:
         steps = torch.zeros_like(self.t)
         p, v = self.position, self.velocity
         for _ in range(self.action_repeat):
-            # Gymnasium's order: v += (a - 1) force + cos(3 p) (-gravity)
-            v_new = (v + (push + torch.cos(3 * p) * (-GRAVITY))).clamp(-MAX_SPEED, MAX_SPEED)
-            p_new = (p + v_new).clamp(MIN_POSITION, MAX_POSITION)
-            v_new = torch.where((p_new == MIN_POSITION) & (v_new < 0), 0.0, v_new)
+            p_new, v_new = gym_step(p, v, push)
             p, v = torch.where(going, p_new, p), torch.where(going, v_new, v)
             self.t = self.t + going
             steps += going
@@ -109,6 +117,31 @@ class BatchedMountainCar:
         self.position, self.velocity = p, v
         reward = -steps.to(self.dtype)  # -1 per Gymnasium step
         return self.observation(), reward, terminated, truncated
+
+    def step_from(self, x: torch.Tensor, action: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One decision from any states, the cars' own state untouched (the protocol's optional
+        ``step_from``): ``x [R, N, 2]`` = ``(p, v)``, ``action [R, N]`` (long) -> ``x_next
+        [R, N, 2]``, ``reward [R, N]`` and ``terminated [R, N]``.
+
+        ``step``'s physics (``gym_step``), ``action_repeat`` Gymnasium steps, stopping at the one
+        that reaches the goal. The task has no noise: this is the one outcome. A state has no
+        episode count, so nothing is truncated.
+        """
+        if x.shape[:-1] != action.shape or x.shape[-1] != 2:
+            raise ValueError(f"x must be [R, N, 2] and action [R, N], got {list(x.shape)} and "
+                             f"{list(action.shape)}")
+        p, v = x[..., 0].to(torch.float64), x[..., 1].to(torch.float64)
+        push = (action - 1).to(torch.float64) * FORCE
+        going = torch.ones_like(p, dtype=torch.bool)
+        steps = torch.zeros_like(p)
+        for _ in range(self.action_repeat):
+            p_new, v_new = gym_step(p, v, push)
+            p, v = torch.where(going, p_new, p), torch.where(going, v_new, v)
+            steps += going
+            going = going & ~((p >= GOAL_POSITION) & (v >= GOAL_VELOCITY))
+        terminated = ~going
+        return torch.stack((p, v), dim=-1).to(self.dtype), -steps.to(self.dtype), terminated
 
     def settings(self) -> dict[str, Any]:
         return {"env": self.name, "action_repeat": self.action_repeat,

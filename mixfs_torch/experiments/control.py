@@ -49,10 +49,17 @@ from mixfs_torch.config import (
 )
 from mixfs_torch.experiments import hooks as H
 from mixfs_torch.experiments.images import ValueImage
+from mixfs_torch.experiments.model_error import MatrixError, ModelState
 from mixfs_torch.features import NGnet
 from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.logging import Writer, load_checkpoint
 from mixfs_torch.models import RewardModel, Transition
+from mixfs_torch.models.matrix_error import (
+    cannot_step_from,
+    column_errors,
+    summaries,
+    true_columns,
+)
 from mixfs_torch.provenance import KEY as PROVENANCE
 from mixfs_torch.provenance import Provenance
 from mixfs_torch.provenance import table as provenance_table
@@ -271,6 +278,7 @@ class Rollout:
         self.episodes_done = int(self.episode.sum())
         self._all_dropped = bool(self.dropped.all())
         self._count_slowest()
+        self._truth = None  # the loaded basis's columns are computed when next asked for
 
     @torch.inference_mode()
     def nonfinite(self) -> dict[int, list[str]]:
@@ -305,6 +313,30 @@ class Rollout:
                     found.setdefault(r, []).append(name)
         return {r: names for r, names in found.items() if not bool(self.dropped[r])}
 
+    #: the true columns of the planner's matrix, ``[R, A, K, K]`` (``matrix_errors``)
+    _truth: torch.Tensor | None = None
+
+    def matrix_errors(self) -> torch.Tensor | None:
+        """The planner's transition matrix against the task, ``|F_a e_i - phi(T(c_i, a))|``
+        per run, action and unit, ``[R, A, K]`` (``models.matrix_error``); None without a
+        model, or where the task cannot be stepped from any state (``cannot_step_from``). The
+        true columns are computed once (the task and the basis do not change) and kept."""
+        if not self.agent.plans or cannot_step_from(self.task) is not None:
+            return None
+        if self._truth is None:
+            self._truth = true_columns(self.task, self.features)
+        return column_errors(self.agent.model, self._truth)
+
+    def matrix_summaries(self) -> dict[str, torch.Tensor | None]:
+        """``matrix_error`` and ``matrix_error_visited`` per run, ``[R]`` each
+        (``matrix_error.summaries``, weighted by the agent's ``feature_mass``), None each where
+        there is no matrix error."""
+        errors = self.matrix_errors()
+        if errors is None:
+            return {"matrix_error": None, "matrix_error_visited": None}
+        plain, visited = summaries(errors, self.agent.feature_mass)
+        return {"matrix_error": plain, "matrix_error_visited": visited}
+
     def metrics(self, status: str, dropped_runs: list[dict[str, Any]]) -> dict[str, Any]:
         """The curves of the kept runs and their AUC with a 95% bootstrap interval.
 
@@ -320,6 +352,8 @@ class Rollout:
             lo, hi = bootstrap_ci(auc)
             auc_mean, ci = float(auc.mean()), [float(lo), float(hi)]
         errors = self.agent.model_errors()
+        if errors is not None:
+            errors.update(self.matrix_summaries())
         return {
             "status": status,
             "agent": {**self.agent.identity(),
@@ -402,6 +436,8 @@ def rollout_from_config(cfg: DictConfig, device: torch.device, dtype: torch.dtyp
     kernels.attach(setup.task, setup.features, setup.agent, kernels=compiled)
     rollout = Rollout(setup, cfg.episodes, streams)
     kernels.attach(rollout, kernels=compiled)
+    if rollout.agent.plans:  # the weights of the planner's matrix error (models.matrix_error)
+        rollout.agent.count_feature_mass(lambda: rollout.active)
     return rollout
 
 
@@ -548,8 +584,9 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
                                        metrics=partial(hparams_metrics,
                                                        last=cfg.last_episodes)))
             hooks.append(ValueImage(writer, cfg.image_every, task, name))
+            hooks.append(MatrixError(writer, cfg.model_error_every, cfg.image_every, task, name))
         hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
-                  H.Results(out)]
+                  ModelState(out), H.Results(out)]
     what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else "")
     paths = kernels.describe(rollout.task, rollout.features, rollout.agent,
                              asked=cfg.get("kernels", KernelPath.compiled) == KernelPath.compiled)

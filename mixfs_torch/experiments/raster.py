@@ -321,10 +321,16 @@ class Frame:
     ``maze_layout`` or ``box_layout``); the later ones redraw only what changes. A panel whose
     fixed parts differ (a box task's start, which the legend names, or its goal line) lays the
     frame out again. ``pixel`` says where a state lies in the picture.
+
+    ``bar_label`` names the colour bar (``(text, subscript)`` parts; the value's by default). A
+    panel without a path (``states`` None: a map alone, the model-error picture's) gets no
+    path, no path entries in the legend, and ``how`` as its second title line.
     """
 
-    def __init__(self, task: dict[str, Any]) -> None:
+    def __init__(self, task: dict[str, Any],
+                 bar_label: Sequence[tuple[str, bool]] | None = None) -> None:
         self.task = dict(task)
+        self.bar_label = tuple(VALUE_LABEL if bar_label is None else bar_label)
         self.maze = self.task.get("env") == "maze2d"
         self.layout = maze_layout(self.task) if self.maze else box_layout(self.task)
         self._base = None  # the frame, a Pillow RGB image
@@ -354,14 +360,15 @@ class Frame:
         vmin, vmax = value_range(panel.value)
         image = self._base.copy()
         image.paste(Image.fromarray(self._map(panel.value, vmin, vmax)), (left, top))
-        marks = self._marks(panel)
+        marks = None if panel.states is None else self._marks(panel)
         if marks is not None:
             down = marks.down()
             image.paste(down, (marks.left, marks.top), down)
         draw = ImageDraw.Draw(image)
         way = "greedy path" if self.maze else "greedy trajectory"
         centre = left + w / 2
-        for text, y in ((title, 5), (f"{way}: {panel.how}", 20)):
+        how = panel.how if panel.states is None else f"{way}: {panel.how}"
+        for text, y in ((title, 5), (how, 20)):
             fit_text(draw, (self._centred(text, centre, 11), y), text, 11, lay.width - 8)
         self._bar_ticks(draw, vmin, vmax)
         return np.asarray(image)
@@ -447,8 +454,9 @@ class Frame:
         """What of a panel the frame shows: a box task's start (the legend names it) and
         goal line."""
         if self.maze:
-            return ()
-        return tuple(map(float, np.asarray(panel.states)[0])), panel.goal_line
+            return (panel.states is None,)
+        start = None if panel.states is None else tuple(map(float, np.asarray(panel.states)[0]))
+        return start, panel.goal_line
 
     def _lay_out(self, panel: ValuePanel, fixed: tuple) -> None:
         from PIL import Image, ImageDraw
@@ -469,7 +477,7 @@ class Frame:
             r = int(self.pixel(0.0, t)[1])
             draw.line((left - 5, r, left - 1, r), fill=BLACK)
             draw.text((left - 7, r + 0.5), text, font=font(10), fill=BLACK, anchor="rm")
-        mountain_car = bool(fixed) and fixed[1] is not None
+        mountain_car = not self.maze and fixed[1] is not None
         names = ((("position", False),), (("velocity", False),)) if mountain_car else \
             ((("x", False), ("1", True)), (("x", False), ("2", True)))
         put_label(base, names[0], 12, (left + w / 2, top + h + 27))
@@ -481,7 +489,7 @@ class Frame:
         base.paste(Image.fromarray(np.ascontiguousarray(
             np.broadcast_to(gradient[:, None], (bh, bw, 3)))), (bl, bt))
         draw.rectangle((bl - 1, bt - 1, bl + bw, bt + bh), outline=BLACK)
-        put_label(base, VALUE_LABEL, 11, (bl + bw + 56, bt + bh / 2), upright=True)
+        put_label(base, self.bar_label, 11, (bl + bw + 56, bt + bh / 2), upright=True)
         self._legend(base, fixed)
         self._base = base
         self._fixed = fixed
@@ -525,16 +533,22 @@ class Frame:
 
         lay = self.layout
         if self.maze:
-            entries = [("goal", "goal"), ("path", "greedy path"), ("start", "start"),
-                       ("end", "end of the path")]
+            entries = [("goal", "goal")]
+            if not fixed[0]:  # a panel with its path
+                entries += [("path", "greedy path"), ("start", "start"),
+                            ("end", "end of the path")]
         else:
             start, goal_line = fixed
-            entries = [("trajectory", "greedy trajectory")]
+            entries = [] if start is None else [("trajectory", "greedy trajectory")]
             if goal_line is not None:
-                entries = [("goal line", f"goal: position {goal_line:g}"), *entries,
-                           ("<", "push left"), ("o", "no push"), (">", "push right")]
-            entries += [("start", "start ({:.3g}, {:.3g})".format(*start)),
-                        ("end", "end of the trajectory")]
+                entries = [("goal line", f"goal: position {goal_line:g}"), *entries]
+                if start is not None:
+                    entries += [("<", "push left"), ("o", "no push"), (">", "push right")]
+            if start is not None:
+                entries += [("start", "start ({:.3g}, {:.3g})".format(*start)),
+                            ("end", "end of the trajectory")]
+        if not entries:
+            return
         size, icon, gap, row_height = 10, 24, 14, 17
         ncols = lay.legend_columns
         rows = [entries[i:i + ncols] for i in range(0, len(entries), ncols)]

@@ -1,0 +1,208 @@
+"""The planner's transition matrix against the task, while a job learns and after it.
+
+``MatrixError`` writes ``model/matrix_error`` and ``model/matrix_error_visited``
+(``models.matrix_error``: ``|F_a e_i - phi(T(c_i, a))|`` averaged over units and actions, and
+weighted by the feature mass of the real steps) against the episodes, the x-axis of
+``charts/episodic_return``, and the picture ``images/model_error``: run 0's per-unit error over
+the task's 2-D state (the maze's map, Mountain Car's position-velocity plane), drawn as the
+value pictures are (``experiments.raster``: NumPy and Pillow, a few milliseconds).
+
+``ModelState`` keeps what inspecting the model afterwards needs (``model_state.pt``: the
+dynamics model's parameters, the feature mass and the basis), whatever ``keep_checkpoint``
+says; ``python -m mixfs_torch.analysis.model_error JOB_DIR`` reads it.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from mixfs_torch.analysis.panels import ValuePanel
+from mixfs_torch.analysis.style import label
+from mixfs_torch.experiments import raster
+from mixfs_torch.experiments.hooks import Hook
+from mixfs_torch.experiments.images import GRID, cannot_draw
+from mixfs_torch.features import NGnet
+from mixfs_torch.logging import Writer, save_checkpoint
+from mixfs_torch.models.matrix_error import cannot_step_from, summaries, unit_map
+
+if TYPE_CHECKING:
+    from mixfs_torch.experiments.control import Loop
+
+log = logging.getLogger(__name__)
+
+TAGS = ("model/matrix_error", "model/matrix_error_visited")
+IMAGE_TAG = "images/model_error"
+MODEL_STATE = "model_state.pt"
+#: the colour bar's name: the mean over actions of a unit's column error, mixed by phi(x)
+ERROR_LABEL = (("sum", False), ("i", True), (" phi", False), ("i", True), ("(x) mean", False),
+               ("a", True), (" |F", False), ("a", True), ("e", False), ("i", True),
+               (" - phi(T(c", False), ("i", True), (", a))|", False))
+
+
+def error_panel(task: dict[str, Any], errors: torch.Tensor, features: NGnet,
+                caption: str, grid: int = GRID) -> ValuePanel:
+    """One run's error map (``errors [A, K]``, ``features`` of that run alone) on a
+    ``grid x grid`` map of the task's 2-D state (the maze's area, a box task's box):
+    ``matrix_error.unit_map``, row ``i`` at the ``i``-th ``x2``; no path, ``caption`` below the
+    title."""
+    from mixfs_torch.analysis.navigation import is_mountain_car
+    from mixfs_torch.envs.mountain_car import GOAL_POSITION
+
+    if task.get("env") == "maze2d":
+        b = float(task.get("bound", 1.0))
+        low, high = np.array([-b, -b]), np.array([b, b])
+    else:
+        low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
+    axes = [np.linspace(lo, hi, grid) for lo, hi in zip(low, high, strict=True)]
+    xx, yy = np.meshgrid(*axes, indexing="xy")  # row i is x2 = axes[1][i]
+    x = torch.as_tensor(np.stack([xx, yy], axis=-1), dtype=features.centres.dtype)
+    value = unit_map(errors.unsqueeze(0).to(x.dtype), features, x.unsqueeze(0))[0].numpy()
+    goal = GOAL_POSITION if task.get("env") != "maze2d" and is_mountain_car(task) else None
+    return ValuePanel(value, None, caption, None, goal)
+
+
+class MatrixError(Hook):
+    """``model/matrix_error`` and ``model/matrix_error_visited`` every ``every`` episodes
+    (of the slowest kept run) and at the end, and ``images/model_error`` every ``image_every``
+    episodes and at the end (0: never either).
+
+    The scalars are the means over the kept runs, with ``.../run_XX`` for each where the writer
+    has ``per_run``, at the index of the last episode every kept run has finished (the step of
+    that episode's ``charts/episodic_return``). The picture shows run 0 as ``error_panel``
+    draws it. A job without a model, or on a task that cannot be stepped from any state
+    (``matrix_error.cannot_step_from``), writes neither and says why once; a task the picture
+    cannot draw (``images.cannot_draw``: not 2-D) gets the scalars without it. The error of a
+    (unit, action) costs one pass over the model's ``R A`` columns: about a millisecond for 25
+    runs of 64 units in the maze.
+    """
+
+    def __init__(self, writer: Writer, every: int, image_every: int, task: dict[str, Any],
+                 name: str | None = None, grid: int = GRID) -> None:
+        self.writer, self.every, self.image_every = writer, int(every), int(image_every)
+        self.task, self.name, self.grid = dict(task), name, int(grid)
+        self.on = self.every > 0 or self.image_every > 0
+        self.pictures = self.image_every > 0
+        self._next = self._next_image = 0
+        self._written = -1
+        self.frame: raster.Frame | None = None
+
+    def on_fit_start(self, loop: Loop) -> None:
+        if not self.on:
+            return
+        run = loop.rollout
+        reason = "the agent has no model (Q(0))" if not run.agent.plans else \
+            cannot_step_from(run.task)
+        if reason is not None:
+            log.info("no %s nor %s: %s", " nor ".join(TAGS), IMAGE_TAG, reason)
+            self.on = False
+            return
+        if self.pictures:
+            why = cannot_draw(self.task) or raster.missing()
+            if why is not None:
+                log.info("no %s: %s", IMAGE_TAG, why)
+                self.pictures = False
+            else:
+                self.frame = raster.Frame(self.task, bar_label=ERROR_LABEL)
+        if self.name is None:
+            self.name = label(run.agent.identity())
+        self._next = _after(run.slowest, self.every)
+        self._next_image = _after(run.slowest, self.image_every)
+
+    def due(self, loop: Loop) -> bool:
+        if not self.on:
+            return False
+        slowest = loop.rollout.slowest
+        return (self.every > 0 and slowest >= self._next) or \
+            (self.pictures and slowest >= self._next_image)
+
+    def on_step_end(self, loop: Loop) -> None:
+        if not self.due(loop):
+            return
+        slowest = loop.rollout.slowest
+        picture = self.pictures and slowest >= self._next_image
+        self._next = _after(slowest, self.every)
+        self._next_image = _after(slowest, self.image_every)
+        self.write(loop, picture)
+
+    def on_fit_end(self, loop: Loop) -> None:
+        if self.on and self._written != loop.rollout.slowest - 1:
+            self.write(loop, self.pictures)
+
+    def write(self, loop: Loop, picture: bool) -> None:
+        """The scalars now (and the picture, where ``picture``), at the index of the last
+        episode every kept run has finished."""
+        run, step = loop.rollout, loop.rollout.slowest - 1
+        errors = run.matrix_errors()  # [R, A, K]
+        plain, visited = summaries(errors, run.agent.feature_mass)
+        kept = (~run.dropped).cpu()
+        values: dict[str, float] = {}
+        for tag, per_run in zip(TAGS, (plain, visited), strict=True):
+            if per_run is None:
+                continue
+            per_run = per_run.double().cpu()
+            seen = (kept & per_run.isfinite()).nonzero().flatten().tolist()
+            if not seen:
+                continue
+            values[tag] = float(per_run[seen].mean())
+            if self.writer.per_run:
+                values.update({f"{tag}/run_{r:02d}": float(per_run[r]) for r in seen})
+        self.writer.scalars(values, step)
+        self._written = step
+        if picture and not bool(run.dropped[0]):
+            self._picture(run, errors, plain, visited, step)
+
+    def _picture(self, run: Any, errors: torch.Tensor, plain: torch.Tensor,
+                 visited: torch.Tensor | None, step: int) -> None:
+        features = NGnet(run.features.centres[:1].cpu().double(),
+                         run.features.covariances[:1].cpu().double())
+        caption = f"matrix error {float(plain[0]):.4f}"
+        if visited is not None:
+            caption += f", weighted by the visits {float(visited[0]):.4f}"
+        try:
+            panel = error_panel(self.task, errors[0].cpu().double(), features, caption,
+                                self.grid)
+            image = self.frame.draw(panel, f"{self.name}, run 0, episode {step}")
+        except Exception:
+            log.warning("%s could not be drawn at episode %d; the job goes on without it",
+                        IMAGE_TAG, step, exc_info=True)
+            self.pictures = False
+            return
+        self.writer.image(IMAGE_TAG, image, step)
+
+
+def _after(episodes: int, every: int) -> int:
+    return (episodes // every + 1) * every if every > 0 else 0
+
+
+class ModelState(Hook):
+    """``model_state.pt`` in ``out`` at the end and when the job stops early, whatever
+    ``keep_checkpoint`` says: the dynamics model's state dict (``model``), the feature mass
+    (``feature_mass [R, A, K]``, ``DynaAgent.feature_mass``), the basis (``centres``,
+    ``covariances``) and the runs kept (``runs_kept``), on the CPU. Nothing for a job without
+    a model."""
+
+    def __init__(self, out: str | Path) -> None:
+        self.path = Path(out) / MODEL_STATE
+
+    def on_fit_end(self, loop: Loop) -> None:
+        self.save(loop)
+
+    def on_stop(self, loop: Loop, stop: Any) -> None:
+        self.save(loop)
+
+    def save(self, loop: Loop) -> None:
+        agent = loop.rollout.agent
+        if not agent.plans:
+            return
+        mass = agent.feature_mass
+        save_checkpoint(self.path, {
+            "model": {k: v.cpu() for k, v in agent.model.state_dict().items()},
+            "feature_mass": None if mass is None else mass.cpu(),
+            "centres": loop.rollout.features.centres.cpu(),
+            "covariances": loop.rollout.features.covariances.cpu(),
+            "runs_kept": (~loop.rollout.dropped).nonzero().flatten().tolist()})

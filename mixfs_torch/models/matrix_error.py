@@ -1,0 +1,127 @@
+"""The planner's transition matrix against the task: what the planner believes at every unit.
+
+The planner reads a model only through its transition matrix (eq. 9): column ``i`` of ``F_a``
+is the model's next feature vector from ``phi = e_i`` at the unit's centre ``c_i``, also at
+units the runs rarely visit. Its truth is ``phi(T(c_i, a))``: the features one decision (its
+action repeat) after the unit's centre, and the zero vector where that decision terminates the
+episode, as the model's own learning target is (``Transition.phi_next``). A task gives it
+through the batched task protocol's optional ``step_from`` (``envs.base``); every run has its
+own basis, so the truth is per run too: ``true_columns`` is ``[R, A, K(i), K(j)]``, row ``i``
+the true column of unit ``i`` (the layout of the planner's ``F^T``).
+
+The error of unit ``i`` and action ``a`` is the Euclidean norm of the column's difference,
+``|F_a e_i - phi(T(c_i, a))|`` (``column_errors``, ``[R, A, K]``), the same norm as the
+one-step feature error on the real transitions (``model/feature_rms`` takes its RMS over the
+components instead). Two summaries per run (``summaries``):
+
+- ``matrix_error``: the mean over all units and actions, every (unit, action) alike;
+- ``matrix_error_visited``: the mean weighted by each (unit, action)'s feature mass on the
+  real transitions so far, ``sum_n phi_i(x_n) [a_n = a]`` (``DynaAgent.feature_mass``): the
+  columns the runs' own steps lean on. NaN for a run without a step.
+
+The planner's matrix is computed here as the planner would (``planner_columns``), without
+touching the model's cache, so measuring it changes nothing the job computes. A task with noise
+in its steps (``noisy_steps = True``) gets the mean of ``NOISE_SAMPLES`` outcomes of
+``step_from`` per column; the bundled tasks (the maze, Mountain Car, the classic-control envs
+through the bridge) have none, and their columns are exact.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from mixfs_torch.features import NGnet
+from mixfs_torch.models.base import DynamicsModel, constrain_columns
+
+#: outcomes of ``step_from`` averaged per column for a task with ``noisy_steps = True``
+NOISE_SAMPLES = 16
+
+
+def cannot_step_from(task: Any) -> str | None:
+    """Why the matrix error cannot be measured on ``task``, or None where it can: the task
+    must have the protocol's optional ``step_from``, and no ``cannot_step_from`` reason of
+    its own (the Gymnasium bridge gives one for an env whose state it cannot set)."""
+    if not callable(getattr(task, "step_from", None)):
+        return (f"the task ({type(task).__name__}) cannot be stepped from any state (it has no "
+                "step_from, the batched task protocol's optional method)")
+    reason = getattr(task, "cannot_step_from", None)
+    if callable(reason):
+        reason = reason()
+    return reason if isinstance(reason, str) and reason else None
+
+
+@torch.no_grad()
+def true_columns(task: Any, features: NGnet, samples: int | None = None) -> torch.Tensor:
+    """``phi(T(c_i, a))`` of every run's unit ``i`` and action ``a``, zero where the decision
+    terminates: ``[R, A, K(i), K(j)]``, in the features' dtype.
+
+    ``samples``: outcomes averaged per column (default: 1, or ``NOISE_SAMPLES`` for a task
+    with ``noisy_steps``).
+    """
+    centres = features.centres  # [R, K, D]
+    runs, k, dim = centres.shape
+    n_actions = int(task.n_actions)
+    if samples is None:
+        samples = NOISE_SAMPLES if getattr(task, "noisy_steps", False) else 1
+    x = centres.unsqueeze(1).expand(runs, n_actions, k, dim).reshape(runs, n_actions * k, dim)
+    action = torch.arange(n_actions, device=centres.device).repeat_interleave(k)
+    action = action.expand(runs, n_actions * k).contiguous()
+    total = torch.zeros(runs, n_actions * k, k, dtype=centres.dtype, device=centres.device)
+    for _ in range(int(samples)):
+        x_next, _, terminated = task.step_from(x, action)
+        phi = features(x_next.to(dtype=centres.dtype, device=centres.device))
+        total += torch.where(terminated.to(centres.device).unsqueeze(-1), 0.0, phi)
+    return (total / samples).view(runs, n_actions, k, k)
+
+
+@torch.no_grad()
+def planner_columns(model: DynamicsModel) -> torch.Tensor:
+    """The planner's ``F^T [R, A, K(i), K(j)]``, row ``i`` being ``F_a e_i``, a tensor of its
+    own.
+
+    For a model whose ``transition_matrix`` is the base class's, eq. (9) with the constraint of
+    section 3.3.2 where the model applies it, computed from the parameters
+    (``_transition_columns``) and leaving the model's cache and its ``recomputed`` counts as
+    they are. A model with a ``transition_matrix`` of its own is asked for it, since that is
+    what its planner sees (its cache is then refreshed as the planner would refresh it).
+    """
+    runs, n_actions, k = model.runs, model.n_actions, model.n_units
+    if type(model).transition_matrix is not DynamicsModel.transition_matrix:
+        return model.transition_matrix(transposed=True).clone()
+    device = model.features.centres.device
+    pairs = torch.arange(runs * n_actions, device=device)
+    F = model._transition_columns(pairs // n_actions, pairs % n_actions)  # [B, K(j), K(i)]
+    if model.constrain:
+        F = constrain_columns(F, inplace=True)
+    return F.transpose(-1, -2).reshape(runs, n_actions, k, k)
+
+
+@torch.no_grad()
+def column_errors(model: DynamicsModel, truth: torch.Tensor) -> torch.Tensor:
+    """``|F_a e_i - phi(T(c_i, a))|``, the Euclidean norm over ``j``, ``[R, A, K(i)]``."""
+    return (planner_columns(model) - truth).norm(dim=-1)
+
+
+def summaries(errors: torch.Tensor, mass: torch.Tensor | None
+              ) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """``(matrix_error [R], matrix_error_visited [R])`` of ``errors [R, A, K]``: the plain mean
+    over units and actions, and the mean weighted by ``mass [R, A, K]`` (NaN for a run
+    without mass; None without ``mass``)."""
+    plain = errors.mean(dim=(1, 2))
+    if mass is None:
+        return plain, None
+    weight = mass.to(errors.dtype)
+    return plain, (weight * errors).sum(dim=(1, 2)) / weight.sum(dim=(1, 2))
+
+
+def unit_map(errors: torch.Tensor, features: NGnet, x: torch.Tensor) -> torch.Tensor:
+    """Run ``r``'s error felt at states ``x [R, ..., D]``: ``sum_i phi_i(x) e_i`` with ``e_i``
+    the mean of ``errors [R, A, K]`` over actions, ``[R, ...]``. What the error picture draws:
+    at a unit's centre mostly that unit's error, between units the features' mixture of theirs,
+    as the planner mixes their columns for a state there."""
+    with torch.no_grad():
+        per_unit = errors.mean(dim=1)  # [R, K]
+        phi = features(x)  # [R, ..., K]
+        return (phi * per_unit.view(per_unit.shape[0], *([1] * (x.dim() - 2)), -1)).sum(-1)

@@ -56,7 +56,7 @@ log_every: 200         # batched steps between the speed, planner and model scal
 image_every: 50        # episodes (of the slowest run) between pictures of run 0's value function
                        # (images/value_function, also at the end; 0: none), and of run 0's
                        # transition-matrix error (images/model_error)
-model_error_every: 1   # episodes (of the slowest run) between the planner's matrix error against
+model_error_every: 10  # episodes (of the slowest run) between the planner's matrix error against
                        # the task (model/matrix_error, model/matrix_error_visited; also at the end;
                        # 0: none)
 checkpoint_every: 50   # episodes (of the slowest run) between checkpoints; also on SIGINT/SIGTERM

@@ -10,8 +10,11 @@ mixfs_torch.navigate|control``): ``job``, ``status``, ``seed``, ``run`` (the glo
 ``terminated``; and one row per (job, run, ``N_smp1``) of accuracy jobs (``python -m
 mixfs_torch.accuracy``) with ``rms``. Beside them, in every row: the agent's and the task's
 identity fields (``agent.planner``, ``agent.model``, ``agent.update_rule``,
-``agent.reward_sources``, ``agent.kernels.*``, ``task.env``, ``task.map``, ...), every key
-that takes more than one value across the jobs under its dotted name (``alpha``, ``th1``,
+``agent.reward_sources``, ``agent.kernels.*``, ``task.env``, ``task.map``, ...), a control
+job's model errors per run (``model_errors.feature_rms``, ``model_errors.state_error``,
+``model_errors.matrix_error``, ``model_errors.matrix_error_visited``: ``metrics.json``'s
+``model_errors``, the same number on each of a run's rows; missing where the job has none),
+every key that takes more than one value across the jobs under its dotted name (``alpha``, ``th1``,
 ``model.lambda_x``, and the groups and presets of the overrides: ``agent``, ``experiment``),
 the job's provenance (``provenance.git.commit``, ``provenance.versions.torch``,
 ``provenance.started``, ``provenance.wall_s``, ...), and ``sweep``, ``path``, ``overrides``,
@@ -69,6 +72,9 @@ SWEEP_RECORD = "multirun.yaml"
 OBSERVATIONS = {NAVIGATION: ["seed", "run", "episode", "return", "length", "terminated"],
                 ACCURACY: ["seed", "run", "N_smp1", "rms"]}
 INTEGERS = ("seed", "run", "episode", "length", "N_smp1")
+#: the prefix of the model's errors per run (``metrics.json``'s ``model_errors``): a column
+#: ``model_errors.feature_rms``, ``.state_error``, ``.matrix_error``, ``.matrix_error_visited``
+MODEL_ERRORS = "model_errors"
 
 
 # --- one job ----------------------------------------------------------------------------------
@@ -576,6 +582,11 @@ def _observations(job: Job) -> pd.DataFrame | None:
             frame[column] = _concatenate(metrics[key], dtype)
         else:  # a job that does not record it
             frame[column] = None
+    # the model's errors, one number per run (metrics.json's model_errors), on each of its rows
+    for key, values in (metrics.get("model_errors") or {}).items():
+        if isinstance(values, list) and len(values) == len(returns):
+            frame[f"{MODEL_ERRORS}.{key}"] = np.repeat(np.asarray(values, dtype=np.float64),
+                                                       counts)
     return frame
 
 

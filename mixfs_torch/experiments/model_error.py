@@ -88,7 +88,7 @@ class MatrixError(Hook):
         self.on = self.every > 0 or self.image_every > 0
         self.pictures = self.image_every > 0
         self._next = self._next_image = 0
-        self._written = -1
+        self._scalars_at = self._picture_at = -1  # the episodes last written
         self.frame: raster.Frame | None = None
 
     def on_fit_start(self, loop: Loop) -> None:
@@ -114,47 +114,57 @@ class MatrixError(Hook):
         self._next_image = _after(run.slowest, self.image_every)
 
     def due(self, loop: Loop) -> bool:
-        if not self.on:
-            return False
+        return self.on and any(self._due(loop))
+
+    def _due(self, loop: Loop) -> tuple[bool, bool]:
+        """Whether the scalars, and whether the picture, are due now."""
         slowest = loop.rollout.slowest
-        return (self.every > 0 and slowest >= self._next) or \
-            (self.pictures and slowest >= self._next_image)
+        return (self.every > 0 and slowest >= self._next,
+                self.pictures and slowest >= self._next_image)
 
     def on_step_end(self, loop: Loop) -> None:
         if not self.due(loop):
             return
+        scalars, picture = self._due(loop)
         slowest = loop.rollout.slowest
-        picture = self.pictures and slowest >= self._next_image
-        self._next = _after(slowest, self.every)
-        self._next_image = _after(slowest, self.image_every)
-        self.write(loop, picture)
+        if scalars:
+            self._next = _after(slowest, self.every)
+        if picture:
+            self._next_image = _after(slowest, self.image_every)
+        self.write(loop, scalars, picture)
 
     def on_fit_end(self, loop: Loop) -> None:
-        if self.on and self._written != loop.rollout.slowest - 1:
-            self.write(loop, self.pictures)
+        last = loop.rollout.slowest - 1
+        if self.on:
+            self.write(loop, self.every > 0 and self._scalars_at != last,
+                       self.pictures and self._picture_at != last)
 
-    def write(self, loop: Loop, picture: bool) -> None:
-        """The scalars now (and the picture, where ``picture``), at the index of the last
-        episode every kept run has finished."""
+    def write(self, loop: Loop, scalars: bool = True, picture: bool = False) -> None:
+        """The scalars (where ``scalars``) and the picture (where ``picture``) now, at the index
+        of the last episode every kept run has finished."""
+        if not (scalars or picture):
+            return
         run, step = loop.rollout, loop.rollout.slowest - 1
         errors = run.matrix_errors()  # [R, A, K]
         plain, visited = summaries(errors, run.agent.feature_mass)
-        kept = (~run.dropped).cpu()
-        values: dict[str, float] = {}
-        for tag, per_run in zip(TAGS, (plain, visited), strict=True):
-            if per_run is None:
-                continue
-            per_run = per_run.double().cpu()
-            seen = (kept & per_run.isfinite()).nonzero().flatten().tolist()
-            if not seen:
-                continue
-            values[tag] = float(per_run[seen].mean())
-            if self.writer.per_run:
-                values.update({f"{tag}/run_{r:02d}": float(per_run[r]) for r in seen})
-        self.writer.scalars(values, step)
-        self._written = step
+        if scalars:
+            kept = (~run.dropped).cpu()
+            values: dict[str, float] = {}
+            for tag, per_run in zip(TAGS, (plain, visited), strict=True):
+                if per_run is None:
+                    continue
+                per_run = per_run.double().cpu()
+                seen = (kept & per_run.isfinite()).nonzero().flatten().tolist()
+                if not seen:
+                    continue
+                values[tag] = float(per_run[seen].mean())
+                if self.writer.per_run:
+                    values.update({f"{tag}/run_{r:02d}": float(per_run[r]) for r in seen})
+            self.writer.scalars(values, step)
+            self._scalars_at = step
         if picture and not bool(run.dropped[0]):
             self._picture(run, errors, plain, visited, step)
+            self._picture_at = step
 
     def _picture(self, run: Any, errors: torch.Tensor, plain: torch.Tensor,
                  visited: torch.Tensor | None, step: int) -> None:

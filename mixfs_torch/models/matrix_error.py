@@ -81,26 +81,33 @@ def planner_columns(model: DynamicsModel) -> torch.Tensor:
     """The planner's ``F^T [R, A, K(i), K(j)]``, row ``i`` being ``F_a e_i``, a tensor of its
     own.
 
-    For a model whose ``transition_matrix`` is the base class's, eq. (9) with the constraint of
-    section 3.3.2 where the model applies it, computed from the parameters
-    (``_transition_columns``) and leaving the model's cache and its ``recomputed`` counts as
-    they are. A model with a ``transition_matrix`` of its own is asked for it, since that is
+    For a model whose ``transition_matrix`` is the base class's: the model's cache of ``F^T``
+    where it is fresh (what the planner read last, after the model's last update), and eq.
+    (9) with the constraint of section 3.3.2 where the model applies it, computed from the
+    parameters (``_transition_columns``), for the pairs whose cache is stale. The model's cache
+    and its ``recomputed`` counts are left as they are, so measuring changes nothing a job
+    computes. A model with a ``transition_matrix`` of its own is asked for it, since that is
     what its planner sees (its cache is then refreshed as the planner would refresh it).
     """
-    runs, n_actions, k = model.runs, model.n_actions, model.n_units
     if type(model).transition_matrix is not DynamicsModel.transition_matrix:
         return model.transition_matrix(transposed=True).clone()
-    device = model.features.centres.device
-    pairs = torch.arange(runs * n_actions, device=device)
-    F = model._transition_columns(pairs // n_actions, pairs % n_actions)  # [B, K(j), K(i)]
-    if model.constrain:
-        F = constrain_columns(F, inplace=True)
-    return F.transpose(-1, -2).reshape(runs, n_actions, k, k)
+    columns = model._matrix_t.clone()  # [R, A, K(i), K(j)]
+    stale = model._stale
+    if bool(stale.any()):
+        run, action = stale.nonzero(as_tuple=True)
+        F = model._transition_columns(run, action)  # [B, K(j), K(i)]
+        if model.constrain:
+            F = constrain_columns(F, inplace=True)
+        columns[run, action] = F.transpose(-1, -2)
+    return columns
 
 
 @torch.no_grad()
 def column_errors(model: DynamicsModel, truth: torch.Tensor) -> torch.Tensor:
     """``|F_a e_i - phi(T(c_i, a))|``, the Euclidean norm over ``j``, ``[R, A, K(i)]``."""
+    if type(model).transition_matrix is DynamicsModel.transition_matrix and \
+            not bool(model._stale.any()):
+        return (model._matrix_t - truth).norm(dim=-1)  # the fresh cache, read, not copied
     return (planner_columns(model) - truth).norm(dim=-1)
 
 

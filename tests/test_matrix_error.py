@@ -286,3 +286,30 @@ def test_the_load_frame_has_the_model_errors(tmp_path):
         by_run = frame.groupby("run")[f"model_errors.{key}"].first().tolist()
         assert by_run == metrics["model_errors"][key]
     json.dumps(metrics)  # plain values
+
+
+def test_the_bridge_steps_cartpole_from_states_as_gymnasium_does():
+    import gymnasium
+
+    from mixfs_torch.envs import GymBridge
+
+    box = {"low": [-2.4, -3.0, -0.21, -3.0], "high": [2.4, 3.0, 0.21, 3.0]}
+    task = GymBridge(1, id="CartPole-v1", action_repeat=2, **box)
+    before = task.state_dict()["envs"][0]["state"].clone()
+    x = torch.tensor([[[0.0, 0.1, 0.02, -0.1], [0.5, 0.0, 0.2, 2.0]]], dtype=torch.float64)
+    action = torch.tensor([[1, 0]])
+    x_next, reward, terminated = task.step_from(x, action)
+    env = gymnasium.make("CartPole-v1").unwrapped
+    env.reset(seed=1)
+    for n, a in enumerate(action[0].tolist()):
+        env.state, total = x[0, n].numpy().copy(), 0.0
+        for _ in range(2):
+            obs, r, ended, _, _ = env.step(a)
+            total += r
+            if ended:
+                break
+        assert x_next[0, n].tolist() == pytest.approx(obs.astype(np.float64).tolist(), abs=0)
+        assert bool(terminated[0, n]) == ended and float(reward[0, n]) == total
+    assert terminated[0].tolist() == [False, True]  # the pole past 12 degrees: the end
+    assert torch.equal(task.state_dict()["envs"][0]["state"], before)  # the run's copy untouched
+    assert cannot_step_from(task) is None

@@ -142,6 +142,66 @@ class GymBridge:
             truncated[index] = torch.tensor(limits, device=self.device)
         return self._obs.clone(), reward, terminated, truncated
 
+    # --- stepping from any state (the protocol's optional step_from) --------------------------
+
+    def _probe_env(self) -> Any:
+        """A copy of the env of its own, made once, for ``step_from``: the runs' copies are
+        never touched."""
+        if getattr(self, "_probe", None) is None:
+            self._probe = _make(self.id, self.kwargs)
+            self._probe.reset(seed=0)
+        return self._probe
+
+    def cannot_step_from(self) -> str | None:
+        """Why this env cannot be stepped from any state, or None: the bridge sets a state as
+        the env's ``unwrapped.state``, so that must exist and be the observation itself (the
+        classic-control ``CartPole-v1`` and ``MountainCar-v0``; ``Acrobot-v1`` observes the
+        cosines and sines of its angles, not its state)."""
+        inner = self._probe_env().unwrapped
+        state = getattr(inner, "state", None)
+        if state is None or np.shape(state) != (self.state_dim,):
+            return (f"{self.id} cannot be stepped from any state through the bridge: it has no "
+                    f"unwrapped.state of its observation's shape ({self.state_dim}) to set")
+        obs, _ = self._probe.reset(seed=0)
+        if not np.allclose(np.asarray(obs, dtype=np.float64),
+                           np.asarray(inner.state, dtype=np.float64), rtol=1e-6, atol=1e-6):
+            return (f"{self.id} cannot be stepped from any state through the bridge: its "
+                    "observation is not its unwrapped.state")
+        return None
+
+    def step_from(self, x: torch.Tensor, action: torch.Tensor
+                  ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One decision from any states (the protocol's optional ``step_from``): ``x [R, N,
+        D]``, ``action [R, N]`` -> ``x_next [R, N, D]``, ``reward [R, N]``, ``terminated [R,
+        N]``. Each state is set as the probe copy's ``unwrapped.state`` and stepped there
+        (``unwrapped``: no ``TimeLimit``, so nothing is truncated), ``action_repeat`` times or
+        until it terminates. Where ``cannot_step_from`` gives a reason this is refused. An env
+        whose steps draw random numbers gives one outcome from the probe's own generator."""
+        reason = self.cannot_step_from()
+        if reason is not None:
+            raise ValueError(reason)
+        inner = self._probe_env().unwrapped
+        states = x.detach().to(torch.float64).cpu().reshape(-1, x.shape[-1]).numpy()
+        actions = (action.reshape(-1) + self._action_start).tolist()
+        out, rewards, ends = np.empty_like(states), [], []
+        for n, (state, a) in enumerate(zip(states, actions, strict=True)):
+            inner.state = state.copy()
+            if hasattr(inner, "steps_beyond_terminated"):
+                inner.steps_beyond_terminated = None  # CartPole: a fresh step, not one past the end
+            total, term, obs = 0.0, False, state
+            for _ in range(self.action_repeat):
+                obs, rew, term, _, _ = inner.step(a)
+                total += float(rew)
+                if term:
+                    break
+            out[n] = np.asarray(obs, dtype=np.float64)
+            rewards.append(total)
+            ends.append(bool(term))
+        like = {"dtype": self.dtype, "device": self.device}
+        return (torch.as_tensor(out, **like).view(x.shape),
+                torch.tensor(rewards, **like).view(action.shape),
+                torch.tensor(ends, device=self.device).view(action.shape))
+
     def settings(self) -> dict[str, Any]:
         return {"env": self.name, "id": self.id, "kwargs": self.kwargs,
                 "action_repeat": self.action_repeat, "low": self.low.tolist(),

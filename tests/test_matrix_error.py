@@ -313,3 +313,19 @@ def test_the_bridge_steps_cartpole_from_states_as_gymnasium_does():
     assert terminated[0].tolist() == [False, True]  # the pole past 12 degrees: the end
     assert torch.equal(task.state_dict()["envs"][0]["state"], before)  # the run's copy untouched
     assert cannot_step_from(task) is None
+
+
+def test_the_predecessor_links_by_hand():
+    from mixfs_torch.analysis.model_error import predecessors
+
+    # columns[r, a, j, i] = F_a[i, j]: from unit j to unit i under action a
+    columns, truth = torch.zeros(1, 2, 2, 2), torch.zeros(1, 2, 2, 2)
+    columns[0, 0, 0, 1] = 0.5  # 0 -> 1 under action 0: a link
+    columns[0, 1, 1, 1] = 0.9  # 1 -> 1: no unit is its own predecessor
+    columns[0, 1, 1, 0] = 0.2  # 1 -> 0, below th2
+    truth[0, 1, 0, 1] = 0.4  # 0 -> 1, under the other action: the same link
+    truth[0, 0, 1, 0] = 0.6  # 1 -> 0
+    found = predecessors({"columns": columns, "truth": truth, "th2": 0.3})
+    assert found["links"].tolist() == [1] and found["true_links"].tolist() == [2]
+    assert found["recall"].tolist() == [0.5] and found["precision"].tolist() == [1.0]
+    assert predecessors({"columns": columns, "truth": truth, "th2": None}) is None

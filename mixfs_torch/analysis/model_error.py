@@ -46,6 +46,7 @@ def inspect(job_dir: str | Path) -> dict[str, Any]:
     from mixfs_torch.models.matrix_error import (
         cannot_step_from,
         column_errors,
+        planner_columns,
         summaries,
         true_columns,
     )
@@ -72,11 +73,37 @@ def inspect(job_dir: str | Path) -> dict[str, Any]:
     model = instantiate(cfg.model, features=features, n_actions=task.n_actions)
     model.load_state_dict(state["model"])
     mass = state.get("feature_mass")
-    errors = column_errors(model, true_columns(task, features))
+    truth = true_columns(task, features)
+    errors = column_errors(model, truth)
     plain, visited = summaries(errors, None if mass is None else mass.double())
+    th2 = (OmegaConf.to_container(cfg, resolve=True).get("planner") or {}).get("th2")
     return {"errors": errors, "matrix_error": plain, "matrix_error_visited": visited,
+            "columns": planner_columns(model), "truth": truth, "th2": th2,
             "task": task.settings(), "features": features,
             "runs_kept": state.get("runs_kept", list(range(runs))), "metrics": metrics}
+
+
+def predecessors(found: dict[str, Any]) -> dict[str, torch.Tensor] | None:
+    """What Dyna-MG's sweeps can reach through the job's matrix: the predecessor links of eq.
+    (7), unit ``j`` a predecessor of unit ``i != j`` where ``max_a F_a[i, j] > th2`` (the
+    planner's own test), counted per run (``links [R]``, the sum of ``|pred(i)|`` over ``i``)
+    beside those of the true columns (``true_links``), with the share of the true links the
+    matrix has (``recall``) and of its own links that are true (``precision``). None for a
+    planner without ``th2``."""
+    th2 = found.get("th2")
+    if th2 is None:
+        return None
+
+    def links(columns: torch.Tensor) -> torch.Tensor:
+        # columns[r, a, j, i] = F_a[i, j], from j to i: the best action's, j != i
+        best = columns.amax(dim=1)  # [R, K(j), K(i)]
+        return (best > th2) & ~torch.eye(best.shape[-1], dtype=torch.bool)
+
+    model, truth = links(found["columns"]), links(found["truth"])
+    both = (model & truth).sum(dim=(1, 2)).double()
+    count, true_count = model.sum(dim=(1, 2)).double(), truth.sum(dim=(1, 2)).double()
+    return {"links": count, "true_links": true_count, "recall": both / true_count.clamp(min=1),
+            "precision": both / count.clamp(min=1)}
 
 
 def _mean_ci(values: torch.Tensor, kept: list[int]) -> str:
@@ -103,6 +130,13 @@ def report(found: dict[str, Any], run: int, worst: int = 5) -> str:
     if visited is not None:
         lines.append(f"  matrix_error_visited (weighted by the feature mass of the real steps): "
                      f"{_mean_ci(visited, kept)}")
+    edges = predecessors(found)
+    if edges is not None:
+        lines.append(f"  predecessor links (max_a F_a[i, j] > th2 = {found['th2']:g}, j != i): "
+                     f"{float(edges['links'][kept].mean()):.1f} a run, against "
+                     f"{float(edges['true_links'][kept].mean()):.1f} in the true columns; "
+                     f"recall {float(edges['recall'][kept].mean()):.3f}, precision "
+                     f"{float(edges['precision'][kept].mean()):.3f}")
     per_action = errors[kept].mean(dim=(0, 2)).tolist()
     lines.append("  per action (mean over kept runs and units): "
                  + ", ".join(f"{a}: {e:.4f}" for a, e in enumerate(per_action)))

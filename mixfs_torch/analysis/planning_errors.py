@@ -25,7 +25,10 @@ the error with the AUC (a lower error going with a higher AUC is a negative rho)
 Each with a 95% percentile-bootstrap interval (2000 resamples of the points, seeded), the
 within-variants one resampling the runs inside each variant. The table is Markdown on stdout;
 ``--out`` draws a scatter per error and setting: each run a small point, each variant's mean a
-large one, in the variant's colour.
+large one, in the variant's colour. ``--structure`` adds what Dyna-MG's sweeps can reach
+through each job's final matrix (``analysis.model_error.predecessors``): its predecessor links
+``max_a F_a[i, j] > th2`` (eq. 7), how many, and their recall and precision against the true
+columns', as further rows of both tables and a fifth column of scatters.
 """
 
 from __future__ import annotations
@@ -46,7 +49,8 @@ ERRORS = ("feature_rms", "state_error", "matrix_error", "matrix_error_visited")
 ERROR_NAMES = {"feature_rms": "feature RMS (real steps)",
                "state_error": "state error |x' - x~'| (real steps)",
                "matrix_error": "matrix error (every unit)",
-               "matrix_error_visited": "matrix error (weighted by visits)"}
+               "matrix_error_visited": "matrix error (weighted by visits)",
+               "predecessor_links": "predecessor links (max_a F_a[i, j] > th2)"}
 RULES_SET, MODELS_SET = "MixFS update rules", "Simple vs MixFS"
 RESAMPLES = 2000
 
@@ -61,9 +65,16 @@ def variant_name(identity: dict, config: dict) -> str:
     return f"MixFS, autograd, {model.get('optimizer')}, lambda_x = {model.get('lambda_x'):g}"
 
 
-def runs_frame(paths: Sequence[str | Path]) -> pd.DataFrame:
+STRUCTURE = ("predecessor_links", "predecessor_recall", "predecessor_precision")
+
+
+def runs_frame(paths: Sequence[str | Path], structure: bool = False) -> pd.DataFrame:
     """One row per run of every finished control job with a model: ``variant``, ``model``,
-    ``update_rule``, ``reward_sources``, ``job``, ``run``, ``auc`` and the four errors."""
+    ``update_rule``, ``reward_sources``, ``job``, ``run``, ``auc`` and the four errors; with
+    ``structure``, also the predecessor links of the job's final matrix
+    (``analysis.model_error.predecessors``, from its ``model_state.pt``)."""
+    from mixfs_torch.analysis import model_error
+
     rows = []
     for job in data.read(list(paths)).jobs:
         if job.status != data.FINISHED or job.metrics is None or job.kind != data.NAVIGATION:
@@ -78,6 +89,12 @@ def runs_frame(paths: Sequence[str | Path]) -> pd.DataFrame:
             continue
         identity = job.identity
         name = variant_name(identity, job.config)
+        extra: dict[str, list[float]] = {}
+        if structure:
+            found = model_error.inspect(job.path)
+            edges = model_error.predecessors(found)
+            extra = {key: edges[part][found["runs_kept"]].tolist() for key, part in
+                     zip(STRUCTURE, ("links", "recall", "precision"), strict=True)}
         for n, (run, returns) in enumerate(zip(job.metrics["runs_kept"], job.metrics["returns"],
                                                strict=True)):
             rows.append({"variant": name, "model": identity.get("model"),
@@ -85,7 +102,8 @@ def runs_frame(paths: Sequence[str | Path]) -> pd.DataFrame:
                          "reward_sources": bool(identity.get("reward_sources")),
                          "job": job.id, "run": run, "auc": float(np.mean(returns)),
                          **{e: float("nan") if errors.get(e) is None else float(errors[e][n])
-                            for e in ERRORS}})
+                            for e in ERRORS},
+                         **{key: values[n] for key, values in extra.items()}})
     if not rows:
         raise data.SweepError("no finished job of an agent with a model and its matrix errors")
     return pd.DataFrame(rows)
@@ -154,19 +172,20 @@ def _rho(value: tuple) -> str:
 def tables(frame: pd.DataFrame) -> str:
     """The variants' means, and the rank correlations of each error with the AUC."""
     out = []
-    means = (frame.groupby(["reward_sources", "variant"])[["auc", *ERRORS]].mean()
+    shown = [*ERRORS, *(k for k in STRUCTURE if k in frame)]
+    means = (frame.groupby(["reward_sources", "variant"])[["auc", *shown]].mean()
              .reset_index().sort_values(["reward_sources", "auc"], ascending=[True, False]))
     rows = [["yes" if r.reward_sources else "no", r.variant, f"{r.auc:.4f}",
-             *("" if np.isnan(getattr(r, e)) else f"{getattr(r, e):.4f}" for e in ERRORS)]
+             *("" if np.isnan(getattr(r, e)) else f"{getattr(r, e):.4f}" for e in shown)]
             for r in means.itertuples()]
-    out.append(style.markdown_table(["reward sources", "variant", "AUC", *ERRORS], rows,
-                                    right=set(range(2, 7))))
+    out.append(style.markdown_table(["reward sources", "variant", "AUC", *shown], rows,
+                                    right=set(range(2, 3 + len(shown)))))
     rows = []
     for name, part in sets(frame).items():
         for sources, sub in part.groupby("reward_sources"):
             if sub.variant.nunique() < 2:
                 continue
-            for error in ERRORS:
+            for error in [*ERRORS, *(k for k in STRUCTURE if k in frame)]:
                 if sub[error].isna().any():
                     continue  # Simple's state error
                 c = correlations(sub, error)
@@ -180,7 +199,8 @@ def tables(frame: pd.DataFrame) -> str:
 
 
 def plot(frame: pd.DataFrame, out: Path) -> None:
-    """A scatter of the AUC against each error (columns), without and with reward sources
+    """A scatter of the AUC against each error (columns; with ``--structure`` also the
+    predecessor links), without and with reward sources
     (rows): each run a small point, each variant's mean a large one; the title gives Spearman's
     rho over MixFS's update rules (variants and runs)."""
     style.use_agg()
@@ -190,14 +210,15 @@ def plot(frame: pd.DataFrame, out: Path) -> None:
                                                           "two-step" not in v, v))
     colours = {v: plt.get_cmap("tab10")(n % 10) for n, v in enumerate(names)}
     settings = sorted(frame.reward_sources.unique())
-    fig, axes = plt.subplots(len(settings), len(ERRORS), figsize=(4.0 * len(ERRORS),
+    shown = [*ERRORS, *(["predecessor_links"] if "predecessor_links" in frame else [])]
+    fig, axes = plt.subplots(len(settings), len(shown), figsize=(4.0 * len(shown),
                                                                   3.4 * len(settings) + 1.0),
                              layout="constrained", squeeze=False)
     try:
         for row, sources in zip(axes, settings, strict=True):
             sub = frame[frame.reward_sources == sources]
             rules = sets(sub)[RULES_SET]
-            for ax, error in zip(row, ERRORS, strict=True):
+            for ax, error in zip(row, shown, strict=True):
                 for v in names:
                     part = sub[sub.variant == v]
                     if part.empty:
@@ -237,8 +258,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
                         help="sweep (or job) directories of control jobs")
     parser.add_argument("--out", type=Path, metavar="OUT.png", help="also draw the scatters")
+    parser.add_argument("--structure", action="store_true",
+                        help="also the predecessor links of each job's final matrix (max_a "
+                             "F_a[i, j] > th2: how many, and their recall and precision against "
+                             "the true columns'), read from its model_state.pt")
     args = parser.parse_args(argv)
-    frame = runs_frame(args.dirs)
+    frame = runs_frame(args.dirs, structure=args.structure)
     print(tables(frame))
     if args.out is not None:
         plot(frame, args.out)

@@ -168,7 +168,11 @@ def picture(found: dict[str, Any], run: int, out: Path) -> None:
     caption = f"matrix error {float(plain[run]):.4f}"
     if visited is not None:
         caption += f", weighted by the visits {float(visited[run]):.4f}"
-    agent = label({k: v for k, v in found["metrics"]["agent"].items() if k != "kernels"})
+    identity = {k: v for k, v in found["metrics"]["agent"].items() if k != "kernels"}
+    agent = label(identity)
+    if identity.get("update_rule") == "autograd":  # which autograd: its optimizer and lambda_x
+        model = found["metrics"]["config"].get("model") or {}
+        agent += f", {model.get('optimizer')}, lambda_x = {model.get('lambda_x'):g}"
     panel = error_panel(found["task"], found["errors"][run], one, caption)
     episodes = found["metrics"]["config"]["episodes"]
     image = raster.Frame(found["task"], bar_label=ERROR_LABEL).draw(

@@ -28,7 +28,7 @@ from mixfs_torch.experiments.hooks import Hook
 from mixfs_torch.experiments.images import GRID, cannot_draw
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, save_checkpoint
-from mixfs_torch.models.matrix_error import cannot_step_from, summaries, unit_map
+from mixfs_torch.models.matrix_error import cannot_step_from, summaries
 
 if TYPE_CHECKING:
     from mixfs_torch.experiments.control import Loop
@@ -44,15 +44,11 @@ ERROR_LABEL = (("sum", False), ("i", True), (" phi", False), ("i", True), ("(x) 
                (" - phi(T(c", False), ("i", True), (", a))|", False))
 
 
-def error_panel(task: dict[str, Any], errors: torch.Tensor, features: NGnet,
-                caption: str, grid: int = GRID) -> ValuePanel:
-    """One run's error map (``errors [A, K]``, ``features`` of that run alone) on a
-    ``grid x grid`` map of the task's 2-D state (the maze's area, a box task's box):
-    ``matrix_error.unit_map``, row ``i`` at the ``i``-th ``x2``; no path, ``caption`` below the
-    title."""
-    from mixfs_torch.analysis.navigation import is_mountain_car
-    from mixfs_torch.envs.mountain_car import GOAL_POSITION
-
+def grid_features(task: dict[str, Any], features: NGnet, grid: int = GRID) -> torch.Tensor:
+    """One run's features (``features`` of that run alone) on a ``grid x grid`` map of the
+    task's 2-D state (the maze's area, a box task's box), ``[grid, grid, K]``, row ``i`` at the
+    ``i``-th ``x2``: what ``error_panel`` mixes the units' errors with (the basis never
+    changes during a job, so a job computes it once)."""
     if task.get("env") == "maze2d":
         b = float(task.get("bound", 1.0))
         low, high = np.array([-b, -b]), np.array([b, b])
@@ -61,7 +57,23 @@ def error_panel(task: dict[str, Any], errors: torch.Tensor, features: NGnet,
     axes = [np.linspace(lo, hi, grid) for lo, hi in zip(low, high, strict=True)]
     xx, yy = np.meshgrid(*axes, indexing="xy")  # row i is x2 = axes[1][i]
     x = torch.as_tensor(np.stack([xx, yy], axis=-1), dtype=features.centres.dtype)
-    value = unit_map(errors.unsqueeze(0).to(x.dtype), features, x.unsqueeze(0))[0].numpy()
+    with torch.no_grad():
+        return features(x.unsqueeze(0))[0]
+
+
+def error_panel(task: dict[str, Any], errors: torch.Tensor, features: NGnet,
+                caption: str, grid: int = GRID, phi: torch.Tensor | None = None) -> ValuePanel:
+    """One run's error map (``errors [A, K]``, ``features`` of that run alone) on a
+    ``grid x grid`` map of the task's 2-D state: the error felt at ``x``, ``sum_i phi_i(x)
+    mean_a errors[a, i]`` (``phi``: ``grid_features``, computed here where not given). At a
+    unit's centre it is mostly that unit's error, between units the features' mixture of theirs,
+    as the planner mixes their columns for a state there. No path; ``caption`` below the
+    title."""
+    from mixfs_torch.analysis.navigation import is_mountain_car
+    from mixfs_torch.envs.mountain_car import GOAL_POSITION
+
+    phi = grid_features(task, features, grid) if phi is None else phi
+    value = (phi @ errors.mean(dim=0).to(phi.dtype)).numpy()
     goal = GOAL_POSITION if task.get("env") != "maze2d" and is_mountain_car(task) else None
     return ValuePanel(value, None, caption, None, goal)
 
@@ -90,6 +102,7 @@ class MatrixError(Hook):
         self._next = self._next_image = 0
         self._scalars_at = self._picture_at = -1  # the episodes last written
         self.frame: raster.Frame | None = None
+        self._phi: torch.Tensor | None = None  # run 0's features on the picture's map
 
     def on_fit_start(self, loop: Loop) -> None:
         if not self.on:
@@ -168,14 +181,16 @@ class MatrixError(Hook):
 
     def _picture(self, run: Any, errors: torch.Tensor, plain: torch.Tensor,
                  visited: torch.Tensor | None, step: int) -> None:
-        features = NGnet(run.features.centres[:1].cpu().double(),
-                         run.features.covariances[:1].cpu().double())
+        if self._phi is None:  # run 0's features on the map, once: its basis is fixed
+            features = NGnet(run.features.centres[:1].cpu().double(),
+                             run.features.covariances[:1].cpu().double())
+            self._phi = grid_features(self.task, features, self.grid)
         caption = f"matrix error {float(plain[0]):.4f}"
         if visited is not None:
             caption += f", weighted by the visits {float(visited[0]):.4f}"
         try:
-            panel = error_panel(self.task, errors[0].cpu().double(), features, caption,
-                                self.grid)
+            panel = error_panel(self.task, errors[0].cpu().double(), None, caption,
+                                self.grid, self._phi)
             image = self.frame.draw(panel, f"{self.name}, run 0, episode {step}")
         except Exception:
             log.warning("%s could not be drawn at episode %d; the job goes on without it",

@@ -121,14 +121,3 @@ def summaries(errors: torch.Tensor, mass: torch.Tensor | None
         return plain, None
     weight = mass.to(errors.dtype)
     return plain, (weight * errors).sum(dim=(1, 2)) / weight.sum(dim=(1, 2))
-
-
-def unit_map(errors: torch.Tensor, features: NGnet, x: torch.Tensor) -> torch.Tensor:
-    """Run ``r``'s error felt at states ``x [R, ..., D]``: ``sum_i phi_i(x) e_i`` with ``e_i``
-    the mean of ``errors [R, A, K]`` over actions, ``[R, ...]``. What the error picture draws:
-    at a unit's centre mostly that unit's error, between units the features' mixture of theirs,
-    as the planner mixes their columns for a state there."""
-    with torch.no_grad():
-        per_unit = errors.mean(dim=1)  # [R, K]
-        phi = features(x)  # [R, ..., K]
-        return (phi * per_unit.view(per_unit.shape[0], *([1] * (x.dim() - 2)), -1)).sum(-1)

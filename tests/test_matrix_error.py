@@ -329,3 +329,16 @@ def test_the_predecessor_links_by_hand():
     assert found["links"].tolist() == [1] and found["true_links"].tolist() == [2]
     assert found["recall"].tolist() == [0.5] and found["precision"].tolist() == [1.0]
     assert predecessors({"columns": columns, "truth": truth, "th2": None}) is None
+
+
+@pytest.mark.parametrize("agent", ["model=mixfs", "model=mixfs_autograd"])
+def test_measuring_every_episode_leaves_the_jobs_numbers_as_they_are(tmp_path, agent):
+    # the autograd rule turns a change of one last bit into other curves within 100 steps
+    cfg = {"runs": 2, "episodes": 6}
+    measured = train(helpers.compose("navigate", agent, "kernels=torch", tensorboard=True,
+                                     model_error_every=1, image_every=1, **cfg),
+                     output_dir=tmp_path / "measured")
+    plain = train(helpers.compose("navigate", agent, "kernels=torch", tensorboard=False, **cfg),
+                  output_dir=tmp_path / "plain")
+    for key in ("returns", "lengths", "model_errors"):
+        assert measured[key] == plain[key], key

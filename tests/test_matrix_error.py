@@ -342,3 +342,20 @@ def test_measuring_every_episode_leaves_the_jobs_numbers_as_they_are(tmp_path, a
                   output_dir=tmp_path / "plain")
     for key in ("returns", "lengths", "model_errors"):
         assert measured[key] == plain[key], key
+
+
+def test_a_model_with_a_matrix_of_its_own_is_measured_as_its_planner_sees_it():
+    from own_model_example import HalfMatrix
+
+    from mixfs_torch.models import MixFS
+
+    cfg = helpers.compose("navigate", runs=2, episodes=1, tensorboard=False)
+    run = helpers.rollout(cfg)
+    plain, half = MixFS(run.features, 4, 0.1), HalfMatrix(run.features, 4, 0.1)
+    with torch.no_grad():
+        for p, q in zip(plain.parameters(), half.parameters(), strict=True):
+            p.copy_(0.05 * torch.randn(p.shape, generator=torch.Generator().manual_seed(1),
+                                       dtype=p.dtype))
+            q.copy_(p)
+    torch.testing.assert_close(planner_columns(half), planner_columns(plain) / 2, rtol=0,
+                               atol=1e-15)

@@ -245,15 +245,19 @@ def test_the_tags_read_back_from_the_event_files(tmp_path):
     assert [e.step for e in reader.Images("images/model_error")] == [2, 5, 6]
 
 
-def test_a_task_that_cannot_be_stepped_from_states_logs_neither_and_says_so(tmp_path, caplog):
+@pytest.mark.parametrize("tensorboard", [True, False])
+def test_a_task_that_cannot_be_stepped_from_states_logs_neither_and_says_so(tmp_path, caplog,
+                                                                           tensorboard):
     caplog.set_level("INFO")
     cfg = helpers.compose("control", "env=gym", "env.id=Acrobot-v1",
                           "env.features.n_per_axis=[2,2,2,2,2,2]", runs=1, episodes=1,
-                          tensorboard=True)
+                          tensorboard=tensorboard)
     metrics = train(cfg, output_dir=tmp_path)
     said = [r.getMessage() for r in caplog.records if "model/matrix_error" in r.getMessage()]
     assert len(said) == 1 and "cannot be stepped" in said[0], said
-    assert not [t for t in events(tmp_path).Tags()["scalars"] if "matrix_error" in t]
+    if tensorboard:
+        assert not [t for t in events(tmp_path).Tags()["scalars"] if "matrix_error" in t]
+        assert "images/model_error" not in events(tmp_path).Tags()["images"]
     assert metrics["model_errors"]["matrix_error"] is None
     assert metrics["model_errors"]["matrix_error_visited"] is None
 

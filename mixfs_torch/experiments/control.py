@@ -573,6 +573,10 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
               PROVENANCE: made.record}
     identity, task = rollout.agent.identity(), rollout.task.settings()
     name = label(identity)
+    unmeasured = cannot_step_from(rollout.task) if rollout.agent.plans else None
+    if unmeasured is not None:
+        log.info("no model/matrix_error nor model/matrix_error_visited (nor metrics.json's "
+                 "model_errors.matrix_error): %s", unmeasured)
     hooks: list[H.Hook] = [H.WallClock(made)]  # first: the others save what it keeps
     if out is not None:
         if cfg.tensorboard:

@@ -87,7 +87,7 @@ class MatrixError(Hook):
     has ``per_run``, at the index of the last episode every kept run has finished (the step of
     that episode's ``charts/episodic_return``). The picture shows run 0 as ``error_panel``
     draws it. A job without a model, or on a task that cannot be stepped from any state
-    (``matrix_error.cannot_step_from``), writes neither and says why once; a task the picture
+    (``matrix_error.cannot_step_from``; the job says so once), writes neither; a task the picture
     cannot draw (``images.cannot_draw``: not 2-D) gets the scalars without it. The error of a
     (unit, action) costs one pass over the model's ``R A`` columns: about a millisecond for 25
     runs of 64 units in the maze.
@@ -108,11 +108,8 @@ class MatrixError(Hook):
         if not self.on:
             return
         run = loop.rollout
-        reason = "the agent has no model (Q(0))" if not run.agent.plans else \
-            cannot_step_from(run.task)
-        if reason is not None:
-            log.info("no %s nor %s: %s", " nor ".join(TAGS), IMAGE_TAG, reason)
-            self.on = False
+        if not run.agent.plans or cannot_step_from(run.task) is not None:
+            self.on = False  # nothing to measure (the job says why: control.train)
             return
         if self.pictures:
             why = cannot_draw(self.task) or raster.missing()

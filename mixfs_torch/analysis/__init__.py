@@ -47,6 +47,17 @@ Modules:
 
       python -m mixfs_torch.analysis.ablation outputs/multirun/abl_acc outputs/multirun/abl_nav \\
           --out outputs/ablation.png
+
+- ``model_error``: one finished job's transition matrix against its task, from its
+  ``model_state.pt`` (the summaries per run, the error picture)::
+
+      python -m mixfs_torch.analysis.model_error JOB_DIR --out model_error.png
+
+- ``planning_errors``: which model error predicts planning, the rank correlation of each with
+  the AUC over variants, runs and within variants, and its scatter figure::
+
+      python -m mixfs_torch.analysis.planning_errors outputs/multirun/fig4 \\
+          outputs/multirun/abl_autograd_nav --structure --out outputs/planning_errors.png
 """
 
 

@@ -363,3 +363,29 @@ def test_a_model_with_a_matrix_of_its_own_is_measured_as_its_planner_sees_it():
             q.copy_(p)
     torch.testing.assert_close(planner_columns(half), planner_columns(plain) / 2, rtol=0,
                                atol=1e-15)
+
+
+def test_spearman_by_hand():
+    from mixfs_torch.analysis.planning_errors import spearman
+
+    # no ties: 1 - 6 sum d^2 / (n (n^2 - 1)) = 1 - 6 * 2 / 60
+    assert float(spearman(np.array([1.0, 2, 3, 4]), np.array([1.0, 3, 2, 4]))) == \
+        pytest.approx(0.8, abs=1e-15)
+    # a tie shares its mean rank: ranks (0.5, 0.5, 2) and (0, 1, 2), Pearson 1.5 / sqrt(3)
+    rows = spearman(np.array([[1.0, 1, 2], [3.0, 2, 1]]), np.array([[1.0, 2, 3], [1.0, 2, 3]]))
+    assert rows.tolist() == pytest.approx([1.5 / math.sqrt(3), -1.0], abs=1e-15)
+    assert np.isnan(spearman(np.array([1.0, 1.0]), np.array([1.0, 2.0])))
+
+
+def test_which_error_predicts_planning_from_two_tiny_sweeps(tmp_path, capsys):
+    from mixfs_torch.analysis import planning_errors
+
+    for agent in ("dyna_simple", "dyna_mixfs"):
+        train(helpers.compose("navigate", f"agent={agent}", runs=3, episodes=2,
+                              tensorboard=False), output_dir=tmp_path / agent)
+    planning_errors.main([str(tmp_path / "dyna_simple"), str(tmp_path / "dyna_mixfs"),
+                          "--structure", "--out", str(tmp_path / "errors.png")])
+    out = capsys.readouterr().out
+    assert "| no             | Simple" in out and "| no             | MixFS, two-step" in out
+    assert "Simple vs MixFS" in out and "predecessor_recall" in out
+    assert (tmp_path / "errors.png").stat().st_size > 0

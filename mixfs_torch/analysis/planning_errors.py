@@ -133,6 +133,15 @@ def _interval(values: np.ndarray) -> tuple[float, float]:
         (float(np.percentile(v, 2.5)), float(np.percentile(v, 97.5)))
 
 
+def _nanmean(rows: np.ndarray) -> np.ndarray:
+    """The mean of each row's finite values, NaN for a row without any (a variant whose runs
+    all tie)."""
+    finite = np.isfinite(rows)
+    count = finite.sum(-1)
+    total = np.where(finite, rows, 0.0).sum(-1)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
 def correlations(frame: pd.DataFrame, error: str, seed: int = 0) -> dict[str, tuple]:
     """``{"variants", "runs", "within"}``: each ``(rho, lo, hi, n)`` of ``error`` with the AUC
     over ``frame``'s runs (one set of variants, one setting of reward sources)."""
@@ -145,14 +154,13 @@ def correlations(frame: pd.DataFrame, error: str, seed: int = 0) -> dict[str, tu
         i = rng.integers(0, len(x), (RESAMPLES, len(x)))
         out[name] = (float(spearman(x, y)), *_interval(spearman(x[i], y[i])), len(x))
     groups = [(g[error].to_numpy(), g["auc"].to_numpy()) for _, g in frame.groupby("variant")]
-    rhos = np.array([spearman(x, y) for x, y in groups])
+    rhos = np.array([[spearman(x, y) for x, y in groups]])
     boot = []
     for x, y in groups:
         i = rng.integers(0, len(x), (RESAMPLES, len(x)))
         boot.append(spearman(x[i], y[i]))
-    with np.errstate(invalid="ignore"):
-        within = np.nanmean(np.stack(boot), axis=0)  # [RESAMPLES]
-    out["within"] = (float(np.nanmean(rhos)), *_interval(within), len(groups))
+    within = _nanmean(np.stack(boot, axis=1))  # [RESAMPLES]
+    out["within"] = (float(_nanmean(rhos)[0]), *_interval(within), len(groups))
     return out
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import pickle
 
 import helpers
 import numpy as np
@@ -181,6 +182,10 @@ def test_the_feature_mass_is_the_hand_count_of_the_steps_taken():
     expected[2, 3] = torch.tensor([1.0, 0.0], dtype=torch.float64)  # took 3, then waited
     assert torch.equal(agent.feature_mass, expected)
     assert DynaAgent(LinearQ(3, 4, 2, 0.1, 0.9, 0.1)).feature_mass is None
+    # a copy keeps the mass, and counts only once told where the stepping runs come from
+    copied = pickle.loads(pickle.dumps(agent))
+    copied.act(phi1, torch.tensor([0.1, 0.6, 0.9], dtype=torch.float64))
+    assert torch.equal(copied.feature_mass, expected)
 
 
 def test_a_jobs_feature_mass_counts_each_real_step_once(tmp_path):

@@ -121,6 +121,14 @@ class DynaAgent(nn.Module):
         self._spare_row = torch.tensor(runs * n_actions, device=theta.device)
         self._stepping = stepping
 
+    def __getstate__(self) -> dict:
+        # a copy (deepcopy, pickle) keeps the mass but not where the runs that step come from
+        # (the rollout's, which the copy does not have): it counts again once told
+        # (count_feature_mass)
+        state = self.__dict__.copy()
+        state.pop("_stepping", None)
+        return state
+
     @property
     def feature_mass(self) -> torch.Tensor | None:
         """``[R, A, K]``: ``sum_n phi_i(x_n)`` over each run's real steps that took action

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import torch
 from torch import nn
 
@@ -66,6 +68,13 @@ class DynaAgent(nn.Module):
         # checkpoints made before the job's model errors were kept have none: start them at 0
         for name in ("_job_feature_sq", "_job_state", "_job_steps"):
             state_dict.setdefault(prefix + name, getattr(self, name).clone())
+        # the feature mass: counted from the resume on where the checkpoint has none, and
+        # taken (counted or not from now on) where it has one
+        mass = prefix + "_feature_mass_rows"
+        if "_feature_mass_rows" in self._buffers:
+            state_dict.setdefault(mass, torch.zeros_like(self._feature_mass_rows))
+        elif mass in state_dict:
+            self.register_buffer("_feature_mass_rows", torch.zeros_like(state_dict[mass]))
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
     def identity(self) -> dict[str, str | bool | None]:
@@ -78,8 +87,58 @@ class DynaAgent(nn.Module):
         return {"planner": self.planner.name, **self.model.identity(),
                 "reward_sources": self.reward.has_sources}
 
+    #: where ``act`` finds the runs that step now (``count_feature_mass``); None: no counting
+    _stepping: Callable[[], torch.Tensor] | None = None
+
     def act(self, phi: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        return self.q.act(phi, u)
+        """Every run's action ``[R]`` (``LinearQ.act``); with ``count_feature_mass`` on, the
+        step's ``phi`` also goes into the feature mass of the action taken, where a run steps."""
+        action = self.q.act(phi, u)
+        if self._stepping is not None:
+            # row r A + a_n of the mass, or the spare last row for a run that does not step
+            rows = torch.where(self._stepping(), self._mass_offsets + action, self._spare_row)
+            self._feature_mass_rows.index_add_(0, rows, phi)
+        return action
+
+    def count_feature_mass(self, stepping: Callable[[], torch.Tensor]) -> None:
+        """From now on, sum each real step's ``phi(x_n)`` into ``feature_mass [R, A, K]`` at its
+        run and action ``a_n``, for the runs ``stepping()`` gives (``[R]`` bool: the rollout's
+        ``active``, which ``act`` is called with, in ``Rollout.step``).
+
+        The sum is kept beside the learner, not in it: one ``index_add_`` per step that nothing
+        the learner computes reads (about 12 us a batched step of 25 runs), in checkpoints (so
+        a resumed job goes on with it) and cloned by the numerical guard with the rest. It
+        weighs the planner's matrix error (``models.matrix_error``). Counting where ``act`` is
+        called keeps the learn step, which one compiled call may be (``fused``), as it is.
+        """
+        theta = self.q.theta
+        runs, n_actions, k = theta.shape
+        if "_feature_mass_rows" not in self._buffers:
+            # [R A + 1, K]: row r A + a of (run r, action a), and a spare row that takes the
+            # steps of the runs that wait (cheaper than masking phi)
+            self.register_buffer("_feature_mass_rows", theta.new_zeros(runs * n_actions + 1, k))
+        self._mass_offsets = torch.arange(0, runs * n_actions, n_actions, device=theta.device)
+        self._spare_row = torch.tensor(runs * n_actions, device=theta.device)
+        self._stepping = stepping
+
+    def __getstate__(self) -> dict:
+        # a copy (deepcopy, pickle) keeps the mass but not where the runs that step come from
+        # (the rollout's, which the copy does not have): it counts again once told
+        # (count_feature_mass)
+        state = self.__dict__.copy()
+        state.pop("_stepping", None)
+        return state
+
+    @property
+    def feature_mass(self) -> torch.Tensor | None:
+        """``[R, A, K]``: ``sum_n phi_i(x_n)`` over each run's real steps that took action
+        ``a`` since the job started (``count_feature_mass``), a view of the agent's sum; None
+        where nothing is counted."""
+        rows = self._buffers.get("_feature_mass_rows")
+        if rows is None:
+            return None
+        runs, n_actions, k = self.q.theta.shape
+        return rows[:-1].view(runs, n_actions, k)
 
     def learn(self, tr: Transition) -> torch.Tensor:
         """Alg. 1 lines 9-24 on one transition per run; returns the TD error ``[R]``.

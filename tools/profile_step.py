@@ -325,7 +325,9 @@ def growth_row(app: str, overrides: list[str], runs: int, steps: int,
     # kernel: the log-densities, exps and sums of K x K Gaussians, nothing else)
     states = torch.rand(1, k, nav.x.shape[1], dtype=torch.float64) * 2 - 1
     coefficients = nav.features.coefficients[:1]
-    fast = nav.features.kernels or kernels_load()
+    fast = nav.features.kernels
+    if fast is None:
+        raise SystemExit("--growth measures the compiled kernels, and they did not build here")
     columns = min(timeit.repeat(lambda: fast.features(coefficients, states), number=3,
                                 repeat=5)) / 3
     refresh_floor = pairs * max(columns, 8 * 2 * k * k / bandwidth) * 1e6
@@ -335,14 +337,6 @@ def growth_row(app: str, overrides: list[str], runs: int, steps: int,
             "refresh": refresh, "refresh floor": refresh_floor,
             "pops": us.get("DynaMG.plan", 0.0) - refresh, "pairs": pairs,
             "per run": need.per_run}
-
-
-def kernels_load():
-    import torch
-
-    from mixfs_torch import kernels
-
-    return kernels.load(torch.float64, "cpu", 1)
 
 
 def print_growth(runs: int, steps: int) -> None:

@@ -481,15 +481,14 @@ EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, cons
                     NAME(next_state)(mu + (i0 + b) * D, 0, Wa, da, Aa, D, K, i0 + b, point);
                     NAME(monomials)(point, D, used, U, mono + b * U);
                 }
-                if (n == POINTS)
+                if (n == POINTS) {
                     NAME(logits_block)(coef_r, used, U, K, mono, rows, K);
-                else
+                    NAME(softmax_add)(rows, POINTS, K, dFa + i0, (REAL)floor_, (REAL)exp_floor);
+                } else {
                     for (i64 b = 0; b < n; b++)
                         NAME(logits)(coef_r, used, U, K, mono + b * U, rows + b * K);
-                if (n == POINTS)
-                    NAME(softmax_add)(rows, POINTS, K, dFa + i0, (REAL)floor_, (REAL)exp_floor);
-                else
                     NAME(softmax_add)(rows, n, K, dFa + i0, (REAL)floor_, (REAL)exp_floor);
+                }
                 if (constrain)
                     for (i64 b = 0; b < n; b++)
                         NAME(constrain_row)(rows + b * K, K);

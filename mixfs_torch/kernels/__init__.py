@@ -329,12 +329,16 @@ class Kernels:
         return feature_sq, state
 
     def mixfs_refresh(self, dF, W, d, A, centres, coefficients, stale, recomputed, constrain,
-                      matrix_t, behind) -> None:
+                      matrix_t, behind, rows) -> None:
+        """The stale pairs' ``matrix_t`` refreshed (and counted), and the partial pairs' rows
+        that the fused learn left out computed; ``rows`` is the model's ``_rows`` (``partial,
+        ok, guess, mono, top``)."""
         r, n_actions, k, _ = dF.shape
         self._fn["mixfs_refresh"](r, n_actions, k, W.shape[2], _p(dF), _p(W), _p(d), _p(A),
                                   _p(centres), _p(coefficients), _p(stale), _p(recomputed),
-                                  int(constrain), _p(matrix_t), _p(behind), self.floor,
-                                  self.exp_floor, self.threads)
+                                  int(constrain), _p(matrix_t), _p(behind),
+                                  *(_p(t) for t in rows), self.floor, self.exp_floor,
+                                  self.threads)
 
     def simple_refresh(self, F, stale, mirrored, recomputed, constrain, matrix,
                        matrix_t) -> None:
@@ -387,7 +391,8 @@ class Kernels:
             int(m["constrain"]), m["alpha"], _p(m["F"]), _p(m.get("W")), _p(m.get("d")),
             _p(m.get("A")), m.get("a_rate", 0.0), _p(m.get("coefficients")),
             _p(m.get("centres")), _p(m["stale"]), _p(m.get("mirrored")), _p(m["recomputed"]),
-            _p(m.get("matrix")), _p(m["matrix_t"]), _p(m["behind"]), _p(queue), _p(updates),
+            _p(m.get("matrix")), _p(m["matrix_t"]), _p(m["behind"]),
+            *(_p(t) for t in m.get("rows", (None,) * 5)), _p(queue), _p(updates),
             n_plan, th1, th2, p_gamma, p_alpha, _p(feature_sq), _p(state),
             *(_p(t) for t in sums), self.floor, self.exp_floor, self.threads)
         return delta

@@ -448,6 +448,161 @@ static inline __attribute__((always_inline)) void NAME(softmax_add)(
     }
 }
 
+/* --- MixFS's rows of F^T as the planner reads them ------------------------------------------- */
+
+/* The planner reads few of a transition matrix's entries: for each pop i, F_a[i, j] of every
+ * j, to find the predecessors j with max_a F_a[i, j] > th2, and then the columns F_a e_j of
+ * those alone. In the fused learn (dyna_learn) a MixFS pair whose parameters changed is
+ * therefore not refreshed whole: it is marked partial [R, A] and its rows of F^T (row j:
+ * F_a e_j) are computed when first read, each by the very operations of mixfs_refresh (so to
+ * the same bits), and flagged in ok [R, A, K]. An entry F_a[i, j] of a row not computed is
+ * bounded first: phi(p_j)[i] = G_i(p_j) / sum_k G_k(p_j) <= G_i(p_j) / G_g(p_j) for any unit
+ * g, here guess [R, A, K]'s (the unit of row j's largest log-density when it was last
+ * computed), so that
+ *
+ *     F_a[i, j] <= dF_a[i, j] + exp(min(log G_i(p_j) - log G_g(p_j), 0))
+ *
+ * (the constraint only lowers an entry that is not negative). The row is computed only where
+ * that bound, with a margin far above the rounding of either side, exceeds th2; elsewhere the
+ * entry is at most th2, so it can neither be a predecessor nor win the max over actions of
+ * one. The planner's decisions, and so every backup, are those of the whole matrix. The
+ * points' monomials mono [R, A, M, K] (the first U rows used) and log G_g(p_j), top [R, A, K], are made
+ * when a pair is marked. DynamicsModel.transition_matrix completes a partial pair's rows
+ * (mixfs_refresh) before anything else reads them. */
+typedef struct {
+    i64 K, D, U, constrain;
+    const i64 *used;
+    const REAL *dF, *W, *d, *Am, *mu, *coef; /* the run's */
+    REAL *Ft, *mono, *top;                   /* the run's; mono [A, U, K] of its M * K */
+    u8 *partial, *ok;
+    i64 *guess;
+    REAL floor_, exp_floor;
+} NAME(lazy);
+
+/* The lazy view of run r's arrays; used [M] is the caller's, for the used monomials. */
+static NAME(lazy) NAME(lazy_run)(i64 r, i64 A, i64 K, i64 D, const REAL *dF, const REAL *W,
+                                 const REAL *d, const REAL *Am, const REAL *centres,
+                                 const REAL *coef, i64 constrain, REAL *matrix_t, u8 *partial,
+                                 u8 *ok, i64 *guess, REAL *mono, REAL *top, double floor_,
+                                 double exp_floor, i64 *used)
+{
+    const i64 M = D * D + D + 1, RA = r * A;
+    NAME(lazy) m;
+    m.K = K, m.D = D, m.constrain = constrain, m.used = used;
+    m.U = NAME(used_monomials)(coef + r * M * K, D, K, used);
+    m.dF = dF + RA * K * K, m.W = W + RA * D * K, m.d = d + RA * D;
+    m.Am = Am ? Am + RA * D * D : 0, m.mu = centres + r * K * D, m.coef = coef + r * M * K;
+    m.Ft = matrix_t + RA * K * K, m.mono = mono + RA * K * M, m.top = top + RA * K;
+    m.partial = partial + RA, m.ok = ok + RA * K, m.guess = guess + RA * K;
+    m.floor_ = (REAL)floor_, m.exp_floor = (REAL)exp_floor;
+    return m;
+}
+
+/* Point j of pair a (MixFS._points) and its used monomials into mono [U]. */
+static void NAME(lazy_point)(const NAME(lazy) *m, i64 a, i64 j, REAL *mono)
+{
+    const i64 K = m->K, D = m->D;
+    REAL point[D];
+    NAME(next_state)(m->mu + j * D, 0, m->W + a * D * K, m->d + a * D,
+                     m->Am ? m->Am + a * D * D : 0, D, K, j, point);
+    NAME(monomials)(point, D, m->used, m->U, mono);
+}
+
+/* Row j of pair a's F^T, as mixfs_refresh computes it; guess[j] becomes its largest unit. */
+static void NAME(mixfs_row)(const NAME(lazy) *m, i64 a, i64 j)
+{
+    const i64 K = m->K, U = m->U;
+    REAL *row = m->Ft + (a * K + j) * K, mono[U > 0 ? U : 1];
+    NAME(lazy_point)(m, a, j, mono);
+    NAME(logits)(m->coef, m->used, U, K, mono, row);
+    i64 best = 0;
+    for (i64 k = 1; k < K; k++)
+        if (row[k] > row[best])
+            best = k;
+    m->guess[a * K + j] = best;
+    m->top[a * K + j] = row[best]; /* the tightest bound of the row's entries from now on */
+    NAME(softmax_add)(row, 1, K, m->dF + a * K * K + j, m->floor_, m->exp_floor);
+    if (m->constrain)
+        NAME(constrain_row)(row, K);
+    m->ok[a * K + j] = 1;
+}
+
+/* Pair a's parameters changed: every row is to be computed again. Its points' monomials and
+ * the log-density of each row's guessed unit, for the bounds. */
+static void NAME(mark_partial)(const NAME(lazy) *m, i64 a)
+{
+    const i64 K = m->K, U = m->U;
+    REAL *pair = m->mono + a * K * U, mono[U > 0 ? U : 1];
+    for (i64 j = 0; j < K; j++) {
+        NAME(lazy_point)(m, a, j, mono);
+        const i64 g = m->guess[a * K + j];
+        REAL logit = 0;
+        for (i64 u = 0; u < U; u++) {
+            logit = MADD(mono[u], m->coef[m->used[u] * K + g], logit);
+            pair[u * K + j] = mono[u];
+        }
+        m->top[a * K + j] = logit;
+    }
+    memset(m->ok + a * K, 0, K);
+    m->partial[a] = 1;
+}
+
+/* The bounds of F_a[i, j] for every j into out [K] (see above): mono [U, K] the points'
+ * monomials, c [U] unit i's coefficients, top [K] each row's lower bound of its largest
+ * log-density, dF_i [K] row i of dF_a; low: 0 where the constraint clips (no entry is
+ * below it), else -INFINITY. The margin, relative 1e-9 (1e-4 in float) and as much again
+ * absolute, is far above the rounding of the bound's terms and of the row's own. Inlined with
+ * U constant, so that the loop over j vectorizes. */
+static inline __attribute__((always_inline)) void NAME(bounds_u)(
+    const REAL *mono, const REAL *c, i64 U, const REAL *top, const REAL *dF_i, i64 K,
+    REAL floor_, REAL low, REAL *out)
+{
+    const REAL slack = sizeof(REAL) == 8 ? (REAL)1e-9 : (REAL)1e-4;
+#pragma omp simd
+    for (i64 j = 0; j < K; j++) {
+        REAL logit = 0;
+#pragma GCC unroll 16
+        for (i64 u = 0; u < U; u++)
+            logit = MADD(mono[u * K + j], c[u], logit);
+        REAL z = logit - top[j];
+        z = z > 0 ? 0 : z;
+        z = z < floor_ ? floor_ : z;
+        REAL bound = dF_i[j] + (REAL)exp_below_zero((double)z) * (1 + slack) + slack;
+        out[j] = bound < low ? low : bound; /* a NaN stays: its row is computed */
+    }
+}
+
+/* F_a[i, j] of every j into out [K]: where the bound exceeds th2, read from row j (computed
+ * first where it is not yet), elsewhere -INFINITY (below any value, and so skipped as th2's
+ * test and the max over actions skip an entry at most th2). */
+static void NAME(lazy_entries)(const NAME(lazy) *m, i64 a, i64 i, REAL th2, REAL *out)
+{
+    const i64 K = m->K, U = m->U;
+    const REAL *Ft = m->Ft + a * K * K;
+    if (!m->partial[a]) {
+        for (i64 j = 0; j < K; j++)
+            out[j] = Ft[j * K + i];
+        return;
+    }
+    REAL c[U > 0 ? U : 1];
+    for (i64 u = 0; u < U; u++)
+        c[u] = m->coef[m->used[u] * K + i];
+    const REAL *dF_i = m->dF + a * K * K + i * K, *mono = m->mono + a * K * U;
+    const REAL low = m->constrain ? 0 : -INFINITY;
+#define BOUNDS(n) NAME(bounds_u)(mono, c, n, m->top + a * K, dF_i, K, m->floor_, low, out)
+    WITH_CONSTANT_COUNT(U, BOUNDS)
+#undef BOUNDS
+    for (i64 j = 0; j < K; j++) {
+        if (out[j] <= th2) {        /* at most th2, computed or not: F^T's column not read */
+            out[j] = -INFINITY;
+            continue;
+        }
+        if (!m->ok[a * K + j])
+            NAME(mixfs_row)(m, a, j);
+        out[j] = Ft[j * K + i];
+    }
+}
+
 /* MixFS's transition matrices where stale [R, A] (DynamicsModel._refresh with
  * MixFS._transition_columns): F_a[j, i] = dF_a[j, i] + phi(mu_i + A_a mu_i + W_a[:, i] + d_a)[j],
  * constrained where asked, written to matrix_t (F^T); the pair is then marked in behind [R, A]
@@ -455,7 +610,8 @@ static inline __attribute__((always_inline)) void NAME(softmax_add)(
 EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, const REAL *W,
                                 const REAL *d, const REAL *Am, const REAL *centres,
                                 const REAL *coef, u8 *stale, i64 *recomputed, i64 constrain,
-                                REAL *matrix_t, u8 *behind, double floor_, double exp_floor,
+                                REAL *matrix_t, u8 *behind, u8 *partial, u8 *ok, i64 *guess,
+                                REAL *mono, REAL *top, double floor_, double exp_floor,
                                 i64 threads)
 {
     i64 M = D * D + D + 1;
@@ -463,8 +619,19 @@ EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, cons
     for (i64 r = 0; r < R; r++)
         for (i64 a = 0; a < A; a++) {
             i64 pair = r * A + a;
-            if (!stale[pair])
+            if (!stale[pair]) {
+                if (partial[pair]) { /* the rows the planner left out, and nothing counted */
+                    i64 used[M];
+                    NAME(lazy) m = NAME(lazy_run)(r, A, K, D, dF, W, d, Am, centres, coef,
+                                                  constrain, matrix_t, partial, ok, guess,
+                                                  mono, top, floor_, exp_floor, used);
+                    for (i64 j = 0; j < K; j++)
+                        if (!m.ok[a * K + j])
+                            NAME(mixfs_row)(&m, a, j);
+                    partial[pair] = 0;
+                }
                 continue;
+            }
             const REAL *dFa = dF + pair * K * K, *Wa = W + pair * D * K, *da = d + pair * D;
             const REAL *Aa = Am ? Am + pair * D * D : 0, *mu = centres + r * K * D;
             const REAL *coef_r = coef + r * M * K;
@@ -494,6 +661,7 @@ EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, cons
                         NAME(constrain_row)(rows + b * K, K);
             }
             behind[pair] = 1;
+            partial[pair] = 0;
             stale[pair] = 0;
             recomputed[pair] += 1;
         }
@@ -575,60 +743,66 @@ static inline REAL NAME(backup)(REAL *th, const REAL *col, const REAL *br, i64 A
     return delta;
 }
 
-/* DynaMG.plan in the sequential order (Alg. 1 lines 18-24): up to n_plan pops per active run.
- * Ft [R, A, K(j), K(i)] (row (r, a, j) = F_a e_j) is the model's F^T; the popped rows F_a[i, :]
- * come from F [R, A, K(i), K(j)] where given, else from Ft's columns (strided, slower).
- * updates [R] counts the backups, pops [R] (where given) the pops. */
+/* DynaMG.plan in the sequential order (Alg. 1 lines 18-24) for one run: up to n_plan pops.
+ * Ft [A, K(j), K(i)] (row (a, j) = F_a e_j) is the model's F^T; the popped rows F_a[i, :]
+ * come from F [A, K(i), K(j)] where given, else from Ft's columns (strided, slower), or, with
+ * lazy (a MixFS run in dyna_learn), as lazy_entries reads them. */
+static void NAME(plan_run)(i64 A, i64 K, REAL *th, const REAL *F, const REAL *Ft,
+                           const REAL *br, REAL *q, i64 *updates, i64 *pops, i64 n_plan,
+                           REAL th2, REAL gamma, REAL alpha, const NAME(lazy) *lazy)
+{
+    REAL F_i[K], row[K];
+    i64 best[K];
+    for (i64 pop = 0; pop < n_plan; pop++) {
+        i64 i = 0;                                  /* lines 19-20: the first largest priority */
+        for (i64 k = 1; k < K; k++)
+            if (q[k] > q[i])
+                i = k;
+        if (!(q[i] > 0))
+            break;                                  /* empty: so are the pops left */
+        q[i] = 0;
+        if (pops)
+            *pops += 1;
+        for (i64 a = 0; a < A; a++) {               /* eqs. 6-7: max_a F_a[i, j], first argmax */
+            if (lazy)
+                NAME(lazy_entries)(lazy, a, i, th2, row);
+            else if (F)                             /* F's row */
+                memcpy(row, F + (a * K + i) * K, K * sizeof(REAL));
+            else                                    /* Ft's column */
+                for (i64 j = 0; j < K; j++)
+                    row[j] = Ft[(a * K + j) * K + i];
+            for (i64 j = 0; j < K; j++)
+                if (a == 0 || row[j] > F_i[j]) {
+                    F_i[j] = row[j];
+                    best[j] = a;
+                }
+        }
+        for (i64 j = 0; j < K; j++) {               /* lines 21-24, j in increasing order */
+            if (j == i || !(F_i[j] > th2))
+                continue;
+            i64 a = best[j];
+            REAL delta = NAME(backup)(th, Ft + (a * K + j) * K, br, A, K, a, j, gamma, alpha);
+            REAL priority = delta * F_i[j];
+            priority = priority < 0 ? -priority : priority;
+            if (!(priority <= q[j]))
+                q[j] = priority;
+            *updates += 1;
+        }
+    }
+}
+
+/* DynaMG.plan (plan_run) for every active run; updates [R] counts the backups, pops [R]
+ * (where given) the pops. */
 EXPORT void NAME(plan)(i64 R, i64 A, i64 K, REAL *theta, const REAL *F, const REAL *Ft,
                        const REAL *b, REAL *queue, const u8 *active, i64 *updates, i64 *pops,
                        i64 n_plan, double th2, double gamma, double alpha, i64 threads)
 {
     PARALLEL_RUNS(threads)
-    for (i64 r = 0; r < R; r++) {
-        if (!active[r])
-            continue;
-        REAL *q = queue + r * K, *th = theta + r * A * K, F_i[K];
-        const REAL *br = b + r * A * K;
-        i64 best[K];
-        for (i64 pop = 0; pop < n_plan; pop++) {
-            i64 i = 0;                              /* lines 19-20: the first largest priority */
-            for (i64 k = 1; k < K; k++)
-                if (q[k] > q[i])
-                    i = k;
-            if (!(q[i] > 0))
-                break;                              /* empty: so are the pops left */
-            q[i] = 0;
-            if (pops)
-                pops[r] += 1;
-            /* F_a[i, j] = row[a * K * K + j * step]: F's row, or Ft's column */
-            const REAL *row = F ? F + (r * A * K + i) * K : Ft + r * A * K * K + i;
-            const i64 step = F ? 1 : K;
-            for (i64 j = 0; j < K; j++) {           /* eqs. 6-7: max_a F_a[i, j], first argmax */
-                F_i[j] = row[j * step];
-                best[j] = 0;
-            }
-            for (i64 a = 1; a < A; a++) {
-                const REAL *row_a = row + a * K * K;
-                for (i64 j = 0; j < K; j++)
-                    if (row_a[j * step] > F_i[j]) {
-                        F_i[j] = row_a[j * step];
-                        best[j] = a;
-                    }
-            }
-            for (i64 j = 0; j < K; j++) {           /* lines 21-24, j in increasing order */
-                if (j == i || !(F_i[j] > (REAL)th2))
-                    continue;
-                i64 a = best[j];
-                REAL delta = NAME(backup)(th, Ft + ((r * A + a) * K + j) * K, br, A, K, a, j,
-                                          (REAL)gamma, (REAL)alpha);
-                REAL priority = delta * F_i[j];
-                priority = priority < 0 ? -priority : priority;
-                if (!(priority <= q[j]))
-                    q[j] = priority;
-                updates[r] += 1;
-            }
-        }
-    }
+    for (i64 r = 0; r < R; r++)
+        if (active[r])
+            NAME(plan_run)(A, K, theta + r * A * K, F ? F + r * A * K * K : 0,
+                           Ft + r * A * K * K, b + r * A * K, queue + r * K, updates + r,
+                           pops ? pops + r : 0, n_plan, (REAL)th2, (REAL)gamma, (REAL)alpha, 0);
 }
 
 /* DynaRandom.plan: at the drawn features j [R, n] (each run's own), for every action in
@@ -707,18 +881,20 @@ EXPORT i64 NAME(record)(i64 R, i64 E, i64 K, const REAL *reward, const u8 *termi
  * queue's puts for every run; then, run by run, the model's update (kind 0: Simple's F, kind 1:
  * MixFS's dF, W, d and MixFS3's Am), its errors added to the agent's sums and, where some
  * active run has a feature queued, the refresh of the run's stale matrices and its pops. Each
- * part is the function above of its name (called for one run; see those for the arrays). The
- * runs are independent and the parts of one run touch one another's arrays only in the order
- * of DynaAgent.learn (the reward model's b before the pops, the model's before its refresh), so
- * this is its order for every run; a run's matrices are refreshed and read while they are still
- * in cache from its update. */
+ * part is the function above of its name (called for one run; see those for the arrays),
+ * except MixFS's refresh: its stale pairs are marked partial and the pops compute the rows
+ * they read (lazy_entries), which leaves every backup as the whole refresh would. The runs are
+ * independent and the parts of one run touch one another's arrays only in the order of
+ * DynaAgent.learn (the reward model's b before the pops, the model's before its refresh), so
+ * this is its order for every run. */
 EXPORT void NAME(dyna_learn)(
     i64 R, i64 A, i64 K, i64 D, const REAL *x, const REAL *phi, const i64 *action,
     const REAL *reward, const REAL *x_next, const REAL *phi_next, const u8 *active,
     REAL *theta, double q_alpha, double q_gamma, REAL *delta, REAL *b, double r_alpha,
     i64 kind, i64 constrain, double m_alpha, REAL *F, REAL *W, REAL *d, REAL *Am, double a_rate,
     const REAL *coef, const REAL *centres, u8 *stale, u8 *mirrored, i64 *recomputed,
-    REAL *matrix, REAL *matrix_t, u8 *behind, REAL *queue, i64 *updates, i64 n_plan, double th1,
+    REAL *matrix, REAL *matrix_t, u8 *behind, u8 *partial, u8 *ok, i64 *guess, REAL *mono,
+    REAL *top, REAL *queue, i64 *updates, i64 n_plan, double th1,
     double th2, double p_gamma, double p_alpha, REAL *feature_sq, REAL *state,
     REAL *sum_feature_sq, REAL *sum_feature_steps, REAL *job_feature_sq, REAL *job_steps,
     REAL *job_state, double floor_, double exp_floor, i64 threads)
@@ -750,18 +926,32 @@ EXPORT void NAME(dyna_learn)(
             job_state[r] += state[r];
         if (!plan)
             continue;
-        const REAL *rows = 0;
         if (kind == 0) {
             NAME(simple_refresh)(1, A, K, F + matrices, stale + RA, mirrored + RA,
                                  recomputed + RA, constrain, matrix + matrices,
                                  matrix_t + matrices);
-            rows = constrain ? matrix + matrices : F + matrices;
-        } else
-            NAME(mixfs_refresh)(1, A, K, D, F + matrices, W + RA * D * K, d + RA * D,
-                                Am ? Am + RA * D * D : 0, centres + r * K * D,
-                                coef + r * M * K, stale + RA, recomputed + RA, constrain,
-                                matrix_t + matrices, behind + RA, floor_, exp_floor, 1);
-        NAME(plan)(1, A, K, theta + RA * K, rows, matrix_t + matrices, b + RA * K, queue + r * K,
-                   active + r, updates + r, 0, n_plan, th2, p_gamma, p_alpha, 1);
+            if (active[r])
+                NAME(plan_run)(A, K, theta + RA * K,
+                               constrain ? matrix + matrices : F + matrices,
+                               matrix_t + matrices, b + RA * K, queue + r * K, updates + r, 0,
+                               n_plan, (REAL)th2, (REAL)p_gamma, (REAL)p_alpha, 0);
+            continue;
+        }
+        /* MixFS: the refresh of each stale pair is its marking; its rows follow as read */
+        i64 used[M];
+        NAME(lazy) m = NAME(lazy_run)(r, A, K, D, F, W, d, Am, centres, coef, constrain,
+                                      matrix_t, partial, ok, guess, mono, top, floor_,
+                                      exp_floor, used);
+        for (i64 a = 0; a < A; a++)
+            if (stale[RA + a]) {
+                NAME(mark_partial)(&m, a);
+                behind[RA + a] = 1;
+                stale[RA + a] = 0;
+                recomputed[RA + a] += 1;
+            }
+        if (active[r])
+            NAME(plan_run)(A, K, theta + RA * K, 0, matrix_t + matrices, b + RA * K,
+                           queue + r * K, updates + r, 0, n_plan, (REAL)th2, (REAL)p_gamma,
+                           (REAL)p_alpha, &m);
     }
 }

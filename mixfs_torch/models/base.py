@@ -143,6 +143,10 @@ class DynamicsModel(nn.Module, ABC):
         # follow: the planner reads only F^T, so F is transposed from it when asked for
         self.register_buffer("_behind", torch.zeros(r, n_actions, dtype=torch.bool,
                                                     device=opts["device"]), persistent=False)
+        # the pairs whose ``_matrix_t`` holds only the rows a compiled planner read (the fused
+        # learn computes a MixFS matrix's rows as its pops read them): completed when asked for
+        self.register_buffer("_partial", torch.zeros(r, n_actions, dtype=torch.bool,
+                                                     device=opts["device"]), persistent=False)
         self.register_buffer("_stale", torch.ones(r, n_actions, dtype=torch.bool,
                                                   device=opts["device"]))
         self.register_load_state_dict_post_hook(DynamicsModel._all_stale)
@@ -221,10 +225,27 @@ class DynamicsModel(nn.Module, ABC):
         if self._keeps_matrix:
             self._matrix.view(-1, k, k).index_copy_(0, pairs, F)
         self._matrix_t.view(-1, k, k).index_copy_(0, pairs, F.transpose(-1, -2))
+        self._partial.view(-1).index_fill_(0, pairs, False)
 
-    def _refresh_compiled(self) -> None:
+    @torch.no_grad()
+    def complete_cache(self) -> None:
+        """Compute the rows of ``_matrix_t`` that a compiled planner left out (the pairs
+        ``_partial`` and not stale), with nothing counted: afterwards every pair not stale
+        holds its whole matrix. The compiled path computes them with the kernels' arithmetic,
+        the torch path with torch's."""
+        todo = self._partial & ~self._stale
+        if not bool(todo.any()):
+            return
+        if self.kernels is not None:
+            self._refresh_compiled(count=False)
+        else:
+            self._refresh(todo, None)
+        self._partial.zero_()
+
+    def _refresh_compiled(self, count: bool = True) -> None:
         """``_refresh`` of every stale pair by the model's kernel, which also counts them in
-        ``recomputed`` and marks them fresh."""
+        ``recomputed`` and marks them fresh, and of the partial pairs' missing rows;
+        ``count=False``: the partial pairs' rows alone."""
         raise NotImplementedError(f"{type(self).__name__} has no compiled refresh")
 
     def _current_matrix(self) -> torch.Tensor:
@@ -247,11 +268,14 @@ class DynamicsModel(nn.Module, ABC):
         stale = self._stale if action is None else self._stale[:, action:action + 1]
         if action is None and self.kernels is not None:
             self._refresh_compiled()  # every stale pair, counted and marked fresh
-        elif bool(stale.any()):
-            self._refresh(stale, action)
-            counts = self.recomputed if action is None else self.recomputed[:, action:action + 1]
-            counts += stale
-            stale.zero_()
+        else:
+            if bool(stale.any()):
+                self._refresh(stale, action)
+                counts = (self.recomputed if action is None
+                          else self.recomputed[:, action:action + 1])
+                counts += stale
+                stale.zero_()
+            self.complete_cache()
         if not transposed and self._keeps_matrix and bool(self._behind.any()):
             if lazy:
                 return None

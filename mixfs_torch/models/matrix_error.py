@@ -91,6 +91,7 @@ def planner_columns(model: DynamicsModel) -> torch.Tensor:
     """
     if type(model).transition_matrix is not DynamicsModel.transition_matrix:
         return model.transition_matrix(transposed=True).clone()
+    model.complete_cache()  # the rows a compiled planner has not read yet: the same values
     columns = model._matrix_t.clone()  # [R, A, K(i), K(j)]
     stale = model._stale
     if bool(stale.any()):
@@ -107,6 +108,7 @@ def column_errors(model: DynamicsModel, truth: torch.Tensor) -> torch.Tensor:
     """``|F_a e_i - phi(T(c_i, a))|``, the Euclidean norm over ``j``, ``[R, A, K(i)]``."""
     if type(model).transition_matrix is DynamicsModel.transition_matrix and \
             not bool(model._stale.any()):
+        model.complete_cache()
         return (model._matrix_t - truth).norm(dim=-1)  # the fresh cache, read, not copied
     return (planner_columns(model) - truth).norm(dim=-1)
 

@@ -78,6 +78,17 @@ class MixFS(DynamicsModel):
             setattr(self, name, learned(tensor))
         self.optimizer = SliceOptimizer(self, self._params, optimizer, lr, betas, eps, rms_decay) \
             if self.update_rule is UpdateRule.autograd else None
+        # the fused learn's rows of F^T (Kernels.dyna_learn computes a changed pair's rows as
+        # its pops read them): which are computed, the unit each row's largest log-density
+        # was at, and per point its monomials and that unit's log-density, for the bounds
+        m = dim * dim + dim + 1
+        self.register_buffer("_rows_ok", torch.zeros(r, n_actions, k, dtype=torch.bool,
+                                                     device=opts["device"]), persistent=False)
+        self.register_buffer("_guess", torch.arange(k, device=opts["device"]).expand(
+            r, n_actions, k).contiguous(), persistent=False)
+        self.register_buffer("_row_mono", torch.zeros(r, n_actions, m, k, **opts),
+                             persistent=False)
+        self.register_buffer("_row_top", torch.zeros(r, n_actions, k, **opts), persistent=False)
 
     def _extra_parameters(self, runs: int, n_actions: int, dim: int,
                           opts: dict) -> dict[str, torch.Tensor]:
@@ -186,13 +197,19 @@ class MixFS(DynamicsModel):
                 "W": self.W, "d": self.d, "A": getattr(self, "A", None),
                 "a_rate": getattr(self, "a_rate", 0.0), "coefficients": self.features.coefficients,
                 "centres": self.features.centres, "stale": self._stale,
-                "recomputed": self.recomputed, "matrix_t": self._matrix_t, "behind": self._behind}
+                "recomputed": self.recomputed, "matrix_t": self._matrix_t, "behind": self._behind,
+                "rows": self._rows()}
 
-    def _refresh_compiled(self) -> None:
+    def _rows(self) -> tuple[torch.Tensor, ...]:
+        return self._partial, self._rows_ok, self._guess, self._row_mono, self._row_top
+
+    def _refresh_compiled(self, count: bool = True) -> None:
+        stale, recomputed = ((self._stale, self.recomputed) if count else
+                             (torch.zeros_like(self._stale), torch.zeros_like(self.recomputed)))
         self.kernels.mixfs_refresh(self.dF, self.W, self.d, getattr(self, "A", None),
                                    self.features.centres, self.features.coefficients,
-                                   self._stale, self.recomputed, self.constrain,
-                                   self._matrix_t, self._behind)
+                                   stale, recomputed, self.constrain, self._matrix_t,
+                                   self._behind, self._rows())
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Eq. (9) with eqs. (10-11) at ``phi = e_i``, ``x = mu_i``, all ``i`` of a pair at once::

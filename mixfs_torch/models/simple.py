@@ -92,7 +92,9 @@ class SimpleDynamics(DynamicsModel):
                 "matrix": self._matrix if self.constrain else None, "matrix_t": self._matrix_t,
                 "behind": self._behind}
 
-    def _refresh_compiled(self) -> None:
+    def _refresh_compiled(self, count: bool = True) -> None:
+        if not count:
+            return  # Simple's matrices are never partial
         self.kernels.simple_refresh(self.F, self._stale, self._mirrored, self.recomputed,
                                     self.constrain, self._matrix if self.constrain else None,
                                     self._matrix_t)

@@ -537,6 +537,7 @@ class BatchedMaze2D:
         settings = self.task.settings()
         robots = BatchedMaze2D(action.numel(), dtype=self.dtype, device=self.device,
                                **settings)
+        robots.kernels = self.kernels  # the same results on either path, the compiled faster
         robots.position = x.reshape(-1, 2).to(dtype=self.dtype, device=self.device).clone()
         position, reward, terminated, _ = robots.step(action.reshape(-1).to(self.device))
         return (position.view(x.shape), reward.view(action.shape),

@@ -329,16 +329,14 @@ class Kernels:
         return feature_sq, state
 
     def mixfs_refresh(self, dF, W, d, A, centres, coefficients, stale, recomputed, constrain,
-                      matrix_t, behind, rows) -> None:
-        """The stale pairs' ``matrix_t`` refreshed (and counted), and the partial pairs' rows
-        that the fused learn left out computed; ``rows`` is the model's ``_rows`` (``partial,
-        ok, guess, mono, top``)."""
+                      matrix_t, behind, partial, ok) -> None:
+        """The stale pairs' ``matrix_t`` refreshed (and counted), and the rows of the partial
+        pairs that the fused learn left out (not ``ok``) computed."""
         r, n_actions, k, _ = dF.shape
         self._fn["mixfs_refresh"](r, n_actions, k, W.shape[2], _p(dF), _p(W), _p(d), _p(A),
                                   _p(centres), _p(coefficients), _p(stale), _p(recomputed),
-                                  int(constrain), _p(matrix_t), _p(behind),
-                                  *(_p(t) for t in rows), self.floor, self.exp_floor,
-                                  self.threads)
+                                  int(constrain), _p(matrix_t), _p(behind), _p(partial),
+                                  _p(ok), self.floor, self.exp_floor, self.threads)
 
     def simple_refresh(self, F, stale, mirrored, recomputed, constrain, matrix,
                        matrix_t) -> None:

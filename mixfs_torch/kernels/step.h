@@ -448,6 +448,44 @@ static inline __attribute__((always_inline)) void NAME(softmax_add)(
     }
 }
 
+/* Rows i0 .. i0 + n - 1 (n <= POINTS) of a MixFS pair's F^T (row i: F_a e_i), constrained
+ * where asked: their log-densities with the coefficients read once, then each row's softmax,
+ * dF_a's columns added (dF_a read once for the n rows) and the constraint, while the rows are
+ * in cache. Where guess and top are given, row i's unit of the largest log-density (the first
+ * of equals) into guess[i] and that log-density into top[i]. */
+static void NAME(mixfs_rows)(const REAL *dFa, const REAL *Wa, const REAL *da, const REAL *Aa,
+                             const REAL *mu, const REAL *coef_r, const i64 *used, i64 U, i64 D,
+                             i64 K, i64 constrain, REAL *Ft, i64 i0, i64 n, REAL floor_,
+                             REAL exp_floor, i64 *guess, REAL *top)
+{
+    REAL point[D], mono[POINTS * (U > 0 ? U : 1)], *rows = Ft + i0 * K;
+    for (i64 b = 0; b < n; b++) {
+        NAME(next_state)(mu + (i0 + b) * D, 0, Wa, da, Aa, D, K, i0 + b, point);
+        NAME(monomials)(point, D, used, U, mono + b * U);
+    }
+    if (n == POINTS)
+        NAME(logits_block)(coef_r, used, U, K, mono, rows, K);
+    else
+        for (i64 b = 0; b < n; b++)
+            NAME(logits)(coef_r, used, U, K, mono + b * U, rows + b * K);
+    for (i64 b = 0; guess && b < n; b++) {
+        const REAL *row = rows + b * K;
+        i64 best = 0;
+        for (i64 k = 1; k < K; k++)
+            if (row[k] > row[best])
+                best = k;
+        guess[i0 + b] = best;
+        top[i0 + b] = row[best];
+    }
+    if (n == POINTS)
+        NAME(softmax_add)(rows, POINTS, K, dFa + i0, floor_, exp_floor);
+    else
+        NAME(softmax_add)(rows, n, K, dFa + i0, floor_, exp_floor);
+    if (constrain)
+        for (i64 b = 0; b < n; b++)
+            NAME(constrain_row)(rows + b * K, K);
+}
+
 /* --- MixFS's rows of F^T as the planner reads them ------------------------------------------- */
 
 /* The planner reads few of a transition matrix's entries: for each pop i, F_a[i, j] of every
@@ -511,19 +549,11 @@ static void NAME(lazy_point)(const NAME(lazy) *m, i64 a, i64 j, REAL *mono)
 /* Row j of pair a's F^T, as mixfs_refresh computes it; guess[j] becomes its largest unit. */
 static void NAME(mixfs_row)(const NAME(lazy) *m, i64 a, i64 j)
 {
-    const i64 K = m->K, U = m->U;
-    REAL *row = m->Ft + (a * K + j) * K, mono[U > 0 ? U : 1];
-    NAME(lazy_point)(m, a, j, mono);
-    NAME(logits)(m->coef, m->used, U, K, mono, row);
-    i64 best = 0;
-    for (i64 k = 1; k < K; k++)
-        if (row[k] > row[best])
-            best = k;
-    m->guess[a * K + j] = best;
-    m->top[a * K + j] = row[best]; /* the tightest bound of the row's entries from now on */
-    NAME(softmax_add)(row, 1, K, m->dF + a * K * K + j, m->floor_, m->exp_floor);
-    if (m->constrain)
-        NAME(constrain_row)(row, K);
+    const i64 K = m->K, D = m->D;
+    NAME(mixfs_rows)(m->dF + a * K * K, m->W + a * D * K, m->d + a * D,
+                     m->Am ? m->Am + a * D * D : 0, m->mu, m->coef, m->used, m->U, D, K,
+                     m->constrain, m->Ft + a * K * K, j, 1, m->floor_, m->exp_floor,
+                     m->guess + a * K, m->top + a * K); /* top: the tightest bound from now on */
     m->ok[a * K + j] = 1;
 }
 
@@ -606,62 +636,47 @@ static void NAME(lazy_entries)(const NAME(lazy) *m, i64 a, i64 i, REAL th2, REAL
 /* MixFS's transition matrices where stale [R, A] (DynamicsModel._refresh with
  * MixFS._transition_columns): F_a[j, i] = dF_a[j, i] + phi(mu_i + A_a mu_i + W_a[:, i] + d_a)[j],
  * constrained where asked, written to matrix_t (F^T); the pair is then marked in behind [R, A]
- * (its F, which the planner does not read, is transposed from F^T when asked for). */
+ * (its F, which the planner does not read, is transposed from F^T when asked for). A pair
+ * partial [R, A] and not stale gets the rows the fused learn's planner left out, and is not
+ * counted: by blocks where a block has none yet, else row by row (the same bits either way). */
 EXPORT void NAME(mixfs_refresh)(i64 R, i64 A, i64 K, i64 D, const REAL *dF, const REAL *W,
                                 const REAL *d, const REAL *Am, const REAL *centres,
                                 const REAL *coef, u8 *stale, i64 *recomputed, i64 constrain,
-                                REAL *matrix_t, u8 *behind, u8 *partial, u8 *ok, i64 *guess,
-                                REAL *mono, REAL *top, double floor_, double exp_floor,
-                                i64 threads)
+                                REAL *matrix_t, u8 *behind, u8 *partial, const u8 *ok,
+                                double floor_, double exp_floor, i64 threads)
 {
     i64 M = D * D + D + 1;
     PARALLEL_RUNS(threads)
     for (i64 r = 0; r < R; r++)
         for (i64 a = 0; a < A; a++) {
             i64 pair = r * A + a;
-            if (!stale[pair]) {
-                if (partial[pair]) { /* the rows the planner left out, and nothing counted */
-                    i64 used[M];
-                    NAME(lazy) m = NAME(lazy_run)(r, A, K, D, dF, W, d, Am, centres, coef,
-                                                  constrain, matrix_t, partial, ok, guess,
-                                                  mono, top, floor_, exp_floor, used);
-                    for (i64 j = 0; j < K; j++)
-                        if (!m.ok[a * K + j])
-                            NAME(mixfs_row)(&m, a, j);
-                    partial[pair] = 0;
-                }
+            if (!stale[pair] && !partial[pair])
                 continue;
-            }
             const REAL *dFa = dF + pair * K * K, *Wa = W + pair * D * K, *da = d + pair * D;
             const REAL *Aa = Am ? Am + pair * D * D : 0, *mu = centres + r * K * D;
             const REAL *coef_r = coef + r * M * K;
-            REAL *Ft = matrix_t + pair * K * K, point[D];
+            REAL *Ft = matrix_t + pair * K * K;
             i64 used[M], U = NAME(used_monomials)(coef_r, D, K, used);
-            REAL mono[POINTS * (U > 0 ? U : 1)];
-            /* POINTS columns at a time: their log-densities with the coefficients read once,
-             * then each column's softmax, dF_a's columns added (one read of dF_a in all) and
-             * the constraint, while the block's rows of F^T are in cache */
+            const u8 *done = stale[pair] ? 0 : ok + pair * K; /* the rows already there */
             for (i64 i0 = 0; i0 < K; i0 += POINTS) {
-                i64 n = K - i0 < POINTS ? K - i0 : POINTS;
-                REAL *rows = Ft + i0 * K;
-                for (i64 b = 0; b < n; b++) {
-                    NAME(next_state)(mu + (i0 + b) * D, 0, Wa, da, Aa, D, K, i0 + b, point);
-                    NAME(monomials)(point, D, used, U, mono + b * U);
+                i64 n = K - i0 < POINTS ? K - i0 : POINTS, some = 0;
+                for (i64 b = 0; done && b < n; b++)
+                    some |= done[i0 + b];
+                if (!some) {
+                    NAME(mixfs_rows)(dFa, Wa, da, Aa, mu, coef_r, used, U, D, K, constrain, Ft,
+                                     i0, n, (REAL)floor_, (REAL)exp_floor, 0, 0);
+                    continue;
                 }
-                if (n == POINTS) {
-                    NAME(logits_block)(coef_r, used, U, K, mono, rows, K);
-                    NAME(softmax_add)(rows, POINTS, K, dFa + i0, (REAL)floor_, (REAL)exp_floor);
-                } else {
-                    for (i64 b = 0; b < n; b++)
-                        NAME(logits)(coef_r, used, U, K, mono + b * U, rows + b * K);
-                    NAME(softmax_add)(rows, n, K, dFa + i0, (REAL)floor_, (REAL)exp_floor);
-                }
-                if (constrain)
-                    for (i64 b = 0; b < n; b++)
-                        NAME(constrain_row)(rows + b * K, K);
+                for (i64 b = 0; b < n; b++)
+                    if (!done[i0 + b])
+                        NAME(mixfs_rows)(dFa, Wa, da, Aa, mu, coef_r, used, U, D, K,
+                                         constrain, Ft, i0 + b, 1, (REAL)floor_,
+                                         (REAL)exp_floor, 0, 0);
             }
-            behind[pair] = 1;
             partial[pair] = 0;
+            if (!stale[pair])
+                continue;
+            behind[pair] = 1;
             stale[pair] = 0;
             recomputed[pair] += 1;
         }

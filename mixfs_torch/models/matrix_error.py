@@ -68,6 +68,11 @@ def true_columns(task: Any, features: NGnet, samples: int | None = None) -> torc
     x = centres.unsqueeze(1).expand(runs, n_actions, k, dim).reshape(runs, n_actions * k, dim)
     action = torch.arange(n_actions, device=centres.device).repeat_interleave(k)
     action = action.expand(runs, n_actions * k).contiguous()
+    if int(samples) == 1:  # the one outcome, with no sum to keep: the arrays are large
+        x_next, _, terminated = task.step_from(x, action)
+        phi = features(x_next.to(dtype=centres.dtype, device=centres.device))
+        return phi.masked_fill_(terminated.to(centres.device).unsqueeze(-1), 0.0).view(
+            runs, n_actions, k, k)
     total = torch.zeros(runs, n_actions * k, k, dtype=centres.dtype, device=centres.device)
     for _ in range(int(samples)):
         x_next, _, terminated = task.step_from(x, action)

@@ -209,7 +209,7 @@ class MixFS(DynamicsModel):
         self.kernels.mixfs_refresh(self.dF, self.W, self.d, getattr(self, "A", None),
                                    self.features.centres, self.features.coefficients,
                                    stale, recomputed, self.constrain, self._matrix_t,
-                                   self._behind, self._rows())
+                                   self._behind, self._partial, self._rows_ok)
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Eq. (9) with eqs. (10-11) at ``phi = e_i``, ``x = mu_i``, all ``i`` of a pair at once::

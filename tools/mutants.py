@@ -82,9 +82,10 @@ _C_PUT = "    NAME(put_features)(R, K, queue, phi, delta, active, th1);"
 _C_REWARD = "    NAME(reward_update)(R, A, K, b, phi, action, reward, active, r_alpha);"
 _C_SKIP = """        if (!plan)
             continue;"""
-_C_PLAN = ("        NAME(plan)(1, A, K, theta + RA * K, rows, matrix_t + matrices, b + RA * K, "
-           "queue + r * K,\n                   active + r, updates + r, 0, n_plan, th2, "
-           "p_gamma, p_alpha, 1);")
+_C_PLAN = """        if (active[r])
+            NAME(plan_run)(A, K, theta + RA * K, 0, matrix_t + matrices, b + RA * K,
+                           queue + r * K, updates + r, 0, n_plan, (REAL)th2, (REAL)p_gamma,
+                           (REAL)p_alpha, &m);"""
 _C_LOOP_END = _C_PLAN + "\n    }"
 _C_MODEL = """        if (kind == 0)
             NAME(simple_update)(1, A, K, F + matrices, constrain ? 0 : matrix_t + matrices,
@@ -188,7 +189,7 @@ REVIEWED = [
            "pred = (F_i >= self.th2) & live.unsqueeze(1)",
            "the torch planner: F_i >= th2 (eq. 7)", PLANNER_TESTS),
     Mutant("c-plan-th2-ge", STEP,
-           "if (j == i || !(F_i[j] > (REAL)th2))", "if (j == i || !(F_i[j] >= (REAL)th2))",
+           "if (j == i || !(F_i[j] > th2))", "if (j == i || !(F_i[j] >= th2))",
            "the compiled planner: F_i[j] >= th2 (eq. 7)", PLANNER_TESTS),
     Mutant("c-put-th1-ge", STEP,
            "if (p[i] > (REAL)th1 && !(priority <= q[i]))",
@@ -203,13 +204,23 @@ BOUNDARIES = [
            "the compiled pop: of equal priorities the last index", PLANNER_TESTS),
     Mutant("c-plan-empty-ge", STEP, "if (!(q[i] > 0))", "if (!(q[i] >= 0))",
            "the compiled pop: an empty queue pops feature 0", PLANNER_TESTS),
-    Mutant("c-plan-argmax-tie", STEP, "if (row_a[j * step] > F_i[j]) {",
-           "if (row_a[j * step] >= F_i[j]) {",
+    Mutant("c-plan-argmax-tie", STEP, "if (a == 0 || row[j] > F_i[j]) {",
+           "if (a == 0 || row[j] >= F_i[j]) {",
            "the compiled argmax_a: of equal F_a[i, j] the last action", PLANNER_TESTS),
-    Mutant("c-plan-drop-j-ne-i", STEP, "if (j == i || !(F_i[j] > (REAL)th2))",
-           "if (!(F_i[j] > (REAL)th2))",
+    Mutant("c-plan-drop-j-ne-i", STEP, "if (j == i || !(F_i[j] > th2))",
+           "if (!(F_i[j] > th2))",
            "the compiled planner: i is its own predecessor (eq. 6's j != i dropped)",
            PLANNER_TESTS),
+    Mutant("c-lazy-bound-margin", STEP,
+           "        if (out[j] <= th2) {        /* at most th2",
+           "        if (out[j] <= th2 + (REAL)0.02) {        /* at most th2",
+           "the fused learn's rows: an entry up to 0.02 above th2 taken for one at most th2",
+           ("tests/test_lazy_rows.py", *PLANNER_TESTS)),
+    Mutant("c-lazy-bound-below", STEP,
+           "REAL bound = dF_i[j] + (REAL)exp_below_zero((double)z) * (1 + slack) + slack;",
+           "REAL bound = dF_i[j] + (REAL)exp_below_zero((double)z) * (1 - slack) - slack;",
+           "the fused learn's rows: the bound's margin taken off instead of added",
+           ("tests/test_lazy_rows.py", *PLANNER_TESTS)),
     Mutant("c-plan-n-plan-le", STEP, "for (i64 pop = 0; pop < n_plan; pop++)",
            "for (i64 pop = 0; pop <= n_plan; pop++)",
            "the compiled planner: n_plan + 1 pops", PLANNER_TESTS),

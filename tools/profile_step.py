@@ -287,9 +287,11 @@ GROWTH = [(2, n * n, "navigate", [f"env.features.n_per_axis={n}"]) for n in (8, 
 
 def growth_row(app: str, overrides: list[str], runs: int, steps: int,
                peaks: dict[str, float]) -> dict:
-    """Dyna-MG(MixFS) on ``app`` with ``overrides``, ``runs`` runs, each part by its own kernel
-    for ``steps`` batched steps (after 5 to warm up): each part's time per run-step, and the
-    floors of the two that grow as K^2 (the update and the refresh)."""
+    """Dyna-MG(MixFS) on ``app`` with ``overrides``, ``runs`` runs, after 5 batched steps to
+    warm up: the time per run-step of ``steps`` batched steps as a job takes them (the fused
+    learn), then of ``steps`` more with each part by its own kernel (the matrix refreshed
+    whole), each part's time per run-step, and the floors of the two that grow as K^2 (the
+    update and the refresh)."""
     import torch
     from hydra import compose, initialize_config_dir
 
@@ -302,10 +304,17 @@ def growth_row(app: str, overrides: list[str], runs: int, steps: int,
         cfg = compose(app, overrides=["agent=dyna_mixfs", f"runs={runs}", "episodes=100000",
                                       "tensorboard=false", *overrides])
     nav = rollout_from_config(cfg, torch.device("cpu"), torch.float64)
-    nav.agent.kernels = None  # each part by its own kernel, so that each is timed
     for _ in range(5):
         nav.step()
+    # first as a job steps: the learn in one call, which computes only the rows of a changed
+    # MixFS matrix that the pops read
+    start, t0 = int(nav.real_steps), time.perf_counter()
+    for _ in range(steps):
+        nav.step()
+    fused = (time.perf_counter() - t0) / (int(nav.real_steps) - start) * 1e6
+    nav.agent.kernels = None  # then each part by its own kernel, so that each is timed
     model = nav.agent.model
+    model.transition_matrix()  # the matrices whole, as the parts' refresh keeps them
     refreshed, start = int(model.recomputed.sum()), int(nav.real_steps)
     with timed([*parts(), (GymBridge, "step")]) as spent:
         t0 = time.perf_counter()
@@ -332,7 +341,7 @@ def growth_row(app: str, overrides: list[str], runs: int, steps: int,
                                 repeat=5)) / 3
     refresh_floor = pairs * max(columns, 8 * 2 * k * k / bandwidth) * 1e6
     need = footprint(cfg.model, k, a)
-    return {"K": k, "A": a, "step": total / run_steps * 1e6,
+    return {"K": k, "A": a, "fused": fused, "step": total / run_steps * 1e6,
             "update": us.get("MixFS.update", 0.0), "update floor": update_floor,
             "refresh": refresh, "refresh floor": refresh_floor,
             "pops": us.get("DynaMG.plan", 0.0) - refresh, "pairs": pairs,
@@ -349,13 +358,14 @@ def print_growth(runs: int, steps: int) -> None:
           f"{steps} batched steps each, float64, one thread; us per run-step")
     print("floors: the update reads and writes dF_a (at the copy's rate); the refresh reads dF_a "
           "and writes F_a^T, and computes K states' features (NGnet's kernel's time)")
-    print("| D | K | step | model update | its floor | refresh | its floor | pops | "
-          "memory per run |")
-    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    print("| D | K | step, fused | step, by parts | model update | its floor | whole refresh | "
+          "its floor | pops | memory per run |")
+    print("| ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
     room, largest = available(), {}
     for d, _, app, overrides in GROWTH:
         row = growth_row(app, overrides, runs, steps, peaks)
-        print(f"| {d} | {row['K']} | {row['step']:,.0f} | {row['update']:,.0f} | "
+        print(f"| {d} | {row['K']} | {row['fused']:,.0f} | {row['step']:,.0f} | "
+              f"{row['update']:,.0f} | "
               f"{row['update floor']:,.0f} | {row['refresh']:,.0f} | "
               f"{row['refresh floor']:,.0f} | {row['pops']:,.0f} | "
               f"{size_text(row['per run'])} |", flush=True)

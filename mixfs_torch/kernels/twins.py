@@ -173,7 +173,7 @@ FINGERPRINTS: dict[str, dict[str, str]] = {
         "_current_matrix": "fb1c094c5cef",
     },
     "mixfs_torch.models.mixfs.MixFS": {
-        "__init__": "3b190e917e13",
+        "__init__": "342b9dfc09f1",
         "update": "2ad2fb8cb239",
         "_transition_columns": "a5b23d621dcf",
         "_refresh": "56b7c83cdec2",

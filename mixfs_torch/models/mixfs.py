@@ -79,16 +79,13 @@ class MixFS(DynamicsModel):
         self.optimizer = SliceOptimizer(self, self._params, optimizer, lr, betas, eps, rms_decay) \
             if self.update_rule is UpdateRule.autograd else None
         # the fused learn's rows of F^T (Kernels.dyna_learn computes a changed pair's rows as
-        # its pops read them): which are computed, the unit each row's largest log-density
-        # was at, and per point its monomials and that unit's log-density, for the bounds
-        m = dim * dim + dim + 1
+        # its pops read them): which are computed, and the unit of each row's largest
+        # log-density when it was last computed (a hint for the bounds: any unit is valid)
         self.register_buffer("_rows_ok", torch.zeros(r, n_actions, k, dtype=torch.bool,
                                                      device=opts["device"]), persistent=False)
         self.register_buffer("_guess", torch.arange(k, device=opts["device"]).expand(
             r, n_actions, k).contiguous(), persistent=False)
-        self.register_buffer("_row_mono", torch.zeros(r, n_actions, m, k, **opts),
-                             persistent=False)
-        self.register_buffer("_row_top", torch.zeros(r, n_actions, k, **opts), persistent=False)
+        self._bounds: tuple[torch.Tensor, torch.Tensor] | None = None
 
     def _extra_parameters(self, runs: int, n_actions: int, dim: int,
                           opts: dict) -> dict[str, torch.Tensor]:
@@ -201,7 +198,15 @@ class MixFS(DynamicsModel):
                 "rows": self._rows()}
 
     def _rows(self) -> tuple[torch.Tensor, ...]:
-        return self._partial, self._rows_ok, self._guess, self._row_mono, self._row_top
+        """The fused learn's arrays for the rows it computes: ``_partial``, ``_rows_ok``,
+        ``_guess`` and its scratch for the bounds, which it writes afresh whenever a pair
+        changes (per point, its monomials ``[R, A, M, K]`` and the log-density of its guessed
+        unit ``[R, A, K]``; not a buffer: nothing but the kernel reads it)."""
+        r, a, k, _ = self.dF.shape
+        m = self.W.shape[2] ** 2 + self.W.shape[2] + 1
+        if self._bounds is None or self._bounds[1].dtype != self.dF.dtype:
+            self._bounds = (self.dF.new_zeros(r, a, m, k), self.dF.new_zeros(r, a, k))
+        return self._partial, self._rows_ok, self._guess, *self._bounds
 
     def _refresh_compiled(self, count: bool = True) -> None:
         stale, recomputed = ((self._stale, self.recomputed) if count else

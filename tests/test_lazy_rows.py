@@ -63,7 +63,8 @@ def transitions(ro, steps: int) -> list[Transition]:
     return seen
 
 
-@pytest.mark.parametrize("agent, extra", [("dyna_mixfs", []), ("dyna_mixfs", ["model.constrain=false"]),
+@pytest.mark.parametrize("agent, extra", [("dyna_mixfs", []),
+                                          ("dyna_mixfs", ["model.constrain=false"]),
                                           ("dyna_mixfs3", [])])
 def test_the_fused_learn_leaves_every_tensor_as_the_whole_matrix_would_bit_for_bit(agent, extra):
     """A job's first 300 transitions into two fresh learners: Q, the reward model, the model,

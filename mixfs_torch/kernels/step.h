@@ -504,9 +504,9 @@ static void NAME(mixfs_rows)(const REAL *dFa, const REAL *Wa, const REAL *da, co
  * that bound, with a margin far above the rounding of either side, exceeds th2; elsewhere the
  * entry is at most th2, so it can neither be a predecessor nor win the max over actions of
  * one. The planner's decisions, and so every backup, are those of the whole matrix. The
- * points' monomials mono [R, A, M, K] (the first U rows used) and log G_g(p_j), top [R, A, K], are made
- * when a pair is marked. DynamicsModel.transition_matrix completes a partial pair's rows
- * (mixfs_refresh) before anything else reads them. */
+ * points' monomials mono [R, A, M, K] (the first U rows used) and log G_g(p_j), top [R, A, K],
+ * are made when a pair is marked. DynamicsModel.transition_matrix completes a partial pair's
+ * rows (mixfs_refresh) before anything else reads them. */
 typedef struct {
     i64 K, D, U, constrain;
     const i64 *used;

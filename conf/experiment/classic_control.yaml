@@ -22,4 +22,4 @@ hydra:
 # sets every task's). A task's episodes differ in cost: CartPole's end after tens of decisions,
 # Acrobot's take up to 500 at K = 729, Mountain Car's at most 50 at K = 64. These fit about
 # 30 minutes on 2 cores (docs/results.md has the costs measured).
-episodes: ${mixfs.by_env:${hydra:runtime.choices.env},{cartpole:100,acrobot:8,mountain_car:300}}
+episodes: ${mixfs.by_env:${hydra:runtime.choices.env},{cartpole:200,acrobot:50,mountain_car:300}}

@@ -209,12 +209,14 @@ def test_measuring_the_matrix_changes_nothing_the_model_keeps():
     model = run.agent.model
     model.dF.data[0, 1, 3, 3] += 0.01  # a stale pair
     model._stale[0, 1] = True
-    kept = {k: v.clone() for k, v in [*model.state_dict().items(),
-                                      ("_matrix_t", model._matrix_t)]}
+    assert bool(model._partial.any())  # the fused learn computed only the rows it read
+    kept = {k: v.clone() for k, v in model.state_dict().items()}
+    read = (~model._partial).unsqueeze(-1) | model._rows_ok  # [R, A, K]: the rows read
+    cache = model._matrix_t.clone()
     columns = planner_columns(model)
     for k, v in kept.items():
-        now = model._matrix_t if k == "_matrix_t" else model.state_dict()[k]
-        assert torch.equal(now, v), k
+        assert torch.equal(model.state_dict()[k], v), k
+    assert torch.equal(model._matrix_t[read], cache[read])  # what the planner read stays
     # the stale pair is computed anew, every other one is the cache the planner read
     assert torch.equal(columns[1], model._matrix_t[1])
     assert float((columns[0, 1] - model._matrix_t[0, 1]).abs().max()) > 0

@@ -94,7 +94,7 @@ class Twin:
 
 _MODEL = ("__init__", "update", "_transition_columns", "_refresh", "transition_matrix",
           "_where", "_mark_changed", "_catch_up", "forget_cache", "_keeps_matrix",
-          "_current_matrix")
+          "_current_matrix", "complete_cache")
 _MIXFS = (*_MODEL, "_next_state", "_state_steps", "_points", "_rate", "_extra_parameters",
           "_params", "_gathered")
 _MIXFS_SETTINGS: dict[str, Check | None] = {
@@ -171,6 +171,7 @@ FINGERPRINTS: dict[str, dict[str, str]] = {
         "forget_cache": "ab19871b6198",
         "_keeps_matrix": "f0755e6418bf",
         "_current_matrix": "fb1c094c5cef",
+        "complete_cache": "c6ad860a7612",
     },
     "mixfs_torch.models.mixfs.MixFS": {
         "__init__": "342b9dfc09f1",
@@ -184,6 +185,7 @@ FINGERPRINTS: dict[str, dict[str, str]] = {
         "forget_cache": "766ddb139cdd",
         "_keeps_matrix": "3cbc87c7681f",
         "_current_matrix": "88f88734d617",
+        "complete_cache": "c6ad860a7612",
         "_next_state": "63b728634b6f",
         "_state_steps": "5571e3340c80",
         "_points": "d729067cf186",
@@ -204,6 +206,7 @@ FINGERPRINTS: dict[str, dict[str, str]] = {
         "forget_cache": "766ddb139cdd",
         "_keeps_matrix": "3cbc87c7681f",
         "_current_matrix": "88f88734d617",
+        "complete_cache": "c6ad860a7612",
         "_next_state": "e42531d9f321",
         "_state_steps": "e444e5fce96b",
         "_points": "311129092573",

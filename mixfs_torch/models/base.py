@@ -240,7 +240,7 @@ class DynamicsModel(nn.Module, ABC):
             self._refresh_compiled(count=False)
         else:
             self._refresh(todo, None)
-        self._partial.zero_()
+        self._partial &= self._stale  # a stale pair's rows wait for its whole refresh
 
     def _refresh_compiled(self, count: bool = True) -> None:
         """``_refresh`` of every stale pair by the model's kernel, which also counts them in

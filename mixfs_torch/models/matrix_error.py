@@ -19,8 +19,9 @@ components instead). Two summaries per run (``summaries``):
   real transitions so far, ``sum_n phi_i(x_n) [a_n = a]`` (``DynaAgent.feature_mass``): the
   columns the runs' own steps lean on. NaN for a run without a step.
 
-The planner's matrix is computed here as the planner would (``planner_columns``), without
-touching the model's cache, so measuring it changes nothing the job computes. A task with noise
+The planner's matrix is computed here as the planner would (``planner_columns``): the model's
+cache gains at most the rows a compiled planner had not read yet, with the values it would
+compute for them, so measuring it changes nothing the job computes. A task with noise
 in its steps (``noisy_steps = True``) gets the mean of ``NOISE_SAMPLES`` outcomes of
 ``step_from`` per column; the bundled tasks (the maze, Mountain Car, the classic-control envs
 through the bridge) have none, and their columns are exact.
@@ -87,11 +88,12 @@ def planner_columns(model: DynamicsModel) -> torch.Tensor:
     own.
 
     For a model whose ``transition_matrix`` is the base class's: the model's cache of ``F^T``
-    where it is fresh (what the planner read last, after the model's last update), and eq.
+    where it is fresh (what the planner read last, after the model's last update, its rows
+    that a compiled planner had not read completed in the cache: ``complete_cache``), and eq.
     (9) with the constraint of section 3.3.2 where the model applies it, computed from the
-    parameters (``_transition_columns``), for the pairs whose cache is stale. The model's cache
-    and its ``recomputed`` counts are left as they are, so measuring changes nothing a job
-    computes. A model with a ``transition_matrix`` of its own is asked for it, since that is
+    parameters (``_transition_columns``), for the pairs whose cache is stale. The model's
+    parameters, the rows its planner read and its ``recomputed`` counts are left as they are,
+    so measuring changes nothing a job computes. A model with a ``transition_matrix`` of its own is asked for it, since that is
     what its planner sees (its cache is then refreshed as the planner would refresh it).
     """
     if type(model).transition_matrix is not DynamicsModel.transition_matrix:

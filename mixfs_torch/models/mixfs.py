@@ -209,12 +209,15 @@ class MixFS(DynamicsModel):
         return self._partial, self._rows_ok, self._guess, *self._bounds
 
     def _refresh_compiled(self, count: bool = True) -> None:
-        stale, recomputed = ((self._stale, self.recomputed) if count else
-                             (torch.zeros_like(self._stale), torch.zeros_like(self.recomputed)))
+        if count:
+            stale, recomputed, partial = self._stale, self.recomputed, self._partial
+        else:  # the partial pairs' rows alone: a stale pair waits for its whole refresh
+            stale, recomputed = torch.zeros_like(self._stale), torch.zeros_like(self.recomputed)
+            partial = self._partial & ~self._stale
         self.kernels.mixfs_refresh(self.dF, self.W, self.d, getattr(self, "A", None),
                                    self.features.centres, self.features.coefficients,
                                    stale, recomputed, self.constrain, self._matrix_t,
-                                   self._behind, self._partial, self._rows_ok)
+                                   self._behind, partial, self._rows_ok)
 
     def _transition_columns(self, runs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Eq. (9) with eqs. (10-11) at ``phi = e_i``, ``x = mu_i``, all ``i`` of a pair at once::

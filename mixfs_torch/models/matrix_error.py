@@ -93,8 +93,9 @@ def planner_columns(model: DynamicsModel) -> torch.Tensor:
     (9) with the constraint of section 3.3.2 where the model applies it, computed from the
     parameters (``_transition_columns``), for the pairs whose cache is stale. The model's
     parameters, the rows its planner read and its ``recomputed`` counts are left as they are,
-    so measuring changes nothing a job computes. A model with a ``transition_matrix`` of its own is asked for it, since that is
-    what its planner sees (its cache is then refreshed as the planner would refresh it).
+    so measuring changes nothing a job computes. A model with a ``transition_matrix`` of its
+    own is asked for it, since that is what its planner sees (its cache is then refreshed as
+    the planner would refresh it).
     """
     if type(model).transition_matrix is not DynamicsModel.transition_matrix:
         return model.transition_matrix(transposed=True).clone()

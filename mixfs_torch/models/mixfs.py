@@ -204,7 +204,8 @@ class MixFS(DynamicsModel):
         unit ``[R, A, K]``; not a buffer: nothing but the kernel reads it)."""
         r, a, k, _ = self.dF.shape
         m = self.W.shape[2] ** 2 + self.W.shape[2] + 1
-        if self._bounds is None or self._bounds[1].dtype != self.dF.dtype:
+        if self._bounds is None or self._bounds[1].dtype != self.dF.dtype \
+                or self._bounds[1].device != self.dF.device:
             self._bounds = (self.dF.new_zeros(r, a, m, k), self.dF.new_zeros(r, a, k))
         return self._partial, self._rows_ok, self._guess, *self._bounds
 

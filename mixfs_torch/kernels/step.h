@@ -477,7 +477,7 @@ static void NAME(mixfs_rows)(const REAL *dFa, const REAL *Wa, const REAL *da, co
         guess[i0 + b] = best;
         top[i0 + b] = row[best];
     }
-    if (n == POINTS)
+    if (n == POINTS) /* with n constant, for the block the inlined softmax unrolls over */
         NAME(softmax_add)(rows, POINTS, K, dFa + i0, floor_, exp_floor);
     else
         NAME(softmax_add)(rows, n, K, dFa + i0, floor_, exp_floor);
@@ -602,18 +602,13 @@ static inline __attribute__((always_inline)) void NAME(bounds_u)(
     }
 }
 
-/* F_a[i, j] of every j into out [K]: where the bound exceeds th2, read from row j (computed
- * first where it is not yet), elsewhere -INFINITY (below any value, and so skipped as th2's
- * test and the max over actions skip an entry at most th2). */
+/* F_a[i, j] of every j of a partial pair into out [K]: where the bound exceeds th2, read from
+ * row j (computed first where it is not yet), elsewhere -INFINITY (below any value, and so
+ * skipped as th2's test and the max over actions skip an entry at most th2). */
 static void NAME(lazy_entries)(const NAME(lazy) *m, i64 a, i64 i, REAL th2, REAL *out)
 {
     const i64 K = m->K, U = m->U;
     const REAL *Ft = m->Ft + a * K * K;
-    if (!m->partial[a]) {
-        for (i64 j = 0; j < K; j++)
-            out[j] = Ft[j * K + i];
-        return;
-    }
     REAL c[U > 0 ? U : 1];
     for (i64 u = 0; u < U; u++)
         c[u] = m->coef[m->used[u] * K + i];
@@ -761,7 +756,7 @@ static inline REAL NAME(backup)(REAL *th, const REAL *col, const REAL *br, i64 A
 /* DynaMG.plan in the sequential order (Alg. 1 lines 18-24) for one run: up to n_plan pops.
  * Ft [A, K(j), K(i)] (row (a, j) = F_a e_j) is the model's F^T; the popped rows F_a[i, :]
  * come from F [A, K(i), K(j)] where given, else from Ft's columns (strided, slower), or, with
- * lazy (a MixFS run in dyna_learn), as lazy_entries reads them. */
+ * lazy (a MixFS run in dyna_learn), for a partial pair as lazy_entries reads them. */
 static void NAME(plan_run)(i64 A, i64 K, REAL *th, const REAL *F, const REAL *Ft,
                            const REAL *br, REAL *q, i64 *updates, i64 *pops, i64 n_plan,
                            REAL th2, REAL gamma, REAL alpha, const NAME(lazy) *lazy)
@@ -779,7 +774,7 @@ static void NAME(plan_run)(i64 A, i64 K, REAL *th, const REAL *F, const REAL *Ft
         if (pops)
             *pops += 1;
         for (i64 a = 0; a < A; a++) {               /* eqs. 6-7: max_a F_a[i, j], first argmax */
-            if (lazy)
+            if (lazy && lazy->partial[a])           /* the rows the bound lets through */
                 NAME(lazy_entries)(lazy, a, i, th2, row);
             else if (F)                             /* F's row */
                 memcpy(row, F + (a * K + i) * K, K * sizeof(REAL));

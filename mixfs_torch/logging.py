@@ -47,6 +47,22 @@ def atomic_write(path: str | os.PathLike, write: Callable[[BinaryIO], Any]) -> N
         raise
 
 
+def link_file(source: str | os.PathLike, path: str | os.PathLike) -> bool:
+    """``path`` made a second name of the file ``source`` (a hard link), atomically: a link
+    beside ``path`` is renamed over it. False, with ``path`` left as it was, where the file
+    system gives no hard links (the caller writes the file instead)."""
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.link")
+    try:
+        tmp.unlink(missing_ok=True)
+        os.link(source, tmp)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        return False
+    return True
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> None:
     """``obj`` as indented JSON, written atomically."""
     atomic_write_bytes(path, (json.dumps(obj, indent=1) + "\n").encode())

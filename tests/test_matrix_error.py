@@ -22,6 +22,7 @@ from mixfs_torch.models import SimpleDynamics
 from mixfs_torch.models.matrix_error import (
     cannot_step_from,
     column_errors,
+    matrix_errors,
     planner_columns,
     summaries,
     true_columns,
@@ -156,6 +157,44 @@ def test_a_simple_model_whose_matrix_is_the_truth_has_error_zero(constrain):
         assert float(errors.max()) == 0.0
 
 
+class NoisyMaze:
+    """The maze with Gaussian noise on each outcome of ``step_from``, drawn from a stream that
+    ``restart`` sets back to its start."""
+
+    noisy_steps = True
+
+    def __init__(self, task):
+        self.task, self.n_actions = task, task.n_actions
+        self.restart()
+
+    def restart(self):
+        self.stream = torch.Generator().manual_seed(7)
+
+    def step_from(self, x, action):
+        x_next, reward, terminated = self.task.step_from(x, action)
+        noise = torch.randn(x_next.shape, generator=self.stream, dtype=x_next.dtype)
+        return x_next + 0.01 * noise, reward, terminated
+
+
+@pytest.mark.parametrize("noisy", [False, True])
+def test_the_errors_made_one_action_at_a_time_are_the_whole_tensors(noisy):
+    cfg = helpers.compose("navigate", runs=2, episodes=1, tensorboard=False)
+    run = helpers.rollout(cfg)
+    task = NoisyMaze(run.task) if noisy else run.task
+    truth = true_columns(task, run.features)  # noisy: the mean of 16 outcomes per column
+    model = SimpleDynamics(run.features, 4, alpha=0.1, constrain=False)
+    with torch.no_grad():
+        model.F.copy_(truth.transpose(-1, -2))
+        model.F.data[1, 2, :, 5] += torch.tensor([0.3, 0.4] + [0.0] * 62, dtype=torch.float64)
+    model.forget_cache()
+    if noisy:
+        task.restart()  # the blocks must draw the noise the whole tensor drew
+    errors = matrix_errors(model, task, run.features)
+    assert float(errors[1, 2, 5]) == pytest.approx(0.5, abs=1e-15)  # the one column off
+    errors[1, 2, 5] = 0.0
+    assert float(errors.max()) == 0.0
+
+
 def test_the_summaries_by_hand():
     errors = torch.tensor([[[1.0, 3.0], [2.0, 5.0]], [[4.0, 4.0], [0.0, 8.0]]])  # [R, A, K]
     mass = torch.tensor([[[1.0, 0.0], [3.0, 0.0]], [[0.0, 0.5], [0.0, 1.5]]])
@@ -199,6 +238,40 @@ def test_a_jobs_feature_mass_counts_each_real_step_once(tmp_path):
     errors = metrics["model_errors"]
     assert set(errors) == {"feature_rms", "state_error", "matrix_error", "matrix_error_visited"}
     assert all(0 < e < 2 for e in errors["matrix_error"] + errors["matrix_error_visited"])
+
+
+MODEL_STATE_KEYS = {"model", "feature_mass", "centres", "covariances", "runs_kept"}
+
+
+@pytest.mark.parametrize("links", [True, False])
+def test_model_state_is_a_second_name_of_the_kept_checkpoint(tmp_path, monkeypatch, links):
+    import os
+
+    if not links:  # a file system without hard links: the file is written instead
+        def refuse(*args, **kwargs):
+            raise OSError("no hard links here")
+
+        monkeypatch.setattr(os, "link", refuse)
+    cfg = helpers.compose("navigate", runs=2, episodes=3, tensorboard=False)
+    train(cfg, output_dir=tmp_path)
+    checkpoint, state_file = tmp_path / "checkpoint.pt", tmp_path / "model_state.pt"
+    assert os.path.samefile(checkpoint, state_file) is links
+    state = torch.load(state_file, weights_only=True)
+    assert MODEL_STATE_KEYS <= set(state)
+    saved = torch.load(checkpoint, weights_only=True)["rollout"]["agent"]
+    for name, value in state["model"].items():  # the model's tensors, as the learner kept them
+        assert torch.equal(value, saved[f"model.{name}"]), name
+    assert not list(tmp_path.glob(".model_state.pt.*"))  # no link left behind
+
+
+def test_without_a_kept_checkpoint_model_state_is_its_own_file(tmp_path):
+    cfg = helpers.compose("navigate", runs=2, episodes=3, tensorboard=False,
+                          keep_checkpoint=False)
+    train(cfg, output_dir=tmp_path)
+    assert not (tmp_path / "checkpoint.pt").exists()
+    state = torch.load(tmp_path / "model_state.pt", weights_only=True)
+    assert set(state) == MODEL_STATE_KEYS
+    assert state["runs_kept"] == [0, 1]
 
 
 def test_measuring_the_matrix_changes_nothing_the_model_keeps():

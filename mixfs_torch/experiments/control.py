@@ -49,7 +49,7 @@ from mixfs_torch.config import (
 )
 from mixfs_torch.experiments import hooks as H
 from mixfs_torch.experiments.images import ValueImage
-from mixfs_torch.experiments.model_error import MatrixError, ModelState
+from mixfs_torch.experiments.model_error import MatrixError, ModelState, model_state
 from mixfs_torch.features import NGnet
 from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.logging import Writer, load_checkpoint
@@ -60,6 +60,7 @@ from mixfs_torch.models.matrix_error import (
     summaries,
     true_columns,
 )
+from mixfs_torch.models.matrix_error import matrix_errors as errors_on_task
 from mixfs_torch.provenance import KEY as PROVENANCE
 from mixfs_torch.provenance import Provenance
 from mixfs_torch.provenance import table as provenance_table
@@ -335,16 +336,21 @@ class Rollout:
                     found.setdefault(r, []).append(name)
         return {r: names for r, names in found.items() if not bool(self.dropped[r])}
 
-    #: the true columns of the planner's matrix, ``[R, A, K, K]`` (``matrix_errors``)
+    #: the true columns of the planner's matrix, ``[R, A, K, K]``, where kept (``matrix_errors``)
     _truth: torch.Tensor | None = None
 
-    def matrix_errors(self) -> torch.Tensor | None:
+    def matrix_errors(self, keep: bool = False) -> torch.Tensor | None:
         """The planner's transition matrix against the task, ``|F_a e_i - phi(T(c_i, a))|``
         per run, action and unit, ``[R, A, K]`` (``models.matrix_error``); None without a
-        model, or where the task cannot be stepped from any state (``cannot_step_from``). The
-        true columns are computed once (the task and the basis do not change) and kept."""
+        model, or where the task cannot be stepped from any state (``cannot_step_from``).
+        ``keep``: the true columns are kept for the calls after this one (the task and the
+        basis do not change), as a job that measures the error every few episodes asks;
+        without it, true columns already kept are used, and otherwise they are made one
+        action at a time and let go (a job's one measurement, at its end)."""
         if not self.agent.plans or cannot_step_from(self.task) is not None:
             return None
+        if self._truth is None and not keep:
+            return errors_on_task(self.agent.model, self.task, self.features)
         if self._truth is None:
             self._truth = true_columns(self.task, self.features)
         return column_errors(self.agent.model, self._truth)
@@ -611,8 +617,10 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
                                                        last=cfg.last_episodes)))
             hooks.append(ValueImage(writer, cfg.image_every, task, name))
             hooks.append(MatrixError(writer, cfg.model_error_every, cfg.image_every, task, name))
-        hooks += [H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every, cfg.keep_checkpoint),
-                  ModelState(out), H.Results(out)]
+        # the model's state rides in the checkpoint, and model_state.pt names the same file
+        checkpoint = H.Checkpoint(out / H.CHECKPOINT, cfg.checkpoint_every,
+                                  cfg.keep_checkpoint, extra=model_state)
+        hooks += [checkpoint, ModelState(out, checkpoint), H.Results(out)]
     what = f" on {task['env']}" + (f" (map {task['map']})" if "map" in task else
                                    f" ({task['id']})" if "id" in task else "")
     paths = kernels.describe(rollout.task, rollout.features, rollout.agent,

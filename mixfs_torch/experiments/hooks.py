@@ -22,7 +22,7 @@ from __future__ import annotations
 import logging
 import signal
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -276,10 +276,14 @@ class Checkpoint(Hook):
     """``checkpoint.pt`` every ``every`` episodes (of the slowest kept run), when the job stops
     early, and at the end unless ``keep`` is false (then a finished job removes it): the job's
     record (its config and overrides, ``loop.record``), the learner's whole state and the job's
-    progress."""
+    progress, with the keys ``extra(loop)`` gives beside them (a file another hook would write
+    as well: ``holds`` says whether the checkpoint on disk is of this very moment)."""
 
-    def __init__(self, path: str | Path, every: int, keep: bool = True) -> None:
+    def __init__(self, path: str | Path, every: int, keep: bool = True,
+                 extra: Callable[[Loop], Mapping[str, Any] | None] | None = None) -> None:
         self.path, self.every, self.keep = Path(path), int(every), bool(keep)
+        self.extra = extra
+        self._saved_at: int | None = None  # the batched step of the checkpoint on disk
 
     def on_fit_start(self, loop: Loop) -> None:
         if loop.progress.next_checkpoint <= 0:
@@ -298,13 +302,22 @@ class Checkpoint(Hook):
             self.save(loop)
         else:
             self.path.unlink(missing_ok=True)
+            self._saved_at = None
 
     def on_stop(self, loop: Loop, stop: JobStopped) -> None:
         self.save(loop)
 
     def save(self, loop: Loop) -> None:
-        save_checkpoint(self.path, {**loop.record, "rollout": loop.rollout.state_dict(),
+        extra = self.extra(loop) if self.extra is not None else None
+        save_checkpoint(self.path, {**(extra or {}), **loop.record,
+                                    "rollout": loop.rollout.state_dict(),
                                     "progress": asdict(loop.progress)})
+        self._saved_at = loop.rollout.steps
+
+    def holds(self, loop: Loop) -> bool:
+        """Whether the file on disk was saved at the loop's present step, ``extra``'s keys
+        with it."""
+        return self._saved_at == loop.rollout.steps and self.path.is_file()
 
 
 class Results(Hook):

@@ -24,10 +24,10 @@ import torch
 from mixfs_torch.analysis.panels import ValuePanel
 from mixfs_torch.analysis.style import label
 from mixfs_torch.experiments import raster
-from mixfs_torch.experiments.hooks import Hook
+from mixfs_torch.experiments.hooks import Checkpoint, Hook
 from mixfs_torch.experiments.images import GRID, cannot_draw
 from mixfs_torch.features import NGnet
-from mixfs_torch.logging import Writer, save_checkpoint
+from mixfs_torch.logging import Writer, link_file, save_checkpoint
 from mixfs_torch.models.matrix_error import cannot_step_from, summaries
 
 if TYPE_CHECKING:
@@ -155,7 +155,7 @@ class MatrixError(Hook):
         if not (scalars or picture):
             return
         run, step = loop.rollout, loop.rollout.slowest - 1
-        errors = run.matrix_errors()  # [R, A, K]
+        errors = run.matrix_errors(keep=True)  # [R, A, K]
         plain, visited = summaries(errors, run.agent.feature_mass)
         if scalars:
             kept = (~run.dropped).cpu()
@@ -201,15 +201,38 @@ def _after(episodes: int, every: int) -> int:
     return (episodes // every + 1) * every if every > 0 else 0
 
 
+def model_state(loop: Loop) -> dict[str, Any] | None:
+    """What ``model_state.pt`` holds (``ModelState``), on the CPU; None for an agent without a
+    model."""
+    agent = loop.rollout.agent
+    if not agent.plans:
+        return None
+    mass = agent.feature_mass
+    return {"model": {k: v.cpu() for k, v in agent.model.state_dict().items()},
+            "feature_mass": None if mass is None else mass.cpu(),
+            "centres": loop.rollout.features.centres.cpu(),
+            "covariances": loop.rollout.features.covariances.cpu(),
+            "runs_kept": (~loop.rollout.dropped).nonzero().flatten().tolist()}
+
+
 class ModelState(Hook):
     """``model_state.pt`` in ``out`` at the end and when the job stops early, whatever
     ``keep_checkpoint`` says: the dynamics model's state dict (``model``), the feature mass
     (``feature_mass [R, A, K]``, ``DynaAgent.feature_mass``), the basis (``centres``,
-    ``covariances``) and the runs kept (``runs_kept``), on the CPU. Nothing for a job without
-    a model."""
+    ``covariances``) and the runs kept (``runs_kept``), on the CPU (``model_state``). Nothing
+    for a job without a model.
 
-    def __init__(self, out: str | Path) -> None:
+    ``checkpoint``: the job's ``Checkpoint`` hook, saving ``model_state``'s keys beside its own
+    (its ``extra``) and running before this one. Where the checkpoint on disk is of the same
+    moment, ``model_state.pt`` is a second name of that file (a hard link; the checkpoint's
+    own keys come with it) instead of a copy of the model's tensors: at 576 units and 10 runs,
+    107 MB and about 0.3 s less at the job's end. Where the file system has no hard links, or
+    the checkpoint was not just saved (``keep_checkpoint=false``), the file is written.
+    """
+
+    def __init__(self, out: str | Path, checkpoint: Checkpoint | None = None) -> None:
         self.path = Path(out) / MODEL_STATE
+        self.checkpoint = checkpoint
 
     def on_fit_end(self, loop: Loop) -> None:
         self.save(loop)
@@ -218,13 +241,10 @@ class ModelState(Hook):
         self.save(loop)
 
     def save(self, loop: Loop) -> None:
-        agent = loop.rollout.agent
-        if not agent.plans:
+        if not loop.rollout.agent.plans:
             return
-        mass = agent.feature_mass
-        save_checkpoint(self.path, {
-            "model": {k: v.cpu() for k, v in agent.model.state_dict().items()},
-            "feature_mass": None if mass is None else mass.cpu(),
-            "centres": loop.rollout.features.centres.cpu(),
-            "covariances": loop.rollout.features.covariances.cpu(),
-            "runs_kept": (~loop.rollout.dropped).nonzero().flatten().tolist()})
+        ck = self.checkpoint
+        if ck is not None and ck.extra is model_state and ck.holds(loop) and \
+                link_file(ck.path, self.path):
+            return
+        save_checkpoint(self.path, model_state(loop))

@@ -29,6 +29,7 @@ through the bridge) have none, and their columns are exact.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from typing import Any
 
 import torch
@@ -61,6 +62,21 @@ def true_columns(task: Any, features: NGnet, samples: int | None = None) -> torc
     ``samples``: outcomes averaged per column (default: 1, or ``NOISE_SAMPLES`` for a task
     with ``noisy_steps``).
     """
+    runs, k, _ = features.centres.shape
+    truth = features.centres.new_empty(runs, int(task.n_actions), k, k)
+    for a, block in true_blocks(task, features, samples):
+        truth[:, a] = block
+    return truth
+
+
+@torch.no_grad()
+def true_blocks(task: Any, features: NGnet, samples: int | None = None
+                ) -> Iterator[tuple[int, torch.Tensor]]:
+    """``true_columns`` one action at a time: ``(a, [R, K(i), K(j)])`` for each action ``a`` in
+    increasing order, each block the same values as the whole tensor's ``[:, a]``. The task is
+    stepped once, from every centre and action together (its random draws, for a noisy task,
+    are then the whole tensor's); only the features, ``R A K^2`` values, are made a block at
+    a time, so that ``R K^2`` of them are in memory at once."""
     centres = features.centres  # [R, K, D]
     runs, k, dim = centres.shape
     n_actions = int(task.n_actions)
@@ -69,17 +85,20 @@ def true_columns(task: Any, features: NGnet, samples: int | None = None) -> torc
     x = centres.unsqueeze(1).expand(runs, n_actions, k, dim).reshape(runs, n_actions * k, dim)
     action = torch.arange(n_actions, device=centres.device).repeat_interleave(k)
     action = action.expand(runs, n_actions * k).contiguous()
-    if int(samples) == 1:  # the one outcome, with no sum to keep: the arrays are large
-        x_next, _, terminated = task.step_from(x, action)
-        phi = features(x_next.to(dtype=centres.dtype, device=centres.device))
-        return phi.masked_fill_(terminated.to(centres.device).unsqueeze(-1), 0.0).view(
-            runs, n_actions, k, k)
-    total = torch.zeros(runs, n_actions * k, k, dtype=centres.dtype, device=centres.device)
+    outcomes = []  # per sample: the next states [R, A, K, D] and where they end [R, A, K, 1]
     for _ in range(int(samples)):
         x_next, _, terminated = task.step_from(x, action)
-        phi = features(x_next.to(dtype=centres.dtype, device=centres.device))
-        total += torch.where(terminated.to(centres.device).unsqueeze(-1), 0.0, phi)
-    return (total / samples).view(runs, n_actions, k, k)
+        outcomes.append((x_next.to(dtype=centres.dtype, device=centres.device).view(
+            runs, n_actions, k, -1), terminated.to(centres.device).view(runs, n_actions, k, 1)))
+    for a in range(n_actions):
+        if len(outcomes) == 1:  # the one outcome, with no sum to keep
+            x_next, terminated = outcomes[0]
+            yield a, features(x_next[:, a].contiguous()).masked_fill_(terminated[:, a], 0.0)
+            continue
+        total = centres.new_zeros(runs, k, k)
+        for x_next, terminated in outcomes:
+            total += torch.where(terminated[:, a], 0.0, features(x_next[:, a].contiguous()))
+        yield a, total / samples
 
 
 @torch.no_grad()
@@ -113,12 +132,34 @@ def planner_columns(model: DynamicsModel) -> torch.Tensor:
 
 @torch.no_grad()
 def column_errors(model: DynamicsModel, truth: torch.Tensor) -> torch.Tensor:
-    """``|F_a e_i - phi(T(c_i, a))|``, the Euclidean norm over ``j``, ``[R, A, K(i)]``."""
+    """``|F_a e_i - phi(T(c_i, a))|``, the Euclidean norm over ``j``, ``[R, A, K(i)]``, against
+    the true columns ``truth [R, A, K, K]`` (``true_columns``)."""
+    return _errors(model, ((a, truth[:, a]) for a in range(truth.shape[1])))
+
+
+@torch.no_grad()
+def matrix_errors(model: DynamicsModel, task: Any, features: NGnet,
+                  samples: int | None = None) -> torch.Tensor:
+    """``column_errors`` against the task's true columns made one action at a time
+    (``true_blocks``) and not kept: the same values, with ``R K^2`` true entries in memory at
+    once instead of ``R A K^2`` (at 576 units, 10 runs and 4 actions, 27 MB instead of 106)."""
+    return _errors(model, true_blocks(task, features, samples))
+
+
+def _errors(model: DynamicsModel, blocks: Iterable[tuple[int, torch.Tensor]]) -> torch.Tensor:
+    """The errors ``[R, A, K]`` against the true columns given by action, ``(a, [R, K, K])``:
+    the model's fresh cache read in place, or a copy of ``planner_columns`` where some pair is
+    stale or the model has a ``transition_matrix`` of its own."""
     if type(model).transition_matrix is DynamicsModel.transition_matrix and \
             not bool(model._stale.any()):
         model.complete_cache()
-        return (model._matrix_t - truth).norm(dim=-1)  # the fresh cache, read, not copied
-    return (planner_columns(model) - truth).norm(dim=-1)
+        columns = model._matrix_t  # the fresh cache, read, not copied
+    else:
+        columns = planner_columns(model)
+    errors = columns.new_empty(columns.shape[:-1])
+    for a, block in blocks:
+        errors[:, a] = (columns[:, a] - block).norm(dim=-1)
+    return errors
 
 
 def summaries(errors: torch.Tensor, mass: torch.Tensor | None

@@ -157,11 +157,7 @@ REVIEWED = [
 ''',
            "Alg. 2 on torch: dF learns from the prediction after W and d's update", MODEL_TESTS),
     Mutant("c-mixfs-dF-post-update", STEP,
-           """            const REAL error = residual * (REAL)alpha;
-#pragma omp simd
-            for (i64 k = 0; k < K; k++)
-                row[k] += error * p[k];
-""", "",
+           "            NAME(add_rows)(dFa + j0 * K, error, p, K, n);\n", "",
            "Alg. 2 compiled: dF learns from the prediction after W and d's update", MODEL_TESTS,
            more=(("""        stale[pair] = 1;
         feature_sq[r] = sq;
@@ -287,7 +283,7 @@ TERMS = [
            "residual = tr.phi_next + 0 * matvec(F.index_select(0, pairs), tr.phi)",
            "torch Simple: no - F_a phi (Alg. 1 line 13)", MODEL_TESTS),
     Mutant("c-simple-drop-prediction", STEP,
-           "REAL residual = target[j] - NAME(dot)(row, p, K);",
+           "REAL residual = target[j] - fit[t];",
            "REAL residual = target[j];", "compiled Simple: no - F_a phi", MODEL_TESTS),
     Mutant("torch-simple-transpose-not-stepped", SIMPLE,
            '''            self._matrix_t.view(-1, k, k).index_add_(
@@ -315,7 +311,7 @@ TERMS = [
            '''            phi_pred = self.features(x_pred)  # line 2''',
            "torch Alg. 2: line 2 without dF_a phi", MODEL_TESTS),
     Mutant("c-mixfs-drop-dF-prediction", STEP,
-           "REAL residual = target[j] - (NAME(dot)(row, p, K) + phi_pred[j]);",
+           "REAL residual = target[j] - (fit[t] + phi_pred[j]);",
            "REAL residual = target[j] - phi_pred[j];",
            "compiled Alg. 2: line 2 without dF_a phi", MODEL_TESTS),
     Mutant("torch-mixfs-points-drop-W", MIXFS,

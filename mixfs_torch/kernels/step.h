@@ -177,15 +177,40 @@ static void NAME(features_one)(const REAL *coef, const i64 *used, i64 U, i64 D, 
     NAME(normalise)(out, K, floor_, exp_floor);
 }
 
-/* NGnet.forward for N states per run: x [R, N, D] -> out [R, N, K]. */
+/* The features of POINTS states x [POINTS, D] of one run: out [POINTS, K], each as
+ * features_one gives it (the same sums in the same order), the coefficients read once for
+ * all the states and the states' sums side by side. */
+static void NAME(features_block)(const REAL *coef, const i64 *used, i64 U, i64 D, i64 K,
+                                 const REAL *x, REAL *out, REAL floor_, REAL exp_floor)
+{
+    REAL mono[POINTS * (U > 0 ? U : 1)], total[POINTS];
+    for (i64 b = 0; b < POINTS; b++)
+        NAME(monomials)(x + b * D, D, used, U, mono + b * U);
+    NAME(logits_block)(coef, used, U, K, mono, out, K);
+    for (i64 b = 0; b < POINTS; b++) {
+        NAME(exp_shifted)(out + b * K, K, floor_, exp_floor);
+        total[b] = 0;
+    }
+    for (i64 k = 0; k < K; k++)
+        for (i64 b = 0; b < POINTS; b++)
+            total[b] += out[b * K + k];
+    for (i64 b = 0; b < POINTS; b++)
+        NAME(scale)(out + b * K, K, total[b]);
+}
+
+/* NGnet.forward for N states per run: x [R, N, D] -> out [R, N, K], POINTS states at a time
+ * (features_block) and the rest one by one. */
 EXPORT void NAME(features)(i64 R, i64 N, i64 D, i64 K, const REAL *coef, const REAL *x,
                            REAL *out, double floor_, double exp_floor, i64 threads)
 {
     i64 M = D * D + D + 1;
     PARALLEL_RUNS(threads)
     for (i64 r = 0; r < R; r++) {
-        i64 used[M], U = NAME(used_monomials)(coef + r * M * K, D, K, used);
-        for (i64 n = 0; n < N; n++)
+        i64 used[M], U = NAME(used_monomials)(coef + r * M * K, D, K, used), n = 0;
+        for (; n + POINTS <= N; n += POINTS)
+            NAME(features_block)(coef + r * M * K, used, U, D, K, x + (r * N + n) * D,
+                                 out + (r * N + n) * K, (REAL)floor_, (REAL)exp_floor);
+        for (; n < N; n++)
             NAME(features_one)(coef + r * M * K, used, U, D, K, x + (r * N + n) * D,
                                out + (r * N + n) * K, (REAL)floor_, (REAL)exp_floor);
     }
@@ -198,6 +223,60 @@ static inline REAL NAME(dot)(const REAL *a, const REAL *b, i64 n)
     for (i64 k = 0; k < n; k++)
         s = MADD(a[k], b[k], s);
     return s;
+}
+
+/* The dots of n <= DOT_ROWS rows of M [., K] (row stride K) with b [K] into out [n]: each
+ * summed as dot sums it (its own reduction, in the same lanes and order, so to the same bits),
+ * the rows' sums side by side, so that the additions of one row do not wait on one another
+ * (n < DOT_ROWS: the last row's sum is made again in the chains left over, and dropped). */
+#define DOT_ROWS 4
+static inline void NAME(dot_rows)(const REAL *M, const REAL *b, i64 K, i64 n, REAL *out)
+{
+    const REAL *m0 = M, *m1 = M + (n > 1) * K, *m2 = M + (n > 2 ? 2 : n - 1) * K;
+    const REAL *m3 = M + (n - 1) * K;
+    REAL s0 = 0, s1 = 0, s2 = 0, s3 = 0;
+#pragma omp simd reduction(+ : s0, s1, s2, s3)
+    for (i64 k = 0; k < K; k++) {
+        s0 = MADD(m0[k], b[k], s0);
+        s1 = MADD(m1[k], b[k], s1);
+        s2 = MADD(m2[k], b[k], s2);
+        s3 = MADD(m3[k], b[k], s3);
+    }
+    const REAL sums[DOT_ROWS] = {s0, s1, s2, s3};
+    for (i64 t = 0; t < n; t++)
+        out[t] = sums[t];
+}
+
+/* Rows t < n <= DOT_ROWS of M [., K] += e[t] * b, the rows side by side in one pass. */
+static inline void NAME(add_rows)(REAL *M, const REAL *e, const REAL *b, i64 K, i64 n)
+{
+    if (n == DOT_ROWS) {
+        REAL *m0 = M, *m1 = M + K, *m2 = M + 2 * K, *m3 = M + 3 * K;
+        const REAL e0 = e[0], e1 = e[1], e2 = e[2], e3 = e[3];
+#pragma omp simd
+        for (i64 k = 0; k < K; k++) {
+            m0[k] += e0 * b[k];
+            m1[k] += e1 * b[k];
+            m2[k] += e2 * b[k];
+            m3[k] += e3 * b[k];
+        }
+        return;
+    }
+    for (i64 t = 0; t < n; t++) {
+        REAL *row = M + t * K;
+#pragma omp simd
+        for (i64 k = 0; k < K; k++)
+            row[k] += e[t] * b[k];
+    }
+}
+
+/* out[j] = dot(M + j K, b, K) for the n rows j of M from j0 on (n <= DOT_ROWS). */
+static inline void NAME(dots)(const REAL *M, const REAL *b, i64 K, i64 j0, i64 n, REAL *out)
+{
+    if (n > 1)
+        NAME(dot_rows)(M + j0 * K, b, K, n, out);
+    else
+        out[0] = NAME(dot)(M + j0 * K, b, K);
 }
 
 /* --- Q(0) (agent.q.LinearQ) ----------------------------------------------------------------- */
@@ -300,14 +379,21 @@ EXPORT void NAME(simple_update)(i64 R, i64 A, i64 K, REAL *F, REAL *Ft, const RE
         i64 pair = r * A + action[r];
         REAL *Fa = F + pair * K * K, error[K], sq = 0;
         const REAL *p = phi + r * K, *target = phi_next + r * K;
-        for (i64 j = 0; j < K; j++) { /* row j's error needs only row j: updated in cache */
-            REAL *row = Fa + j * K;
-            REAL residual = target[j] - NAME(dot)(row, p, K);
-            sq += residual * residual;
-            error[j] = residual * (REAL)alpha;
+        /* row j's error needs only row j: rows updated in cache, DOT_ROWS at a time */
+        for (i64 j0 = 0; j0 < K; j0 += DOT_ROWS) {
+            const i64 n = K - j0 < DOT_ROWS ? K - j0 : DOT_ROWS;
+            REAL fit[DOT_ROWS];
+            NAME(dots)(Fa, p, K, j0, n, fit);
+            for (i64 t = 0; t < n; t++) {
+                const i64 j = j0 + t;
+                REAL *row = Fa + j * K;
+                REAL residual = target[j] - fit[t];
+                sq += residual * residual;
+                error[j] = residual * (REAL)alpha;
 #pragma omp simd
-            for (i64 k = 0; k < K; k++)
-                row[k] += error[j] * p[k];
+                for (i64 k = 0; k < K; k++)
+                    row[k] += error[j] * p[k];
+            }
         }
         if (Ft)
             NAME(add_outer)(Ft + pair * K * K, p, error, K);
@@ -358,15 +444,19 @@ EXPORT void NAME(mixfs_update)(i64 R, i64 A, i64 K, i64 D, REAL *dF, REAL *W, RE
         NAME(features_one)(coef + r * M * K, used, U, D, K, x_pred, phi_pred, (REAL)floor_,
                            (REAL)exp_floor);
         /* lines 2 and 5, row by row: row j's error needs only row j, so each row of dF_a is
-         * read once and updated while it is in cache */
-        for (i64 j = 0; j < K; j++) {
-            REAL *row = dFa + j * K;
-            REAL residual = target[j] - (NAME(dot)(row, p, K) + phi_pred[j]);
-            sq += residual * residual;
-            const REAL error = residual * (REAL)alpha;
-#pragma omp simd
-            for (i64 k = 0; k < K; k++)
-                row[k] += error * p[k];
+         * read once and updated while it is in cache, DOT_ROWS rows at a time */
+        for (i64 j0 = 0; j0 < K; j0 += DOT_ROWS) {
+            const i64 n = K - j0 < DOT_ROWS ? K - j0 : DOT_ROWS;
+            REAL fit[DOT_ROWS];
+            NAME(dots)(dFa, p, K, j0, n, fit);
+            REAL error[DOT_ROWS];
+            for (i64 t = 0; t < n; t++) {
+                const i64 j = j0 + t;
+                REAL residual = target[j] - (fit[t] + phi_pred[j]);
+                sq += residual * residual;
+                error[t] = residual * (REAL)alpha;
+            }
+            NAME(add_rows)(dFa + j0 * K, error, p, K, n);
         }
         for (i64 e = 0; e < D; e++) {
             REAL residual = x_next[r * D + e] - x_pred[e];
@@ -742,10 +832,12 @@ EXPORT i64 NAME(any_queued)(i64 R, i64 K, const REAL *queue, const u8 *active)
 static inline REAL NAME(backup)(REAL *th, const REAL *col, const REAL *br, i64 A, i64 K,
                                 i64 a, i64 j, REAL gamma, REAL alpha)
 {
-    REAL next = 0;
-    for (i64 b = 0; b < A; b++) {
-        REAL v = NAME(dot)(th + b * K, col, K);
-        next = (b == 0 || v > next) ? v : next;
+    REAL next = 0, v[DOT_ROWS];
+    for (i64 b0 = 0; b0 < A; b0 += DOT_ROWS) { /* the actions' values side by side */
+        const i64 n = A - b0 < DOT_ROWS ? A - b0 : DOT_ROWS;
+        NAME(dots)(th, col, K, b0, n, v);
+        for (i64 t = 0; t < n; t++)
+            next = (b0 + t == 0 || v[t] > next) ? v[t] : next;
     }
     REAL now = th[a * K + j];
     REAL delta = br[a * K + j] + gamma * next - now;

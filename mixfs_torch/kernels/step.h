@@ -511,11 +511,11 @@ static void NAME(transpose)(const REAL *Ft, REAL *F, i64 K)
 
 /* The n <= POINTS rows of F^T from their log-densities (stride K): each row's softmax (as
  * normalise's: its sum in the order of j; the rows' sums interleaved, so that none waits on
- * one addition at a time) with dF_a's column added, dF_a[j, b] read at column[j * K + b], in
- * one pass. Inlined with n constant for a whole block. */
+ * one addition at a time) with dF_a's column added, row b's dF_a[j, at[b]], in one pass.
+ * Inlined with n constant for a whole block. */
 #define PREFETCH_ROWS 16 /* how far ahead dF_a's rows are read */
 static inline __attribute__((always_inline)) void NAME(softmax_add)(
-    REAL *rows, i64 n, i64 K, const REAL *column, REAL floor_, REAL exp_floor)
+    REAL *rows, i64 n, i64 K, const REAL *dFa, const i64 *at, REAL floor_, REAL exp_floor)
 {
     REAL total[POINTS], scale[POINTS];
     for (i64 b = 0; b < n; b++) {
@@ -528,29 +528,31 @@ static inline __attribute__((always_inline)) void NAME(softmax_add)(
     for (i64 b = 0; b < n; b++)
         scale[b] = 1 / total[b]; /* normalise's one division */
     for (i64 j = 0; j < K; j++) {
-        const REAL *dF_j = column + j * K;
+        const REAL *dF_j = dFa + j * K;
         /* a row of dF_a ahead: each row lies on another page, where the hardware's
          * prefetch does not reach */
-        __builtin_prefetch(dF_j + PREFETCH_ROWS * K);
-        __builtin_prefetch(dF_j + PREFETCH_ROWS * K + POINTS - 1);
+        __builtin_prefetch(dF_j + PREFETCH_ROWS * K + at[0]);
+        __builtin_prefetch(dF_j + PREFETCH_ROWS * K + at[n - 1]);
         for (i64 b = 0; b < n; b++)
-            rows[b * K + j] = dF_j[b] + rows[b * K + j] * scale[b];
+            rows[b * K + j] = dF_j[at[b]] + rows[b * K + j] * scale[b];
     }
 }
 
-/* Rows i0 .. i0 + n - 1 (n <= POINTS) of a MixFS pair's F^T (row i: F_a e_i), constrained
- * where asked: their log-densities with the coefficients read once, then each row's softmax,
- * dF_a's columns added (dF_a read once for the n rows) and the constraint, while the rows are
- * in cache. Where guess and top are given, row i's unit of the largest log-density (the first
- * of equals) into guess[i] and that log-density into top[i]. */
-static void NAME(mixfs_rows)(const REAL *dFa, const REAL *Wa, const REAL *da, const REAL *Aa,
-                             const REAL *mu, const REAL *coef_r, const i64 *used, i64 U, i64 D,
-                             i64 K, i64 constrain, REAL *Ft, i64 i0, i64 n, REAL floor_,
-                             REAL exp_floor, i64 *guess, REAL *top)
+/* Rows at[0 .. n - 1] (n <= POINTS) of a MixFS pair's F^T (row i: F_a e_i) into rows [n, K],
+ * constrained where asked: their log-densities with the coefficients read once, then each
+ * row's softmax, dF_a's columns added (dF_a read once for the n rows) and the constraint,
+ * while the rows are in cache. Where guess and top are given, row i's unit of the largest
+ * log-density (the first of equals) into guess[i] and that log-density into top[i]. Each row
+ * is the same whatever rows it is made with. */
+static void NAME(mixfs_rows_at)(const REAL *dFa, const REAL *Wa, const REAL *da,
+                                const REAL *Aa, const REAL *mu, const REAL *coef_r,
+                                const i64 *used, i64 U, i64 D, i64 K, i64 constrain,
+                                REAL *rows, const i64 *at, i64 n, REAL floor_, REAL exp_floor,
+                                i64 *guess, REAL *top)
 {
-    REAL point[D], mono[POINTS * (U > 0 ? U : 1)], *rows = Ft + i0 * K;
+    REAL point[D], mono[POINTS * (U > 0 ? U : 1)];
     for (i64 b = 0; b < n; b++) {
-        NAME(next_state)(mu + (i0 + b) * D, 0, Wa, da, Aa, D, K, i0 + b, point);
+        NAME(next_state)(mu + at[b] * D, 0, Wa, da, Aa, D, K, at[b], point);
         NAME(monomials)(point, D, used, U, mono + b * U);
     }
     if (n == POINTS)
@@ -564,16 +566,29 @@ static void NAME(mixfs_rows)(const REAL *dFa, const REAL *Wa, const REAL *da, co
         for (i64 k = 1; k < K; k++)
             if (row[k] > row[best])
                 best = k;
-        guess[i0 + b] = best;
-        top[i0 + b] = row[best];
+        guess[at[b]] = best;
+        top[at[b]] = row[best];
     }
     if (n == POINTS) /* with n constant, for the block the inlined softmax unrolls over */
-        NAME(softmax_add)(rows, POINTS, K, dFa + i0, floor_, exp_floor);
+        NAME(softmax_add)(rows, POINTS, K, dFa, at, floor_, exp_floor);
     else
-        NAME(softmax_add)(rows, n, K, dFa + i0, floor_, exp_floor);
+        NAME(softmax_add)(rows, n, K, dFa, at, floor_, exp_floor);
     if (constrain)
         for (i64 b = 0; b < n; b++)
             NAME(constrain_row)(rows + b * K, K);
+}
+
+/* Rows i0 .. i0 + n - 1 (n <= POINTS) of a MixFS pair's F^T, in place in Ft [K, K]. */
+static void NAME(mixfs_rows)(const REAL *dFa, const REAL *Wa, const REAL *da, const REAL *Aa,
+                             const REAL *mu, const REAL *coef_r, const i64 *used, i64 U, i64 D,
+                             i64 K, i64 constrain, REAL *Ft, i64 i0, i64 n, REAL floor_,
+                             REAL exp_floor, i64 *guess, REAL *top)
+{
+    i64 at[POINTS];
+    for (i64 b = 0; b < n; b++)
+        at[b] = i0 + b;
+    NAME(mixfs_rows_at)(dFa, Wa, da, Aa, mu, coef_r, used, U, D, K, constrain, Ft + i0 * K, at,
+                        n, floor_, exp_floor, guess, top);
 }
 
 /* --- MixFS's rows of F^T as the planner reads them ------------------------------------------- */
@@ -636,15 +651,25 @@ static void NAME(lazy_point)(const NAME(lazy) *m, i64 a, i64 j, REAL *mono)
     NAME(monomials)(point, D, m->used, m->U, mono);
 }
 
-/* Row j of pair a's F^T, as mixfs_refresh computes it; guess[j] becomes its largest unit. */
-static void NAME(mixfs_row)(const NAME(lazy) *m, i64 a, i64 j)
+/* Rows at[0 .. n - 1] of pair a's F^T, each as mixfs_refresh computes it (POINTS at a time:
+ * they share their passes over dF_a); guess and top of each become its largest unit's. */
+static void NAME(lazy_rows)(const NAME(lazy) *m, i64 a, const i64 *at, i64 n)
 {
     const i64 K = m->K, D = m->D;
-    NAME(mixfs_rows)(m->dF + a * K * K, m->W + a * D * K, m->d + a * D,
-                     m->Am ? m->Am + a * D * D : 0, m->mu, m->coef, m->used, m->U, D, K,
-                     m->constrain, m->Ft + a * K * K, j, 1, m->floor_, m->exp_floor,
-                     m->guess + a * K, m->top + a * K); /* top: the tightest bound from now on */
-    m->ok[a * K + j] = 1;
+    REAL *Ft = m->Ft + a * K * K;
+    for (i64 t0 = 0; t0 < n; t0 += POINTS) {
+        const i64 nb = n - t0 < POINTS ? n - t0 : POINTS;
+        REAL block[nb > 1 ? nb * K : 1], *rows = nb > 1 ? block : Ft + at[t0] * K;
+        NAME(mixfs_rows_at)(m->dF + a * K * K, m->W + a * D * K, m->d + a * D,
+                            m->Am ? m->Am + a * D * D : 0, m->mu, m->coef, m->used, m->U, D,
+                            K, m->constrain, rows, at + t0, nb, m->floor_, m->exp_floor,
+                            m->guess + a * K, m->top + a * K); /* top: the tightest bound */
+        for (i64 b = 0; b < nb; b++) {
+            if (nb > 1)
+                memcpy(Ft + at[t0 + b] * K, block + b * K, K * sizeof(REAL));
+            m->ok[a * K + at[t0 + b]] = 1;
+        }
+    }
 }
 
 /* Pair a's parameters changed: every row is to be computed again. Its points' monomials and
@@ -707,15 +732,17 @@ static void NAME(lazy_entries)(const NAME(lazy) *m, i64 a, i64 i, REAL th2, REAL
 #define BOUNDS(n) NAME(bounds_u)(mono, c, n, m->top + a * K, dF_i, K, m->floor_, low, out)
     WITH_CONSTANT_COUNT(U, BOUNDS)
 #undef BOUNDS
+    i64 todo[K], n = 0;
     for (i64 j = 0; j < K; j++) {
-        if (out[j] <= th2) {        /* at most th2, computed or not: F^T's column not read */
+        if (out[j] <= th2)          /* at most th2, computed or not: F^T's column not read */
             out[j] = -INFINITY;
-            continue;
-        }
-        if (!m->ok[a * K + j])
-            NAME(mixfs_row)(m, a, j);
-        out[j] = Ft[j * K + i];
+        else if (!m->ok[a * K + j])
+            todo[n++] = j;
     }
+    NAME(lazy_rows)(m, a, todo, n); /* the rows let through that are not there yet */
+    for (i64 j = 0; j < K; j++)
+        if (out[j] != -INFINITY)
+            out[j] = Ft[j * K + i];
 }
 
 /* MixFS's transition matrices where stale [R, A] (DynamicsModel._refresh with

@@ -134,7 +134,7 @@ def planner_columns(model: DynamicsModel) -> torch.Tensor:
 def column_errors(model: DynamicsModel, truth: torch.Tensor) -> torch.Tensor:
     """``|F_a e_i - phi(T(c_i, a))|``, the Euclidean norm over ``j``, ``[R, A, K(i)]``, against
     the true columns ``truth [R, A, K, K]`` (``true_columns``)."""
-    return _errors(model, ((a, truth[:, a]) for a in range(truth.shape[1])))
+    return _errors(model, ((a, truth[:, a]) for a in range(truth.shape[1])), own=False)
 
 
 @torch.no_grad()
@@ -143,13 +143,16 @@ def matrix_errors(model: DynamicsModel, task: Any, features: NGnet,
     """``column_errors`` against the task's true columns made one action at a time
     (``true_blocks``) and not kept: the same values, with ``R K^2`` true entries in memory at
     once instead of ``R A K^2`` (at 576 units, 10 runs and 4 actions, 27 MB instead of 106)."""
-    return _errors(model, true_blocks(task, features, samples))
+    return _errors(model, true_blocks(task, features, samples), own=True)
 
 
-def _errors(model: DynamicsModel, blocks: Iterable[tuple[int, torch.Tensor]]) -> torch.Tensor:
+def _errors(model: DynamicsModel, blocks: Iterable[tuple[int, torch.Tensor]],
+            own: bool) -> torch.Tensor:
     """The errors ``[R, A, K]`` against the true columns given by action, ``(a, [R, K, K])``:
     the model's fresh cache read in place, or a copy of ``planner_columns`` where some pair is
-    stale or the model has a ``transition_matrix`` of its own."""
+    stale or the model has a ``transition_matrix`` of its own. ``own``: the blocks are the
+    caller's to overwrite (each difference is then made in its block: ``|t - c|`` is ``|c -
+    t|`` to the bit)."""
     if type(model).transition_matrix is DynamicsModel.transition_matrix and \
             not bool(model._stale.any()):
         model.complete_cache()
@@ -158,7 +161,8 @@ def _errors(model: DynamicsModel, blocks: Iterable[tuple[int, torch.Tensor]]) ->
         columns = planner_columns(model)
     errors = columns.new_empty(columns.shape[:-1])
     for a, block in blocks:
-        errors[:, a] = (columns[:, a] - block).norm(dim=-1)
+        difference = block.sub_(columns[:, a]) if own else columns[:, a] - block
+        errors[:, a] = difference.norm(dim=-1)
     return errors
 
 

@@ -110,6 +110,27 @@ def test_the_guard_goes_back_and_names_the_exact_step(bad, every, keep_every, re
     assert seen.calls[-1] == ("teardown", bad)
 
 
+def test_a_copy_made_again_takes_the_new_values_into_the_earlier_copys_tensors():
+    live = {"model": {"dF": torch.arange(6.0).view(2, 3)}, "counts": [torch.tensor([1, 2])],
+            "step": 4}
+    first = H.clone_state(live)
+    memory = first["model"]["dF"].data_ptr()
+    live["model"]["dF"].add_(10.0)  # the learner steps on, in place
+    live["counts"][0].mul_(3)
+    live["step"] = 9
+    assert first["model"]["dF"].tolist() == [[0.0, 1.0, 2.0], [3.0, 4.0, 5.0]]
+    again = H.clone_state(live, into=first)
+    assert again["model"]["dF"].data_ptr() == memory  # no new memory
+    assert again["model"]["dF"].tolist() == [[10.0, 11.0, 12.0], [13.0, 14.0, 15.0]]
+    assert again["counts"][0].tolist() == [3, 6] and again["step"] == 9
+    live["model"]["dF"].zero_()  # and the copy is still the learner's own no more
+    assert float(again["model"]["dF"].sum()) == 75.0
+    live["model"]["dF"] = torch.zeros(3, 3)  # a tensor that does not fit: a fresh copy
+    resized = H.clone_state(live, into=again)
+    assert resized["model"]["dF"].shape == (3, 3)
+    assert resized["model"]["dF"].data_ptr() != live["model"]["dF"].data_ptr()
+
+
 def test_in_drop_mode_the_guard_records_the_run_and_the_job_goes_on():
     run = Counter(total=25, bad=13)
     loop = Loop(run, [], H.NumericalGuard(10, "drop"))

@@ -107,14 +107,23 @@ class Hook:
 
 # --- the numerical guard -------------------------------------------------------------------------
 
-def clone_state(state: Any) -> Any:
-    """A copy of a state dict that later steps do not change."""
+def clone_state(state: Any, into: Any = None) -> Any:
+    """A copy of a state dict that later steps do not change. ``into``: an earlier copy, whose
+    tensors take the new values where they fit (the same shape, dtype and device), so that a
+    copy made again and again takes no new memory (at 576 units and 10 runs, 106 MB of fresh
+    pages cost about 70 ms more than the copy itself)."""
     if isinstance(state, torch.Tensor):
+        if isinstance(into, torch.Tensor) and into is not state and into.shape == state.shape \
+                and into.dtype == state.dtype and into.device == state.device:
+            return into.copy_(state)
         return state.clone()
     if isinstance(state, dict):
-        return {k: clone_state(v) for k, v in state.items()}
+        into = into if isinstance(into, dict) else {}
+        return {k: clone_state(v, into.get(k)) for k, v in state.items()}
     if isinstance(state, (list, tuple)):
-        return type(state)(clone_state(v) for v in state)
+        into = into if isinstance(into, (list, tuple)) and len(into) == len(state) else \
+            [None] * len(state)
+        return type(state)(clone_state(v, w) for v, w in zip(state, into, strict=True))
     return state
 
 
@@ -168,7 +177,8 @@ class NumericalGuard(Hook):
         return not went_back
 
     def _remember(self, loop: Loop) -> None:
-        self._step, self._state = loop.rollout.steps, clone_state(loop.rollout.state_dict())
+        self._step = loop.rollout.steps
+        self._state = clone_state(loop.rollout.state_dict(), into=self._state)
         self._looked = self._step
 
     def _handle(self, loop: Loop, bad: dict[int, list[str]]) -> None:

@@ -8,6 +8,7 @@
     python tools/bench.py tasks           # Mountain Car: the torch twin against the bridge
     python tools/bench.py jobs --against ../other-checkout   # whole jobs and presets, side by side
     python tools/bench.py large --against ../other-checkout  # the large-K jobs' step rates
+    python tools/bench.py large --large-jobs maze --repeats 5  # one of them
     python tools/bench.py cores           # one job on two threads against two jobs at once
     python tools/bench.py float32         # a job in float32 against float64: time and AUC
     python tools/bench.py fixed           # a job's fixed costs: its pictures, one picture,
@@ -116,15 +117,19 @@ def run_rate(args: list[str], cwd: Path) -> tuple[float, float]:
     return int(steps) / float(seconds), float(auc)
 
 
-def bench_large(repeats: int, against: Path | None, agent: str) -> None:
+def bench_large(repeats: int, against: Path | None, agent: str,
+                tasks: list[str] | None = None) -> None:
     """Real steps per second (the end line's: the loop's, start-up left out) of the large
     jobs here and, with ``against``, in that checkout, alternating job by job; and each job's
-    AUC on both (the same seeds: the arithmetic's order may differ, the curves should not)."""
+    AUC on both (the same seeds: the arithmetic's order may differ, the curves should not).
+    ``tasks``: the jobs whose name starts with one of these (``maze``, ``CartPole``, ...)."""
     sides = {"this": ROOT, **({"against": against} if against else {})}
     rates: dict[tuple[str, str], list[float]] = {}
     aucs: dict[tuple[str, str], float] = {}
+    jobs = {name: spec for name, spec in LARGE.items()
+            if not tasks or any(name.lower().startswith(t.lower()) for t in tasks)}
     for _ in range(repeats):
-        for name, (job, _, _) in LARGE.items():
+        for name, (job, _, _) in jobs.items():
             for side, cwd in sides.items():
                 rate, aucs[name, side] = run_rate([*job, f"agent={agent}"], cwd)
                 rates.setdefault((name, side), []).append(rate)
@@ -133,7 +138,7 @@ def bench_large(repeats: int, against: Path | None, agent: str) -> None:
     print("| job | K | D | " + ("against | this | speed-up | AUC against | AUC this |"
                               if against else "this | AUC |"))
     print("| --- | ---: | ---: | " + ("---: | " * (5 if against else 2)))
-    for name, (_, k, d) in LARGE.items():
+    for name, (_, k, d) in jobs.items():
         here = statistics.median(rates[name, "this"])
         if against:
             there = statistics.median(rates[name, "against"])
@@ -343,6 +348,9 @@ def main(argv: list[str] | None = None) -> None:
                         metavar="JOB", help=f"the jobs of 'jobs' (default all: {list(JOBS)})")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--agent", default="dyna_mixfs", help="the agent of 'large'")
+    parser.add_argument("--large-jobs", nargs="+", default=None, metavar="TASK",
+                        help="the jobs of 'large' whose name starts with these (maze, cartpole, "
+                             "acrobot; default all)")
     parser.add_argument("--episodes", type=int, default=50,
                         help="episodes per run for the steps-per-second tables")
     parser.add_argument("--agents", nargs="+",
@@ -370,7 +378,7 @@ def main(argv: list[str] | None = None) -> None:
     if "jobs" in args.what:
         bench_jobs(args.repeats, args.against, args.jobs)
     if "large" in args.what:
-        bench_large(args.repeats, args.against, args.agent)
+        bench_large(args.repeats, args.against, args.agent, args.large_jobs)
     if "cores" in args.what:
         bench_cores(args.repeats, ["dyna_simple", "dyna_mixfs"])
     if "float32" in args.what:

@@ -157,7 +157,7 @@ REVIEWED = [
 ''',
            "Alg. 2 on torch: dF learns from the prediction after W and d's update", MODEL_TESTS),
     Mutant("c-mixfs-dF-post-update", STEP,
-           "            NAME(add_rows)(dFa + j0 * K, error, p, K, n);\n", "",
+           "            NAME(step_rows)(dFa + j0 * K, error, p, K, n);\n", "",
            "Alg. 2 compiled: dF learns from the prediction after W and d's update", MODEL_TESTS,
            more=(("""        stale[pair] = 1;
         feature_sq[r] = sq;

@@ -279,6 +279,50 @@ static inline void NAME(dots)(const REAL *M, const REAL *b, i64 K, i64 j0, i64 n
         out[0] = NAME(dot)(M + j0 * K, b, K);
 }
 
+/* The model updates' blocks: UPDATE_ROWS rows of M, their dots with b (fit_rows) and then
+ * their steps (step_rows), eight chains side by side where the block is whole (fewer rows: by
+ * dots and add_rows). Each row's sum and step are dot's and add_rows' to the bit. */
+#define UPDATE_ROWS 8
+static inline void NAME(fit_rows)(const REAL *M, const REAL *b, i64 K, i64 j0, i64 n,
+                                  REAL *out)
+{
+    if (n < UPDATE_ROWS) {
+        for (i64 t0 = 0; t0 < n; t0 += DOT_ROWS)
+            NAME(dots)(M, b, K, j0 + t0, n - t0 < DOT_ROWS ? n - t0 : DOT_ROWS, out + t0);
+        return;
+    }
+    const REAL *m = M + j0 * K;
+    REAL s0 = 0, s1 = 0, s2 = 0, s3 = 0, s4 = 0, s5 = 0, s6 = 0, s7 = 0;
+#pragma omp simd reduction(+ : s0, s1, s2, s3, s4, s5, s6, s7)
+    for (i64 k = 0; k < K; k++) {
+        s0 = MADD(m[k], b[k], s0);
+        s1 = MADD(m[K + k], b[k], s1);
+        s2 = MADD(m[2 * K + k], b[k], s2);
+        s3 = MADD(m[3 * K + k], b[k], s3);
+        s4 = MADD(m[4 * K + k], b[k], s4);
+        s5 = MADD(m[5 * K + k], b[k], s5);
+        s6 = MADD(m[6 * K + k], b[k], s6);
+        s7 = MADD(m[7 * K + k], b[k], s7);
+    }
+    out[0] = s0, out[1] = s1, out[2] = s2, out[3] = s3;
+    out[4] = s4, out[5] = s5, out[6] = s6, out[7] = s7;
+}
+
+static inline void NAME(step_rows)(REAL *M, const REAL *e, const REAL *b, i64 K, i64 n)
+{
+    if (n < UPDATE_ROWS) {
+        for (i64 t0 = 0; t0 < n; t0 += DOT_ROWS)
+            NAME(add_rows)(M + t0 * K, e + t0, b, K, n - t0 < DOT_ROWS ? n - t0 : DOT_ROWS);
+        return;
+    }
+#pragma omp simd
+    for (i64 k = 0; k < K; k++) {
+#pragma GCC unroll 8
+        for (i64 t = 0; t < UPDATE_ROWS; t++)
+            M[t * K + k] += e[t] * b[k];
+    }
+}
+
 /* --- Q(0) (agent.q.LinearQ) ----------------------------------------------------------------- */
 
 /* LinearQ.act: Boltzmann actions by inverse-CDF sampling from u [R]. */
@@ -379,21 +423,18 @@ EXPORT void NAME(simple_update)(i64 R, i64 A, i64 K, REAL *F, REAL *Ft, const RE
         i64 pair = r * A + action[r];
         REAL *Fa = F + pair * K * K, error[K], sq = 0;
         const REAL *p = phi + r * K, *target = phi_next + r * K;
-        /* row j's error needs only row j: rows updated in cache, DOT_ROWS at a time */
-        for (i64 j0 = 0; j0 < K; j0 += DOT_ROWS) {
-            const i64 n = K - j0 < DOT_ROWS ? K - j0 : DOT_ROWS;
-            REAL fit[DOT_ROWS];
-            NAME(dots)(Fa, p, K, j0, n, fit);
+        /* row j's error needs only row j: rows updated in cache, UPDATE_ROWS at a time */
+        for (i64 j0 = 0; j0 < K; j0 += UPDATE_ROWS) {
+            const i64 n = K - j0 < UPDATE_ROWS ? K - j0 : UPDATE_ROWS;
+            REAL fit[UPDATE_ROWS];
+            NAME(fit_rows)(Fa, p, K, j0, n, fit);
             for (i64 t = 0; t < n; t++) {
                 const i64 j = j0 + t;
-                REAL *row = Fa + j * K;
                 REAL residual = target[j] - fit[t];
                 sq += residual * residual;
                 error[j] = residual * (REAL)alpha;
-#pragma omp simd
-                for (i64 k = 0; k < K; k++)
-                    row[k] += error[j] * p[k];
             }
+            NAME(step_rows)(Fa + j0 * K, error + j0, p, K, n);
         }
         if (Ft)
             NAME(add_outer)(Ft + pair * K * K, p, error, K);
@@ -444,19 +485,18 @@ EXPORT void NAME(mixfs_update)(i64 R, i64 A, i64 K, i64 D, REAL *dF, REAL *W, RE
         NAME(features_one)(coef + r * M * K, used, U, D, K, x_pred, phi_pred, (REAL)floor_,
                            (REAL)exp_floor);
         /* lines 2 and 5, row by row: row j's error needs only row j, so each row of dF_a is
-         * read once and updated while it is in cache, DOT_ROWS rows at a time */
-        for (i64 j0 = 0; j0 < K; j0 += DOT_ROWS) {
-            const i64 n = K - j0 < DOT_ROWS ? K - j0 : DOT_ROWS;
-            REAL fit[DOT_ROWS];
-            NAME(dots)(dFa, p, K, j0, n, fit);
-            REAL error[DOT_ROWS];
+         * read once and updated while it is in cache, UPDATE_ROWS rows at a time */
+        for (i64 j0 = 0; j0 < K; j0 += UPDATE_ROWS) {
+            const i64 n = K - j0 < UPDATE_ROWS ? K - j0 : UPDATE_ROWS;
+            REAL fit[UPDATE_ROWS], error[UPDATE_ROWS];
+            NAME(fit_rows)(dFa, p, K, j0, n, fit);
             for (i64 t = 0; t < n; t++) {
                 const i64 j = j0 + t;
                 REAL residual = target[j] - (fit[t] + phi_pred[j]);
                 sq += residual * residual;
                 error[t] = residual * (REAL)alpha;
             }
-            NAME(add_rows)(dFa + j0 * K, error, p, K, n);
+            NAME(step_rows)(dFa + j0 * K, error, p, K, n);
         }
         for (i64 e = 0; e < D; e++) {
             REAL residual = x_next[r * D + e] - x_pred[e];

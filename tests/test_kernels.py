@@ -86,12 +86,15 @@ def test_features_agree_with_the_torch_ngnet(seed):
     features = rollout(cfg).features
     reference = torch_twin(features)
     g = torch.Generator().manual_seed(seed)
-    x = torch.rand(4, 7, 2, generator=g, dtype=torch.float64) * 1.4 - 0.2  # also outside
+    # 19 states a run: two blocks of 8 (made together) and 3 one by one; also outside the map
+    x = torch.rand(4, 19, 2, generator=g, dtype=torch.float64) * 1.4 - 0.2
     assert features.kernels is KERNELS and reference.kernels is None
     got, want = features(x), reference(x)
-    assert got.shape == want.shape == (4, 7, features.n_units)
+    assert got.shape == want.shape == (4, 19, features.n_units)
     assert (got - want).abs().max() <= TOL
-    torch.testing.assert_close(got.sum(-1), torch.ones(4, 7, dtype=torch.float64))
+    torch.testing.assert_close(got.sum(-1), torch.ones(4, 19, dtype=torch.float64))
+    alone = torch.cat([features(x[:, n:n + 1]) for n in range(19)], dim=1)
+    assert torch.equal(got, alone)  # a state's features, whatever states come with it
 
 
 def recorded_transitions(cfg, steps: int) -> list[Transition]:

@@ -177,6 +177,21 @@ static void NAME(features_one)(const REAL *coef, const i64 *used, i64 U, i64 D, 
     NAME(normalise)(out, K, floor_, exp_floor);
 }
 
+/* The log-densities of n <= POINTS states, rows [n, K], into exp_shifted's values, and each
+ * row's sum into total [n]: in the order of k, as normalise sums, the rows' sums side by side
+ * so that none waits on one addition at a time. Inlined with n constant for a whole block. */
+static inline __attribute__((always_inline)) void NAME(exp_sums)(
+    REAL *rows, i64 n, i64 K, REAL floor_, REAL exp_floor, REAL *total)
+{
+    for (i64 b = 0; b < n; b++) {
+        NAME(exp_shifted)(rows + b * K, K, floor_, exp_floor);
+        total[b] = 0;
+    }
+    for (i64 k = 0; k < K; k++)
+        for (i64 b = 0; b < n; b++)
+            total[b] += rows[b * K + k];
+}
+
 /* The features of POINTS states x [POINTS, D] of one run: out [POINTS, K], each as
  * features_one gives it (the same sums in the same order), the coefficients read once for
  * all the states and the states' sums side by side. */
@@ -187,13 +202,7 @@ static void NAME(features_block)(const REAL *coef, const i64 *used, i64 U, i64 D
     for (i64 b = 0; b < POINTS; b++)
         NAME(monomials)(x + b * D, D, used, U, mono + b * U);
     NAME(logits_block)(coef, used, U, K, mono, out, K);
-    for (i64 b = 0; b < POINTS; b++) {
-        NAME(exp_shifted)(out + b * K, K, floor_, exp_floor);
-        total[b] = 0;
-    }
-    for (i64 k = 0; k < K; k++)
-        for (i64 b = 0; b < POINTS; b++)
-            total[b] += out[b * K + k];
+    NAME(exp_sums)(out, POINTS, K, floor_, exp_floor, total);
     for (i64 b = 0; b < POINTS; b++)
         NAME(scale)(out + b * K, K, total[b]);
 }
@@ -558,13 +567,7 @@ static inline __attribute__((always_inline)) void NAME(softmax_add)(
     REAL *rows, i64 n, i64 K, const REAL *dFa, const i64 *at, REAL floor_, REAL exp_floor)
 {
     REAL total[POINTS], scale[POINTS];
-    for (i64 b = 0; b < n; b++) {
-        NAME(exp_shifted)(rows + b * K, K, floor_, exp_floor);
-        total[b] = 0;
-    }
-    for (i64 j = 0; j < K; j++)
-        for (i64 b = 0; b < n; b++)
-            total[b] += rows[b * K + j];
+    NAME(exp_sums)(rows, n, K, floor_, exp_floor, total);
     for (i64 b = 0; b < n; b++)
         scale[b] = 1 / total[b]; /* normalise's one division */
     for (i64 j = 0; j < K; j++) {

@@ -19,7 +19,7 @@ from mixfs_torch.agent import DynaAgent, LinearQ
 from mixfs_torch.experiments import hooks as H
 from mixfs_torch.experiments.control import Loop, Setup, build, train
 from mixfs_torch.features import NGnet
-from mixfs_torch.logging import load_checkpoint
+from mixfs_torch.logging import load_checkpoint, save_checkpoint
 
 
 def tiny(*overrides: str, runs: int = 3, episodes: int = 6):
@@ -216,6 +216,58 @@ def test_a_checkpoint_resumes_bit_for_bit(tmp_path):
     assert result["returns"] == whole.metrics("complete", [])["returns"]
     # the final checkpoint holds the end
     assert load_checkpoint(path)["rollout"]["steps"] == whole.steps
+
+
+class ChangeAfterTheLastStep(H.Hook):
+    """After the last step (in ``on_fit_end``, which runs before the checkpoint's), counts 100
+    more planning updates in every run, then lets the held-back write go on."""
+
+    def __init__(self, go):
+        self.go, self.updates = go, None
+
+    def on_step_end(self, loop):
+        if loop.rollout.finished:
+            self.updates = loop.rollout.agent.planner.updates.clone()
+
+    def on_fit_end(self, loop):
+        loop.rollout.agent.planner.updates += 100
+        self.go.set()
+
+
+def test_the_last_checkpoint_is_the_last_steps_state_though_written_while_the_job_ends(
+        tmp_path, monkeypatch):
+    import threading
+
+    go, written = threading.Event(), []
+
+    def held_back(path, state):  # the write waits until the state has been changed
+        assert go.wait(timeout=30)
+        save_checkpoint(path, state)
+        written.append(threading.current_thread().name)
+
+    monkeypatch.setattr(H, "save_checkpoint", held_back)
+    path = tmp_path / H.CHECKPOINT
+    run = helpers.rollout(tiny("agent=dyna_mixfs", episodes=3))
+    change = ChangeAfterTheLastStep(go)
+    Loop(run, [change, H.Checkpoint(path, 1000)], H.NumericalGuard(32), {}).fit()
+    assert written == ["checkpoint"]  # the one save, on its own thread
+    saved = load_checkpoint(path)["rollout"]
+    assert torch.equal(saved["agent"]["planner.updates"], change.updates)
+    assert torch.equal(run.agent.planner.updates, change.updates + 100)
+    # the learned parameters are written as they are: nothing changes them after the last step
+    assert torch.equal(saved["agent"]["model.dF"], run.agent.model.dF)
+
+
+def test_a_last_checkpoint_that_fails_to_write_fails_the_job(tmp_path, monkeypatch):
+    def full(path, state):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(H, "save_checkpoint", full)
+    run = helpers.rollout(tiny("agent=dyna_simple", episodes=2))
+    with pytest.raises(OSError, match="No space left"):
+        Loop(run, [H.Checkpoint(tmp_path / H.CHECKPOINT, 1000)], H.NumericalGuard(32),
+             {}).fit()
+    assert not (tmp_path / H.CHECKPOINT).exists()
 
 
 def test_progress_round_trips_and_reads_the_older_name():

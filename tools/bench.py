@@ -101,7 +101,7 @@ LARGE = {"maze, 24 per axis, 10 runs x 30 episodes":
          "Acrobot-v1, 3 per axis, 2 runs x 3 episodes":
          (["-m", "mixfs_torch.control", "env=gym", "env.id=Acrobot-v1",
            "env.features.n_per_axis=3", "runs=2", "episodes=3"], 729, 6)}
-END_LINE = re.compile(r"AUC (\S+) .* (\d+) real steps in ([\d.]+) s")
+END_LINE = re.compile(r"AUC (\S+) .* real steps in [\d.]+ s \((\d+) per second\)")
 
 
 def run_rate(args: list[str], cwd: Path) -> tuple[float, float]:
@@ -113,8 +113,8 @@ def run_rate(args: list[str], cwd: Path) -> tuple[float, float]:
     found = END_LINE.search(done.stdout + done.stderr)
     if found is None:
         raise RuntimeError(f"no end line in the output of {args}")
-    auc, steps, seconds = found.groups()
-    return int(steps) / float(seconds), float(auc)
+    auc, rate = found.groups()  # the rate, not steps over the seconds rounded to 0.1 s
+    return float(rate), float(auc)
 
 
 def bench_large(repeats: int, against: Path | None, agent: str,

@@ -21,8 +21,9 @@ from __future__ import annotations
 
 import logging
 import signal
+import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Container, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -107,23 +108,26 @@ class Hook:
 
 # --- the numerical guard -------------------------------------------------------------------------
 
-def clone_state(state: Any, into: Any = None) -> Any:
+def clone_state(state: Any, into: Any = None, share: Container[int] = ()) -> Any:
     """A copy of a state dict that later steps do not change. ``into``: an earlier copy, whose
     tensors take the new values where they fit (the same shape, dtype and device), so that a
     copy made again and again takes no new memory (at 576 units and 10 runs, 106 MB of fresh
-    pages cost about 70 ms more than the copy itself)."""
+    pages cost about 70 ms more than the copy itself). ``share``: the storages (their
+    ``data_ptr``) of tensors taken as they are, not copied; the containers are made anew."""
     if isinstance(state, torch.Tensor):
+        if state.untyped_storage().data_ptr() in share:
+            return state
         if isinstance(into, torch.Tensor) and into is not state and into.shape == state.shape \
                 and into.dtype == state.dtype and into.device == state.device:
             return into.copy_(state)
         return state.clone()
     if isinstance(state, dict):
         into = into if isinstance(into, dict) else {}
-        return {k: clone_state(v, into.get(k)) for k, v in state.items()}
+        return {k: clone_state(v, into.get(k), share) for k, v in state.items()}
     if isinstance(state, (list, tuple)):
         into = into if isinstance(into, (list, tuple)) and len(into) == len(state) else \
             [None] * len(state)
-        return type(state)(clone_state(v, w) for v, w in zip(state, into, strict=True))
+        return type(state)(clone_state(v, w, share) for v, w in zip(state, into, strict=True))
     return state
 
 
@@ -287,13 +291,24 @@ class Checkpoint(Hook):
     early, and at the end unless ``keep`` is false (then a finished job removes it): the job's
     record (its config and overrides, ``loop.record``), the learner's whole state and the job's
     progress, with the keys ``extra(loop)`` gives beside them (a file another hook would write
-    as well: ``holds`` says whether the checkpoint on disk is of this very moment)."""
+    as well: ``holds`` says whether the checkpoint on disk is of this very moment).
+
+    The last one is taken as the last step ends and written on a thread of its own while the
+    job computes its metrics (the planner's matrix against the task's): at 576 units and 10
+    runs, 108 MB written and synced, about 0.3 s, of a job whose loop takes 2.7 s. What it
+    writes is that moment's: the record, the progress and every tensor copied, except the
+    learned parameters (the agent's ``parameters()``), which nothing changes after the last
+    step and which are nearly all of its bytes. ``on_fit_end`` (and ``holds``, ``on_stop``)
+    wait for the file and raise what the writing raised.
+    """
 
     def __init__(self, path: str | Path, every: int, keep: bool = True,
                  extra: Callable[[Loop], Mapping[str, Any] | None] | None = None) -> None:
         self.path, self.every, self.keep = Path(path), int(every), bool(keep)
         self.extra = extra
         self._saved_at: int | None = None  # the batched step of the checkpoint on disk
+        self._writing: threading.Thread | None = None  # the last checkpoint, being written
+        self._failed: BaseException | None = None  # what writing it raised
 
     def on_fit_start(self, loop: Loop) -> None:
         if loop.progress.next_checkpoint <= 0:
@@ -303,30 +318,70 @@ class Checkpoint(Hook):
         return loop.rollout.slowest >= loop.progress.next_checkpoint
 
     def on_step_end(self, loop: Loop) -> None:
+        last = self.keep and loop.rollout.finished
         if self.due(loop):
             loop.progress.next_checkpoint += self.every
-            self.save(loop)
+            if not last:
+                self.save(loop)
+        if last:
+            self._save_behind(loop)
 
     def on_fit_end(self, loop: Loop) -> None:
         if self.keep:
-            self.save(loop)
+            if not self.holds(loop):  # the job ended on a step no on_step_end saw
+                self.save(loop)
         else:
             self.path.unlink(missing_ok=True)
             self._saved_at = None
 
     def on_stop(self, loop: Loop, stop: JobStopped) -> None:
+        self.wait()
         self.save(loop)
 
+    def teardown(self, loop: Loop) -> None:
+        try:
+            self.wait()
+        except Exception:  # the job is failing already: say this one, raise that one
+            log.exception("writing %s failed", self.path)
+
     def save(self, loop: Loop) -> None:
-        extra = self.extra(loop) if self.extra is not None else None
-        save_checkpoint(self.path, {**(extra or {}), **loop.record,
-                                    "rollout": loop.rollout.state_dict(),
-                                    "progress": asdict(loop.progress)})
+        save_checkpoint(self.path, self._contents(loop))
         self._saved_at = loop.rollout.steps
+
+    def _contents(self, loop: Loop) -> dict[str, Any]:
+        extra = self.extra(loop) if self.extra is not None else None
+        return {**(extra or {}), **loop.record, "rollout": loop.rollout.state_dict(),
+                "progress": asdict(loop.progress)}
+
+    def _save_behind(self, loop: Loop) -> None:
+        """``save`` on a thread: this moment's contents, the learned parameters not copied."""
+        self.wait()
+        learned = {p.untyped_storage().data_ptr() for p in loop.rollout.agent.parameters()}
+        contents = clone_state(self._contents(loop), share=learned)
+
+        def write() -> None:
+            try:
+                save_checkpoint(self.path, contents)
+            except BaseException as failed:  # raised where the job waits for the file
+                self._failed = failed
+
+        self._saved_at = loop.rollout.steps
+        self._writing = threading.Thread(target=write, name="checkpoint")
+        self._writing.start()
+
+    def wait(self) -> None:
+        """Wait for the checkpoint being written, if any, and raise what writing it raised."""
+        if self._writing is not None:
+            self._writing.join()
+            self._writing = None
+        if self._failed is not None:
+            failed, self._failed, self._saved_at = self._failed, None, None
+            raise failed
 
     def holds(self, loop: Loop) -> bool:
         """Whether the file on disk was saved at the loop's present step, ``extra``'s keys
-        with it."""
+        with it (once it is written)."""
+        self.wait()
         return self._saved_at == loop.rollout.steps and self.path.is_file()
 
 

@@ -8,9 +8,11 @@ hundred units these matrices are the job's memory. Per run and action, in the co
 - the transition matrix's caches (``models.base``): ``F_a^T`` always, and ``F_a`` itself where
   it is not the parameter (MixFS; Simple with ``constrain``);
 - the autograd rule's optimizer state, one matrix per moment (Adam two, RMSprop one, SGD none);
-- copies of the learned ones (the parameter and its optimizer state, what a checkpoint holds):
-  the numerical guard keeps one, and writing a checkpoint makes two more for a moment (the
-  serialised buffer and its bytes).
+- copies of the learned ones (the parameter and its optimizer state): the numerical guard
+  keeps one. A checkpoint streams the tensors into its file and copies none (writing 106 MB
+  of them leaves the process's peak memory as it was), except the last: taken as the last step
+  ends and written while the job computes its metrics, it holds a copy of every tensor that is
+  not a parameter, the optimizer's moments among them (``hooks.Checkpoint``).
 
 Q(0) learns no model: its learner is ``R A K`` numbers. ``fits`` compares the estimate, plus
 ``OVERHEAD`` for the interpreter, torch and the rest of the job, with the memory available now
@@ -58,7 +60,7 @@ class Footprint:
         return runs * self.per_run
 
     def words(self) -> str:
-        """``3 actions x 6 matrices of 729 x 729 float64 (4.1 MiB each: dF x 1, ...)``."""
+        """``3 actions x 4 matrices of 729 x 729 float64 (4.1 MiB each: dF x 1, ...)``."""
         kind = {8: "float64", 4: "float32"}.get(self.itemsize, f"{self.itemsize}-byte")
         parts = ", ".join(f"{name} x {n}" for name, n in self.matrices.items() if n)
         return (f"{self.n_actions} actions x {sum(self.matrices.values())} matrices of "
@@ -82,11 +84,10 @@ def footprint(model: Any, n_units: int, n_actions: int, itemsize: int = 8) -> Fo
     simple = issubclass(get_class(str(get("_target_"))), SimpleDynamics)
     learned = "F" if simple else "dF"
     moments = MOMENTS[str(get("optimizer", "sgd"))] if get("update_rule") == "autograd" else 0
-    kept = 1 + moments  # what a checkpoint and the guard's copy hold
     matrices = {learned: 1, "F^T (cache)": 1,
                 "F (cache)": 0 if simple and not get("constrain", False) else 1,
-                "optimizer moments": moments, "guard's copy": kept,
-                "checkpoint being written": 2 * kept}
+                "optimizer moments": moments, "guard's copy": 1 + moments,
+                "last checkpoint's copy": moments}
     return Footprint({k: v for k, v in matrices.items() if v}, n_units, n_actions, itemsize)
 
 

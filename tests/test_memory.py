@@ -17,16 +17,17 @@ def model_cfg(agent: str, *overrides: str):
 
 
 @pytest.mark.parametrize("agent, overrides, matrices", [
-    # F, F^T; the guard's copy of F; a checkpoint's two of it
-    ("dyna_simple", (), 1 + 1 + 1 + 2),
+    # F, F^T; the guard's copy of F (a checkpoint streams F into its file, copying nothing)
+    ("dyna_simple", (), 1 + 1 + 1),
     # with the constraint Simple keeps the constrained F as well
-    ("dyna_simple", ("model.constrain=true",), 1 + 2 + 1 + 2),
-    # dF, F and F^T; one copy of dF in the guard, two in a checkpoint
-    ("dyna_mixfs", (), 1 + 2 + 1 + 2),
-    ("dyna_mixfs3", (), 1 + 2 + 1 + 2),
-    # Adam's two moments of dF, and the copies hold them too: 3 in the guard, 6 in a checkpoint
-    ("dyna_mixfs_autograd", ("optimizer=adam",), 1 + 2 + 2 + 3 + 6),
-    ("dyna_mixfs_autograd", ("optimizer=sgd",), 1 + 2 + 0 + 1 + 2),
+    ("dyna_simple", ("model.constrain=true",), 1 + 2 + 1),
+    # dF, F and F^T; one copy of dF in the guard
+    ("dyna_mixfs", (), 1 + 2 + 1),
+    ("dyna_mixfs3", (), 1 + 2 + 1),
+    # Adam's two moments of dF; the guard copies them with dF (3), and the last checkpoint,
+    # written while the job ends, copies them (2: buffers, not parameters)
+    ("dyna_mixfs_autograd", ("optimizer=adam",), 1 + 2 + 2 + 3 + 2),
+    ("dyna_mixfs_autograd", ("optimizer=sgd",), 1 + 2 + 0 + 1 + 0),
     ("q0", (), 0),
 ])
 def test_the_matrices_of_a_run_counted_by_hand(agent, overrides, matrices):
@@ -39,14 +40,14 @@ def test_the_matrices_of_a_run_counted_by_hand(agent, overrides, matrices):
 
 
 def test_a_job_that_does_not_fit_is_refused_with_its_sizes():
-    need = memory.footprint(model_cfg("dyna_mixfs"), n_units=10, n_actions=2)  # 9600 B a run
-    room = memory.OVERHEAD + 3 * 9600 + 5
+    need = memory.footprint(model_cfg("dyna_mixfs"), n_units=10, n_actions=2)  # 6400 B a run
+    room = memory.OVERHEAD + 3 * 6400 + 5
     assert memory.refusal_words(need, 3, room) is None
     words = memory.refusal_words(need, 4, room)
     assert words.startswith("the job needs about 512 MiB and 512 MiB is available: 4 runs "
-                            "x 9.4 KiB per run (2 actions x 6 matrices of 10 x 10 float64")
+                            "x 6.2 KiB per run (2 actions x 4 matrices of 10 x 10 float64")
     assert "at most 3 runs fit (runs=3)" in words
-    assert "not even one run fits" in memory.refusal_words(need, 1, memory.OVERHEAD + 9599)
+    assert "not even one run fits" in memory.refusal_words(need, 1, memory.OVERHEAD + 6399)
 
 
 def test_the_memory_available_is_read_from_meminfo_and_the_cgroup(tmp_path):
@@ -71,16 +72,16 @@ def test_the_memory_available_is_read_from_meminfo_and_the_cgroup(tmp_path):
 
 
 def test_train_refuses_runs_that_would_not_fit_before_any_work(tmp_path, monkeypatch):
-    # the maze at 32 x 32 = 1024 units, 4 actions, MixFS: 4 x 6 x 1024^2 x 8 B = 192 MiB a run;
-    # in 1 GiB with 512 MiB for the rest, 2 runs fit
+    # the maze at 32 x 32 = 1024 units, 4 actions, MixFS: 4 x 4 x 1024^2 x 8 B = 128 MiB a run;
+    # in 1 GiB with 512 MiB for the rest, 4 runs fit
     monkeypatch.setattr(memory, "available", lambda device="cpu": 2**30)
     cfg = helpers.compose("navigate", "env.features.n_per_axis=32", runs=25, episodes=1,
                           tensorboard=False)
     with pytest.raises(ConfigError) as refused:
         train(cfg, tmp_path / "job")
     line = str(refused.value)
-    assert line.startswith("config key 'runs' = 25 is not allowed: the job needs about 5.2 GiB "
-                           "and 1.0 GiB is available: 25 runs x 192 MiB per run (4 actions x 6 "
+    assert line.startswith("config key 'runs' = 25 is not allowed: the job needs about 3.6 GiB "
+                           "and 1.0 GiB is available: 25 runs x 128 MiB per run (4 actions x 4 "
                            "matrices of 1024 x 1024 float64 (8.0 MiB each")
-    assert "at most 2 runs fit (runs=2)" in line
+    assert "at most 4 runs fit (runs=4)" in line
     assert not (tmp_path / "job" / "metrics.json").exists()

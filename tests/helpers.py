@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 import textwrap
@@ -92,12 +93,25 @@ _RUNNER = textwrap.dedent("""
 def run_app_cases(cases: list[dict[str, Any]], cwd: Path, env: dict[str, str] | None = None,
                   timeout: float = 600) -> list[dict[str, Any]]:
     """Each case (``{"app", "overrides", "dir"}``) run by the app's own ``main`` with its command
-    line, all in one process (a process per case would cost a torch import each): its exit
-    status, stderr, stdout and whether its job folder is left."""
-    done = subprocess.run([sys.executable, "-c", _RUNNER], input=json.dumps(cases), cwd=cwd,
-                          env=env, capture_output=True, text=True, timeout=timeout)
-    assert done.returncode == 0, done.stderr[-3000:]
-    return json.loads(done.stdout.splitlines()[-1])
+    line, in one process per core (a process per case would cost a torch import each; most of
+    a case is Hydra composing its config, twice): its exit status, stderr, stdout and whether
+    its job folder is left, in the order of ``cases``."""
+    workers = max(1, min(len(os.sched_getaffinity(0)), 4, len(cases) // 20))
+    procs = []
+    for n in range(workers):  # each reads its cases from a file, so that all start at once
+        given = Path(cwd) / f".cases-{n}.json"
+        given.write_text(json.dumps(cases[n::workers]))
+        with given.open() as stdin:
+            procs.append(subprocess.Popen([sys.executable, "-c", _RUNNER], stdin=stdin,
+                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                          cwd=cwd, env=env, text=True))
+    outputs = [proc.communicate(timeout=timeout) for proc in procs]
+    for proc, (_, err) in zip(procs, outputs, strict=True):
+        assert proc.returncode == 0, err[-3000:]
+    results: list[dict[str, Any]] = [{}] * len(cases)
+    for n, (out, _) in enumerate(outputs):
+        results[n::workers] = json.loads(out.splitlines()[-1])
+    return results
 
 
 def run_app(app: str, tmp_path: Path, *overrides: str,

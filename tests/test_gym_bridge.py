@@ -173,8 +173,8 @@ def with_tests_on_path() -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def refused(tmp_path_factory):
-    """Every case of ``REFUSALS`` run by the app's own ``main`` with its command line, all in
-    one process (a process per case would cost a torch import each)."""
+    """Every case of ``REFUSALS`` run by the app's own ``main`` with its command line
+    (``helpers.run_app_cases``: a few processes, not one per case)."""
     base = tmp_path_factory.mktemp("refusals")
     jobs = [{"app": "control", "dir": str(base / f"job{n}"),
              "overrides": ["env=gym", *overrides, "runs=1", "episodes=1", "tensorboard=false",

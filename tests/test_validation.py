@@ -76,7 +76,7 @@ def test_the_cases_cover_every_group_and_the_keys_that_were_missed():
 
 @pytest.fixture(scope="module")
 def app_results(tmp_path_factory):
-    """Every case run by the apps' own ``main`` with its command line, in one process."""
+    """Every case run by the apps' own ``main`` with its command line, in a process per core."""
     base = tmp_path_factory.mktemp("cases")
     jobs = []
     for n, (app, choice, key, value) in enumerate(CASES):

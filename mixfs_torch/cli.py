@@ -7,13 +7,16 @@ maze2d|mountain_car|gym``), the planners and the agents. ``--help`` lists what t
 the command line before Hydra composes anything: a group the app does not take, an option of
 another app (``env=line1d`` in ``navigate``) and a key that is in no schema (``alpah=0.05``, and
 ``+alpah=0.05``, which Hydra would add) each exit with status 2, one line each, naming the
-nearest real key or the options there are, with no job directory made. Keys under an open
+nearest real key or the options there are, with no job directory made, and so does a value
+its key's type does not take (``runs=abc``: ``type_refusals``). Keys under an open
 dictionary that passes through to user code (``env.kwargs``) and under an option without a schema
 (a user's own yaml) stay free.
 
 An option belongs to an app when the app's primary config lists its group and, for ``env``,
 when its schema is one the app takes (``schema.ENVS``); a preset that sets ``env`` belongs to
 the apps that take that env, a preset that does not to every app.
+
+``--check`` checks the job, or every job of a sweep, and runs none (``mixfs_torch.preflight``).
 
 Nothing here imports torch.
 """
@@ -243,7 +246,130 @@ def refusals(config_name: str, overrides: list[str], elsewhere: bool = False) ->
         near = nearest(key, among)
         lines.append(f"config key {key!r} (in {given!r}) is not a key of {where}"
                      + (f"; the nearest is {near!r}" if near else ""))
+    return lines + type_refusals(config_name, parsed)
+
+
+# --- the types of the values ------------------------------------------------------------------
+
+def type_refusals(config_name: str, parsed: list) -> list[str]:
+    """A line for each value of the parsed overrides that its key's type does not take
+    (``runs=abc``, ``episodes=1.5``, ``alpha=fast``; each value of a sweep), in the words of
+    the key's rule where it has one: the same line as any other refused value, where Hydra's
+    own composition would stop with its several lines of ``Error merging override``. Keys that
+    no schema of the app types (an open dictionary, a config of one's own) are left alone."""
+    try:
+        kind, app_groups = primary(config_name)
+    except ValueError:
+        return []
+    chosen: dict[str, list[str]] = {}
+    for o in parsed:
+        if o.key_or_group in app_groups and o.package is None and not o.is_sweep_override() \
+                and not o.is_delete() and o.value() is not None:
+            chosen.setdefault(o.key_or_group, []).append(str(o.value()))
+            for group, option in implied(o.key_or_group, str(o.value())).items():
+                chosen.setdefault(group, []).append(option)
+    lines = []
+    for o in parsed:
+        if o.is_hydra_override() or o.package is not None or o.is_delete() or o.is_add() \
+                or o.key_or_group in app_groups:
+            continue
+        owner = _owner(config_name, kind, o.key_or_group, chosen)
+        if owner is None:
+            continue
+        values = (list(o.sweep_iterator()) if o.is_discrete_sweep()
+                  else [] if o.is_sweep_override() else [o.value()])
+        for value in values:
+            if not _takes(*owner, value):
+                where = f" (in {o.input_line!r})" if o.is_sweep_override() else ""
+                lines.append(f"config key {o.key_or_group!r} = {value!r}{where} is not "
+                             f"allowed: {_type_words(*owner)}")
     return lines
+
+
+def _owner(config_name: str, kind: type, key: str,
+           chosen: dict[str, list[str]]) -> tuple[type, str] | None:
+    """The schema that types ``key``'s last part and that part's name, following the group
+    options chosen (else the first of the app's options that has the key); None where no
+    schema types it."""
+    head, _, rest = key.partition(".")
+    fields = {f.name: f for f in dataclasses.fields(kind)}
+    if head not in fields:
+        return None
+    if not rest:
+        return kind, head
+    hint = typing.get_type_hints(kind)[head]
+    if dataclasses.is_dataclass(hint):
+        return _owner(config_name, hint, rest, {})
+    if head not in primary(config_name)[1]:
+        return None
+    for option in chosen.get(head) or options(config_name, head):
+        sub = option_schema(head, option)
+        found = None if sub is None else _owner(config_name, sub, rest, {})
+        if found is not None:
+            return found
+    return None
+
+
+@functools.cache
+def _blank(kind: type) -> Any:
+    """A structured config of ``kind`` to try values on (its values are never read)."""
+    return OmegaConf.structured(kind)
+
+
+def _takes(kind: type, name: str, value: Any) -> bool:
+    """Whether OmegaConf takes ``value`` for field ``name`` of ``kind`` (its type, not its
+    rule): as Hydra sets an override's value."""
+    hint = typing.get_type_hints(kind)[name]
+    if _is_open(hint) or dataclasses.is_dataclass(hint):
+        return True
+    from omegaconf.errors import ValidationError
+
+    try:
+        OmegaConf.update(_blank(kind), name, value, merge=True)
+    except ValidationError:
+        return False
+    return True
+
+
+def _type_words(kind: type, name: str) -> str:
+    """What field ``name`` of ``kind`` takes: its rule's words (where they need no sibling's
+    value), else its type's."""
+    rule = kind.__dataclass_fields__[name].metadata.get("rule")
+    if rule is not None and not rule.needs:
+        return rule.words()
+    return _hint_words(typing.get_type_hints(kind)[name])
+
+
+#: what a value of each type is, one and several
+_TYPE_WORDS = {bool: ("true or false", "true or false values"), int: ("an integer", "integers"),
+               float: ("a number", "numbers"), str: ("a string", "strings")}
+
+
+def _hint_words(hint: Any) -> str:
+    args = [a for a in typing.get_args(hint) if a is not type(None)]
+    if typing.get_origin(hint) is typing.Union:
+        return f"null, or {_hint_words(args[0])}"
+    if typing.get_origin(hint) is list:
+        return f"a list of {_TYPE_WORDS[args[0]][1]}" if args and args[0] in _TYPE_WORDS \
+            else "a list"
+    return _TYPE_WORDS[hint][0] if hint in _TYPE_WORDS else f"a {getattr(hint, '__name__', hint)}"
+
+
+# --- the command line -------------------------------------------------------------------------
+
+#: the flag that checks the job, or every job of the sweep, and runs none (``preflight``)
+CHECK_FLAG = "--check"
+
+
+def hydra_arguments(argv: list[str]) -> Any:
+    """Hydra's reading of a command line (``overrides``, ``config_name``, ``config_dir``,
+    ``multirun``, ``shell_completion``, ...). Hydra has no public parser of its own command
+    line, so this is the one place that uses its internal one; ``tests/test_cli.py`` holds what
+    it reads, and fails where Hydra changes it."""
+    from hydra._internal.utils import get_args_parser
+
+    parsed, _ = get_args_parser().parse_known_args(argv)
+    return parsed
 
 
 def checked(config_name: str) -> Callable[[Callable[..., Any]], Callable[..., Any]]:
@@ -255,9 +381,8 @@ def checked(config_name: str) -> Callable[[Callable[..., Any]], Callable[..., An
         @functools.wraps(main)
         def run(*args: Any, **kwargs: Any) -> Any:
             if not args and not kwargs:
-                from hydra._internal.utils import get_args_parser
-
-                parsed, _ = get_args_parser().parse_known_args(sys.argv[1:])
+                _check_only(CHECK_FLAG in sys.argv[1:])
+                parsed = hydra_arguments(sys.argv[1:])
                 if not parsed.shell_completion:
                     lines = refusals(parsed.config_name or config_name, parsed.overrides,
                                      elsewhere=parsed.config_dir is not None)
@@ -269,3 +394,17 @@ def checked(config_name: str) -> Callable[[Callable[..., Any]], Callable[..., An
         return run
 
     return wrap
+
+
+def _check_only(asked: bool) -> None:
+    """``--check`` (``asked``): the command line as a sweep (of one job, without ``-m``) that
+    the sweep's check ends before any job starts (``preflight.SweepCheck``)."""
+    from mixfs_torch import preflight
+
+    preflight.CHECK_ONLY = asked
+    if not asked:
+        return
+    argv = [a for a in sys.argv[1:] if a != CHECK_FLAG]
+    if not {"-m", "--multirun"} & set(argv):
+        argv = ["-m", *argv]
+    sys.argv[1:] = argv

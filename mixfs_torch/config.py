@@ -92,7 +92,7 @@ def _added(node: DictConfig, schema: type, prefix: str, found: list[str]) -> Non
 
 
 def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
-          root: DictConfig) -> None:
+          root: DictConfig, here: bool = True) -> None:
     _added(node, schema, prefix, found)
     hints = typing.get_type_hints(schema)
     for f in dataclasses.fields(schema):
@@ -110,7 +110,7 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
             continue
         sub = hints[name] if dataclasses.is_dataclass(hints[name]) else _schema_of(value)
         if sub is not None and isinstance(value, DictConfig):
-            _walk(value, sub, f"{full}.", found, root)
+            _walk(value, sub, f"{full}.", found, root, here)
         mirrored = f.metadata.get("mirrors")
         if mirrored is not None and prefix and mirrored in root:
             source = _plain(root[mirrored])
@@ -127,13 +127,19 @@ def _walk(node: DictConfig, schema: type, prefix: str, found: list[str],
         except MissingMandatoryValue:
             continue  # the sibling is reported on its own
         plain = _plain(value)
-        if not rule.ok(plain, **siblings):
-            child = node._get_node(name)
-            source = None
-            if child is not None and child._is_interpolation():
-                match = _INTERPOLATION.match(str(child._value()))
-                source = match.group(1) if match else str(child._value())
-            found.append(refusal(full, plain, rule.words(plain, **siblings), source))
+        if not rule.ok(plain, here, **siblings):
+            found.append(refusal(full, plain, rule.words(plain, **siblings),
+                                 _interpolated_from(node, name)))
+
+
+def _interpolated_from(node: DictConfig, name: str) -> str | None:
+    """The key that ``node[name]`` copies (``th1`` for ``${th1}``), the interpolation's text
+    for any other, or None where it is a value of its own."""
+    if not OmegaConf.is_interpolation(node, name):
+        return None
+    text = str(OmegaConf.to_container(node, resolve=False)[name])
+    match = _INTERPOLATION.match(text)
+    return match.group(1) if match else text
 
 
 def _first_cause(err: BaseException) -> BaseException:
@@ -146,18 +152,20 @@ def _first_cause(err: BaseException) -> BaseException:
     return err
 
 
-def validate(cfg: DictConfig, schema: type | None = None) -> None:
+def validate(cfg: DictConfig, schema: type | None = None, here: bool = True) -> None:
     """Check every key of ``cfg`` against its schema's rule; ``ConfigError`` lists each bad one.
 
     ``schema`` defaults to the config's own structured type; a group node whose type is known
-    (composed from its ``*_schema``) is checked against its group's schema.
+    (composed from its ``*_schema``) is checked against its group's schema. ``here=False``
+    checks a job that will run on another machine: a rule that reads this one (a GPU's
+    presence) is held to its part that holds anywhere (``Rule.anywhere``).
     """
     schema = schema or _schema_of(cfg)
     if schema is None:
         raise TypeError("validate() needs a structured config (composed with its schema) or "
                         "the schema to check it against")
     found: list[str] = []
-    _walk(cfg, schema, "", found, cfg)
+    _walk(cfg, schema, "", found, cfg, here)
     _env_of_the_app(cfg, schema, found)
     if found:
         raise ConfigError("\n".join(found))

@@ -73,19 +73,24 @@ class Writer:
 
     ``runs(tag, values, step)`` logs the mean over runs as ``tag`` and each run as
     ``tag/run_XX``, against one x-axis. ``log_dir=None`` gives a writer that records nothing.
+    Every event goes through one ``torch.utils.tensorboard.FileWriter`` (``SummaryWriter``'s own
+    writer of event files), as summaries made by ``torch.utils.tensorboard.summary`` and
+    TensorBoard's protos: the events ``SummaryWriter`` would write, and several scalars in one.
     """
 
     def __init__(self, log_dir: str | os.PathLike | None, per_run: bool = True) -> None:
         self.per_run = per_run
         self._tb = None
         if log_dir is not None:
-            from torch.utils.tensorboard import SummaryWriter
+            from torch.utils.tensorboard import FileWriter
 
-            self._tb = SummaryWriter(log_dir=str(log_dir))
+            self._tb = FileWriter(str(log_dir))
 
-    def scalar(self, tag: str, value: float, step: int) -> None:
+    def scalar(self, tag: str, value: float, step: int | None) -> None:
         if self._tb is not None:
-            self._tb.add_scalar(tag, float(value), step)
+            from torch.utils.tensorboard.summary import scalar
+
+            self._tb.add_summary(scalar(tag, float(value)), step)
 
     def scalars(self, values: Mapping[str, float], step: int) -> None:
         """Several scalars at one step as a single event: TensorBoard shows each under its tag
@@ -97,21 +102,23 @@ class Writer:
 
         summary = Summary(value=[Summary.Value(tag=tag, simple_value=float(v))
                                  for tag, v in values.items()])
-        self._tb._get_file_writer().add_summary(summary, step)
+        self._tb.add_summary(summary, step)
 
     def runs(self, tag: str, values: torch.Tensor, step: int) -> None:
         """``values [R]``: their mean as ``tag`` and, with ``per_run``, each as ``tag/run_XX``."""
         if self._tb is None:
             return
         v = values.detach().double().cpu()
-        self._tb.add_scalar(tag, float(v.mean()), step)
+        self.scalar(tag, float(v.mean()), step)
         if self.per_run:
             for r, x in enumerate(v.tolist()):
-                self._tb.add_scalar(f"{tag}/run_{r:02d}", x, step)
+                self.scalar(f"{tag}/run_{r:02d}", x, step)
 
     def text(self, tag: str, text: str) -> None:
         if self._tb is not None:
-            self._tb.add_text(tag, text)
+            from torch.utils.tensorboard.summary import text as text_summary
+
+            self._tb.add_summary(text_summary(tag, text), None)
 
     def image(self, tag: str, image: Any, step: int) -> None:
         """A picture ``image [H, W, 3]`` (RGB, ``np.uint8``) as ``tag`` at ``step``, in
@@ -129,8 +136,7 @@ class Writer:
         height, width, channels = pixels.shape
         picture = Summary.Image(height=height, width=width, colorspace=channels,
                                 encoded_image_string=buffer.getvalue())
-        self._tb._get_file_writer().add_summary(
-            Summary(value=[Summary.Value(tag=tag, image=picture)]), step)
+        self._tb.add_summary(Summary(value=[Summary.Value(tag=tag, image=picture)]), step)
 
     def hparams(self, hparams: Mapping[str, Any], metrics: Mapping[str, float]) -> None:
         """HParams into this job's own run (so a sweep compares in the HParams tab), each metric
@@ -146,13 +152,12 @@ class Writer:
         if self._tb is None:
             return
         clean = {k: _hparam_value(v) for k, v in hparams.items()}
-        writer = self._tb._get_file_writer()
         for summary in _hparams_summaries(clean, list(metrics)):
-            writer.add_summary(summary)
+            self._tb.add_summary(summary)
         for k, v in metrics.items():
-            self._tb.add_scalar(k, v)
+            self.scalar(k, v, None)
         rows = "\n".join(f"|{k}|{v}|" for k, v in clean.items())
-        self._tb.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")
+        self.text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")
 
     def close(self) -> None:
         if self._tb is not None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import importlib
 import math
 import numbers
+import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
@@ -47,7 +48,10 @@ class Rule:
     passed as keywords and may appear in ``allowed`` as ``{bound}``. ``outside`` holds values the
     rule refuses, in the config's own spelling (as on the command line), at the defaults of its
     siblings: the tests give each key each of them. ``explain(value, **siblings)``, where given,
-    says which part of a refused value is wrong (``walls[1] = 0.5``).
+    says which part of a refused value is wrong (``walls[1] = 0.5``). ``anywhere``, where given,
+    is the part of ``test`` that holds on any machine, for a rule whose test also reads this one
+    (a device: whether a GPU is visible): a sweep whose jobs run on other machines is checked
+    by it before they start (``mixfs_torch.preflight``), and by ``test`` where each job runs.
     """
 
     allowed: str
@@ -55,10 +59,13 @@ class Rule:
     outside: tuple[str, ...] = ()
     needs: tuple[str, ...] = ()
     explain: Callable[..., str | None] | None = None
+    anywhere: Callable[..., bool] | None = None
 
-    def ok(self, value: Any, **siblings: Any) -> bool:
+    def ok(self, value: Any, here: bool = True, **siblings: Any) -> bool:
+        """Whether ``value`` passes; ``here=False``: on any machine (``anywhere``)."""
+        test = self.test if here or self.anywhere is None else self.anywhere
         try:
-            return bool(self.test(value, **siblings))
+            return bool(test(value, **siblings))
         except (TypeError, ValueError, KeyError, IndexError, ImportError, AttributeError,
                 RuntimeError):
             return False
@@ -169,7 +176,11 @@ def device() -> Rule:
             return torch.cuda.is_available() and (dev.index or 0) < torch.cuda.device_count()
         return dev.type == "cpu"
 
-    return Rule("cpu, or cuda / cuda:N where a GPU is visible", test, ("tpu", "cuda:99"))
+    def anywhere(v: Any) -> bool:
+        return isinstance(v, str) and re.fullmatch(r"cpu|cuda(:\d+)?", v) is not None
+
+    return Rule("cpu, or cuda / cuda:N where a GPU is visible", test, ("tpu", "cuda:99"),
+                anywhere=anywhere)
 
 
 def _is_point(p: Any, dim: int | None = None) -> bool:

@@ -9,8 +9,6 @@ each value the rule gives as refused (``Rule.outside``), under every option of e
 from __future__ import annotations
 
 import dataclasses
-import json
-import subprocess
 import sys
 import typing
 
@@ -147,36 +145,6 @@ def test_a_value_only_the_task_can_judge_is_refused_by_its_key(tmp_path):
     with pytest.raises(ConfigError, match="'sources.states' = .* the task's 2 coordinates"):
         train(cfg, tmp_path / "job")
     assert not (tmp_path / "job").exists()
-
-
-def test_a_sweep_fails_only_the_bad_job_without_a_traceback(tmp_path, capsys):
-    sweep = tmp_path / "sweep"
-    done = subprocess.run([sys.executable, "-m", "mixfs_torch.navigate", "-m",
-                           "hydra/launcher=basic", "th2=7,0.3", "runs=1", "episodes=1",
-                           f"hydra.sweep.dir={sweep}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
-    assert done.returncode != 0
-    assert "config key 'th2' = 7.0 is not allowed" in done.stderr
-    assert "Traceback" not in done.stderr
-    jobs = sorted(p.parent.parent.name for p in sweep.rglob("metrics.json"))
-    assert jobs == ["episodes=1,runs=1,th2=0.3"]
-    assert not (sweep / "episodes=1,runs=1,th2=7").exists()
-    # the refused job leaves one line in the sweep's folder, and the analysis reads it
-    (line,) = (sweep / "failed.jsonl").read_text().splitlines()
-    record = json.loads(line)
-    assert (record["job"], record["overrides"], record["status"]) == (
-        0, ["th2=7", "runs=1", "episodes=1"], "failed")
-    assert record["reason"].startswith("config key 'th2' = 7.0 is not allowed: a number in [0, 1]")
-    from mixfs_torch.analysis import sweep as table
-
-    table.main([str(sweep)])
-    out = capsys.readouterr().out.splitlines()
-    assert out[0].startswith("| th2 | agent ")  # the swept key stays a column
-    assert [line.split("|")[1].strip() for line in out[2:] if line.startswith("|")] == ["0.3"]
-    assert out[-2:] == ["Not in the table (1 of 2 jobs: 1 failed):",
-                        f"- {sweep}/episodes=1,runs=1,th2=7/seed=0: failed: config key 'th2' = "
-                        "7.0 is not allowed: a number in [0, 1]; config key 'planner.th2' = 7.0 "
-                        "(set by 'th2') is not allowed: a number in [0, 1]"]
 
 
 # --- the rules -----------------------------------------------------------------------------------

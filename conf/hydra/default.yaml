@@ -21,6 +21,10 @@ job_logging:
     console:
       stream: ext://sys.stderr   # logs on stderr; stdout carries the job's summary
 callbacks:
+  # every job of a sweep composed and checked before the first starts: one refused job refuses
+  # the whole sweep (exit 2, a line per refused job, no folder made); --check stops after it
+  sweep_check:
+    _target_: mixfs_torch.preflight.SweepCheck
   # SIGINT / SIGTERM stop a whole sweep: the running jobs checkpoint, none starts after, and the
   # launching process prints the command that continues it (resume=auto)
   sweep_stop:

@@ -322,21 +322,19 @@ def planned(record: Path) -> tuple[list[list[str]], Any]:
     Hydra's basic sweeper makes them: the preset's sweeper parameters, then the sweep's own
     overrides, each sweep expanded, in their product's order (the jobs' numbers); and the
     record's config. ``resume=`` is left out."""
-    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
     from omegaconf import OmegaConf
+
+    from mixfs_torch.preflight import BASIC_SWEEPER, points, sweep_overrides
 
     cfg = OmegaConf.load(record)
     sweeper = OmegaConf.select(cfg, "hydra.sweeper._target_") or ""
-    if not sweeper.endswith("BasicSweeper"):
+    if not sweeper.endswith(BASIC_SWEEPER):
         log.warning("%s: the sweeper is %s, not Hydra's basic sweeper: its jobs are the folders "
                     "found, and jobs it did not start are not known", record, sweeper)
         return [], cfg
-    params = OmegaConf.select(cfg, "hydra.sweeper.params") or {}
-    given = [f"{k}={v}" for k, v in params.items()]
-    given += list(OmegaConf.select(cfg, "hydra.overrides.task") or [])
-    parsed = _Overrides.parse(given, record)
+    parsed = _Overrides.parse(sweep_overrides(cfg), record)
     try:
-        (batch,) = BasicSweeper.split_arguments(parsed, None)
+        batch = points(parsed)
     except Exception as e:  # noqa: BLE001  (a sweep the basic sweeper cannot expand)
         raise SweepError(f"{record}: its sweep cannot be expanded: {e}") from None
     return [_without_resume(job) for job in batch], cfg
@@ -345,14 +343,15 @@ def planned(record: Path) -> tuple[list[list[str]], Any]:
 def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
     """The folder, below the sweep's, that Hydra gives the job of ``overrides``: the record's
     ``hydra.sweep.subdir`` with the job's override_dirname, number and top-level values."""
-    from hydra._internal.config_loader_impl import get_overrides_dirname
     from omegaconf import OmegaConf
+
+    from mixfs_torch.preflight import override_dirname
 
     try:
         job_cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
         dirname = job_cfg.hydra.job.config.override_dirname
         parsed = _Overrides.parse(overrides, "the sweep's record")
-        job_cfg.hydra.job.override_dirname = get_overrides_dirname(
+        job_cfg.hydra.job.override_dirname = override_dirname(
             parsed, list(dirname.exclude_keys), dirname.item_sep, dirname.kv_sep)
         job_cfg.hydra.job.num = number
         for o in parsed:

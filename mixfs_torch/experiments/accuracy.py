@@ -42,6 +42,16 @@ def rms_error(model: DynamicsModel, x: torch.Tensor, phi: torch.Tensor,
     return (pred - target).square().mean(dim=(-2, -1)).sqrt()
 
 
+def preflight(cfg: DictConfig, here: bool = True, made: dict | None = None) -> None:
+    """What a job of ``cfg`` refuses before its first sample, refused now (``ConfigError``)
+    without running it: every value's rule (``validate``; ``here=False``: a job that runs on
+    another machine, whose GPU is its own to check) and the 1-D system's own checks. ``made``
+    is for the next job of a sweep (nothing here is worth keeping)."""
+    validate(cfg, OmegaConf.get_type(cfg), here=here)
+    with keys("env.system."):
+        instantiate(cfg.env.system)
+
+
 def train(cfg: DictConfig, output_dir: str | Path | None = None,
           job: Job | None = None) -> dict[str, Any]:
     """Train ``cfg.runs`` models at once and return the metrics (also written to

@@ -61,6 +61,7 @@ from mixfs_torch.models.matrix_error import (
     true_columns,
 )
 from mixfs_torch.models.matrix_error import matrix_errors as errors_on_task
+from mixfs_torch.preflight import json_key as preflight_key
 from mixfs_torch.provenance import KEY as PROVENANCE
 from mixfs_torch.provenance import Provenance
 from mixfs_torch.provenance import table as provenance_table
@@ -94,21 +95,9 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
     (``keys``), before any step.
     """
     runs = cfg.runs
-    task_cfg = OmegaConf.to_container(cfg.env, resolve=True)
-    grid = task_cfg.pop("features")
-    with keys("env."):
-        # a task draws its own randomness from the runs' TASK_STREAM (envs.base)
-        task = instantiate(task_cfg, runs=runs, seed=cfg.seed, first_run=cfg.first_run,
-                           dtype=dtype, device=device, _convert_="all")
-    with keys("env.features."):
-        features = NGnet.grid(runs, grid["n_per_axis"], low=task.low.tolist(),
-                              high=task.high.tolist(), std_scale=grid["std_scale"],
-                              noise=grid["noise"], max_units=grid["max_units"], dtype=dtype,
-                              device=device, generators=run_generators(cfg.seed, runs,
-                                                                       cfg.first_run,
-                                                                       stream=BASIS_STREAM))
+    task, features = task_and_features(cfg, runs, device, dtype)
     n_actions, n_units = task.n_actions, features.n_units
-    plans = bool(cfg.planner.get("_target_") and cfg.planner.n_plan > 0)
+    plans = _plans(cfg)
     fits_in_memory(cfg, n_units, n_actions, cfg.model if plans else None, dtype, device)
     with keys():
         q = LinearQ(runs, n_actions, n_units, cfg.alpha, cfg.gamma, cfg.tau, dtype, device)
@@ -122,24 +111,91 @@ def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
             planner = instantiate(cfg.planner, runs=runs, n_units=n_units, dtype=dtype,
                                   device=device)
         if cfg.reward_sources:
-            src = cfg.sources
-            with keys("sources."):
-                rewards = torch.tensor(list(src.rewards), dtype=dtype, device=device)
-                index = reward.set_reward_sources(
-                    torch.tensor(OmegaConf.to_container(src.states), dtype=dtype,
-                                 device=device), rewards)  # [R, N]
-            if src.seed_queue:
-                priority = (rewards.abs() if src.priority is None
-                            else torch.full_like(rewards, float(src.priority)))
-                planner.put(index, priority.expand_as(index).clone())
+            index, priority = reward_sources(cfg, reward)
+            if priority is not None:
+                planner.put(index, priority)
     return Setup(task, features, DynaAgent(q, model, reward, planner))
 
 
+def _plans(cfg: DictConfig) -> bool:
+    """Whether the job's agent plans (a planner with ``n_plan > 0``), and so learns a model;
+    else it is Q(0)."""
+    return bool(cfg.planner.get("_target_") and cfg.planner.n_plan > 0)
+
+
+def task_and_features(cfg: DictConfig, runs: int, device: torch.device,
+                      dtype: torch.dtype) -> tuple[Any, NGnet]:
+    """The task of ``cfg.env`` and the NGnet grid over its box, for ``runs`` runs; a value
+    either refuses is refused as its config key (``env.*``, ``env.features.*``)."""
+    task_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+    grid = task_cfg.pop("features")
+    with keys("env."):
+        # a task draws its own randomness from the runs' TASK_STREAM (envs.base)
+        task = instantiate(task_cfg, runs=runs, seed=cfg.seed, first_run=cfg.first_run,
+                           dtype=dtype, device=device, _convert_="all")
+    with keys("env.features."):
+        features = NGnet.grid(runs, grid["n_per_axis"], low=task.low.tolist(),
+                              high=task.high.tolist(), std_scale=grid["std_scale"],
+                              noise=grid["noise"], max_units=grid["max_units"], dtype=dtype,
+                              device=device, generators=run_generators(cfg.seed, runs,
+                                                                       cfg.first_run,
+                                                                       stream=BASIS_STREAM))
+    return task, features
+
+
+def reward_sources(cfg: DictConfig, reward: RewardModel) -> tuple[torch.Tensor, Any]:
+    """``reward`` set from ``cfg.sources`` (refused as ``sources.*`` where the task cannot
+    take them); returns each source's largest feature ``[R, N]`` and, where the planner's queue
+    is seeded there, their priorities (else None)."""
+    src, b = cfg.sources, reward.b
+    with keys("sources."):
+        rewards = torch.tensor(list(src.rewards), dtype=b.dtype, device=b.device)
+        index = reward.set_reward_sources(
+            torch.tensor(OmegaConf.to_container(src.states), dtype=b.dtype, device=b.device),
+            rewards)  # [R, N]
+    if not src.seed_queue:
+        return index, None
+    priority = (rewards.abs() if src.priority is None
+                else torch.full_like(rewards, float(src.priority)))
+    return index, priority.expand_as(index).clone()
+
+
+def preflight(cfg: DictConfig, here: bool = True, made: dict | None = None) -> None:
+    """What a job of ``cfg`` refuses before its first step, refused now (``ConfigError``)
+    without running it: every value's rule (``validate``); the task's and the features' own
+    checks and the units limit (both made for one run, on the CPU); the memory estimate of all
+    its runs; and the reward sources against the task. ``here``: the job runs on this machine;
+    where it does not, what depends on the machine (a GPU, the memory free) is left to its own
+    start there. ``made`` keeps the task and features of each distinct task config, for the
+    next job of a sweep. A builder of one's own (``train(cfg, builder=...)``), and what the
+    constructor of a model or planner of one's own refuses beyond the schema's rules, are
+    checked as the job starts."""
+    validate(cfg, OmegaConf.get_type(cfg), here=here)
+    dtype, cpu = getattr(torch, cfg.dtype), torch.device("cpu")
+    made = {} if made is None else made
+    key = preflight_key(cfg.env, cfg.seed, cfg.first_run, cfg.dtype)
+    if key not in made:
+        try:
+            made[key] = task_and_features(cfg, 1, cpu, dtype)
+        except ConfigError as err:
+            made[key] = err
+    if isinstance(made[key], ConfigError):
+        raise made[key]
+    task, features = made[key]
+    plans = _plans(cfg)
+    if here:
+        fits_in_memory(cfg, features.n_units, task.n_actions, cfg.model if plans else None,
+                       dtype, torch.device(cfg.device), say=False)
+    if plans and cfg.reward_sources:
+        with keys():
+            reward_sources(cfg, RewardModel(features, task.n_actions, cfg.alpha))
+
+
 def fits_in_memory(cfg: DictConfig, n_units: int, n_actions: int, model: Any,
-                   dtype: torch.dtype, device: torch.device) -> None:
+                   dtype: torch.dtype, device: torch.device, say: bool = True) -> None:
     """Refuse ``runs`` (``ConfigError``, before anything of the learner is made) where the
     model's ``R x A x K x K`` matrices would not fit in the memory available now
-    (``mixfs_torch.memory``); log the estimate where they do."""
+    (``mixfs_torch.memory``); log the estimate where they do (``say``)."""
     need = memory.footprint(model, n_units, n_actions, torch.finfo(dtype).bits // 8)
     room = memory.available(device)
     if room is None or not need.per_run:
@@ -147,9 +203,10 @@ def fits_in_memory(cfg: DictConfig, n_units: int, n_actions: int, model: Any,
     words = memory.refusal_words(need, cfg.runs, room)
     if words is not None:
         raise ConfigError(refusal("runs", cfg.runs, words))
-    log.info("memory: the model's matrices take about %s (%s per run: %s); %s available",
-             memory.size_text(need.total(cfg.runs)), memory.size_text(need.per_run),
-             need.words(), memory.size_text(room))
+    if say:
+        log.info("memory: the model's matrices take about %s (%s per run: %s); %s available",
+                 memory.size_text(need.total(cfg.runs)), memory.size_text(need.per_run),
+                 need.words(), memory.size_text(room))
 
 
 @has_twin

@@ -121,6 +121,7 @@ class Check:
     check: Callable[[DictConfig, bool, dict], None]
     here: bool = True
     _made: dict = field(default_factory=dict)  # what the app's check makes once per task
+    _hydra: DictConfig | None = None  # the config ``HydraConfig`` holds now
 
     def refusals(self, jobs: Sequence[Sequence[str]]) -> list[Refused]:
         """The jobs (each a list of overrides) that would be refused, in order."""
@@ -152,7 +153,7 @@ class Check:
                     found.append(Refused(number, [o for o in job if not o.startswith("hydra")],
                                          lines))
         finally:
-            HydraConfig.instance().cfg = saved
+            HydraConfig.instance().cfg, self._hydra = saved, None
         return found
 
     def _config(self, job: Sequence[str], parsed: list, groups: set[str],
@@ -176,7 +177,9 @@ class Check:
                 OmegaConf.update(cfg, o.key_or_group, o.value(), merge=True)
         except Exception:  # noqa: BLE001  (a key that is not there: compose it as Hydra does)
             sweep_config, cfg = self._compose(list(job))
-        HydraConfig.instance().set_config(sweep_config)
+        if sweep_config is not self._hydra:  # (it copies Hydra's part: once per composition)
+            HydraConfig.instance().set_config(sweep_config)
+            self._hydra = sweep_config
         return cfg
 
     def _compose(self, overrides: list[str]) -> tuple[DictConfig, DictConfig]:

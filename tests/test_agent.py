@@ -548,6 +548,41 @@ def test_a_step_with_nothing_queued_never_computes_a_transition_matrix(kernel_pa
     assert agent.planner.queue[1].sum() == 0 and int(agent.model.recomputed.sum()) > 0
 
 
+def test_n_plan_0_pops_nothing_and_asks_for_no_matrix(kernel_path):
+    planner = make_planner(n_plan=0, queue=[QUEUE_HAND], path=kernel_path)
+    theta = t([THETA_HAND])
+
+    def transition_matrix(transposed=False, lazy=False):
+        raise AssertionError("n_plan = 0 asked for the transition matrix")
+
+    planner.plan(theta, transition_matrix, t([B_HAND]), torch.tensor([True]))
+    assert theta.tolist() == [THETA_HAND] and planner.queue.tolist() == [QUEUE_HAND]
+    assert planner.updates.tolist() == [0]
+
+
+def test_the_fused_learn_with_n_plan_0_refreshes_no_matrix():
+    """The fused call by itself (``learn`` does not plan with ``n_plan = 0``, ``plans``): the
+    learn's parts without the pops; the step's features are queued, and no matrix is
+    refreshed."""
+    if helpers.compiled_kernels() is None:
+        pytest.skip("no C compiler builds the kernels here")
+    agent, features = small_agent(path="compiled")
+    agent.planner.n_plan = 0
+    tr = transition(features, [[-0.9, 0.1], [0.1, 0.9]], [1, 0], [0.5, 1.0],
+                    [[-0.6, 0.1], [0.2, 0.7]], [False, False], [True, True])
+    by_hand = copy.deepcopy(agent)
+    agent._learn_fused(tr)
+    delta = by_hand.q.update(tr.phi, tr.action, tr.reward, tr.phi_next, tr.active)
+    by_hand.model.update(tr)
+    by_hand.reward.update(tr)
+    by_hand.planner.put_features(tr.phi, delta, tr.active)  # and no plan
+    for name, value in by_hand.state_dict().items():
+        if not name.startswith("_job"):
+            torch.testing.assert_close(agent.state_dict()[name], value, rtol=0, atol=0, msg=name)
+    assert agent.planner.queue.any()  # something to pop, but no pops
+    assert agent.model._stale.all() and not agent.model.recomputed.any()
+
+
 def test_a_planner_without_models_is_refused():
     q = LinearQ(1, 2, 4, ALPHA, GAMMA, TAU)
     with pytest.raises(ValueError, match="model"):

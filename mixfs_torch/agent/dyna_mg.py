@@ -111,7 +111,8 @@ class DynaMG(nn.Module):
           ``F_i[r, j] > th2``, and only where the run is live.
         """
         if self.kernels is not None and self.order is PlanOrder.sequential:
-            if self.kernels.any_queued(self.queue, active):
+            # as the torch loop below: no pop, no matrix, where n_plan is 0
+            if self.n_plan > 0 and self.kernels.any_queued(self.queue, active):
                 F_t = transition_matrix(transposed=True)
                 # F's rows where the model has them at hand, else the kernel reads F^T's columns
                 self.kernels.plan(theta, transition_matrix(lazy=True), F_t, b, self.queue,

@@ -1051,11 +1051,12 @@ EXPORT i64 NAME(record)(i64 R, i64 E, i64 K, const REAL *reward, const u8 *termi
 /* DynaAgent.learn with Q, a model, the reward model and Dyna-MG's sequential planner all
  * compiled, in one call: Q's TD update (delta [R] out), the reward model's update and the
  * queue's puts for every run; then, run by run, the model's update (kind 0: Simple's F, kind 1:
- * MixFS's dF, W, d and MixFS3's Am), its errors added to the agent's sums and, where some
- * active run has a feature queued, the refresh of the run's stale matrices and its pops. Each
- * part is the function above of its name (called for one run; see those for the arrays),
- * except MixFS's refresh: its stale pairs are marked partial and the pops compute the rows
- * they read (lazy_entries), which leaves every backup as the whole refresh would. The runs are
+ * MixFS's dF, W, d and MixFS3's Am), its errors added to the agent's sums and, where n_plan > 0
+ * and some active run has a feature queued, the refresh of the run's stale matrices and its
+ * pops (n_plan = 0 touches no matrix, as DynaMG.plan does not). Each part is the function
+ * above of its name (called for one run; see those for the arrays), except MixFS's refresh:
+ * its stale pairs are marked partial and the pops compute the rows they read (lazy_entries),
+ * which leaves every backup as the whole refresh would. The runs are
  * independent and the parts of one run touch one another's arrays only in the order of
  * DynaAgent.learn (the reward model's b before the pops, the model's before its refresh), so
  * this is its order for every run. */
@@ -1075,7 +1076,7 @@ EXPORT void NAME(dyna_learn)(
                    delta);
     NAME(reward_update)(R, A, K, b, phi, action, reward, active, r_alpha);
     NAME(put_features)(R, K, queue, phi, delta, active, th1);
-    const i64 plan = NAME(any_queued)(R, K, queue, active);
+    const i64 plan = n_plan > 0 && NAME(any_queued)(R, K, queue, active);
     const i64 M = D * D + D + 1;
     PARALLEL_RUNS(threads)
     for (i64 r = 0; r < R; r++) {

@@ -219,7 +219,7 @@ FINGERPRINTS: dict[str, dict[str, str]] = {
         "__init__": "bfd530d90206",
         "put": "aa6247cb686a",
         "put_features": "ec7de201b9ef",
-        "plan": "1394cd84d38c",
+        "plan": "2b723a25fbca",
         "_offsets": "56e85fa27451",
         "_sweep_sequential": "71c8263a1301",
     },

@@ -12,7 +12,12 @@ import copy
 import ctypes
 import logging
 import math
+import os
 import pickle
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 import torch
@@ -255,6 +260,57 @@ def test_without_a_compiler_the_job_says_so_and_runs_the_torch_path(tmp_path, mo
     fallback = train(job_cfg("dyna_mixfs"))
     assert fallback["lengths"] == train(job_cfg("dyna_mixfs", kernels="torch"))["lengths"]
     assert not list((tmp_path / "cache").glob("*.so"))
+
+
+#: a compiler for the test below: it writes the library it is given into the output named
+#: after -o slowly, a few kilobytes at a time, so that a half-written file lasts long enough to
+#: be seen
+SLOW_COMPILER = """
+import os, sys, time
+out, data = sys.argv[sys.argv.index("-o") + 1], open(os.environ["LIBRARY"], "rb").read()
+with open(out, "wb") as f:
+    for at in range(0, len(data), 8192):
+        f.write(data[at:at + 8192])
+        f.flush()
+        time.sleep(0.02)
+"""
+#: a job's start: the kernels loaded (built where the cache has none) and one of them run
+BUILDER = """
+import torch
+from mixfs_torch import kernels
+k = kernels.load(torch.float64)
+x = torch.rand(2, 3, 2, dtype=torch.float64)
+assert torch.allclose(k.features(torch.rand(2, 7, 5, dtype=torch.float64), x).sum(-1),
+                      torch.ones(2, 3, dtype=torch.float64))
+print(kernels.build())
+"""
+
+
+def test_parallel_builds_never_leave_a_half_written_library_in_the_cache(tmp_path):
+    """Three jobs start at once on a new cache, each building the library with a compiler that
+    takes a second to write it: whenever the cache has the library's name, it holds the whole
+    library; each job loads and runs it, and the cache keeps the library and nothing else."""
+    library = kernels.build()
+    compiler = tmp_path / "slow-cc"
+    compiler.write_text(f"#!{sys.executable}\n{SLOW_COMPILER}")
+    compiler.chmod(0o755)
+    cache = tmp_path / "cache"
+    env = {**os.environ, "CC": str(compiler), "MIXFS_TORCH_CACHE": str(cache),
+           "LIBRARY": str(library)}
+    jobs = [subprocess.Popen([sys.executable, "-c", BUILDER], env=env, text=True,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(3)]
+    whole, seen = library.read_bytes(), 0
+    while any(job.poll() is None for job in jobs):
+        for path in cache.glob("mixfs_kernels-*.so"):
+            assert path.read_bytes() == whole, f"{path.name} was seen half-written"
+            seen += 1
+        time.sleep(0.005)
+    outputs = [job.communicate() for job in jobs]
+    for job, (_, err) in zip(jobs, outputs, strict=True):
+        assert job.returncode == 0, err[-2000:]
+    assert seen  # the library was there while the jobs ran (it is before they load it)
+    built = {out.strip() for out, _ in outputs}
+    assert len(built) == 1 and [p.name for p in cache.iterdir()] == [Path(built.pop()).name]
 
 
 def test_attach_refuses_another_dtype_and_skips_a_changed_model():

@@ -100,17 +100,24 @@ def build() -> Path | None:
             errors.append(f"no C compiler {compiler!r} (set $CC to one)")
             break
         target.parent.mkdir(parents=True, exist_ok=True)
-        # built beside the target and renamed into place: jobs of a sweep that start together
-        # each build their own, and none loads a half-written file
-        fd, tmp = tempfile.mkstemp(suffix=".so", dir=target.parent)
+        # built beside the target under a name of its own and renamed into place (one atomic
+        # step): jobs of a sweep that start together each build their own, and none loads a
+        # half-written file; the partial file goes whatever happens to the build
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.stem}-", suffix=".part", dir=target.parent)
         os.close(fd)
         cmd = [compiler, *flags, "-o", tmp, str(here / "kernels.c"), "-lm"]
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode == 0:
-            os.replace(tmp, target)
+        built = False
+        try:
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode == 0:
+                os.replace(tmp, target)
+                built = True
+        finally:
+            if not built:  # (a compiler that failed may have removed it already)
+                Path(tmp).unlink(missing_ok=True)
+        if built:
             log.debug("built %s: %s", target, " ".join(cmd))
             return target
-        os.unlink(tmp)
         errors.append(f"{' '.join(cmd)}: {done.stderr.strip().splitlines()[-1:]}")
     _say_once("the compiled kernels could not be built (%s): the job runs the torch path "
               "(kernels=torch), which gives the same results to within rounding, more slowly",

@@ -19,6 +19,12 @@ the same moments, so the difference is the twin's to within far less than betwee
 processes. Printed: each side's step loop (median of the repeats), what the twin saves, and
 that as a share of the whole job's wall time (``jobs``' median, where it ran; else the step loop
 with the twin, a lower bound of the job's).
+
+``checks``: what the kernels' argument checks cost (``mixfs_torch.kernels.arguments``), the
+same way as ``steps``: the job's step loop with the kernels as they are, and with kernels
+whose wrappers pass their arrays' addresses unchecked (``Unchecked``), stepped in turn.
+
+    python tools/bench_twins.py checks --repeats 5
 """
 
 from __future__ import annotations
@@ -138,14 +144,44 @@ def bench_jobs(names: list[str], repeats: int, extra: list[str], warmup: int) ->
             for job, off in order if not off}
 
 
-def interleaved(overrides: list[str], off: list[str]) -> tuple[float, float, bool]:
-    """One job's step loop twice, with the twin and with ``off`` switched off, stepped in turn
-    (the guard's sentinel every ``guard_every`` steps, as in a job): each side's seconds, and
-    whether the two ended with the same records."""
+class Unchecked:
+    """A function's argument check that checks nothing: its sizes are its first call's
+    (checked), and every call gives its arrays' addresses alone, a view made contiguous, as the
+    wrappers did before they checked their arguments. Right only where a function's sizes stay
+    those of its first call, as in one job's step loop."""
+
+    def __init__(self, checks) -> None:
+        self.checks, self.sizes = checks, None
+
+    def check(self, tensors, flags=()):
+        if self.sizes is None:
+            self.sizes = self.checks.check(tensors, flags)[0]
+        arrays = [None if t is None else t.contiguous() for t in tensors]
+        return self.sizes, [None if t is None else t.data_ptr() for t in arrays], arrays
+
+
+def unchecked(checked):
+    """A copy of the ``Kernels`` ``checked`` on the same library, its checks ``Unchecked``."""
+    from mixfs_torch import kernels
+
+    bare = object.__new__(kernels.Kernels)
+    fresh = kernels.arguments.checks(checked._params, checked.dtype)
+    bare.__dict__.update(checked.__dict__,
+                         _checks={name: Unchecked(c) for name, c in fresh.items()})
+    return bare
+
+
+def interleaved(overrides: list[str], off: list[str],
+                checks: bool = False) -> tuple[float, float, bool]:
+    """One job's step loop twice, with the twin and with ``off`` switched off (``checks``:
+    with the kernels' argument checks and without), stepped in turn (the guard's sentinel every
+    ``guard_every`` steps, as in a job): each side's seconds, and whether the two ended with
+    the same records."""
     import torch
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
+    from mixfs_torch import kernels
     from mixfs_torch.experiments.control import rollout_from_config
 
     torch.set_num_threads(1)
@@ -155,6 +191,10 @@ def interleaved(overrides: list[str], off: list[str]) -> tuple[float, float, boo
     sides = [rollout_from_config(cfg, torch.device("cpu"), torch.float64) for _ in range(2)]
     for path in off:
         switch_off(sides[1], path)
+    if checks:
+        bare = unchecked(sides[1].kernels)
+        kernels.attach(sides[1].task, sides[1].features, sides[1].agent, kernels=bare)
+        kernels.attach(sides[1], kernels=bare)
     spent = [0.0, 0.0]
     gc.collect()
     gc.freeze()  # as a job does
@@ -196,10 +236,25 @@ def bench_steps(names: list[str], repeats: int, extra: list[str], jobs: dict) ->
               f"{share:+.1%} | {of} | {'yes' if same else 'no'} |")
 
 
+def bench_checks(repeats: int, extra: list[str]) -> None:
+    runs = [interleaved(extra, [], checks=True) for _ in range(repeats)]
+    checked, bare = (statistics.median(r[i] for r in runs) for i in (0, 1))
+    cost = statistics.median(r[0] - r[1] for r in runs)
+    print(f"\nthe step loop with the kernels' argument checks and without, stepped in turn, "
+          f"median of {repeats}" + (f"; {' '.join(extra)}" if extra else "") + ":")
+    print("| job | loop checked | loop unchecked | the checks cost | share of the loop | "
+          "same records |")
+    print("| --- | ---: | ---: | ---: | ---: | --- |")
+    print(f"| {' '.join(extra) or 'defaults'} | {checked:.3f} s | {bare:.3f} s | "
+          f"{cost:+.3f} s | {cost / bare:+.2%} | {'yes' if all(r[2] for r in runs) else 'no'} |")
+    print("every repeat (checked / unchecked s): "
+          + ", ".join(f"{a:.3f}/{b:.3f}" for a, b, _ in runs))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("what", nargs="*", metavar="{jobs,steps}",
-                        help="whole jobs, the step loops (default both)")
+    parser.add_argument("what", nargs="*", metavar="{jobs,steps,checks}",
+                        help="whole jobs, the step loops (default both), the argument checks")
     parser.add_argument("--twins", nargs="+", default=list(TWINS), choices=list(TWINS))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--warmup", type=int, default=1, help="untimed jobs first")
@@ -208,12 +263,14 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     args.what = args.what or ["jobs", "steps"]
     sys.path.insert(0, str(ROOT))  # the steps of this checkout's package, as the jobs' are
-    if set(args.what) - {"jobs", "steps"}:
-        parser.error(f"what: jobs or steps, not {args.what}")
+    if set(args.what) - {"jobs", "steps", "checks"}:
+        parser.error(f"what: jobs, steps or checks, not {args.what}")
     jobs = bench_jobs(args.twins, args.repeats, args.set, args.warmup) \
         if "jobs" in args.what else {}
     if "steps" in args.what:
         bench_steps(args.twins, args.repeats, args.set, jobs)
+    if "checks" in args.what:
+        bench_checks(args.repeats, args.set)
 
 
 if __name__ == "__main__":

@@ -21,6 +21,10 @@ no compiler works, ``load`` says so once and returns None, and the job runs the 
 A module that has twins has a ``kernels`` attribute (None: its torch code). ``attach(task,
 features, agent, ..., kernels=load(dtype))`` sets it on every part and submodule that takes
 them; ``kernels=None`` goes back to torch.
+
+The C functions trust every pointer they are given, so each wrapper checks its tensors first
+(``arguments``: dtype, device, shape and contiguity, from the C declarations) and raises
+``ValueError`` where one does not fit; no C code runs on it.
 """
 
 from __future__ import annotations
@@ -39,7 +43,7 @@ from pathlib import Path
 
 import torch
 
-from mixfs_torch.kernels import twins
+from mixfs_torch.kernels import arguments, twins
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +61,9 @@ FLAG_SETS = (
 
 _CTYPES = {"i64": ctypes.c_int64, "double": ctypes.c_double, "void": None}
 _EXPORT = re.compile(r"EXPORT\s+(\w+)\s+(?:NAME\((\w+)\)|(\w+))\s*\(([^)]*)\)")
+_PARAM = re.compile(r"(const\s+)?(\w+)\s*(\*?)\s*(\w+)")
 
+#: the kernels of each dtype, on one thread (None: none could be built)
 _loaded: dict[torch.dtype, Kernels | None] = {}
 _said: set[str] = set()
 
@@ -129,7 +135,8 @@ def load(dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu",
          threads: int | None = 1) -> Kernels | None:
     """The kernels for ``dtype`` (float64 or float32) on ``device``, or None where there are
     none: on a GPU (they are CPU code; said once), or where no compiler builds them (said once).
-    ``threads`` > 1 splits the runs of the larger kernels over that many threads."""
+    ``threads`` > 1 splits the runs of the larger kernels over that many threads; None is 1,
+    whatever an earlier call asked for (each count is an object of its own)."""
     if torch.device(device).type != "cpu":
         _say_once("the compiled kernels are CPU code: on %s the job runs the torch path",
                   torch.device(device).type, level=logging.INFO)
@@ -140,9 +147,7 @@ def load(dtype: torch.dtype = torch.float64, device: torch.device | str = "cpu",
         path = build()
         _loaded[dtype] = None if path is None else Kernels(ctypes.CDLL(str(path)), dtype)
     kernels = _loaded[dtype]
-    if kernels is not None and threads is not None:
-        kernels.threads = int(threads)
-    return kernels
+    return None if kernels is None else kernels.with_threads(1 if threads is None else threads)
 
 
 def attach(*parts: object, kernels: Kernels | None) -> None:
@@ -219,11 +224,26 @@ def signatures() -> dict[str, tuple[str, list[str], bool]]:
     """Every exported C function, ``name -> (result, [argument types], templated)``, read from
     the sources' ``EXPORT`` declarations: ``i64``, ``double``, or a pointer (``"p"``);
     ``templated``: one function per floating type (``NAME(f)``, ``f_f64`` and ``f_f32``)."""
+    return {name: (result, ["p" if pointer else ctype for ctype, _, pointer, _ in params],
+                   templated)
+            for name, (result, params, templated) in _declarations().items()}
+
+
+def parameters() -> dict[str, list[tuple[str, str, bool, bool]]]:
+    """Every exported C function's parameters, ``name -> [(C type, name, pointer, const)]``
+    (``REAL``: the kernels' float type), from the same declarations."""
+    return {name: params for name, (_, params, _) in _declarations().items()}
+
+
+def _declarations() -> dict[str, tuple[str, list[tuple[str, str, bool, bool]], bool]]:
     here, found = Path(__file__).parent, {}
-    for name in SOURCES:
-        for result, templated, plain, args in _EXPORT.findall((here / name).read_text()):
-            types = ["p" if "*" in arg else arg.split()[-2] for arg in args.split(",")]
-            found[templated or plain] = (result, types, bool(templated))
+    for source in SOURCES:
+        for result, templated, plain, args in _EXPORT.findall((here / source).read_text()):
+            params = []
+            for arg in args.split(","):
+                const, ctype, star, name = _PARAM.fullmatch(arg.strip()).groups()
+                params.append((ctype, name, bool(star), bool(const)))
+            found[templated or plain] = (result, params, bool(templated))
     return found
 
 
@@ -234,40 +254,48 @@ def _bind(lib: ctypes.CDLL, name: str, result: str, types: list[str]):
     return fn
 
 
-def _inputs(*tensors: torch.Tensor | None) -> list[torch.Tensor | None]:
-    """Read-only arguments made contiguous (a view such as ``xs[:, n]`` is copied); the caller
-    keeps the returned tensors alive for the call."""
-    return [None if t is None else t.contiguous() for t in tensors]
-
-
-def _p(tensor: torch.Tensor | None) -> int | None:
-    """A tensor's data for C, which reads it as contiguous. Tensors a kernel writes are the
-    modules' own and always contiguous; anything else is refused rather than copied."""
-    if tensor is None:
-        return None
-    if not tensor.is_contiguous():
-        raise ValueError(f"a kernel needs contiguous tensors, got strides {tensor.stride()}")
-    return tensor.data_ptr()
-
-
 class Kernels:
-    """The compiled functions for one dtype, each taking torch tensors.
+    """The compiled functions for one dtype and thread count, each taking torch tensors.
 
     The methods mirror the torch methods they replace and write into the same tensors (a
-    module's parameters and buffers), so a job can switch between the two at any step.
+    module's parameters and buffers), so a job can switch between the two at any step. Each
+    checks its tensors before its C function runs (``arguments``: dtype, device, shape,
+    contiguity) and raises ``ValueError`` where one does not fit. ``threads`` is fixed: another
+    count is another object (``with_threads``), which shares the library.
     """
 
     def __init__(self, lib: ctypes.CDLL, dtype: torch.dtype) -> None:
-        self.dtype, self.threads = dtype, 1
+        self.dtype, self._threads = dtype, 1
         suffix = "_f64" if dtype is torch.float64 else "_f32"
         names = signatures()
         self._fn = {name: _bind(lib, name + suffix if templated else name, result, types)
                     for name, (result, types, templated) in names.items()
                     if name != "exp_below_zero_f64"}
+        self._params = parameters()
+        self._checks = arguments.checks(self._params, dtype)
+        self._siblings = {1: self}
         tiny = torch.finfo(dtype).tiny
         #: NGnet's floor under the largest log-density, and its exp (features.NGnet.forward)
         self.floor = math.log(tiny) + 8.0
         self.exp_floor = math.exp(self.floor)
+
+    @property
+    def threads(self) -> int:
+        """The threads between which the larger kernels split the runs."""
+        return self._threads
+
+    def with_threads(self, threads: int) -> Kernels:
+        """These kernels with ``threads`` threads: one object per count, sharing the library
+        (each with checks of its own)."""
+        threads = int(threads)
+        if threads < 1:
+            raise ValueError(f"the kernels' threads must be at least 1, not {threads}")
+        if threads not in self._siblings:
+            other = object.__new__(Kernels)  # not copy.copy: that would load (__reduce__)
+            other.__dict__.update(self.__dict__, _threads=threads,
+                                  _checks=arguments.checks(self._params, self.dtype))
+            self._siblings[threads] = other
+        return self._siblings[threads]
 
     def __repr__(self) -> str:
         return f"Kernels({self.dtype}, threads={self.threads})"
@@ -280,11 +308,9 @@ class Kernels:
     def features(self, coefficients: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """``NGnet.forward(x)``: ``coefficients [R, M, K]``, ``x [R, ..., D]`` ->
         ``[R, ..., K]``."""
-        r, _, k = coefficients.shape
-        d = x.shape[-1]
-        x = x.contiguous()
-        out = x.new_empty(*x.shape[:-1], k)
-        self._fn["features"](r, x.numel() // (r * d), d, k, _p(coefficients), _p(x), _p(out),
+        s, (coef, xp), _copies = self._checks["features"].check((coefficients, x))
+        out = torch.empty(*x.shape[:-1], s["K"], dtype=self.dtype)
+        self._fn["features"](s["R"], s["N"], s["D"], s["K"], coef, xp, out.data_ptr(),
                              self.floor, self.exp_floor, self.threads)
         return out
 
@@ -292,114 +318,119 @@ class Kernels:
 
     def act(self, theta: torch.Tensor, phi: torch.Tensor, u: torch.Tensor,
             tau: float) -> torch.Tensor:
-        r, a, k = theta.shape
-        phi, u = _inputs(phi, u.to(theta.dtype))
-        action = torch.empty(r, dtype=torch.long)
-        self._fn["act"](r, a, k, _p(theta), _p(phi), _p(u), tau, _p(action))
+        s, p, _copies = self._checks["act"].check((theta, phi, u))
+        action = torch.empty(s["R"], dtype=torch.long)
+        self._fn["act"](s["R"], s["A"], s["K"], *p, tau, action.data_ptr())
         return action
 
     def q_update(self, theta, phi, action, reward, phi_next, active, alpha, gamma):
-        r, a, k = theta.shape
-        phi, action, reward, phi_next, active = _inputs(phi, action, reward, phi_next, active)
-        delta = phi.new_empty(r)
-        self._fn["q_update"](r, a, k, _p(theta), _p(phi), _p(action), _p(reward), _p(phi_next),
-                             _p(active), alpha, gamma, _p(delta))
+        s, p, _copies = self._checks["q_update"].check(
+            (theta, phi, action, reward, phi_next, active))
+        delta = torch.empty(s["R"], dtype=self.dtype)
+        self._fn["q_update"](s["R"], s["A"], s["K"], *p, alpha, gamma, delta.data_ptr())
         return delta
 
     def reward_update(self, b, phi, action, reward, active, alpha) -> None:
-        r, a, k = b.shape
-        phi, action, reward, active = _inputs(phi, action, reward, active)
-        self._fn["reward_update"](r, a, k, _p(b), _p(phi), _p(action), _p(reward), _p(active),
-                                  alpha)
+        s, p, _copies = self._checks["reward_update"].check((b, phi, action, reward, active))
+        self._fn["reward_update"](s["R"], s["A"], s["K"], *p, alpha)
 
     # --- the dynamics models ---------------------------------------------------------------
 
     def simple_update(self, F, F_t, phi, action, phi_next, active, alpha, stale):
-        r, a, k, _ = F.shape
-        phi, action, phi_next, active = _inputs(phi, action, phi_next, active)
-        feature_sq = phi.new_empty(r)
-        self._fn["simple_update"](r, a, k, _p(F), _p(F_t), _p(phi), _p(action), _p(phi_next),
-                                  _p(active), alpha, _p(stale), _p(feature_sq), self.threads)
+        s, p, _copies = self._checks["simple_update"].check(
+            (F, F_t, stale, phi, action, phi_next, active))
+        F, F_t, stale, phi, action, phi_next, active = p
+        feature_sq = torch.empty(s["R"], dtype=self.dtype)
+        self._fn["simple_update"](s["R"], s["A"], s["K"], F, F_t, phi, action, phi_next, active,
+                                  alpha, stale, feature_sq.data_ptr(), self.threads)
         return feature_sq
 
     def mixfs_update(self, dF, W, d, A, a_rate, coefficients, x, phi, action, x_next, phi_next,
                      active, alpha, stale):
-        r, n_actions, k, _ = dF.shape
-        dim = W.shape[2]
-        x, phi, action, x_next, phi_next, active = _inputs(x, phi, action, x_next, phi_next,
-                                                           active)
-        feature_sq, state = phi.new_empty(r), phi.new_empty(r)
-        self._fn["mixfs_update"](r, n_actions, k, dim, _p(dF), _p(W), _p(d), _p(A), a_rate,
-                                 _p(coefficients), _p(x), _p(phi), _p(action), _p(x_next),
-                                 _p(phi_next), _p(active), alpha, _p(stale), _p(feature_sq),
-                                 _p(state), self.floor, self.exp_floor, self.threads)
+        s, p, _copies = self._checks["mixfs_update"].check(
+            (dF, W, d, A, coefficients, stale, x, phi, action, x_next, phi_next, active))
+        dF, W, d, A, coef, stale, x, phi, action, x_next, phi_next, active = p
+        feature_sq = torch.empty(s["R"], dtype=self.dtype)
+        state = torch.empty(s["R"], dtype=self.dtype)
+        self._fn["mixfs_update"](s["R"], s["A"], s["K"], s["D"], dF, W, d, A, a_rate, coef, x,
+                                 phi, action, x_next, phi_next, active, alpha, stale,
+                                 feature_sq.data_ptr(), state.data_ptr(), self.floor,
+                                 self.exp_floor, self.threads)
         return feature_sq, state
 
     def mixfs_refresh(self, dF, W, d, A, centres, coefficients, stale, recomputed, constrain,
                       matrix_t, behind, partial, ok) -> None:
         """The stale pairs' ``matrix_t`` refreshed (and counted), and the rows of the partial
         pairs that the fused learn left out (not ``ok``) computed."""
-        r, n_actions, k, _ = dF.shape
-        self._fn["mixfs_refresh"](r, n_actions, k, W.shape[2], _p(dF), _p(W), _p(d), _p(A),
-                                  _p(centres), _p(coefficients), _p(stale), _p(recomputed),
-                                  int(constrain), _p(matrix_t), _p(behind), _p(partial),
-                                  _p(ok), self.floor, self.exp_floor, self.threads)
+        s, p, _copies = self._checks["mixfs_refresh"].check(
+            (dF, W, d, A, centres, coefficients, stale, recomputed, matrix_t, behind, partial, ok))
+        dF, W, d, A, centres, coef, stale, recomputed, matrix_t, behind, partial, ok = p
+        self._fn["mixfs_refresh"](s["R"], s["A"], s["K"], s["D"], dF, W, d, A, centres, coef,
+                                  stale, recomputed, int(constrain), matrix_t, behind, partial,
+                                  ok, self.floor, self.exp_floor, self.threads)
 
     def simple_refresh(self, F, stale, mirrored, recomputed, constrain, matrix,
                        matrix_t) -> None:
-        r, a, k, _ = F.shape
-        self._fn["simple_refresh"](r, a, k, _p(F), _p(stale), _p(mirrored), _p(recomputed),
-                                   int(constrain), _p(matrix), _p(matrix_t))
+        s, p, _copies = self._checks["simple_refresh"].check(
+            (F, stale, mirrored, recomputed, matrix, matrix_t), _CONSTRAIN if constrain else ())
+        self._fn["simple_refresh"](s["R"], s["A"], s["K"], *p[:4], int(constrain), *p[4:])
 
     # --- planning --------------------------------------------------------------------------
 
     def put_features(self, queue, phi, delta, active, th1) -> None:
-        r, k = queue.shape
-        phi, delta, active = _inputs(phi, delta, active)
-        self._fn["put_features"](r, k, _p(queue), _p(phi), _p(delta), _p(active), th1)
+        s, p, _copies = self._checks["put_features"].check((queue, phi, delta, active))
+        self._fn["put_features"](s["R"], s["K"], *p, th1)
 
     def any_queued(self, queue: torch.Tensor, active: torch.Tensor) -> bool:
-        r, k = queue.shape
-        return bool(self._fn["any_queued"](r, k, _p(queue), _p(active)))
+        s, p, _copies = self._checks["any_queued"].check((queue, active))
+        return bool(self._fn["any_queued"](s["R"], s["K"], *p))
 
     def plan(self, theta, F, F_t, b, queue, active, updates, n_plan, th2, gamma, alpha,
              pops=None) -> None:
         """``DynaMG.plan`` in the sequential order; ``F`` may be None (read from ``F_t``);
         ``pops [R]`` (long), where given, counts each run's pops."""
-        r, a, k = theta.shape
-        self._fn["plan"](r, a, k, _p(theta), _p(F), _p(F_t), _p(b), _p(queue), _p(active),
-                         _p(updates), _p(pops), n_plan, th2, gamma, alpha, self.threads)
+        s, p, _copies = self._checks["plan"].check((theta, F, F_t, b, queue, updates, pops, active))
+        theta, F, F_t, b, queue, updates, pops, active = p
+        self._fn["plan"](s["R"], s["A"], s["K"], theta, F, F_t, b, queue, active, updates, pops,
+                         n_plan, th2, gamma, alpha, self.threads)
 
     def random_backups(self, theta, F_t, b, j, active, updates, gamma, alpha) -> None:
-        r, a, k = theta.shape
-        j, active = _inputs(j, active)
-        self._fn["random_backups"](r, a, k, _p(theta), _p(F_t), _p(b), _p(j), j.shape[1],
-                                   _p(active), _p(updates), gamma, alpha)
+        s, p, _copies = self._checks["random_backups"].check((theta, F_t, b, updates, j, active))
+        theta, F_t, b, updates, j, active = p
+        self._fn["random_backups"](s["R"], s["A"], s["K"], theta, F_t, b, j, s["n"], active,
+                                   updates, gamma, alpha)
 
     # --- the agent's learning step, fused ----------------------------------------------------
 
     def dyna_learn(self, tr, q, reward, model, planner, sums) -> torch.Tensor:
         """``DynaAgent.learn`` in one call (``DynaAgent._learn_fused`` gives the parts):
-        returns the TD errors ``[R]``."""
+        returns the TD errors ``[R]``. ``model["kind"]``: 0 for Simple, 1 for MixFS."""
         theta, q_alpha, q_gamma = q
         b, r_alpha = reward
         queue, updates, n_plan, th1, th2, p_gamma, p_alpha = planner
-        r, a, k = theta.shape
-        dim = tr.x.shape[-1]
-        x, phi, action, rew, x_next, phi_next, active = _inputs(
-            tr.x, tr.phi, tr.action, tr.reward, tr.x_next, tr.phi_next, tr.active)
-        delta, feature_sq, state = phi.new_empty(r), phi.new_empty(r), phi.new_empty(r)
-        m = model
+        m, kind, constrain = model, model["kind"], bool(model["constrain"])
+        flags = _MODEL_FLAGS.get((kind, constrain))
+        if flags is None:
+            raise ValueError(f'kernels.dyna_learn: model["kind"] must be 0 (Simple) or 1 '
+                             f"(MixFS); given {kind!r}")
+        s, p, _copies = self._checks["dyna_learn"].check((
+            theta, b, m["F"], m.get("W"), m.get("d"), m.get("A"), m.get("coefficients"),
+            m.get("centres"), m["stale"], m.get("mirrored"), m["recomputed"], m.get("matrix"),
+            m["matrix_t"], m["behind"], *m.get("rows", _NO_ROWS), queue, updates, *sums,
+            tr.x, tr.phi, tr.action, tr.reward, tr.x_next, tr.phi_next, tr.active), flags)
+        (theta, b, F, W, d, A, coef, centres, stale, mirrored, recomputed, matrix, matrix_t,
+         behind, partial, ok, guess, mono, top, queue, updates, *sums,
+         x, phi, action, rew, x_next, phi_next, active) = p
+        r = s["R"]
+        delta = torch.empty(r, dtype=self.dtype)
+        feature_sq, state = torch.empty(r, dtype=self.dtype), torch.empty(r, dtype=self.dtype)
         self._fn["dyna_learn"](
-            r, a, k, dim, _p(x), _p(phi), _p(action), _p(rew), _p(x_next), _p(phi_next),
-            _p(active), _p(theta), q_alpha, q_gamma, _p(delta), _p(b), r_alpha, m["kind"],
-            int(m["constrain"]), m["alpha"], _p(m["F"]), _p(m.get("W")), _p(m.get("d")),
-            _p(m.get("A")), m.get("a_rate", 0.0), _p(m.get("coefficients")),
-            _p(m.get("centres")), _p(m["stale"]), _p(m.get("mirrored")), _p(m["recomputed"]),
-            _p(m.get("matrix")), _p(m["matrix_t"]), _p(m["behind"]),
-            *(_p(t) for t in m.get("rows", (None,) * 5)), _p(queue), _p(updates),
-            n_plan, th1, th2, p_gamma, p_alpha, _p(feature_sq), _p(state),
-            *(_p(t) for t in sums), self.floor, self.exp_floor, self.threads)
+            r, s["A"], s["K"], s["D"], x, phi, action, rew, x_next, phi_next, active, theta,
+            q_alpha, q_gamma, delta.data_ptr(), b, r_alpha, kind, int(constrain), m["alpha"], F,
+            W, d, A, m.get("a_rate", 0.0), coef, centres, stale, mirrored, recomputed, matrix,
+            matrix_t, behind, partial, ok, guess, mono, top, queue, updates, n_plan, th1, th2,
+            p_gamma, p_alpha, feature_sq.data_ptr(), state.data_ptr(), *sums, self.floor,
+            self.exp_floor, self.threads)
         return delta
 
     # --- the episodes' records -----------------------------------------------------------
@@ -411,16 +442,20 @@ class Kernels:
         ``phi_next``, where given, takes ``phi_start``'s rows where an episode ended): returns
         ``done [R]``, the number of episodes that ended and the fewest episodes a run not
         dropped has finished."""
-        r, e = returns.shape
-        reward, terminated, truncated = _inputs(reward, terminated, truncated)
+        s, p, _copies = self._checks["record"].check((
+            active, dropped, episode, episode_return, episode_length, returns, lengths,
+            terminations, real_steps, phi_start, reward, terminated, truncated, phi_next),
+            () if phi_next is None else _RESTARTS)
+        (active, dropped, episode, episode_return, episode_length, returns, lengths,
+         terminations, real_steps, phi_start, reward, terminated, truncated, phi_next) = p
+        r = s["R"]
         done = torch.empty(r, dtype=torch.bool)
         slowest = torch.empty((), dtype=torch.long)
-        k = 0 if phi_next is None else phi_next.shape[-1]
-        ended = self._fn["record"](r, e, k, _p(reward), _p(terminated), _p(truncated),
-                                   _p(active), _p(dropped), _p(episode), _p(episode_return),
-                                   _p(episode_length), _p(returns), _p(lengths),
-                                   _p(terminations), _p(real_steps), _p(done), _p(phi_next),
-                                   _p(phi_start), _p(slowest))
+        k = 0 if phi_next is None else s["K"]
+        ended = self._fn["record"](r, s["E"], k, reward, terminated, truncated, active, dropped,
+                                   episode, episode_return, episode_length, returns, lengths,
+                                   terminations, real_steps, done.data_ptr(), phi_next,
+                                   phi_start, slowest.data_ptr())
         return done, ended, int(slowest)
 
     # --- the maze --------------------------------------------------------------------------
@@ -428,13 +463,21 @@ class Kernels:
     def maze_step(self, position, t, action, active, walls, task, n_substeps, max_steps):
         """``BatchedMaze2D.step`` in float64: returns the new ``position``, ``reward``,
         ``terminated`` and ``truncated``; ``t`` advances in place."""
-        r = position.shape[0]
-        position, action, active = _inputs(position, action, active)
-        moved = torch.empty_like(position)
-        reward = position.new_empty(r)
+        s, p, _copies = self._checks["maze_step"].check((walls, task, t, position, action, active))
+        walls, task, t, position, action, active = p
+        r = s["R"]
+        moved = torch.empty(r, 2, dtype=torch.float64)
+        reward = torch.empty(r, dtype=torch.float64)
         terminated = torch.empty(r, dtype=torch.bool)
         truncated = torch.empty(r, dtype=torch.bool)
-        self._fn["maze_step"](r, _p(position), _p(moved), _p(t), _p(action), _p(active), _p(walls),
-                   walls.shape[0], _p(task), n_substeps, max_steps, _p(reward), _p(terminated),
-                   _p(truncated))
+        self._fn["maze_step"](r, position, moved.data_ptr(), t, action, active, walls, s["W"],
+                              task, n_substeps, max_steps, reward.data_ptr(),
+                              terminated.data_ptr(), truncated.data_ptr())
         return moved, reward, terminated, truncated
+
+
+#: the flags of ``arguments.ARGUMENTS``' conditions that the wrappers raise
+_CONSTRAIN, _RESTARTS = ("constrain",), ("phi_next",)
+_MODEL_FLAGS = {(0, False): ("simple",), (0, True): ("simple", "constrain"),
+                (1, False): ("mixfs",), (1, True): ("mixfs", "constrain")}
+_NO_ROWS = (None,) * 5

@@ -24,7 +24,8 @@ device: cpu         # cpu | cuda | cuda:N
 dtype: float64      # float64 | float32
 threads: 1          # torch's intra-op threads and the compiled kernels' (they split the runs); 1: small
                     # tensors gain nothing from more, and two jobs at once beat one job on two threads;
-                    # null: torch's choice (the kernels keep 1)
+                    # null: torch's own default (its count before any job set one: the cores, or
+                    # $OMP_NUM_THREADS) and one thread for the kernels, in every job of a process
 kernels: compiled   # compiled: the step's compiled kernels on the CPU (built on first use; without
                     # a C compiler, or on a GPU, the torch path) | torch: the torch code alone
 tensorboard: true

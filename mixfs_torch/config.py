@@ -217,14 +217,22 @@ def overridden(cfg: DictConfig, overrides: list[str]) -> dict[str, Any]:
     return values
 
 
+#: torch's intra-op threads before the process's first job set them (torch's own default: the
+#: machine's cores, or ``$OMP_NUM_THREADS``), which ``threads: null`` gives every job
+_TORCH_THREADS: list[int] = []
+
+
 def runtime(cfg: DictConfig) -> tuple[torch.device, torch.dtype]:
     """The job's device and dtype; sets torch's intra-op threads to ``cfg.threads``.
 
     The tensors here are small, so more threads only cost, and parallel jobs on one machine must
-    not oversubscribe its cores.
+    not oversubscribe its cores. ``threads: null`` is torch's own default, the count torch had
+    before the process's first job set one, whatever a job before this one in the process asked
+    for (and the compiled kernels' one thread: ``kernels.load``).
     """
     import torch
 
-    if cfg.threads is not None:
-        torch.set_num_threads(cfg.threads)
+    if not _TORCH_THREADS:
+        _TORCH_THREADS.append(torch.get_num_threads())
+    torch.set_num_threads(_TORCH_THREADS[0] if cfg.threads is None else cfg.threads)
     return torch.device(cfg.device), getattr(torch, cfg.dtype)

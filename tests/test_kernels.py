@@ -23,8 +23,9 @@ import pytest
 import torch
 from helpers import compose, rollout
 
-from mixfs_torch import kernels
-from mixfs_torch.experiments.control import train
+from mixfs_torch import config, kernels
+from mixfs_torch.config import runtime
+from mixfs_torch.experiments.control import job_kernels, train
 from mixfs_torch.features import NGnet
 from mixfs_torch.models import DynamicsModel, MixFS
 from mixfs_torch.models.base import Transition
@@ -260,6 +261,26 @@ def test_without_a_compiler_the_job_says_so_and_runs_the_torch_path(tmp_path, mo
     fallback = train(job_cfg("dyna_mixfs"))
     assert fallback["lengths"] == train(job_cfg("dyna_mixfs", kernels="torch"))["lengths"]
     assert not list((tmp_path / "cache").glob("*.so"))
+
+
+def test_threads_null_means_one_kernel_thread_and_torchs_default_in_every_job():
+    """A job with ``threads: null`` after one with ``threads: 4`` in the same process: the
+    kernels' one thread and torch's own thread count, not the 4 of the job before; that job's
+    kernels keep their 4 (each count is an object of its own)."""
+    before = torch.get_num_threads()
+    try:
+        four = job_cfg("dyna_mixfs", threads=4)
+        runtime(four)
+        kernels_four = job_kernels(four, torch.device("cpu"), torch.float64)
+        assert kernels_four.threads == 4 and torch.get_num_threads() == 4
+        null = job_cfg("dyna_mixfs", threads=None)
+        runtime(null)
+        kernels_null = job_kernels(null, torch.device("cpu"), torch.float64)
+        assert kernels_null is KERNELS and kernels_null.threads == 1
+        assert torch.get_num_threads() == config._TORCH_THREADS[0] and kernels_four.threads == 4
+        assert pickle.loads(pickle.dumps(kernels_four)) is kernels_four
+    finally:
+        torch.set_num_threads(before)
 
 
 #: a compiler for the test below: it writes the library it is given into the output named

@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
-import json
+import contextlib
+import importlib
+import io
+import logging
 import os
 import subprocess
 import sys
-import textwrap
+import traceback
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -70,48 +74,82 @@ def rollout(cfg: DictConfig):
     return rollout_from_config(cfg, CPU, F64)
 
 
-_RUNNER = textwrap.dedent("""
-    import contextlib, importlib, io, json, os, sys
-    from hydra.core.global_hydra import GlobalHydra
-    results = []
-    for case in json.load(sys.stdin):
-        main = importlib.import_module("mixfs_torch." + case["app"]).main
-        sys.argv = [case["app"], *case["overrides"]]
-        err, out, code = io.StringIO(), io.StringIO(), 0
-        with contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
+@contextlib.contextmanager
+def _logging_kept():
+    """Every logger as it was before, whatever ran inside: Hydra configures logging for each job
+    it runs (its handlers on the root logger, a log file in the job's folder), which must not
+    outlive an app run in the tests' own process."""
+    def loggers() -> list[logging.Logger]:
+        return [logging.getLogger(), *(lg for lg in logging.Logger.manager.loggerDict.values()
+                                       if isinstance(lg, logging.Logger))]
+
+    saved = {lg: (lg.handlers[:], lg.level, lg.propagate, lg.disabled) for lg in loggers()}
+    try:
+        yield
+    finally:
+        for lg in loggers():
+            handlers, level, propagate, disabled = saved.get(lg, ([], logging.NOTSET, True, False))
+            for handler in lg.handlers:
+                if handler not in handlers:
+                    handler.close()
+            lg.handlers[:] = handlers
+            lg.setLevel(level)
+            lg.propagate, lg.disabled = propagate, disabled
+
+
+def run_main(app: str, *overrides: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """``python -m mixfs_torch.<app> <overrides>`` run by the app's own ``main`` in this process,
+    its command line in ``sys.argv`` as ``python -m`` gives it and the working directory
+    ``cwd``: its exit status, stdout and stderr, as ``run_app`` gives a process's. What a
+    separate process would add is its start and torch's import; ``run_app`` keeps that for the
+    tests of a real process's exit."""
+    module = importlib.import_module(f"mixfs_torch.{app}")
+    argv, here, code = sys.argv, os.getcwd(), 0
+    out, err = io.StringIO(), io.StringIO()
+    sys.argv = [module.__file__, *overrides]
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        with _logging_kept(), contextlib.redirect_stderr(err), contextlib.redirect_stdout(out):
             try:
-                main()
-            except SystemExit as stop:
-                code = stop.code
+                module.main()
+            except SystemExit as stop:  # as the interpreter turns it into an exit status
+                if isinstance(stop.code, str):
+                    err.write(stop.code + "\n")
+                code = 1 if isinstance(stop.code, str) else stop.code or 0
+            except Exception:  # what an uncaught exception does to a process
+                err.write(traceback.format_exc())
+                code = 1
+    finally:
+        sys.argv = argv
+        os.chdir(here)
         GlobalHydra.instance().clear()
-        results.append({"code": code, "stderr": err.getvalue(), "stdout": out.getvalue(),
-                        "job_dir_left": os.path.exists(case["dir"])})
-    print(json.dumps(results))
-""")
+    return subprocess.CompletedProcess(["python", "-m", f"mixfs_torch.{app}", *overrides], code,
+                                       out.getvalue(), err.getvalue())
 
 
-def run_app_cases(cases: list[dict[str, Any]], cwd: Path, env: dict[str, str] | None = None,
-                  timeout: float = 600) -> list[dict[str, Any]]:
-    """Each case (``{"app", "overrides", "dir"}``) run by the app's own ``main`` with its command
-    line, in one process per core (a process per case would cost a torch import each; most of
-    a case is Hydra composing its config, twice): its exit status, stderr, stdout and whether
-    its job folder is left, in the order of ``cases``."""
-    workers = max(1, min(len(os.sched_getaffinity(0)), 4, len(cases) // 20))
-    procs = []
-    for n in range(workers):  # each reads its cases from a file, so that all start at once
-        given = Path(cwd) / f".cases-{n}.json"
-        given.write_text(json.dumps(cases[n::workers]))
-        with given.open() as stdin:
-            procs.append(subprocess.Popen([sys.executable, "-c", _RUNNER], stdin=stdin,
-                                          stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                          cwd=cwd, env=env, text=True))
-    outputs = [proc.communicate(timeout=timeout) for proc in procs]
-    for proc, (_, err) in zip(procs, outputs, strict=True):
-        assert proc.returncode == 0, err[-3000:]
-    results: list[dict[str, Any]] = [{}] * len(cases)
-    for n, (out, _) in enumerate(outputs):
-        results[n::workers] = json.loads(out.splitlines()[-1])
-    return results
+class AppCases(Mapping):
+    """Each case (``{"app", "overrides", "dir"}``) of ``cases``, by its key, run by
+    ``run_main`` when a test first asks for it: its exit status, stderr, stdout and whether its
+    job folder is left. A module's fixture of these is one per xdist worker, and each worker
+    runs only the cases of its own tests, one after another in its own process."""
+
+    def __init__(self, cases: dict[Any, dict[str, Any]], cwd: Path) -> None:
+        self.cases, self.cwd, self.done = cases, Path(cwd), {}
+
+    def __getitem__(self, key: Any) -> dict[str, Any]:
+        if key not in self.done:
+            case = self.cases[key]
+            run = run_main(case["app"], *case["overrides"], cwd=self.cwd)
+            self.done[key] = {"code": run.returncode, "stderr": run.stderr,
+                              "stdout": run.stdout, "job_dir_left": os.path.exists(case["dir"])}
+        return self.done[key]
+
+    def __iter__(self):
+        return iter(self.cases)
+
+    def __len__(self) -> int:
+        return len(self.cases)
 
 
 def run_app(app: str, tmp_path: Path, *overrides: str,

@@ -475,19 +475,15 @@ def test_run_keys_and_hydra_keys_never_group(tmp_path):
 @pytest.mark.slow
 def test_the_docs_sweep_gives_the_docs_table(tmp_path, capsys):
     """The sweep of docs/usage.md (and the README), run as it says, prints the table that page
-    shows, to the last digit."""
-    import subprocess
-    import sys
-
+    shows, to the last digit (the app's own ``main`` with that command line, in this
+    process)."""
     import helpers
 
     page = (helpers.ROOT / "docs" / "usage.md").read_text().splitlines()
     shown = [line for line in page[page.index("## Sweeps"):] if line.startswith("|")][:4]
     assert shown[0].startswith("| alpha | agent ")
-    done = subprocess.run([sys.executable, "-m", "mixfs_torch.navigate", "-m", "alpha=0.05,0.1",
-                           "seed=0,1", "runs=5", "episodes=50",
-                           f"hydra.sweep.dir={tmp_path / 'alpha'}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    done = helpers.run_main("navigate", "-m", "alpha=0.05,0.1", "seed=0,1", "runs=5",
+                            "episodes=50", f"hydra.sweep.dir={tmp_path / 'alpha'}", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     sweep.main([str(tmp_path / "alpha"), "--smooth", "5"])
     assert capsys.readouterr().out.splitlines() == shown

@@ -42,7 +42,8 @@ REFUSED = [
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    """Every refused case, and a sweep with an unknown key, run by the apps' own ``main``."""
+    """Every refused case, and a sweep with an unknown key, run by the apps' own ``main`` when
+    a test asks (``helpers.AppCases``), by their place in the list."""
     base = tmp_path_factory.mktemp("cli")
     cases = [{"app": app, "dir": str(base / f"job{n}"),
               "overrides": [*overrides, f"hydra.run.dir={base / f'job{n}'}"]}
@@ -52,7 +53,7 @@ def results(tmp_path_factory):
                                 f"hydra.sweep.dir={base / 'sweep'}"]})
     cases += [{"app": app, "dir": str(base / "none"), "overrides": ["--help"]}
               for app in ("navigate", "accuracy")]
-    return helpers.run_app_cases(cases, base)
+    return helpers.AppCases(dict(enumerate(cases)), base)
 
 
 @pytest.mark.parametrize("n", range(len(REFUSED)),
@@ -74,7 +75,7 @@ def test_a_sweep_with_an_unknown_key_launches_nothing(results):
 
 
 def test_help_lists_only_what_the_app_takes(results):
-    navigate, accuracy = (r["stdout"] for r in results[len(REFUSED) + 1:])
+    navigate, accuracy = (results[n]["stdout"] for n in (len(REFUSED) + 1, len(REFUSED) + 2))
     for out in (navigate, accuracy):
         groups = out.split("== Configuration groups ==")[1].split("== Config ==")[0]
         assert "_schema" not in groups

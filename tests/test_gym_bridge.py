@@ -173,15 +173,15 @@ def with_tests_on_path() -> dict[str, str]:
 
 @pytest.fixture(scope="module")
 def refused(tmp_path_factory):
-    """Every case of ``REFUSALS`` run by the app's own ``main`` with its command line
-    (``helpers.run_app_cases``: a few processes, not one per case)."""
+    """Every case of ``REFUSALS`` run by the app's own ``main`` with its command line when its
+    test asks (``helpers.AppCases``; this folder, and so ``corridor_env``, is on the path)."""
     base = tmp_path_factory.mktemp("refusals")
-    jobs = [{"app": "control", "dir": str(base / f"job{n}"),
-             "overrides": ["env=gym", *overrides, "runs=1", "episodes=1", "tensorboard=false",
-                           f"hydra.run.dir={base / f'job{n}'}"]}
-            for n, (_, _, overrides) in enumerate(REFUSALS.values())]
-    results = helpers.run_app_cases(jobs, base, env=with_tests_on_path(), timeout=300)
-    return dict(zip(REFUSALS, results, strict=True))
+    return helpers.AppCases({case: {"app": "control", "dir": str(base / f"job{n}"),
+                                    "overrides": ["env=gym", *overrides, "runs=1", "episodes=1",
+                                                  "tensorboard=false",
+                                                  f"hydra.run.dir={base / f'job{n}'}"]}
+                             for n, (case, (_, _, overrides)) in enumerate(REFUSALS.items())},
+                            base)
 
 
 @pytest.mark.parametrize("case", list(REFUSALS))

@@ -1,11 +1,10 @@
 """What the presets are: every agent preset says in metrics.json what it is, and every experiment
-preset runs, tiny, through its app as a user starts it."""
+preset runs, tiny, through its app's own ``main`` with the command line a user gives it (in
+this process: ``helpers.run_main``)."""
 
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 
 import helpers
 import pytest
@@ -111,11 +110,9 @@ def test_every_experiment_preset_is_in_the_table():
 @pytest.mark.parametrize("preset, app", [(p, a) for p, apps in PRESETS.items() for a in apps])
 def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
     sweep = tmp_path / "sweep"
-    done = subprocess.run([sys.executable, "-m", f"mixfs_torch.{app}", "-m",
-                           f"experiment={preset}", "hydra/launcher=basic", *TINY[app],
-                           *SMALLER.get(preset, []),
-                           f"hydra.sweep.dir={sweep}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    done = helpers.run_main(app, "-m", f"experiment={preset}", "hydra/launcher=basic",
+                            *TINY[app], *SMALLER.get(preset, []), f"hydra.sweep.dir={sweep}",
+                            cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     jobs = [json.loads(p.read_text()) for p in sorted(sweep.rglob("metrics.json"))]
     if app == "accuracy":

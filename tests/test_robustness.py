@@ -34,9 +34,10 @@ def compose_cfg(*overrides: str):
     return helpers.compose("navigate", *overrides)
 
 
-def app(*overrides: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([*APP, *overrides], cwd=ROOT, env=ENV, capture_output=True, text=True,
-                          timeout=timeout)
+def app(*overrides: str) -> subprocess.CompletedProcess:
+    """The job run by the app's own ``main`` in this process (a stopped job's own process is
+    ``APP``)."""
+    return helpers.run_main("navigate", *overrides, cwd=ROOT)
 
 
 def read_json(path: Path):

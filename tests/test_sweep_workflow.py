@@ -102,8 +102,8 @@ def start_sweep(tmp_path: Path, sweep: Path, *args: str) -> subprocess.Popen:
 
 
 def run_sweep(tmp_path: Path, sweep: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*APP, "-m", *args, f"hydra.sweep.dir={sweep}"], cwd=tmp_path, env=ENV,
-                          capture_output=True, text=True, timeout=600)
+    """The sweep run to its end by the app's own ``main``, in this process."""
+    return helpers.run_main("navigate", "-m", *args, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
 
 
 def wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
@@ -173,8 +173,8 @@ def test_resume_auto_of_a_finished_sweep_keeps_every_job(tmp_path):
 # --- resume=<dir> --------------------------------------------------------------------------------
 
 def app(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*APP, *overrides], cwd=tmp_path, env=ENV, capture_output=True,
-                          text=True, timeout=300)
+    """The job run by the app's own ``main`` in this process, from ``tmp_path``."""
+    return helpers.run_main("navigate", *overrides, cwd=tmp_path)
 
 
 def test_resume_of_a_dir_refuses_cleanly_and_leaves_no_stray_folder(tmp_path):

@@ -76,17 +76,17 @@ def test_the_cases_cover_every_group_and_the_keys_that_were_missed():
 
 @pytest.fixture(scope="module")
 def app_results(tmp_path_factory):
-    """Every case run by the apps' own ``main`` with its command line, in a process per core."""
+    """Every case, by its id, run by the apps' own ``main`` with its command line when its test
+    asks (``helpers.AppCases``)."""
     base = tmp_path_factory.mktemp("cases")
-    jobs = []
+    jobs = {}
     for n, (app, choice, key, value) in enumerate(CASES):
         shrink = [f"{k}={v}" for k, v in APPS[app][2].items() if k != key]
         job_dir = base / f"job{n}"
-        jobs.append({"app": app, "dir": str(job_dir),
-                     "overrides": [*choice, f"{key}={value}", *shrink,
-                                   f"hydra.run.dir={job_dir}"]})
-    results = helpers.run_app_cases(jobs, base)
-    return dict(zip(map(case_id, CASES), results, strict=True))
+        jobs[case_id(CASES[n])] = {"app": app, "dir": str(job_dir),
+                                   "overrides": [*choice, f"{key}={value}", *shrink,
+                                                 f"hydra.run.dir={job_dir}"]}
+    return helpers.AppCases(jobs, base)
 
 
 @pytest.mark.parametrize("case", CASES, ids=map(case_id, CASES))

@@ -1,5 +1,7 @@
 # make run   : the main job (Dyna-MG with MixFS, 25 runs x 300 episodes) on its defaults
-# make test  : the tests (the slow learning tests in a reduced form; FULL=1 for all of them)
+# make check : the quick tier of the tests (pytest -m quick), for the inner loop
+# make test  : every test (the slow learning tests in a reduced form; FULL=1 for all of them)
+#              Both run in parallel, one pytest-xdist worker per core (WORKERS=1: one).
 # Both create .venv on first use and install the project into it.
 # make docs  : the figures of docs/ anew: the presets' sweeps into outputs/multirun/, then their
 #              plots into docs/ (about ten minutes on two cores)
@@ -7,8 +9,11 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 TORCH  ?= torch==2.13.0
+WORKERS ?= auto
+# loadgroup: the tests of an xdist_group share a worker, and so one run of its fixtures
+PARALLEL := -n $(WORKERS) --dist loadgroup
 
-.PHONY: run test lint bench clean
+.PHONY: run check test lint bench clean
 
 $(BIN)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,8 +26,11 @@ $(BIN)/.installed: pyproject.toml
 run: $(BIN)/.installed
 	$(BIN)/python -m mixfs_torch.navigate $(ARGS)
 
+check: $(BIN)/.installed
+	$(BIN)/python -m pytest -q -m quick $(PARALLEL) $(ARGS)
+
 test: $(BIN)/.installed
-	$(BIN)/python -m pytest -q $(if $(FULL),--full) $(ARGS)
+	$(BIN)/python -m pytest -q $(PARALLEL) $(if $(FULL),--full) $(ARGS)
 
 lint: $(BIN)/.installed
 	$(BIN)/ruff check mixfs_torch tests tools

@@ -24,8 +24,8 @@ from mixfs_torch.features import NGnet
 from mixfs_torch.models import DynamicsModel, MixFS
 from mixfs_torch.models.base import Transition
 
-KERNELS = kernels.load(torch.float64)
-pytestmark = pytest.mark.skipif(KERNELS is None, reason="no C compiler builds the kernels")
+# every test here is of the compiled path: skipped where no C compiler builds the kernels
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 AGENTS = ["q0", "dyna_simple", "dyna_mixfs", "dyna_mixfs3", "dyna_random_mixfs",
           "dyna_random_simple"]
@@ -81,14 +81,14 @@ def test_exp_below_zero_is_within_two_ulp_of_the_libm_exp():
 # --- each kernel on random problems ------------------------------------------------------------
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_features_agree_with_the_torch_ngnet(seed):
+def test_features_agree_with_the_torch_ngnet(compiled_kernels, seed):
     cfg = job_cfg("q0", f"seed={seed}", runs=4)
     features = rollout(cfg).features
     reference = torch_twin(features)
     g = torch.Generator().manual_seed(seed)
     # 19 states a run: two blocks of 8 (made together) and 3 one by one; also outside the map
     x = torch.rand(4, 19, 2, generator=g, dtype=torch.float64) * 1.4 - 0.2
-    assert features.kernels is KERNELS and reference.kernels is None
+    assert features.kernels is compiled_kernels and reference.kernels is None
     got, want = features(x), reference(x)
     assert got.shape == want.shape == (4, 19, features.n_units)
     assert (got - want).abs().max() <= TOL
@@ -114,18 +114,37 @@ def recorded_transitions(cfg, steps: int) -> list[Transition]:
     return seen
 
 
+@pytest.fixture(scope="module")
+def sequences():
+    """``sequences(agent, extra)``: the first 400 transitions of that job
+    (``recorded_transitions``), recorded once for the fused and the part-by-part test; each
+    test gets clones of its own."""
+    done: dict[tuple[str, str], list[Transition]] = {}
+
+    def get(agent: str, extra: str) -> list[Transition]:
+        if (agent, extra) not in done:
+            done[agent, extra] = recorded_transitions(job_cfg(agent, extra, runs=5,
+                                                              episodes=100), 400)
+        return [Transition(**{k: v.clone() for k, v in vars(tr).items()})
+                for tr in done[agent, extra]]
+
+    return get
+
+
+@pytest.mark.xdist_group("kernels-sequences")  # one worker: each sequence recorded once
 @pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("agent, extra", [*[(a, "seed=3") for a in AGENTS], *VARIANTS])
-def test_a_fixed_sequence_of_transitions_gives_the_same_learner(agent, extra, fused):
+def test_a_fixed_sequence_of_transitions_gives_the_same_learner(compiled_kernels, sequences,
+                                                                agent, extra, fused):
     """A job's first 400 transitions, the same for both paths, into fresh learners (Q, the
     model, the reward model, the planner's queue): every tensor within 1e-12 at the end, and
     Q's TD errors at every step. The compiled learner learns in one call (``fused``, where
     its parts allow: Dyna-MG with Simple, MixFS or MixFS3) or part by part."""
     cfg = job_cfg(agent, extra, runs=5, episodes=100)
-    sequence = recorded_transitions(cfg, 400)
+    sequence = sequences(agent, extra)
     compiled = rollout(cfg).agent
     reference = rollout(job_cfg(agent, extra, runs=5, episodes=100, kernels="torch")).agent
-    assert compiled.q.kernels is KERNELS and reference.q.kernels is None
+    assert compiled.q.kernels is compiled_kernels and reference.q.kernels is None
     if not fused:
         compiled.kernels = None
     assert compiled.fused() is (fused and agent.startswith("dyna_mixfs") or
@@ -171,14 +190,14 @@ def test_the_planner_agrees_on_a_random_problem(seed):
     assert (backups[~active] == 0).all() and (backups[active] > 0).all()  # who waits, waits
 
 
-def test_the_maze_kernel_is_its_reference_bit_for_bit():
+def test_the_maze_kernel_is_its_reference_bit_for_bit(compiled_kernels):
     """The maze's kernel keeps the reference's arithmetic: positions, rewards and endings
     equal exactly, over random actions in every map, including runs that wait."""
     for where in ("env.map=wall", "env.map=open",
                   "env.walls=[[0.2,0.45,0.8,0.45],[0.6,0.05,0.6,0.3],[0.3,0.6,0.3,0.95]]"):
         ro = rollout(job_cfg("q0", where, runs=8))
         task, twin = ro.task, torch_twin(ro.task)
-        assert task.kernels is KERNELS and twin.kernels is None
+        assert task.kernels is compiled_kernels and twin.kernels is None
         g = torch.Generator().manual_seed(5)
         for _ in range(300):
             action = torch.randint(4, (8,), generator=g)
@@ -194,12 +213,12 @@ def test_the_maze_kernel_is_its_reference_bit_for_bit():
 # --- whole jobs ---------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("agent, extra", [*[(a, "seed=0") for a in AGENTS], *VARIANTS])
-def test_a_short_job_agrees_with_the_torch_path(agent, extra):
+def test_a_short_job_agrees_with_the_torch_path(compiled_kernels, agent, extra):
     """Both paths of one job, stepped together: the same actions and episodes at every step,
     and the learner within 1e-12 at the end."""
     compiled = rollout(job_cfg(agent, extra))
     reference = rollout(job_cfg(agent, extra, kernels="torch"))
-    assert reference.kernels is None and compiled.kernels is KERNELS
+    assert reference.kernels is None and compiled.kernels is compiled_kernels
     steps = 0
     while not compiled.finished:
         done = compiled.step(), reference.step()
@@ -257,7 +276,7 @@ def test_without_a_compiler_the_job_says_so_and_runs_the_torch_path(tmp_path, mo
     assert not list((tmp_path / "cache").glob("*.so"))
 
 
-def test_attach_refuses_another_dtype_and_skips_a_changed_model():
+def test_attach_refuses_another_dtype_and_skips_a_changed_model(compiled_kernels):
     """(Every way a part can differ from its twin's code: ``test_twins.py``.)"""
     ro = rollout(job_cfg("dyna_mixfs"))
     f32 = kernels.load(torch.float32)
@@ -269,14 +288,14 @@ def test_attach_refuses_another_dtype_and_skips_a_changed_model():
             return super()._transition_columns(runs, actions)
 
     model = Tweaked(ro.features, 4, 0.1)
-    kernels.attach(model, kernels=KERNELS)
+    kernels.attach(model, kernels=compiled_kernels)
     assert model.kernels is None and "subclass" in kernels.twins.refusal(model)
 
 
-def test_a_module_with_kernels_copies_and_pickles():
+def test_a_module_with_kernels_copies_and_pickles(compiled_kernels):
     ro = rollout(job_cfg("dyna_mixfs"))
     for copied in (copy.deepcopy(ro.agent), pickle.loads(pickle.dumps(ro.agent))):
-        assert copied.model.kernels is KERNELS
+        assert copied.model.kernels is compiled_kernels
         assert_close(copied, ro.agent, tol=0.0)
 
 
@@ -298,7 +317,7 @@ SHAPES = {"1-D, 43 units, far units": ([43], False), "2-D, 5 x 5": ([5, 5], Fals
 
 
 @pytest.mark.parametrize("shape", SHAPES)
-def test_the_update_and_refresh_agree_at_any_size_dimension_and_covariance(shape):
+def test_the_update_and_refresh_agree_at_any_size_dimension_and_covariance(compiled_kernels, shape):
     """MixFS's update and transition matrix, compiled and torch, after 30 random transitions
     of 3 runs and 2 actions: within 1e-12, on grids that reach every branch of the compiled
     features (the constant and the variable monomial counts, a part-full block of columns, the
@@ -310,9 +329,9 @@ def test_the_update_and_refresh_agree_at_any_size_dimension_and_covariance(shape
              else NGnet.grid(3, axes, [-1.0] * d, [1.0] * d, generators=gens))
     basis = skewed(basis) if full else basis
     compiled = MixFS(basis, 2, 0.1)
-    kernels.attach(compiled, kernels=KERNELS)
+    kernels.attach(compiled, kernels=compiled_kernels)
     reference = torch_twin(compiled)
-    assert compiled.kernels is KERNELS and reference.kernels is None
+    assert compiled.kernels is compiled_kernels and reference.kernels is None
     g = torch.Generator().manual_seed(7)
     x = torch.rand(3, d, generator=g, dtype=torch.float64) * 2 - 1
     with torch.inference_mode():
@@ -367,7 +386,7 @@ def test_the_autograd_rule_amplifies_a_last_bit_change_on_the_torch_path_alone()
     assert gaps["dyna_mixfs"] < 1e-12
 
 
-def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
+def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows(compiled_kernels):
     """The autograd rule's model steps on torch (its twin has the two-step rule only); Q, the
     reward model and the planner are compiled. Its learner amplifies any last-bit difference
     (a 1e-17 change in dF reaches 1e-8 in theta within 90 steps on the torch path alone), so
@@ -379,7 +398,7 @@ def test_the_autograd_rule_with_compiled_parts_agrees_until_its_chaos_grows():
     reference = rollout(job_cfg("dyna_mixfs_autograd", "seed=3", runs=5, episodes=100,
                                 kernels="torch")).agent
     assert not compiled.fused() and compiled.model.kernels is None
-    assert compiled.planner.kernels is KERNELS and compiled.q.kernels is KERNELS
+    assert compiled.planner.kernels is compiled_kernels and compiled.q.kernels is compiled_kernels
     for tr in sequence:
         compiled.learn(tr), reference.learn(tr)
     assert_close(compiled, reference)

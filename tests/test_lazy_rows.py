@@ -16,12 +16,11 @@ import pytest
 import torch
 from helpers import compose, rollout
 
-from mixfs_torch import kernels
 from mixfs_torch.agent.agent import DynaAgent
 from mixfs_torch.models.base import Transition
 
-KERNELS = kernels.load(torch.float64)
-pytestmark = pytest.mark.skipif(KERNELS is None, reason="no C compiler builds the kernels")
+# every test here is of the compiled path: skipped where no C compiler builds the kernels
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 
 class PartByPart(DynaAgent):

@@ -170,7 +170,8 @@ SHAPES = [
 PROBLEMS = [problem(*shape) for shape in SHAPES]
 IDS = [f"seed{s[0]}-R{s[1]}-A{s[2]}-K{s[3]}-plan{s[4]}-th2_{s[5]}" for s in SHAPES]
 
-_NO_KERNELS = pytest.mark.skipif(helpers.compiled_kernels() is None,
+#: the condition is a string, so that it is judged when the test runs, not on import
+_NO_KERNELS = pytest.mark.skipif("helpers.compiled_kernels() is None",
                                  reason="no C compiler builds the kernels here")
 #: the package's exact orders on the paths each has
 EXACT = [pytest.param("sequential", "torch", id="sequential-torch"),

@@ -89,7 +89,8 @@ PARALLEL = ([[[0.3815, -0.2, 0.3], [0.1, 0.4, 0.0485]],
             [[0.1422, 0.0, 0.6485], [0.7596, 0.3, 0.0]])
 HAND = {"reference": IN_ORDER, "sequential": IN_ORDER, "parallel": PARALLEL}
 
-_NO_KERNELS = pytest.mark.skipif(helpers.compiled_kernels() is None,
+#: the condition is a string, so that it is judged when the test runs, not on import
+_NO_KERNELS = pytest.mark.skipif("helpers.compiled_kernels() is None",
                                  reason="no C compiler builds the kernels here")
 #: every order on the torch path, and the sequential one on the compiled path too
 ORDERS_ON_PATHS = [pytest.param("reference", "torch", id="reference-torch"),

@@ -34,8 +34,8 @@ from mixfs_torch.kernels import twins
 from mixfs_torch.models import MixFS
 from mixfs_torch.models.base import Transition
 
-KERNELS = kernels.load(torch.float64)
-pytestmark = pytest.mark.skipif(KERNELS is None, reason="no C compiler builds the kernels")
+# every test here is of the compiled path: skipped where no C compiler builds the kernels
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
 TOL = 1e-9
 #: the agents whose parts, between them, are every class with a twin
 AGENTS = ("dyna_simple", "dyna_mixfs", "dyna_mixfs3", "dyna_random_mixfs")
@@ -126,10 +126,10 @@ def test_a_fingerprint_ignores_docstrings_and_comments_but_not_code():
 # --- the job as written: all compiled ------------------------------------------------------------
 
 @pytest.mark.parametrize("agent", AGENTS)
-def test_the_package_as_it_is_steps_compiled_and_says_so(agent):
+def test_the_package_as_it_is_steps_compiled_and_says_so(compiled_kernels, agent):
     ro = rollout(job_cfg(f"agent={agent}"))
     for name, obj in parts_of(ro).items():
-        assert twins.refusal(obj) is None and obj.kernels is KERNELS, name
+        assert twins.refusal(obj) is None and obj.kernels is compiled_kernels, name
     paths = kernels.paths(ro.task, ro.features, ro.agent)
     assert set(paths.values()) == {"compiled"} or agent.startswith("dyna_random")
     assert paths["learn"] == ("torch" if agent.startswith("dyna_random") else "compiled")
@@ -174,21 +174,55 @@ def _override(base: type, member: str, calls: list[str]) -> object:
     return type(original)(original)  # a class attribute: an equal copy of its own
 
 
+def job_classes(model: str, planner: str) -> dict[str, str]:
+    return {"features": "mixfs_torch.features.NGnet", "q": "mixfs_torch.agent.q.LinearQ",
+            "reward": "mixfs_torch.models.reward.RewardModel", "model": model,
+            "planner": planner, "agent": "mixfs_torch.agent.agent.DynaAgent",
+            "task": "mixfs_torch.envs.maze2d.BatchedMaze2D",
+            "records": "mixfs_torch.experiments.control.Rollout"}
+
+
+#: the class of each part of each agent's job, written out (and held to the jobs by the test
+#: below): the cases are known without building a job when this file is imported
+JOB_CLASSES = {
+    "dyna_simple": job_classes("mixfs_torch.models.simple.SimpleDynamics",
+                               "mixfs_torch.agent.dyna_mg.DynaMG"),
+    "dyna_mixfs": job_classes("mixfs_torch.models.mixfs.MixFS", "mixfs_torch.agent.dyna_mg.DynaMG"),
+    "dyna_mixfs3": job_classes("mixfs_torch.models.mixfs.MixFS3",
+                               "mixfs_torch.agent.dyna_mg.DynaMG"),
+    "dyna_random_mixfs": job_classes("mixfs_torch.models.mixfs.MixFS",
+                                     "mixfs_torch.agent.dyna_random.DynaRandom"),
+}
 CASES = sorted({(agent, part, member)
                 for agent in AGENTS
-                for part, obj in parts_of(rollout(job_cfg(f"agent={agent}"))).items()
-                for member in twins.BY_CLASS[twins._path(type(obj))].members})
+                for part, cls in JOB_CLASSES[agent].items()
+                for member in twins.BY_CLASS[cls].members})
+
+
+@pytest.fixture(scope="module")
+def job_configs() -> dict[str, object]:
+    """Each agent's job config (``job_cfg``), composed once for the tests that build a job of
+    it; a job only reads its config."""
+    return {agent: job_cfg(f"agent={agent}") for agent in AGENTS}
+
+
+@pytest.mark.parametrize("agent", AGENTS)
+def test_the_cases_are_every_part_with_a_twin_of_each_agents_job(agent):
+    ro = rollout(job_cfg(f"agent={agent}"))
+    assert {part: twins._path(type(obj)) for part, obj in parts_of(ro).items()} == \
+        JOB_CLASSES[agent]
 
 
 @pytest.mark.parametrize("agent, part, member", CASES)
-def test_a_subclass_overriding_any_member_steps_on_torch(agent, part, member):
+def test_a_subclass_overriding_any_member_steps_on_torch(compiled_kernels, job_configs, agent,
+                                                         part, member):
     """Each member of each twin overridden in turn, on an object of a real job: it steps on the
     torch path, and so does the learn (no fused call), whatever the member."""
-    ro = rollout(job_cfg(f"agent={agent}"))
+    ro = rollout(job_configs[agent])
     obj = parts_of(ro)[part]
     base, calls = type(obj), []
     obj.__class__ = type(f"Own{base.__name__}", (base,), {member: _override(base, member, calls)})
-    kernels.attach(ro.task, ro.features, ro.agent, ro, kernels=KERNELS)
+    kernels.attach(ro.task, ro.features, ro.agent, ro, kernels=compiled_kernels)
     assert obj.kernels is None
     assert "is a subclass of" in twins.refusal(obj)
     # the learn is one call only of the code it repeats: Q, the models, the planner, and the
@@ -199,11 +233,11 @@ def test_a_subclass_overriding_any_member_steps_on_torch(agent, part, member):
     # declaring that it keeps the base's code does not let an override through
     obj.__class__ = type(f"Own{base.__name__}", (base,),
                          {member: _override(base, member, calls), "compiled_as": base})
-    kernels.attach(obj, kernels=KERNELS)
+    kernels.attach(obj, kernels=compiled_kernels)
     assert obj.kernels is None and f"overrides {member}" in twins.refusal(obj)
 
 
-def test_a_subclass_that_declares_it_keeps_everything_steps_compiled():
+def test_a_subclass_that_declares_it_keeps_everything_steps_compiled(compiled_kernels):
     class Tapped(MixFS):
         """MixFS with a counter of its own, and none of MixFS's stepping code changed."""
 
@@ -212,14 +246,14 @@ def test_a_subclass_that_declares_it_keeps_everything_steps_compiled():
 
     ro = rollout(job_cfg("agent=dyna_mixfs"))
     ro.agent.model.__class__ = Tapped
-    kernels.attach(ro.agent, kernels=KERNELS)
-    assert ro.agent.model.kernels is KERNELS and ro.agent.fused()
+    kernels.attach(ro.agent, kernels=compiled_kernels)
+    assert ro.agent.model.kernels is compiled_kernels and ro.agent.fused()
 
     class Below(Tapped):  # the declaration is not inherited
         pass
 
     ro.agent.model.__class__ = Below
-    kernels.attach(ro.agent, kernels=KERNELS)
+    kernels.attach(ro.agent, kernels=compiled_kernels)
     assert ro.agent.model.kernels is None and not ro.agent.fused()
 
 
@@ -255,7 +289,7 @@ def _patched_next_state(self, x, phi, p):
 
 @pytest.mark.parametrize("case", ["transition_matrix", "refresh", "sweep", "patched_object",
                                   "patched_after_attach"])
-def test_a_changed_part_gives_the_torch_paths_learner_through_learn(case):
+def test_a_changed_part_gives_the_torch_paths_learner_through_learn(compiled_kernels, case):
     """The same 300 transitions into a default-path agent and a ``kernels=torch`` agent with
     the same change: the changed part runs torch on the default path (not the fused learn), and
     the two learners agree within 1e-9; the unchanged agent differs from both."""
@@ -276,10 +310,10 @@ def test_a_changed_part_gives_the_torch_paths_learner_through_learn(case):
         for agent in (default, reference):
             agent.model._next_state = types.MethodType(_patched_next_state, agent.model)
     else:
-        kernels.attach(default, kernels=KERNELS)
+        kernels.attach(default, kernels=compiled_kernels)
     changed = default.planner if case == "sweep" else default.model
     assert changed.kernels is None and not default.fused()
-    assert default.q.kernels is KERNELS  # the rest stays compiled
+    assert default.q.kernels is compiled_kernels  # the rest stays compiled
     delta = learn_all(default, sequence), learn_all(reference, sequence)
     assert (delta[0] - delta[1]).abs().max() <= TOL
     assert_learners_agree(default, reference)
@@ -381,12 +415,12 @@ def test_an_edited_method_and_a_new_setting_in_the_package_itself_step_on_torch(
     assert bool((state["edited"] > state["plain"] + 1e-6).all()), state
 
 
-def test_a_setting_the_twin_does_not_honour_sends_its_part_to_torch():
+def test_a_setting_the_twin_does_not_honour_sends_its_part_to_torch(compiled_kernels):
     ro = rollout(job_cfg("agent=dyna_mixfs", "planner.order=parallel"))
     assert ro.agent.planner.kernels is None and not ro.agent.fused()
     assert twins.refusal(ro.agent.planner) == "order=parallel, and the twin has sequential only"
     ro = rollout(job_cfg("agent=dyna_mixfs_autograd"))
-    assert ro.agent.model.kernels is None and ro.agent.planner.kernels is KERNELS
+    assert ro.agent.model.kernels is None and ro.agent.planner.kernels is compiled_kernels
 
 
 # --- every option of the configs, on both paths --------------------------------------------------

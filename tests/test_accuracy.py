@@ -46,6 +46,7 @@ def phi_np(x: np.ndarray) -> np.ndarray:
 
 # --- the 1-D system ----------------------------------------------------------------------------
 
+@pytest.mark.quick
 @pytest.mark.parametrize("x, expected", [(-2.5, -1.0), (-1.25, -1.0), (-1.0, -0.7), (0.0, 0.5),
                                          (0.5, 1.1), (1.25, 2.0), (1.6, 2.0), (2.5, 2.0)])
 def test_eq_12_by_hand(x, expected):
@@ -56,6 +57,7 @@ def test_eq_12_by_hand(x, expected):
     assert float(got) == pytest.approx(expected, abs=1e-12)
 
 
+@pytest.mark.quick
 def test_evaluation_grid():
     grid = Line1D().evaluation_grid()
     assert grid.shape == (251, 1) and grid.dtype == F64
@@ -64,6 +66,7 @@ def test_evaluation_grid():
     assert float(grid[-1]) == pytest.approx(2.5, abs=1e-12)
 
 
+@pytest.mark.quick
 def test_training_states_are_uniform_on_the_sample_range():
     system = Line1D()
     x = system.sample_states(run_generators(0, 2), 20_000)
@@ -79,6 +82,7 @@ def test_training_states_are_uniform_on_the_sample_range():
 
 # --- the RMS -----------------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_rms_of_untrained_models_by_hand():
     """An untrained Simple model predicts 0, an untrained MixFS predicts phi(x) (eq. 10 with
     dF = 0, W = 0, d = 0): their RMS over the grid is computed here point by point."""
@@ -135,6 +139,7 @@ def compose_cfg():
     return _compose
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("model", ["simple", "mixfs"])
 def test_train_rms_matches_a_hand_trained_model(compose_cfg, model):
     checkpoints = [1, 3, 10]
@@ -146,6 +151,7 @@ def test_train_rms_matches_a_hand_trained_model(compose_cfg, model):
     np.testing.assert_allclose(metrics["rms_runs"], expected, rtol=1e-9)
 
 
+@pytest.mark.quick
 def test_evaluating_a_stream_at_n_is_a_run_with_n_samples(compose_cfg):
     alone = train(compose_cfg(n_samples=[20]))
     among = train(compose_cfg(n_samples=[5, 20, 30]))
@@ -163,11 +169,13 @@ IDENTITY = {"simple": ("simple", None), "mixfs": ("mixfs", "two_step"),
             "mixfs3_autograd": ("mixfs3", "autograd")}  # metrics.json's model, update_rule
 
 
+@pytest.mark.quick
 def test_every_model_config_is_in_the_tables():
     names = sorted(p.stem for p in (helpers.ROOT / "conf" / "model").glob("*.yaml"))
     assert names == sorted(MODELS) == sorted(IDENTITY)
 
 
+@pytest.mark.quick
 def test_defaults_are_the_papers(compose_cfg):
     cfg = helpers.compose("accuracy")
     assert cfg.runs == 10 and cfg.alpha == 0.1 and cfg.dtype == "float64"
@@ -239,6 +247,7 @@ def test_a_bad_value_fails_before_any_work_naming_the_key(compose_cfg, tmp_path,
     assert not out.exists()  # not even a TensorBoard file
 
 
+@pytest.mark.quick
 @pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without a GPU")
 def test_cuda_without_a_gpu_fails_before_any_work(compose_cfg, tmp_path):
     out = tmp_path / "job"
@@ -247,6 +256,7 @@ def test_cuda_without_a_gpu_fails_before_any_work(compose_cfg, tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.quick
 def test_a_negative_seed_is_refused_by_name_before_any_work(compose_cfg, tmp_path):
     # a seed is an integer >= 0 (the schema's rule); 0 is the smallest that trains
     out = tmp_path / "job"
@@ -257,6 +267,7 @@ def test_a_negative_seed_is_refused_by_name_before_any_work(compose_cfg, tmp_pat
     assert np.all(np.isfinite(metrics["rms_runs"])) and out.exists()
 
 
+@pytest.mark.quick
 def test_an_unknown_model_is_refused_by_hydra(compose_cfg):
     with pytest.raises(HydraException, match="model"):
         compose_cfg("model=foo")

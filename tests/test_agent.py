@@ -21,6 +21,9 @@ from mixfs_torch.agent import DynaAgent, DynaMG, LinearQ, PlanOrder, fixed_trans
 from mixfs_torch.features import NGnet
 from mixfs_torch.models import RewardModel, SimpleDynamics, Transition
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 GAMMA, ALPHA, TAU = 0.9, 0.1, 0.1
 

@@ -130,6 +130,7 @@ class StandInMaze:
 
 # --- Fig. 2 ----------------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_fig2_table_means_and_intervals(tmp_path, capsys):
     multirun = tmp_path / "multirun"
     # Simple: three runs with constant RMS 0.1, 0.2, 0.3. A resample of three runs has mean 0.1
@@ -206,6 +207,7 @@ def test_navigation_table_and_curves(tmp_path, capsys):
     assert out_png.stat().st_size > 10_000
 
 
+@pytest.mark.quick
 def test_navigation_recomputes_rather_than_trusting_stored_numbers(tmp_path, capsys):
     job = navigation_job(tmp_path / "m" / "0", SIMPLE, np.full((2, 30), 0.25))
     edit_metrics(job, auc_mean=99.0, auc_ci95=[98.0, 100.0])
@@ -282,6 +284,7 @@ def test_colours_follow_the_model():
     assert style.agent_style(other) == style.agent_style(dict(other))
 
 
+@pytest.mark.quick
 def test_identity_comes_from_the_fields_never_from_a_label(tmp_path, capsys):
     """A job whose fields say MixFS/autograd is grouped, ordered and coloured as such, whatever
     a stray label says; and two jobs with the same label but different fields stay apart."""
@@ -634,6 +637,7 @@ def ablation_sweeps(tmp_path) -> tuple[Path, Path]:
     return acc, nav
 
 
+@pytest.mark.quick
 def test_ablation_table_means_and_paired_differences(ablation_sweeps, tmp_path, capsys):
     out_png = tmp_path / "docs" / "ablation.png"
     ablation.main([str(ablation_sweeps[0]), str(ablation_sweeps[1]), "--out", str(out_png)])

@@ -77,6 +77,7 @@ def sweep_record(root: Path, task: list[str], params: dict[str, str] | None = No
 
 # --- the frame of observations -------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_a_row_per_job_run_and_episode_with_the_global_run_index(tmp_path):
     control_job(tmp_path / "s" / "alpha=0.05" / "seed=0", [[1, 2, 3], [4, 5, 6]],
                 ["alpha=0.05", "seed=0"], alpha=0.05)
@@ -153,6 +154,7 @@ def record_sweep(tmp_path) -> Path:
     return root
 
 
+@pytest.mark.quick
 def test_every_job_the_record_plans_is_listed_with_its_status(record_sweep):
     found = jobs(record_sweep)
     # Hydra's basic sweeper: the sweeper's parameters, then the command line's, in product order

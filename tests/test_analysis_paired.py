@@ -17,6 +17,9 @@ import pytest
 from mixfs_torch.analysis import paired, style
 from mixfs_torch.stats import bootstrap_ci
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
 AGENTS = {
     "q0": Q0,

@@ -12,6 +12,9 @@ import pytest
 
 from mixfs_torch.analysis import suite
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 IDENTITIES = {
     "q0": {"planner": "none", "model": None, "update_rule": None},
     "dyna_simple": {"planner": "dyna_mg", "model": "simple", "update_rule": None},

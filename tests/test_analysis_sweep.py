@@ -128,6 +128,7 @@ def alpha_sweep(tmp_path) -> tuple[Path, dict[float, np.ndarray]]:
 
 # --- the table -------------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_a_2x2_sweep_gives_a_row_per_setting_pooling_its_seeds(alpha_sweep, capsys):
     root, returns = alpha_sweep
     header, rows, notes = run(capsys, root)
@@ -204,6 +205,7 @@ def test_a_job_without_metrics_is_reported(alpha_sweep, capsys):
     assert note.startswith(f"- {failed}: unfinished: no metrics.json") and "failed" in note
 
 
+@pytest.mark.quick
 def test_runs_held_twice_are_one_run_and_dropped_runs_are_reported(alpha_sweep, capsys):
     root, returns = alpha_sweep
     # the same seed and runs as alpha=0.1/seed=0, in another folder of the same setting

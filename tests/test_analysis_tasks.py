@@ -126,6 +126,7 @@ def saved_figures(monkeypatch) -> list:
 
 # --- Mountain Car's greedy trajectory -----------------------------------------------------------
 
+@pytest.mark.quick
 def test_pushing_right_from_rest_never_reaches_the_goal(tmp_path):
     """The car is too weak to climb the right hill at once: pushing right from p = -0.5, v = 0
     swings it back and forth, and the episode is truncated at 200 Gymnasium steps."""
@@ -143,6 +144,7 @@ def test_pushing_right_from_rest_never_reaches_the_goal(tmp_path):
     assert trajectory.states[:, 0].max() < 0.5
 
 
+@pytest.mark.quick
 def test_pumping_energy_reaches_the_goal(tmp_path):
     """Push the way the car moves (left at rest): the swing grows until the car is over the
     hill, in the Gymnasium steps ``simulate`` counts."""
@@ -161,6 +163,7 @@ def test_pumping_energy_reaches_the_goal(tmp_path):
     assert trajectory.states[-1][0] >= 0.5
 
 
+@pytest.mark.quick
 def test_the_value_map_is_max_q_with_velocity_along_the_rows(tmp_path):
     theta = torch.zeros(2, 3, 2, dtype=torch.float64)
     theta[:, RIGHT, 1] = 1.0  # max_a Q = phi_1: depends on v only, grows with it, 1/2 at v = 0

@@ -16,6 +16,9 @@ from mixfs_torch.features import NGnet
 from mixfs_torch.models import MixFS, MixFS3, Transition, constrain_columns
 from mixfs_torch.seeding import run_generators, run_seed
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 MUS, VAR = [-1.0, 1.0], 0.5  # two units on a line, one variance
 

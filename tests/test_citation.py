@@ -7,7 +7,11 @@ from __future__ import annotations
 import re
 
 import helpers
+import pytest
 import yaml
+
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
 
 PAPER = ("Composition of Feature Space and State Space Dynamics Models for Model-based "
          "Reinforcement Learning")

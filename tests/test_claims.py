@@ -69,11 +69,13 @@ def assert_paired_gain(with_: np.ndarray, without: np.ndarray) -> None:
 
 # --- the quick halves --------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_mixfs_learns_faster_than_simple_in_the_maze():
     """Fig. 4's first claim at 6 runs x 100 episodes."""
     assert_above(auc("MixFS", 6, 100), auc("Simple", 6, 100), "MixFS over Simple")
 
 
+@pytest.mark.quick
 def test_reward_sources_make_mixfs_learn_faster():
     """Fig. 5 against Fig. 4 for MixFS, paired over 5 runs x 30 episodes."""
     assert_paired_gain(auc("MixFS", 5, 30, sources=True), auc("MixFS", 5, 30))
@@ -87,6 +89,7 @@ def fig2_rms(model: str, runs: int) -> np.ndarray:
     return rms
 
 
+@pytest.mark.quick
 def test_mixfs_is_more_accurate_than_simple_at_every_n(full):
     """Fig. 2 at every one of its 200 N_smp1: 3 runs (the paper's 10 with --full), the mean
     below and the intervals apart at each."""

@@ -10,6 +10,9 @@ import pytest
 from mixfs_torch import cli
 from mixfs_torch.config import ConfigError, validate
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 # app, overrides, a line the refusal must hold
 REFUSED = [
     ("navigate", ["alpah=0.05"],

@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from test_profile_step import load_tool
+
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
 
 
 def write(root, name, **metrics):

@@ -63,6 +63,7 @@ COMMANDS = list({line: (f"{path.relative_to(helpers.ROOT)}: {line}", line)
                  for path in reversed([*PAGES, *CONFIGS]) for line in shown(path)}.values())
 
 
+@pytest.mark.quick
 def test_the_pages_show_the_suites_commands():
     lines = [line for _, line in COMMANDS]
     assert any("env.id=Acrobot-v1" in line for line in lines)

@@ -11,6 +11,9 @@ import torch
 from mixfs_torch.features import NGnet
 from mixfs_torch.seeding import run_generators
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 
 

@@ -47,6 +47,7 @@ def as_obs(obs) -> torch.Tensor:
     return torch.as_tensor(np.asarray(obs, dtype=np.float64))
 
 
+@pytest.mark.quick
 def test_the_corridor_is_a_sound_gymnasium_env():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
@@ -58,6 +59,7 @@ def test_the_corridor_is_a_sound_gymnasium_env():
     assert len(starts) == 5  # the start comes from the env's generator
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("action_repeat", [1, 3])
 def test_each_run_steps_like_a_copy_seeded_by_hand(action_repeat):
     runs, seed, first_run = 3, 5, 2
@@ -109,6 +111,7 @@ def test_each_run_steps_like_a_copy_seeded_by_hand(action_repeat):
     assert min(seen.values()) >= 5, seen
 
 
+@pytest.mark.quick
 def test_a_runs_copy_does_not_depend_on_the_batch():
     batch = GymBridge(3, id=CORRIDOR, seed=4)
     alone = [GymBridge(1, id=CORRIDOR, seed=4, first_run=r) for r in range(3)]
@@ -121,6 +124,7 @@ def test_a_runs_copy_does_not_depend_on_the_batch():
     assert not torch.equal(other, GymBridge(3, id=CORRIDOR, seed=4).reset())
 
 
+@pytest.mark.quick
 def test_low_and_high_come_from_the_space_or_the_config():
     car = GymBridge(1, id="MountainCar-v0")
     space = gymnasium.make("MountainCar-v0").observation_space
@@ -131,6 +135,7 @@ def test_low_and_high_come_from_the_space_or_the_config():
         GymBridge(1, id="CartPole-v1")
 
 
+@pytest.mark.quick
 def test_env_kwargs_reach_every_copy():
     bridge = GymBridge(2, id=CORRIDOR, kwargs={"length": 5.0})
     assert bridge.high.tolist() == [5.0]
@@ -230,6 +235,7 @@ def run_side_by_side(bridges: list[GymBridge], decisions: int, choices: torch.Ge
     return ended
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("id, settings", [("MountainCar-v0", {"action_repeat": 4}),
                                           (CORRIDOR, {}), ("CartPole-v1", CART_POLE_BOX)])
 def test_a_bridge_state_dict_continues_bit_for_bit(tmp_path, id, settings):
@@ -318,6 +324,7 @@ def test_mountain_car_through_the_bridge_and_the_twin_both_learn_in_range(tmp_pa
 SHORT = {"id": CORRIDOR, "kwargs": {"stride": 3.0, "slip": 0.0}}
 
 
+@pytest.mark.quick
 def test_the_failure_signal_is_minus_one_on_termination_and_the_score_the_envs_own():
     # by hand: a Gymnasium step that does not reach the end is rewarded -0.01, the one that
     # does 1.0; with action_repeat 4 a decision sums its steps', and stops at the end
@@ -340,6 +347,7 @@ def test_the_failure_signal_is_minus_one_on_termination_and_the_score_the_envs_o
         assert truncated.tolist() == [n == 3, False] and not terminated.any()
 
 
+@pytest.mark.quick
 def test_gymnasiums_reward_leaves_the_learner_the_envs_own():
     bridge = GymBridge(2, **SHORT, action_repeat=4)
     _, reward, _, _ = bridge.step(torch.tensor([1, 2]), torch.tensor([True, True]))

@@ -14,6 +14,9 @@ import torch
 from mixfs_torch.experiments import hooks as H
 from mixfs_torch.experiments.control import Loop
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 
 class Clock:
     """Wall time that moves only when the test says."""

@@ -21,6 +21,9 @@ from mixfs_torch.experiments.control import Loop, Setup, build, train
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import load_checkpoint, save_checkpoint
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 
 def tiny(*overrides: str, runs: int = 3, episodes: int = 6):
     return helpers.compose("navigate", *overrides, runs=runs, episodes=episodes,

@@ -22,6 +22,9 @@ from mixfs_torch.app import Job
 from mixfs_torch.experiments.control import train
 from mixfs_torch.logging import SHOWN_HPARAMS
 
+# one worker for them all under xdist: the two jobs of the module's sweep run once
+pytestmark = pytest.mark.xdist_group("hparams")
+
 METRICS = ["hparams/auc", "hparams/last20_return"]
 #: two jobs of a sweep over alpha and seed: their folder and overrides
 JOBS = {"alpha=0.05/seed=0": ["alpha=0.05", "seed=0"],

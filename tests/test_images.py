@@ -183,6 +183,7 @@ def test_a_writer_without_tensorboard_records_no_picture(tmp_path, monkeypatch):
 
 # --- colours and ticks ---------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_the_colour_table_is_viridis():
     colours = raster.VIRIDIS
     assert colours.shape == (256, 3) and colours.dtype == np.uint8
@@ -194,6 +195,7 @@ def test_the_colour_table_is_viridis():
     assert np.abs(colours - reference).max() <= 0.5  # each rounded to the nearest byte
 
 
+@pytest.mark.quick
 def test_values_pick_their_colours_as_matplotlib_does():
     # floor(256 v) on [0, 1], the ends clipped; not finite: the background
     value = np.array([0.0, 1 / 256, 0.5 - 1e-9, 0.5, 0.999, 1.0, -3.0, 7.0, np.nan, np.inf])
@@ -234,6 +236,7 @@ def panel(value, states, how="no goal within 3 actions", actions=None, goal_line
                       how, None if actions is None else np.asarray(actions), goal_line)
 
 
+@pytest.mark.quick
 def test_a_known_value_map_shows_its_colours_where_its_cells_are():
     # a 4 x 4 map of 0..15, row i at the i-th x2 from below: cell (i, j) spans
     # x1 in [-1 + j / 2, -1 + (j + 1) / 2] and x2 in [-1 + i / 2, -1 + (i + 1) / 2]

@@ -66,6 +66,7 @@ def job_cfg(agent: str, *extra: str, runs: int = 3, episodes: int = 4, **values)
 
 # --- the exp of the kernels ---------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_exp_below_zero_is_within_two_ulp_of_the_libm_exp():
     fn = ctypes.CDLL(str(kernels.build())).exp_below_zero_f64
     fn.argtypes, fn.restype = [ctypes.c_double], ctypes.c_double
@@ -80,6 +81,7 @@ def test_exp_below_zero_is_within_two_ulp_of_the_libm_exp():
 
 # --- each kernel on random problems ------------------------------------------------------------
 
+@pytest.mark.quick
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_features_agree_with_the_torch_ngnet(compiled_kernels, seed):
     cfg = job_cfg("q0", f"seed={seed}", runs=4)
@@ -165,6 +167,7 @@ def test_a_fixed_sequence_of_transitions_gives_the_same_learner(compiled_kernels
         assert int(compiled.planner.updates.sum()) > 0  # the planner did plan
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_the_planner_agrees_on_a_random_problem(seed):
     """Random theta, reward model and queue over a learned model: one ``plan`` of each path
@@ -190,6 +193,7 @@ def test_the_planner_agrees_on_a_random_problem(seed):
     assert (backups[~active] == 0).all() and (backups[active] > 0).all()  # who waits, waits
 
 
+@pytest.mark.quick
 def test_the_maze_kernel_is_its_reference_bit_for_bit(compiled_kernels):
     """The maze's kernel keeps the reference's arithmetic: positions, rewards and endings
     equal exactly, over random actions in every map, including runs that wait."""
@@ -231,6 +235,7 @@ def test_a_short_job_agrees_with_the_torch_path(compiled_kernels, agent, extra):
     assert_close(compiled.agent, reference.agent)
 
 
+@pytest.mark.quick
 def test_a_finished_run_costs_nothing_and_changes_nothing():
     """The job's tail: a run that has finished its episodes is skipped by every kernel, so
     its learner stays as it was, and the others step on as they would without it."""
@@ -276,6 +281,7 @@ def test_without_a_compiler_the_job_says_so_and_runs_the_torch_path(tmp_path, mo
     assert not list((tmp_path / "cache").glob("*.so"))
 
 
+@pytest.mark.quick
 def test_attach_refuses_another_dtype_and_skips_a_changed_model(compiled_kernels):
     """(Every way a part can differ from its twin's code: ``test_twins.py``.)"""
     ro = rollout(job_cfg("dyna_mixfs"))
@@ -292,6 +298,7 @@ def test_attach_refuses_another_dtype_and_skips_a_changed_model(compiled_kernels
     assert model.kernels is None and "subclass" in kernels.twins.refusal(model)
 
 
+@pytest.mark.quick
 def test_a_module_with_kernels_copies_and_pickles(compiled_kernels):
     ro = rollout(job_cfg("dyna_mixfs"))
     for copied in (copy.deepcopy(ro.agent), pickle.loads(pickle.dumps(ro.agent))):
@@ -316,6 +323,7 @@ SHAPES = {"1-D, 43 units, far units": ([43], False), "2-D, 5 x 5": ([5, 5], Fals
           "4-D, 3 x 2 x 2 x 2, full covariances": ([3, 2, 2, 2], True), "one unit": ([1], False)}
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("shape", SHAPES)
 def test_the_update_and_refresh_agree_at_any_size_dimension_and_covariance(compiled_kernels, shape):
     """MixFS's update and transition matrix, compiled and torch, after 30 random transitions
@@ -353,6 +361,7 @@ def test_the_update_and_refresh_agree_at_any_size_dimension_and_covariance(compi
         assert int((column == 0).sum()) >= 8
 
 
+@pytest.mark.quick
 def test_the_untransposed_matrix_follows_a_compiled_refresh():
     """The compiled refresh writes F^T only; F, asked for, is its transpose."""
     ro = rollout(job_cfg("dyna_mixfs"))

@@ -19,8 +19,9 @@ from helpers import compose, rollout
 from mixfs_torch.agent.agent import DynaAgent
 from mixfs_torch.models.base import Transition
 
-# every test here is of the compiled path: skipped where no C compiler builds the kernels
-pytestmark = pytest.mark.usefixtures("compiled_kernels")
+# every test here is in the quick tier (make check), and of the compiled path: skipped where no
+# C compiler builds the kernels
+pytestmark = [pytest.mark.quick, pytest.mark.usefixtures("compiled_kernels")]
 
 
 class PartByPart(DynaAgent):

@@ -37,6 +37,9 @@ from mixfs_torch.agent import DynaAgent, DynaMG, LinearQ
 from mixfs_torch.features import NGnet
 from mixfs_torch.models import MixFS, RewardModel, SimpleDynamics, Transition
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 GAMMA, ALPHA, TAU = 0.9, 0.1, 0.1
 NARROW = 1e-4  # the units' variance: one apart, their features at a centre are exactly one-hot

@@ -47,6 +47,7 @@ def moved(x, y, dx, dy, n=10):
 
 # --- the true columns against the tasks stepped by hand -----------------------------------------
 
+@pytest.mark.quick
 def test_the_maze_columns_are_the_features_one_action_on_and_zero_where_it_ends():
     # an open area: from (0, 0) right 10 x 0.03 to (0.3, 0); from (-0.5, 0.5) up to (-0.5, 0.8);
     # from (0.9, 0.5) right it leaves the area at the 4th sub-step and from (0.5, 0) it enters
@@ -67,6 +68,7 @@ def test_the_maze_columns_are_the_features_one_action_on_and_zero_where_it_ends(
     assert ends.sum() >= 2 and torch.allclose(truth.sum(-1)[~ends], torch.ones(1).double())
 
 
+@pytest.mark.quick
 def test_the_maze_columns_with_a_wall_follow_the_reference_act_from_each_centre():
     cfg = helpers.compose("navigate", runs=2, episodes=1, tensorboard=False)
     run = helpers.rollout(cfg)
@@ -96,6 +98,7 @@ def hand_mountain_car(p, v, action, repeat):
     return p, v, False
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("repeat", [1, 4])
 def test_the_mountain_car_columns_are_one_decision_of_its_physics(repeat):
     states = [(-0.5, 0.0), (0.40, 0.03), (-1.19, -0.05), (0.1, -0.02)]
@@ -126,6 +129,7 @@ def test_the_mountain_car_columns_are_one_decision_of_its_physics(repeat):
             np.testing.assert_allclose(truth[0, a, i], expected, rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.quick
 def test_a_task_without_step_from_has_no_matrix_error():
     from protocol_example import Corridor
 
@@ -135,6 +139,7 @@ def test_a_task_without_step_from_has_no_matrix_error():
 
 # --- the error and its summaries --------------------------------------------------------------
 
+@pytest.mark.quick
 @pytest.mark.parametrize("constrain", [False, True])
 def test_a_simple_model_whose_matrix_is_the_truth_has_error_zero(constrain):
     cfg = helpers.compose("navigate", runs=2, episodes=1, tensorboard=False)
@@ -195,6 +200,7 @@ def test_the_errors_made_one_action_at_a_time_are_the_whole_tensors(noisy):
     assert float(errors.max()) == 0.0
 
 
+@pytest.mark.quick
 def test_the_summaries_by_hand():
     errors = torch.tensor([[[1.0, 3.0], [2.0, 5.0]], [[4.0, 4.0], [0.0, 8.0]]])  # [R, A, K]
     mass = torch.tensor([[[1.0, 0.0], [3.0, 0.0]], [[0.0, 0.5], [0.0, 1.5]]])
@@ -204,6 +210,7 @@ def test_the_summaries_by_hand():
     assert summaries(errors, None)[1] is None
 
 
+@pytest.mark.quick
 def test_the_feature_mass_is_the_hand_count_of_the_steps_taken():
     # theta = 0: the policy is uniform, so u picks action floor(4 u) (inverse-CDF sampling)
     agent = DynaAgent(LinearQ(3, 4, 2, 0.1, 0.9, 0.1))
@@ -372,6 +379,7 @@ def test_the_load_frame_has_the_model_errors(tmp_path):
     json.dumps(metrics)  # plain values
 
 
+@pytest.mark.quick
 def test_the_bridge_steps_cartpole_from_states_as_gymnasium_does():
     import gymnasium
 
@@ -399,6 +407,7 @@ def test_the_bridge_steps_cartpole_from_states_as_gymnasium_does():
     assert cannot_step_from(task) is None
 
 
+@pytest.mark.quick
 def test_the_predecessor_links_by_hand():
     from mixfs_torch.analysis.model_error import predecessors
 
@@ -445,6 +454,7 @@ def test_a_model_with_a_matrix_of_its_own_is_measured_as_its_planner_sees_it():
                                atol=1e-15)
 
 
+@pytest.mark.quick
 def test_spearman_by_hand():
     from mixfs_torch.analysis.planning_errors import spearman
 

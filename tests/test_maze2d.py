@@ -24,6 +24,9 @@ from gymnasium.utils.env_checker import check_env
 import mixfs_torch.envs
 from mixfs_torch.envs import MAZE2D_ID, BatchedMaze2D, Maze2DEnv
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 UP, LEFT, DOWN, RIGHT = range(4)
 
 # A wedge of two walls: A is the line x + y = 0.2 above y = 0, B the x-axis from -0.5 to 0.5.

@@ -39,6 +39,7 @@ def test_the_matrices_of_a_run_counted_by_hand(agent, overrides, matrices):
         need.per_run // 2
 
 
+@pytest.mark.quick
 def test_a_job_that_does_not_fit_is_refused_with_its_sizes():
     need = memory.footprint(model_cfg("dyna_mixfs"), n_units=10, n_actions=2)  # 6400 B a run
     room = memory.OVERHEAD + 3 * 6400 + 5
@@ -50,6 +51,7 @@ def test_a_job_that_does_not_fit_is_refused_with_its_sizes():
     assert "not even one run fits" in memory.refusal_words(need, 1, memory.OVERHEAD + 6399)
 
 
+@pytest.mark.quick
 def test_the_memory_available_is_read_from_meminfo_and_the_cgroup(tmp_path):
     info = tmp_path / "meminfo"
     info.write_text("MemTotal:       32000000 kB\nMemAvailable:   20000000 kB\n")

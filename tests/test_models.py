@@ -14,6 +14,9 @@ import torch
 from mixfs_torch.features import NGnet
 from mixfs_torch.models import MixFS, RewardModel, SimpleDynamics, Transition, constrain_columns
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 ALPHA = 0.1
 

@@ -103,6 +103,7 @@ def follow_gymnasium(action_repeat: int, decisions: int, active_share: float = 0
     return seen, worst
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("action_repeat, decisions", [(1, 2500), (4, 700)])
 def test_the_twin_steps_like_gymnasium(action_repeat, decisions):
     seen, worst = follow_gymnasium(action_repeat, decisions)
@@ -112,6 +113,7 @@ def test_the_twin_steps_like_gymnasium(action_repeat, decisions):
     assert seen["left wall"] > 0 and seen["inactive"] > 0, seen
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("action_repeat", [1, 4])
 def test_the_step_that_reaches_the_goal_at_the_limit_is_both(action_repeat):
     # Gymnasium's TimeLimit truncates on its 200th step even where that step reaches the goal
@@ -133,6 +135,7 @@ def test_the_step_that_reaches_the_goal_at_the_limit_is_both(action_repeat):
 
 # --- the start states ----------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_starts_are_uniform_in_gymnasiums_range_with_zero_velocity():
     task = BatchedMountainCar(500, seed=1)
     starts = []
@@ -149,6 +152,7 @@ def test_starts_are_uniform_in_gymnasiums_range_with_zero_velocity():
     assert len(set(p.tolist())) == len(p)  # each reset draws anew
 
 
+@pytest.mark.quick
 def test_a_runs_starts_come_from_its_own_stream():
     # run r of a batch equals run 0 of a batch of one with first_run=r, whichever runs reset
     masks = [torch.tensor(m) for m in ([True, False, True], [False, True, True], [True] * 3,
@@ -168,6 +172,7 @@ def test_a_runs_starts_come_from_its_own_stream():
 
 # --- the protocol ------------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_the_twin_is_a_batched_task_with_gymnasiums_box():
     from mixfs_torch.envs import BatchedMountainCar as exported
     from mixfs_torch.envs import BatchedTask
@@ -187,6 +192,7 @@ def test_the_twin_is_a_batched_task_with_gymnasiums_box():
         task.step(torch.zeros(2, dtype=torch.long), torch.ones(3, dtype=torch.bool))
 
 
+@pytest.mark.quick
 def test_the_twins_state_dict_continues_bit_for_bit(tmp_path):
     a = BatchedMountainCar(4, action_repeat=4, seed=2)
     actions = torch.Generator().manual_seed(0)

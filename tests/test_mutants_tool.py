@@ -12,11 +12,13 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import helpers
+import pytest
 
 sys.path.insert(0, str(helpers.ROOT / "tools"))
 import mutants  # noqa: E402
 
 
+@pytest.mark.quick
 def test_every_mutant_applies_to_the_code_as_it_is():
     names = [m.name for m in mutants.MUTANTS]
     assert len(names) == len(set(names))
@@ -31,6 +33,7 @@ def test_every_mutant_applies_to_the_code_as_it_is():
     assert len(mutants.REVIEWED) == 7
 
 
+@pytest.mark.quick
 def test_a_mutant_whose_text_moved_is_stale(tmp_path):
     (tmp_path / "f.py").write_text("a = 1\nb = 1\n")
     once = mutants.Mutant("m", "f.py", "a = 1", "a = 2", "")
@@ -61,6 +64,7 @@ def test_a_torch_mutants_copy_gets_the_fingerprints_of_its_code(tmp_path):
     assert changed() == "# 0 member(s) changed"
 
 
+@pytest.mark.quick
 def test_the_plugin_runs_a_mutants_tests_first(monkeypatch):
     items = [SimpleNamespace(nodeid=n) for n in (
         "tests/test_a.py::test_1", "tests/test_b.py::test_1", "tests/test_c.py::test_1",

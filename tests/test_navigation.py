@@ -158,6 +158,7 @@ def test_every_option_composes_builds_and_runs(tmp_path, overrides, name, model,
     assert list(out.glob("events.out.tfevents.*"))
 
 
+@pytest.mark.quick
 def test_defaults_are_the_papers():
     cfg = helpers.compose("navigate")
     assert (cfg.runs, cfg.episodes, cfg.gamma, cfg.alpha, cfg.tau) == (25, 300, 0.9, 0.1, 0.1)
@@ -173,6 +174,7 @@ def test_defaults_are_the_papers():
 
 # --- what a job reports --------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_auc_is_the_mean_over_runs_of_each_runs_mean_return(tmp_path):
     returned, metrics = run_job(compose_cfg("env.map=open", runs=4, episodes=5), tmp_path / "j")
     returns = metrics["returns"]
@@ -184,6 +186,7 @@ def test_auc_is_the_mean_over_runs_of_each_runs_mean_return(tmp_path):
     assert returned["auc_mean"] == metrics["auc_mean"]
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("overrides, runs, episodes, max_steps, kinds", [
     # a job that learns to reach the goal on the open map: goal and out episodes
     (["agent=dyna_mixfs", "env.map=open"], 3, 40, 100, {"goal", "out"}),
@@ -234,6 +237,7 @@ def test_a_batch_of_runs_equals_single_run_jobs(tmp_path, agent):
         assert all(bitwise)
 
 
+@pytest.mark.quick
 def test_the_planner_does_sweep_in_the_batched_jobs():
     # the point of the Dyna variants of the test above: planning changed theta there
     for agent in ("dyna_simple", "dyna_mixfs"):
@@ -243,6 +247,7 @@ def test_the_planner_does_sweep_in_the_batched_jobs():
         assert (nav.agent.planner.updates > 0).all(), agent
 
 
+@pytest.mark.quick
 def test_same_seed_same_metrics_json(tmp_path):
     overrides = ["agent=dyna_mixfs", "seed=3"]
     _, a = run_job(compose_cfg(*overrides, episodes=4), tmp_path / "a")
@@ -294,6 +299,7 @@ def test_several_reward_sources_and_their_priority():
     assert quiet.agent.reward.b.any() and not quiet.agent.planner.queue.any()
 
 
+@pytest.mark.quick
 def test_q0_ignores_reward_sources(tmp_path):
     nav = helpers.rollout(compose_cfg("agent=q0", "reward_sources=true"))
     assert nav.agent.reward is None and nav.agent.planner is None
@@ -329,17 +335,20 @@ def test_a_bad_value_fails_before_any_work_naming_the_key(tmp_path, override, ke
     assert not out.exists()  # not even a TensorBoard file
 
 
+@pytest.mark.quick
 def test_an_unknown_planner_is_refused_by_hydra():
     with pytest.raises(HydraException, match="planner"):
         compose_cfg("planner=foo")
 
 
+@pytest.mark.quick
 def test_a_job_without_tensorboard_creates_its_output_dir(tmp_path):
     out = tmp_path / "not_yet"
     train(compose_cfg(tensorboard=False), output_dir=out)
     assert (out / "metrics.json").exists() and (out / "final_state.pt").exists()
 
 
+@pytest.mark.quick
 def test_walls_and_sources_with_integer_coordinates_are_accepted(tmp_path):
     # any list of segments can be given as walls; validate() itself accepts ints as numbers
     cfg = compose_cfg("env.walls=[[0,-1,0,0.5]]", "reward_sources=true",

@@ -19,6 +19,9 @@ from mixfs_torch.features import NGnet
 from mixfs_torch.models import MixFS, MixFS3, RewardModel, SimpleDynamics, Transition
 from mixfs_torch.models.optim import torch_optimizer
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 FIXTURES = helpers.ROOT / "tests" / "fixtures"
 

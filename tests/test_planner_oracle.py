@@ -25,6 +25,9 @@ import torch
 
 from mixfs_torch.agent import DynaMG, fixed_transition_matrix
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 GAMMA, ALPHA = 0.9, 0.1
 

@@ -15,6 +15,9 @@ import torch
 
 from mixfs_torch.agent import DynaMG, PlanOrder, fixed_transition_matrix
 
+# every test here is in the quick tier (make check)
+pytestmark = pytest.mark.quick
+
 F64 = torch.float64
 GAMMA, ALPHA, TH1, TH2 = 0.9, 0.1, 0.2, 0.3
 # sequential accumulates theta_a' . F_a e_j through the coupling tensor, reference recomputes

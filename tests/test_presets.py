@@ -28,6 +28,7 @@ AGENTS = {
 }
 
 
+@pytest.mark.quick
 def test_every_agent_preset_is_in_the_table():
     assert sorted(p.stem for p in AGENT_DIR.glob("*.yaml")) == sorted(AGENTS)
 
@@ -102,6 +103,7 @@ TASKS = {"mountain_car": {"mountain_car"}, "mountain_car_bridge": {"gym"},
          "classic_control": {"gym", "mountain_car"}}  # the rest: their app's
 
 
+@pytest.mark.quick
 def test_every_experiment_preset_is_in_the_table():
     assert sorted(p.stem for p in EXPERIMENT_DIR.glob("*.yaml")) == sorted(PRESETS)
 

@@ -38,6 +38,7 @@ def test_profile_step_times_every_part_of_a_short_job(capsys, path):
     assert not hasattr(DynaMG.plan, "__wrapped__")
 
 
+@pytest.mark.quick
 def test_the_account_counts_the_equations_arithmetic():
     profile_step = load_tool("profile_step")
     cfg = helpers.compose("navigate", "agent=dyna_mixfs")

@@ -8,6 +8,7 @@ import re
 import helpers
 import numpy as np
 import protocol_example
+import pytest
 import torch
 
 from mixfs_torch.envs import BatchedTask
@@ -23,6 +24,7 @@ def config(runs: int = 4, episodes: int = 30):
     return helpers.compose("control", runs=runs, episodes=episodes, tensorboard=False)
 
 
+@pytest.mark.quick
 def test_the_corridor_keeps_the_protocol():
     task = protocol_example.Corridor(3)
     assert isinstance(task, BatchedTask)
@@ -37,6 +39,7 @@ def test_the_corridor_keeps_the_protocol():
     assert task.reset(terminated).tolist() == [[0.0], [0.0], [1.0]]
 
 
+@pytest.mark.quick
 def test_a_short_job_learns_to_walk_to_the_end(tmp_path):
     metrics = train(config(), tmp_path / "job", builder=protocol_example.build)
     assert metrics["task"] == {"env": "corridor", "max_steps": 40}

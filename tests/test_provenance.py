@@ -46,6 +46,7 @@ def tiny(*overrides: str):
     return helpers.compose("navigate", *overrides, runs=2, episodes=3, tensorboard=True)
 
 
+@pytest.mark.quick
 def test_a_control_job_records_where_it_came_from(tmp_path):
     before = time.time()
     job = Job(tmp_path, overrides=["runs=2"], command="python -m mixfs_torch.navigate runs=2")
@@ -121,6 +122,7 @@ def test_an_accuracy_job_records_it_too(tmp_path):
     assert made["command"] == "python -m mixfs_torch.accuracy" and made["wall_s"] > 0
 
 
+@pytest.mark.quick
 def test_outside_a_repository_git_is_null(tmp_path, monkeypatch):
     monkeypatch.setattr(provenance, "PACKAGE_DIR", tmp_path)
     assert provenance.git_state() is None

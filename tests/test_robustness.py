@@ -109,6 +109,7 @@ def test_sigterm_then_resume_gives_the_uninterrupted_job(tmp_path):
         assert part == full[:len(part)]
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("agent", ["q0", "dyna_simple", "dyna_mixfs"])
 def test_navigation_state_round_trip_continues_bit_for_bit(tmp_path, agent):
     cfg = compose_cfg("runs=2", "episodes=6", f"agent={agent}")
@@ -218,6 +219,7 @@ def assert_same(a, b) -> None:
         assert type(a) is type(b) and a == b
 
 
+@pytest.mark.quick
 def test_save_checkpoint_loads_back(tmp_path):
     state = {
         "config": {"runs": 2, "alpha": 0.1, "resume": None, "reward_sources": False,
@@ -234,6 +236,7 @@ def test_save_checkpoint_loads_back(tmp_path):
         load_checkpoint(tmp_path / "missing.pt")
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("how", ["torch.save", "pickle"])
 def test_crafted_checkpoint_is_refused_without_running_it(tmp_path, how):
     marker = tmp_path / "code-ran"
@@ -291,6 +294,7 @@ class HalfWriter:
         self._f.close()
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("exc", [OSError(28, "No space left on device"), KeyboardInterrupt()],
                          ids=["OSError", "KeyboardInterrupt"])
 @pytest.mark.parametrize("where", ["write", "replace"])
@@ -327,6 +331,7 @@ def test_crash_mid_write_leaves_the_old_file_whole(tmp_path, monkeypatch, where,
     assert read_json(path) == new
 
 
+@pytest.mark.quick
 def test_atomic_write_gives_the_usual_file_permissions(tmp_path):
     plain = tmp_path / "plain.json"
     plain.write_text("{}\n")
@@ -353,6 +358,7 @@ def poison(tensors: list[str]):
     return after_step
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("agent, tensor", [("q0", "q.theta"), ("dyna_mixfs", "model.dF")])
 def test_guard_stop_names_run_step_and_tensor(tmp_path, monkeypatch, agent, tensor):
     cfg = compose_cfg("runs=3", "episodes=6", f"agent={agent}", "on_nonfinite=stop",
@@ -402,6 +408,7 @@ def test_a_hit_between_two_checks_is_replayed_to_its_exact_step(tmp_path, monkey
     assert max(taken) > NAN_AT + 1  # the job went on before the guard looked
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("agent, tensors", [("q0", ["q.theta"]),
                                             ("dyna_mixfs", ["q.theta", "model.dF"])])
 def test_guard_drop_keeps_the_other_runs(tmp_path, monkeypatch, agent, tensors):
@@ -462,6 +469,7 @@ def test_bad_value_exits_2_naming_the_key(tmp_path, override, key):
     assert not job.exists()
 
 
+@pytest.mark.quick
 def test_walls_may_be_written_with_integers():
     cfg = compose_cfg("env.walls=[[0,-1,0,0.5]]")
     validate(cfg)

@@ -38,6 +38,7 @@ def tiny(*overrides: str, **values):
 
 # --- one value, one key --------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_the_top_level_key_is_the_value_everywhere(tmp_path):
     metrics = train(tiny("th2=0.9", "alpha=0.05"), tmp_path)
     config = metrics["config"]
@@ -48,6 +49,7 @@ def test_the_top_level_key_is_the_value_everywhere(tmp_path):
     assert nav.agent.q.alpha == 0.05 and nav.agent.reward.alpha == 0.05
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("copy, key", [("planner.th2=0.9", "th2"), ("model.alpha=0.05", "alpha"),
                                        ("planner.n_plan=2", "n_plan")])
 def test_overriding_a_copy_is_refused_naming_the_key_to_use(tmp_path, copy, key):

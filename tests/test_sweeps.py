@@ -20,6 +20,9 @@ from tensorboard.plugins.hparams import plugin_data_pb2
 
 import mixfs_torch  # noqa: F401  (registers the config resolver and schemas, as the apps do)
 
+# one worker for them all under xdist: each sweep runs once for the tests that read it
+pytestmark = pytest.mark.xdist_group("sweeps")
+
 # app -> (overrides of a tiny job, the metrics its HParams log)
 APPS = {
     "accuracy": (["runs=2", "n_samples=[10,20]"], ["hparams/final_rms"]),

@@ -91,12 +91,14 @@ def assert_learners_agree(a, b, tol: float = TOL) -> None:
 
 # --- the registry --------------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_the_registry_has_the_fingerprints_of_the_code_as_it_is():
     """Whoever changes a method that has a twin changes the twin, then its fingerprint
     (``python -m mixfs_torch.kernels.twins`` prints them)."""
     assert twins.current() == twins.FINGERPRINTS
 
 
+@pytest.mark.quick
 def test_every_twin_names_a_decorated_class_its_constructor_and_existing_kernels():
     exported = kernels.signatures()
     for twin in twins.TWINS:
@@ -108,6 +110,7 @@ def test_every_twin_names_a_decorated_class_its_constructor_and_existing_kernels
         assert twin.kernels and set(twin.kernels) <= set(exported), twin.cls
 
 
+@pytest.mark.quick
 def test_a_fingerprint_ignores_docstrings_and_comments_but_not_code():
     def one(x):
         """Once."""
@@ -125,6 +128,7 @@ def test_a_fingerprint_ignores_docstrings_and_comments_but_not_code():
 
 # --- the job as written: all compiled ------------------------------------------------------------
 
+@pytest.mark.quick
 @pytest.mark.parametrize("agent", AGENTS)
 def test_the_package_as_it_is_steps_compiled_and_says_so(compiled_kernels, agent):
     ro = rollout(job_cfg(f"agent={agent}"))
@@ -213,6 +217,7 @@ def test_the_cases_are_every_part_with_a_twin_of_each_agents_job(agent):
         JOB_CLASSES[agent]
 
 
+@pytest.mark.xdist_group("twins-overrides")  # one worker: each agent's config composed once
 @pytest.mark.parametrize("agent, part, member", CASES)
 def test_a_subclass_overriding_any_member_steps_on_torch(compiled_kernels, job_configs, agent,
                                                          part, member):
@@ -237,6 +242,7 @@ def test_a_subclass_overriding_any_member_steps_on_torch(compiled_kernels, job_c
     assert obj.kernels is None and f"overrides {member}" in twins.refusal(obj)
 
 
+@pytest.mark.quick
 def test_a_subclass_that_declares_it_keeps_everything_steps_compiled(compiled_kernels):
     class Tapped(MixFS):
         """MixFS with a counter of its own, and none of MixFS's stepping code changed."""
@@ -339,6 +345,7 @@ def test_the_readme_examples_run_on_the_default_path_as_on_torch():
     assert isinstance(rollout(job_cfg(*own)).agent.planner, own_model_example.OnePop)
 
 
+@pytest.mark.quick
 def test_the_readme_shows_the_own_model_example_as_it_is():
     text = (helpers.ROOT / "README.md").read_text()
     begin, end = "<!-- own model example -->", "<!-- /own model example -->"
@@ -415,6 +422,7 @@ def test_an_edited_method_and_a_new_setting_in_the_package_itself_step_on_torch(
     assert bool((state["edited"] > state["plain"] + 1e-6).all()), state
 
 
+@pytest.mark.quick
 def test_a_setting_the_twin_does_not_honour_sends_its_part_to_torch(compiled_kernels):
     ro = rollout(job_cfg("agent=dyna_mixfs", "planner.order=parallel"))
     assert ro.agent.planner.kernels is None and not ro.agent.fused()
@@ -449,6 +457,7 @@ def test_every_option_of_the_configs_gives_the_torch_paths_curves(option):
     assert compiled.finished or chaotic
 
 
+@pytest.mark.quick
 def test_a_class_changed_after_the_kernels_were_attached_leaves_the_fused_learn(monkeypatch):
     """A method the fused learn skips, replaced on its class in a running process: the learn
     calls the parts in turn again, so the replacement runs."""

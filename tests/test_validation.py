@@ -60,6 +60,7 @@ def case_id(case) -> str:
     return " ".join([app, *choice, f"{key}={value}"])
 
 
+@pytest.mark.quick
 def test_the_cases_cover_every_group_and_the_keys_that_were_missed():
     keys_seen = {(app, key) for app, _, key, _ in CASES}
     for group_key in ("planner.th1", "planner.n_plan", "model.alpha", "env.start", "env.walls",
@@ -103,6 +104,7 @@ def test_every_refused_value_ends_the_job_cleanly_naming_its_key(app_results, ca
 
 # --- the same rule however the value arrives -----------------------------------------------------
 
+@pytest.mark.quick
 def test_a_top_level_key_and_the_group_key_it_feeds_are_both_named():
     with pytest.raises(ConfigError) as err:
         validate(helpers.compose("navigate", "th1=5"))
@@ -116,6 +118,7 @@ def test_a_top_level_key_and_the_group_key_it_feeds_are_both_named():
                               "(= 0.2): one value, one key; give th1=5.0 instead")
 
 
+@pytest.mark.quick
 def test_a_preset_value_is_checked_like_a_command_line_one(tmp_path):
     preset = tmp_path / "conf"
     (preset / "experiment").mkdir(parents=True)
@@ -127,6 +130,7 @@ def test_a_preset_value_is_checked_like_a_command_line_one(tmp_path):
         validate(cfg)
 
 
+@pytest.mark.quick
 def test_the_constructors_refuse_in_the_same_words():
     from mixfs_torch.agent import DynaMG
 
@@ -138,6 +142,7 @@ def test_the_constructors_refuse_in_the_same_words():
             DynaMG(1, 4, 5, th1=5, th2=0.3, gamma=0.9, alpha=0.1)
 
 
+@pytest.mark.quick
 def test_a_value_only_the_task_can_judge_is_refused_by_its_key(tmp_path):
     # the source points' dimension is the task's: refused while the job is built, before a step
     from mixfs_torch.experiments.control import train
@@ -181,6 +186,7 @@ def test_a_sweep_fails_only_the_bad_job_without_a_traceback(tmp_path, capsys):
 
 # --- the rules -----------------------------------------------------------------------------------
 
+@pytest.mark.quick
 @pytest.mark.parametrize("rule, good, bad", [
     (rules.number(0, 1), [0, 0.5, 1], [-0.1, 1.1, float("nan"), True, "0.5"]),
     (rules.number(0, 1, high_open=True), [0, 0.99], [1, -1e-9]),
@@ -198,6 +204,7 @@ def test_rules_pass_what_they_allow_and_refuse_the_rest(rule, good, bad):
         assert not rule.ok(value), value
 
 
+@pytest.mark.quick
 def test_rules_with_siblings_read_them():
     inside = rules.point_inside("bound", 2)
     assert inside.ok([0.5, -0.5], bound=1.0) and not inside.ok([0.5, -1.5], bound=1.0)
@@ -206,6 +213,7 @@ def test_rules_with_siblings_read_them():
         rules.segments().check("walls", [[0, 0, 1, 1], [0, 0, 0, 0]])
 
 
+@pytest.mark.quick
 def test_every_choice_rule_is_its_table():
     from mixfs_torch.choices import DTYPES, OnNonFinite, PlanOrder, UpdateRule
     from mixfs_torch.envs.maps import MAPS
@@ -223,6 +231,7 @@ def test_every_choice_rule_is_its_table():
         assert all(rule.ok(choice) for choice in table) and not rule.ok("no_such_choice")
 
 
+@pytest.mark.quick
 def test_a_resumed_config_is_checked_against_the_schema():
     plain = OmegaConf.create(OmegaConf.to_container(helpers.compose("navigate", "runs=0")))
     with pytest.raises(ConfigError, match="'runs' = 0"):

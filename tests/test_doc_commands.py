@@ -93,6 +93,8 @@ def jobs(app: str, overrides: list[str]) -> list[list[str]]:
 
 #: the jobs checked so far, by their overrides
 CHECKED: set[tuple[str, ...]] = set()
+# one worker for them all under xdist, so that a job two lines share is checked once
+pytestmark = pytest.mark.xdist_group("doc-commands")
 
 
 def composed(app: str, overrides: list[str]):

@@ -128,6 +128,7 @@ def alpha_sweep(tmp_path) -> tuple[Path, dict[float, np.ndarray]]:
 
 # --- the table -------------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_a_2x2_sweep_gives_a_row_per_setting_pooling_its_seeds(alpha_sweep, capsys):
     root, returns = alpha_sweep
     header, rows, notes = run(capsys, root)
@@ -204,6 +205,7 @@ def test_a_job_without_metrics_is_reported(alpha_sweep, capsys):
     assert note.startswith(f"- {failed}: unfinished: no metrics.json") and "failed" in note
 
 
+@pytest.mark.quick
 def test_runs_held_twice_are_one_run_and_dropped_runs_are_reported(alpha_sweep, capsys):
     root, returns = alpha_sweep
     # the same seed and runs as alpha=0.1/seed=0, in another folder of the same setting
@@ -475,19 +477,15 @@ def test_run_keys_and_hydra_keys_never_group(tmp_path):
 @pytest.mark.slow
 def test_the_docs_sweep_gives_the_docs_table(tmp_path, capsys):
     """The sweep of docs/usage.md (and the README), run as it says, prints the table that page
-    shows, to the last digit."""
-    import subprocess
-    import sys
-
+    shows, to the last digit (the app's own ``main`` with that command line, in this
+    process)."""
     import helpers
 
     page = (helpers.ROOT / "docs" / "usage.md").read_text().splitlines()
     shown = [line for line in page[page.index("## Sweeps"):] if line.startswith("|")][:4]
     assert shown[0].startswith("| alpha | agent ")
-    done = subprocess.run([sys.executable, "-m", "mixfs_torch.navigate", "-m", "alpha=0.05,0.1",
-                           "seed=0,1", "runs=5", "episodes=50",
-                           f"hydra.sweep.dir={tmp_path / 'alpha'}"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=900)
+    done = helpers.run_main("navigate", "-m", "alpha=0.05,0.1", "seed=0,1", "runs=5",
+                            "episodes=50", f"hydra.sweep.dir={tmp_path / 'alpha'}", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-3000:]
     sweep.main([str(tmp_path / "alpha"), "--smooth", "5"])
     assert capsys.readouterr().out.splitlines() == shown

@@ -3,8 +3,9 @@
 value is allowed, down to the task and the features that a job builds first (``max_units``:
 8^4 units for CartPole or 8^6 for Acrobot would be refused there), for every job of a sweep the
 line itself writes out (``alpha=0.05,0.1``; a preset's own sweep is run by
-``test_presets.py``). Nothing is run: a job with one run is built and left. The analysis
-commands' modules exist."""
+``test_presets.py``). Nothing is run: a job with one run is built and left. A line the pages
+show being refused is given to the app's own ``--check``, which must refuse it (status 2, the key
+named). The analysis commands' modules exist."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import open_dict
 
 from mixfs_torch import cli
-from mixfs_torch.config import ConfigError, validate
+from mixfs_torch.config import validate
 from mixfs_torch.experiments import control
 
 APPS = ("navigate", "control", "accuracy")
@@ -53,8 +54,10 @@ def is_command(line: str) -> bool:
     return not app or all("=" in w or w.startswith("-") for w in words[3:])
 
 
-#: what the pages show being refused (the app stops with status 2, naming the key)
-REFUSED = {"th1=5", "alpah=0.05", "env=line1d", "planner.th2=0.9"}
+#: what the pages show being refused (the app stops with status 2, naming the key): a value, or
+#: one value of a sweep (the whole sweep is refused before its first job)
+REFUSED = {"th1=5", "alpah=0.05", "env=line1d", "planner.th2=0.9", "runs=abc",
+           "th2=0.1,0.2,1.5,0.3"}
 #: a user's own module, which the pages name as a placeholder: its command line is checked
 USERS_OWN = ("my_module",)
 
@@ -63,6 +66,7 @@ COMMANDS = list({line: (f"{path.relative_to(helpers.ROOT)}: {line}", line)
                  for path in reversed([*PAGES, *CONFIGS]) for line in shown(path)}.values())
 
 
+@pytest.mark.quick
 def test_the_pages_show_the_suites_commands():
     lines = [line for _, line in COMMANDS]
     assert any("env.id=Acrobot-v1" in line for line in lines)
@@ -92,6 +96,8 @@ def jobs(app: str, overrides: list[str]) -> list[list[str]]:
 
 #: the jobs checked so far, by their overrides
 CHECKED: set[tuple[str, ...]] = set()
+# one worker for them all under xdist, so that a job two lines share is checked once
+pytestmark = pytest.mark.xdist_group("doc-commands")
 
 
 def composed(app: str, overrides: list[str]):
@@ -112,14 +118,15 @@ def test_a_shown_command_runs_as_written(where, line):
     if app not in APPS:
         assert importlib.util.find_spec(module) is not None, module
         return
-    overrides = [w for w in words[3:] if w not in ("-m", "--multirun")]
+    overrides = [w for w in words[3:] if w not in ("-m", "--multirun", "--check")]
     assert not [w for w in overrides if w.startswith("-")], "an option this test does not know"
     if not torch.cuda.is_available():  # a GPU's command, checked as if on the CPU here
         overrides = [re.sub(r"^device=cuda(:\d+)?$", "device=cpu", w) for w in overrides]
-    if set(overrides) & REFUSED:
-        with pytest.raises((AssertionError, ConfigError)):
-            assert cli.refusals(app, overrides) == []
-            validate(helpers.compose(app, *overrides))
+    if set(overrides) & REFUSED:  # the app's own check (--check), which runs nothing
+        done = helpers.run_main(app, "--check", *words[3:], cwd=helpers.ROOT)
+        keys = {w.split("=")[0] for w in set(overrides) & REFUSED}
+        assert done.returncode == 2 and all(k in done.stderr for k in keys), done.stderr[-2000:]
+        assert "Traceback" not in done.stderr and not done.stdout
         return
     assert cli.refusals(app, overrides) == []
     if any(own in line for own in USERS_OWN):

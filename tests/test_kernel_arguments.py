@@ -31,8 +31,8 @@ from mixfs_torch.envs.maze2d import BatchedMaze2D
 from mixfs_torch.kernels import arguments
 from mixfs_torch.models.base import Transition
 
-KERNELS = kernels.load(torch.float64)
-pytestmark = pytest.mark.skipif(KERNELS is None, reason="no C compiler builds the kernels")
+# every test here needs the compiled kernels (skipped where no C compiler builds them)
+pytestmark = pytest.mark.usefixtures("compiled_kernels")
 
 #: the sizes of every case: runs, actions, units, state dimensions, episodes, random draws, and
 #: the states per run that the features take at once
@@ -197,6 +197,7 @@ def wrong_calls(dtype: torch.dtype) -> list[dict[str, str]]:
     return outcomes
 
 
+@pytest.mark.quick
 def test_every_exported_array_is_declared_and_has_a_case():
     """Every pointer of every exported C function is an array of ``ARGUMENTS`` (held, per
     call, or made by the wrapper), and every such function has a case here."""
@@ -231,7 +232,8 @@ def test_wrong_arguments_raise_and_the_interpreter_survives(dtype):
         assert o["argument"] in o["outcome"], o
 
 
-def test_a_view_that_is_only_read_is_copied_and_gives_the_same_numbers():
+@pytest.mark.quick
+def test_a_view_that_is_only_read_is_copied_and_gives_the_same_numbers(compiled_kernels):
     for case in CASES.values():
         arrays = valid(case, torch.float64)
         plain = {n: None if t is None else t.clone() for n, t in arrays.items()}
@@ -242,12 +244,14 @@ def test_a_view_that_is_only_read_is_copied_and_gives_the_same_numbers():
             t = viewed[name]
             viewed[name] = torch.zeros(*t.shape, 2, dtype=t.dtype)[..., 1].copy_(t)
             assert not viewed[name].is_contiguous()
-        assert same(case.call(KERNELS, plain), case.call(KERNELS, viewed)), case.function
+        assert same(case.call(compiled_kernels, plain),
+                    case.call(compiled_kernels, viewed)), case.function
         for name in arrays:
             if plain[name] is not None:
                 assert torch.equal(plain[name], viewed[name]), (case.function, name)
 
 
+@pytest.mark.quick
 def test_the_fast_path_gives_what_the_plain_check_gives():
     """A call like the last that passed takes ``fast_path``'s straight-line code: the same
     sizes and addresses as ``check_plain``, and None (the plain check decides) for every wrong
@@ -269,22 +273,24 @@ def test_the_fast_path_gives_what_the_plain_check_gives():
                 pass
 
 
-def test_the_issues_two_calls_raise_and_say_what_was_expected():
+@pytest.mark.quick
+def test_the_issues_two_calls_raise_and_say_what_was_expected(compiled_kernels):
     coefficients = torch.rand(2, 7, 5, dtype=torch.float64)
     with pytest.raises(ValueError, match=r"kernels.features: x must be a float64 tensor "
                                          r".*; given a float32 tensor \[2, 2\]"):
-        KERNELS.features(coefficients, torch.rand(2, 2))
+        compiled_kernels.features(coefficients, torch.rand(2, 2))
     theta, phi = torch.zeros(2, 4, 16, dtype=torch.float64), torch.zeros(2, 8, dtype=torch.float64)
     with pytest.raises(ValueError, match=r"kernels.act: phi must be a float64 tensor \[R, K\] = "
                                          r"\[2, 16\].*\(K = 16 from theta\); given .*\[2, 8\]"):
-        KERNELS.act(theta, phi, torch.rand(2, dtype=torch.float64), 1.0)
+        compiled_kernels.act(theta, phi, torch.rand(2, dtype=torch.float64), 1.0)
 
 
-def test_a_size_is_never_a_quotient():
+@pytest.mark.quick
+def test_a_size_is_never_a_quotient(compiled_kernels):
     """``x [R, ..., D]`` with as many numbers as ``R`` runs of states but another ``R``:
     refused, not read as other runs' states."""
     coefficients = torch.rand(2, 7, 5, dtype=torch.float64)
     with pytest.raises(ValueError, match="R = 2 from coefficients"):
-        KERNELS.features(coefficients, torch.rand(4, 3, 2, dtype=torch.float64))
-    assert KERNELS.features(coefficients, torch.rand(2, 6, 2, dtype=torch.float64)).shape == (
-        2, 6, 5)
+        compiled_kernels.features(coefficients, torch.rand(4, 3, 2, dtype=torch.float64))
+    features = compiled_kernels.features(coefficients, torch.rand(2, 6, 2, dtype=torch.float64))
+    assert features.shape == (2, 6, 5)

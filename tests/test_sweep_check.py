@@ -8,7 +8,6 @@ itself, so that a change of Hydra's shows here.
 
 from __future__ import annotations
 
-import importlib
 import itertools
 import json
 import os
@@ -26,19 +25,11 @@ from mixfs_torch.config import ConfigError
 SMALL = ["runs=1", "episodes=1", "tensorboard=false"]
 
 
-def run_main(app: str, tmp_path: Path, *args: str, monkeypatch, capsys) -> tuple[int, str, str]:
+def run_main(app: str, tmp_path: Path, *args: str) -> tuple[int, str, str]:
     """The app's ``main`` with ``args`` as its command line, in this process, run from
     ``tmp_path``: its exit status, stdout and stderr."""
-    main = importlib.import_module(f"mixfs_torch.{app}").main
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", [app, *args])
-    code = 0
-    try:
-        main()
-    except SystemExit as stop:
-        code = stop.code
-    out, err = capsys.readouterr()
-    return code, out, err
+    done = helpers.run_main(app, *args, cwd=tmp_path)
+    return done.returncode, done.stdout, done.stderr
 
 
 # --- the whole grid before the first job ------------------------------------------------------
@@ -58,13 +49,11 @@ def test_one_bad_point_refuses_the_sweep_before_any_job_in_a_real_process(tmp_pa
 
 
 @pytest.mark.parametrize("launcher", ["basic", "local", "local_submitit"])
-def test_every_launcher_is_refused_before_it_starts_a_job(tmp_path, monkeypatch, capsys,
-                                                          launcher):
+def test_every_launcher_is_refused_before_it_starts_a_job(tmp_path, launcher):
     sweep = tmp_path / "sweep"
     code, out, err = run_main("navigate", tmp_path, "-m", f"hydra/launcher={launcher}",
                               "agent=q0,dyna_simple", "tau=0.1,-1", *SMALL,
-                              f"hydra.sweep.dir={sweep}", monkeypatch=monkeypatch,
-                              capsys=capsys)
+                              f"hydra.sweep.dir={sweep}")
     assert code == 2 and out == ""
     lines = err.strip().splitlines()[-3:]
     assert lines == [
@@ -74,21 +63,18 @@ def test_every_launcher_is_refused_before_it_starts_a_job(tmp_path, monkeypatch,
     assert not sweep.exists()
 
 
-def test_slurm_is_checked_before_it_submits_leaving_the_machine_to_the_job(
-        tmp_path, monkeypatch, capsys):
+def test_slurm_is_checked_before_it_submits_leaving_the_machine_to_the_job(tmp_path):
     """The jobs of ``hydra/launcher=slurm`` run elsewhere: a GPU this machine lacks is the
     job's machine's to have, but every other rule holds before anything is submitted."""
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
     sweep = tmp_path / "sweep"
     code, _, err = run_main("navigate", tmp_path, "-m", "hydra/launcher=slurm", "device=cuda",
-                            "th1=0.5,2", *SMALL, f"hydra.sweep.dir={sweep}",
-                            monkeypatch=monkeypatch, capsys=capsys)
+                            "th1=0.5,2", *SMALL, f"hydra.sweep.dir={sweep}")
     assert code == 2, err
     assert "job 1 (th1=2): config key 'th1' = 2.0 is not allowed: a number in [0, 1]" in err
     assert "device" not in err and not sweep.exists()
     code, out, err = run_main("navigate", tmp_path, "--check", "-m", "hydra/launcher=slurm",
-                              "device=cuda", "th1=0.5,0.6", *SMALL, monkeypatch=monkeypatch,
-                              capsys=capsys)
+                              "device=cuda", "th1=0.5,0.6", *SMALL)
     assert code == 0, err
     assert out.startswith("2 jobs checked before the first starts: every value allowed")
     assert "checked as each job starts where it runs" in out
@@ -108,7 +94,7 @@ def test_here_a_device_is_checked_against_this_machine(tmp_path):
 
 
 def test_what_only_the_task_or_the_memory_can_judge_is_refused_before_any_job(
-        tmp_path, monkeypatch, capsys):
+        tmp_path, monkeypatch):
     """The units limit (the features), the source points' dimension (the task) and the memory
     estimate, each refused for its own jobs, with nothing started."""
     from mixfs_torch import memory
@@ -120,7 +106,7 @@ def test_what_only_the_task_or_the_memory_can_judge_is_refused_before_any_job(
     code, _, err = run_main(
         "navigate", tmp_path, "-m", "env.features.n_per_axis=8,40", "runs=1,200",
         "reward_sources=true", "sources.states=[[0.5,0.5]],[[0.5,0,1]]", "episodes=1",
-        f"hydra.sweep.dir={sweep}", monkeypatch=monkeypatch, capsys=capsys)
+        f"hydra.sweep.dir={sweep}")
     assert code == 2 and not sweep.exists()
     lines = err.strip().splitlines()
     heading = "the sweep is refused before any job starts: 7 of its 8 jobs would be refused"
@@ -145,12 +131,12 @@ def test_what_only_the_task_or_the_memory_can_judge_is_refused_before_any_job(
     assert "at most 176 runs fit (runs=176)" in refused[1]
 
 
-def test_a_long_list_is_summarised_after_the_first_ten(tmp_path, monkeypatch, capsys):
+def test_a_long_list_is_summarised_after_the_first_ten(tmp_path):
     # 40 values of th2 by two of gamma: th2 above 1 at 20 of them (both gammas), gamma 1
     # refused at all 40: 60 jobs, the first ten at gamma 1 with th2 = 0.05, .., 0.5
     th2 = ",".join(f"{0.05 * n:g}" for n in range(1, 41))
     code, _, err = run_main("navigate", tmp_path, "--check", "-m", f"th2={th2}",
-                            "gamma=0.9,1", monkeypatch=monkeypatch, capsys=capsys)
+                            "gamma=0.9,1")
     assert code == 2
     lines = err.strip().splitlines()
     start = lines.index("the sweep is refused before any job starts: 60 of its 80 jobs would "
@@ -208,28 +194,25 @@ def test_a_job_refused_as_it_starts_fails_only_itself(tmp_path, capsys):
 
 # --- --check ----------------------------------------------------------------------------------
 
-def test_check_runs_nothing_and_says_so(tmp_path, monkeypatch, capsys):
-    code, out, err = run_main("navigate", tmp_path, "--check", "th2=0.5",
-                              monkeypatch=monkeypatch, capsys=capsys)
+@pytest.mark.quick
+def test_check_runs_nothing_and_says_so(tmp_path):
+    code, out, err = run_main("navigate", tmp_path, "--check", "th2=0.5")
     assert (code, err.strip().splitlines()[-1:]) == (0, [])
     assert out.startswith("1 job checked before the first starts: every value allowed (")
     assert out.rstrip().endswith("; --check: none is run")
-    code, out, _ = run_main("accuracy", tmp_path, "--check", "-m", "experiment=fig2",
-                            monkeypatch=monkeypatch, capsys=capsys)
+    code, out, _ = run_main("accuracy", tmp_path, "--check", "-m", "experiment=fig2")
     assert code == 0 and out.startswith("3 jobs checked before the first starts")
-    code, out, err = run_main("navigate", tmp_path, "--check", "th2=2",
-                              monkeypatch=monkeypatch, capsys=capsys)
+    code, out, err = run_main("navigate", tmp_path, "--check", "th2=2")
     assert code == 2 and out == ""
     assert "job 0 (th2=2): config key 'th2' = 2.0 is not allowed" in err
     assert list(tmp_path.iterdir()) == []  # nothing made: no outputs/
 
 
-def test_the_presets_pass_their_own_check(tmp_path, monkeypatch, capsys):
+def test_the_presets_pass_their_own_check(tmp_path):
     counts = {}
     for app, preset in (("navigate", "fig4"), ("navigate", "fig5"),
                         ("control", "classic_control"), ("accuracy", "ablation_update_rule")):
-        code, out, err = run_main(app, tmp_path, "--check", "-m", f"experiment={preset}",
-                                  monkeypatch=monkeypatch, capsys=capsys)
+        code, out, err = run_main(app, tmp_path, "--check", "-m", f"experiment={preset}")
         assert code == 0, err
         counts[preset] = int(out.split(" ", 1)[0])
     # Q(0), Simple and MixFS; the suite's 3 tasks by 4 agents; the ablation's two rules
@@ -246,6 +229,7 @@ def test_a_wrong_type_is_one_line_and_status_2_in_a_real_process(tmp_path):
     assert not (tmp_path / "job").exists()
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("app, overrides, lines", [
     ("navigate", ["episodes=1.5"], ["config key 'episodes' = 1.5 is not allowed: an integer "
                                     ">= 1"]),
@@ -268,14 +252,13 @@ def test_a_wrong_type_is_one_line_and_status_2_in_a_real_process(tmp_path):
     ("control", ["env=gym", "env.action_repeat=once"], [
         "config key 'env.action_repeat' = 'once' is not allowed: an integer >= 1"]),
 ])
-def test_a_wrong_type_is_refused_like_any_other_value(tmp_path, monkeypatch, capsys, app,
-                                                      overrides, lines):
-    code, out, err = run_main(app, tmp_path, *overrides, monkeypatch=monkeypatch,
-                              capsys=capsys)
+def test_a_wrong_type_is_refused_like_any_other_value(tmp_path, app, overrides, lines):
+    code, out, err = run_main(app, tmp_path, *overrides)
     assert (code, out, err.splitlines()) == (2, "", lines)
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.quick
 def test_values_of_the_right_type_pass_the_type_check():
     parser = OverridesParser.create()
     given = ["runs=5", "episodes=10", "alpha=1", "tensorboard=true", "threads=null",
@@ -287,6 +270,7 @@ def test_values_of_the_right_type_pass_the_type_check():
 
 # --- the grid, as Hydra's basic sweeper makes it ----------------------------------------------
 
+@pytest.mark.quick
 @pytest.mark.parametrize("given", [
     ["a=1,2", "b=x", "c=range(0,3)"],
     ["agent=q0,dyna_simple", "seed=0,1", "agent=dyna_mixfs"],  # the later agent replaces
@@ -301,6 +285,7 @@ def test_the_grid_is_the_basic_sweepers(given):
     assert preflight.points(parsed) == hydra_jobs
 
 
+@pytest.mark.quick
 def test_the_grid_by_hand():
     parsed = OverridesParser.create().parse_overrides(["a=1,2", "b=x", "c=range(0,2)"])
     assert preflight.points(parsed) == [
@@ -309,6 +294,7 @@ def test_the_grid_by_hand():
         preflight.points(OverridesParser.create().parse_overrides(["a=interval(0,1)"]))
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("given, exclude", [
     (["th2=0.3", "seed=3", "runs=1", "+x=1", "agent=q0"], ["seed", "resume"]),
     (["b=2", "a=1", "c=[1,2]", "d='x y'"], []),
@@ -326,6 +312,7 @@ def test_override_dirname_is_hydras(given, exclude):
         assert preflight.override_dirname(parsed, exclude, ",", "=") == by_hand[given[0]]
 
 
+@pytest.mark.quick
 def test_hydras_command_line_is_read_as_the_apps_expect():
     """``cli.hydra_arguments`` is the one use of Hydra's internal parser: what it reads."""
     parsed = cli.hydra_arguments(["-m", "--config-name", "mine", "--config-dir", "there",

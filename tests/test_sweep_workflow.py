@@ -38,6 +38,7 @@ def tiny(*overrides: str, **values):
 
 # --- one value, one key --------------------------------------------------------------------------
 
+@pytest.mark.quick
 def test_the_top_level_key_is_the_value_everywhere(tmp_path):
     metrics = train(tiny("th2=0.9", "alpha=0.05"), tmp_path)
     config = metrics["config"]
@@ -48,6 +49,7 @@ def test_the_top_level_key_is_the_value_everywhere(tmp_path):
     assert nav.agent.q.alpha == 0.05 and nav.agent.reward.alpha == 0.05
 
 
+@pytest.mark.quick
 @pytest.mark.parametrize("copy, key", [("planner.th2=0.9", "th2"), ("model.alpha=0.05", "alpha"),
                                        ("planner.n_plan=2", "n_plan")])
 def test_overriding_a_copy_is_refused_naming_the_key_to_use(tmp_path, copy, key):
@@ -102,8 +104,8 @@ def start_sweep(tmp_path: Path, sweep: Path, *args: str) -> subprocess.Popen:
 
 
 def run_sweep(tmp_path: Path, sweep: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*APP, "-m", *args, f"hydra.sweep.dir={sweep}"], cwd=tmp_path, env=ENV,
-                          capture_output=True, text=True, timeout=600)
+    """The sweep run to its end by the app's own ``main``, in this process."""
+    return helpers.run_main("navigate", "-m", *args, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
 
 
 def wait_for(path: Path, proc: subprocess.Popen, timeout: float = 120) -> None:
@@ -173,8 +175,8 @@ def test_resume_auto_of_a_finished_sweep_keeps_every_job(tmp_path):
 # --- resume=<dir> --------------------------------------------------------------------------------
 
 def app(tmp_path: Path, *overrides: str) -> subprocess.CompletedProcess:
-    return subprocess.run([*APP, *overrides], cwd=tmp_path, env=ENV, capture_output=True,
-                          text=True, timeout=300)
+    """The job run by the app's own ``main`` in this process, from ``tmp_path``."""
+    return helpers.run_main("navigate", *overrides, cwd=tmp_path)
 
 
 def test_resume_of_a_dir_refuses_cleanly_and_leaves_no_stray_folder(tmp_path):

@@ -58,6 +58,7 @@ def case_id(case) -> str:
     return " ".join([app, *choice, f"{key}={value}"])
 
 
+@pytest.mark.quick
 def test_the_cases_cover_every_group_and_the_keys_that_were_missed():
     keys_seen = {(app, key) for app, _, key, _ in CASES}
     for group_key in ("planner.th1", "planner.n_plan", "model.alpha", "env.start", "env.walls",
@@ -74,17 +75,17 @@ def test_the_cases_cover_every_group_and_the_keys_that_were_missed():
 
 @pytest.fixture(scope="module")
 def app_results(tmp_path_factory):
-    """Every case run by the apps' own ``main`` with its command line, in a process per core."""
+    """Every case, by its id, run by the apps' own ``main`` with its command line when its test
+    asks (``helpers.AppCases``)."""
     base = tmp_path_factory.mktemp("cases")
-    jobs = []
+    jobs = {}
     for n, (app, choice, key, value) in enumerate(CASES):
         shrink = [f"{k}={v}" for k, v in APPS[app][2].items() if k != key]
         job_dir = base / f"job{n}"
-        jobs.append({"app": app, "dir": str(job_dir),
-                     "overrides": [*choice, f"{key}={value}", *shrink,
-                                   f"hydra.run.dir={job_dir}"]})
-    results = helpers.run_app_cases(jobs, base)
-    return dict(zip(map(case_id, CASES), results, strict=True))
+        jobs[case_id(CASES[n])] = {"app": app, "dir": str(job_dir),
+                                   "overrides": [*choice, f"{key}={value}", *shrink,
+                                                 f"hydra.run.dir={job_dir}"]}
+    return helpers.AppCases(jobs, base)
 
 
 @pytest.mark.parametrize("case", CASES, ids=map(case_id, CASES))
@@ -101,6 +102,7 @@ def test_every_refused_value_ends_the_job_cleanly_naming_its_key(app_results, ca
 
 # --- the same rule however the value arrives -----------------------------------------------------
 
+@pytest.mark.quick
 def test_a_top_level_key_and_the_group_key_it_feeds_are_both_named():
     with pytest.raises(ConfigError) as err:
         validate(helpers.compose("navigate", "th1=5"))
@@ -114,6 +116,7 @@ def test_a_top_level_key_and_the_group_key_it_feeds_are_both_named():
                               "(= 0.2): one value, one key; give th1=5.0 instead")
 
 
+@pytest.mark.quick
 def test_a_preset_value_is_checked_like_a_command_line_one(tmp_path):
     preset = tmp_path / "conf"
     (preset / "experiment").mkdir(parents=True)
@@ -125,6 +128,7 @@ def test_a_preset_value_is_checked_like_a_command_line_one(tmp_path):
         validate(cfg)
 
 
+@pytest.mark.quick
 def test_the_constructors_refuse_in_the_same_words():
     from mixfs_torch.agent import DynaMG
 
@@ -136,6 +140,7 @@ def test_the_constructors_refuse_in_the_same_words():
             DynaMG(1, 4, 5, th1=5, th2=0.3, gamma=0.9, alpha=0.1)
 
 
+@pytest.mark.quick
 def test_a_value_only_the_task_can_judge_is_refused_by_its_key(tmp_path):
     # the source points' dimension is the task's: refused while the job is built, before a step
     from mixfs_torch.experiments.control import train
@@ -149,6 +154,7 @@ def test_a_value_only_the_task_can_judge_is_refused_by_its_key(tmp_path):
 
 # --- the rules -----------------------------------------------------------------------------------
 
+@pytest.mark.quick
 @pytest.mark.parametrize("rule, good, bad", [
     (rules.number(0, 1), [0, 0.5, 1], [-0.1, 1.1, float("nan"), True, "0.5"]),
     (rules.number(0, 1, high_open=True), [0, 0.99], [1, -1e-9]),
@@ -166,6 +172,7 @@ def test_rules_pass_what_they_allow_and_refuse_the_rest(rule, good, bad):
         assert not rule.ok(value), value
 
 
+@pytest.mark.quick
 def test_rules_with_siblings_read_them():
     inside = rules.point_inside("bound", 2)
     assert inside.ok([0.5, -0.5], bound=1.0) and not inside.ok([0.5, -1.5], bound=1.0)
@@ -174,6 +181,7 @@ def test_rules_with_siblings_read_them():
         rules.segments().check("walls", [[0, 0, 1, 1], [0, 0, 0, 0]])
 
 
+@pytest.mark.quick
 def test_every_choice_rule_is_its_table():
     from mixfs_torch.choices import DTYPES, OnNonFinite, PlanOrder, UpdateRule
     from mixfs_torch.envs.maps import MAPS
@@ -191,6 +199,7 @@ def test_every_choice_rule_is_its_table():
         assert all(rule.ok(choice) for choice in table) and not rule.ok("no_such_choice")
 
 
+@pytest.mark.quick
 def test_a_resumed_config_is_checked_against_the_schema():
     plain = OmegaConf.create(OmegaConf.to_container(helpers.compose("navigate", "runs=0")))
     with pytest.raises(ConfigError, match="'runs' = 0"):

@@ -8,7 +8,8 @@ the command line before Hydra composes anything: a group the app does not take, 
 another app (``env=line1d`` in ``navigate``) and a key that is in no schema (``alpah=0.05``, and
 ``+alpah=0.05``, which Hydra would add) each exit with status 2, one line each, naming the
 nearest real key or the options there are, with no job directory made, and so does a value
-its key's type does not take (``runs=abc``: ``type_refusals``). Keys under an open
+its key's type does not take (``runs=abc``: ``type_refusals``) or that its key's rule refuses
+whatever the rest of the config holds (``th1=5``). Keys under an open
 dictionary that passes through to user code (``env.kwargs``) and under an option without a schema
 (a user's own yaml) stay free.
 
@@ -246,17 +247,19 @@ def refusals(config_name: str, overrides: list[str], elsewhere: bool = False) ->
         near = nearest(key, among)
         lines.append(f"config key {key!r} (in {given!r}) is not a key of {where}"
                      + (f"; the nearest is {near!r}" if near else ""))
-    return lines + type_refusals(config_name, parsed)
+    return lines + type_refusals(config_name, parsed, rules=True)
 
 
 # --- the types of the values ------------------------------------------------------------------
 
-def type_refusals(config_name: str, parsed: list) -> list[str]:
+def type_refusals(config_name: str, parsed: list, rules: bool = False) -> list[str]:
     """A line for each value of the parsed overrides that its key's type does not take
     (``runs=abc``, ``episodes=1.5``, ``alpha=fast``; each value of a sweep), in the words of
     the key's rule where it has one: the same line as any other refused value, where Hydra's
     own composition would stop with its several lines of ``Error merging override``. Keys that
-    no schema of the app types (an open dictionary, a config of one's own) are left alone."""
+    no schema of the app types (an open dictionary, a config of one's own) are left alone.
+    ``rules``: also each plain value that its key's rule refuses whatever the rest of the
+    config holds (``th1=5``; ``_rule_refusal``), as the command line's check before Hydra."""
     try:
         kind, app_groups = primary(config_name)
     except ValueError:
@@ -283,7 +286,37 @@ def type_refusals(config_name: str, parsed: list) -> list[str]:
                 where = f" (in {o.input_line!r})" if o.is_sweep_override() else ""
                 lines.append(f"config key {o.key_or_group!r} = {value!r}{where} is not "
                              f"allowed: {_type_words(*owner)}")
+            elif rules and not o.is_sweep_override() and _chosen(o.key_or_group, app_groups,
+                                                                 chosen):
+                line = _rule_refusal(o.key_or_group, *owner, value)
+                lines += [line] if line else []
     return lines
+
+
+def _chosen(key: str, app_groups: Any, chosen: dict[str, list[str]]) -> bool:
+    """Whether the schema of ``key`` is known before composing: a key of the primary config,
+    or of a group whose one option the command line names (or implies)."""
+    head, _, rest = key.partition(".")
+    return not rest or head not in app_groups or len(set(chosen.get(head, ()))) == 1
+
+
+def _rule_refusal(key: str, kind: type, name: str, value: Any) -> str | None:
+    """The line that the job's own check (``config.validate``) would give a command-line value
+    that its key's rule refuses on any machine, so that the value is refused before Hydra
+    composes the config (two compositions, about half a second); None where the rule passes
+    it, or where only the composed config can judge it: a rule that reads sibling keys, a key
+    set by another (``mirrors``), an interpolation. A value that passes here is still checked
+    by the job with the rest of its config."""
+    from mixfs_torch.config import _plain, refusal
+
+    field = kind.__dataclass_fields__[name]
+    rule = field.metadata.get("rule")
+    if rule is None or rule.needs or field.metadata.get("mirrors") or (
+            isinstance(value, str) and "${" in value):
+        return None
+    OmegaConf.update(_blank(kind), name, value, merge=True)  # as the job's config holds it
+    typed = _plain(_blank(kind)[name])
+    return None if rule.ok(typed, here=False) else refusal(key, typed, rule.words(typed))
 
 
 def _owner(config_name: str, kind: type, key: str,
@@ -312,7 +345,8 @@ def _owner(config_name: str, kind: type, key: str,
 
 @functools.cache
 def _blank(kind: type) -> Any:
-    """A structured config of ``kind`` to try values on (its values are never read)."""
+    """A structured config of ``kind`` to try values on (a value is read back only right after
+    it is set: the value as the field's type holds it)."""
     return OmegaConf.structured(kind)
 
 

@@ -202,9 +202,14 @@ def test_check_runs_nothing_and_says_so(tmp_path):
     assert out.rstrip().endswith("; --check: none is run")
     code, out, _ = run_main("accuracy", tmp_path, "--check", "-m", "experiment=fig2")
     assert code == 0 and out.startswith("3 jobs checked before the first starts")
-    code, out, err = run_main("navigate", tmp_path, "--check", "th2=2")
+    code, out, err = run_main("navigate", tmp_path, "--check", "-m", "th2=2,0.5")
     assert code == 2 and out == ""
     assert "job 0 (th2=2): config key 'th2' = 2.0 is not allowed" in err
+    # a plain value that its rule refuses is refused by the command line's check, in a job or
+    # a sweep
+    code, out, err = run_main("navigate", tmp_path, "--check", "-m", "th2=2")
+    assert (code, out, err) == (2, "", "config key 'th2' = 2.0 is not allowed: a number in "
+                                       "[0, 1]\n")
     assert list(tmp_path.iterdir()) == []  # nothing made: no outputs/
 
 
@@ -264,8 +269,11 @@ def test_values_of_the_right_type_pass_the_type_check():
     given = ["runs=5", "episodes=10", "alpha=1", "tensorboard=true", "threads=null",
              "model.alpha=0.2", "env.goal=[0.5,0]", "seed=0,1,2"]
     assert cli.type_refusals("navigate", parser.parse_overrides(given)) == []
-    # a value that its type takes but its rule refuses is the rule's to refuse, later
+    # a value that its type takes but its rule refuses is the rule's to refuse, later: in the
+    # job, or in the command line's check before Hydra (``rules=True``)
     assert cli.type_refusals("navigate", parser.parse_overrides(["runs=0"])) == []
+    assert cli.type_refusals("navigate", parser.parse_overrides(["runs=0"]), rules=True) == [
+        "config key 'runs' = 0 is not allowed: an integer >= 1"]
 
 
 # --- the grid, as Hydra's basic sweeper makes it ----------------------------------------------

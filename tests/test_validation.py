@@ -1,6 +1,8 @@
 """One validation layer: every key of every config group, given a value its rule refuses through
 the command line, ends the job cleanly (status 2, one line naming the full key, no traceback,
-no job directory), and the rules themselves say what they say.
+no job directory), whether the command line's check refuses it before Hydra composes anything
+or the job's own check (``config.validate``) does, which refuses each of them too; and the
+rules themselves say what they say.
 
 The cases are made from the schema (``mixfs_torch.schema``): every key that has a rule, with
 each value the rule gives as refused (``Rule.outside``), under every option of every group.
@@ -8,12 +10,14 @@ each value the rule gives as refused (``Rule.outside``), under every option of e
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import sys
 import typing
 
 import helpers
 import pytest
+from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
 from mixfs_torch import rules, schema
@@ -98,6 +102,31 @@ def test_every_refused_value_ends_the_job_cleanly_naming_its_key(app_results, ca
     assert "Traceback" not in result["stderr"]
     assert result["stdout"] == ""
     assert not result["job_dir_left"]
+
+
+@pytest.fixture(scope="module")
+def composed_choices():
+    """Each app's config under each choice of group options of the cases, composed once when
+    a case first asks for it."""
+    return {}
+
+
+@pytest.mark.parametrize("case", CASES, ids=map(case_id, CASES))
+def test_every_refused_value_is_refused_by_the_jobs_own_check(composed_choices, case):
+    """The same cases given to ``config.validate``, the check a job makes of its composed config
+    (the command line's check, above, refuses most of them before Hydra composes anything):
+    the value set into the composed config as an override sets it, each refused naming its
+    key."""
+    app, choice, key, value = case
+    if (app, *choice) not in composed_choices:
+        composed_choices[(app, *choice)] = helpers.compose(app, *choice)
+    cfg = copy.deepcopy(composed_choices[(app, *choice)])
+    parsed = OverridesParser.create().parse_override(f"{key}={value}").value()
+    OmegaConf.update(cfg, key, parsed, merge=True)
+    with pytest.raises(ConfigError) as err:
+        validate(cfg)
+    assert any(line.startswith(f"config key '{key}' = ") and "is not allowed: " in line
+               for line in str(err.value).splitlines()), str(err.value)
 
 
 # --- the same rule however the value arrives -----------------------------------------------------

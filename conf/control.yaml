@@ -72,3 +72,5 @@ keep_checkpoint: true  # a finished job keeps checkpoint.pt (false: removes it a
 on_nonfinite: stop     # a run's parameters became NaN/inf: stop (after saving) | drop that run
 resume: null           # auto: continue (or skip, or start) each job in its own folder;
                        # a job folder: continue that job from its checkpoint, in that folder
+resume_code: refuse    # a resumed job whose model's or planner's code changed since its
+                       # checkpoint (a class of one's own edited): refuse | continue with it

@@ -47,6 +47,9 @@ CONFIG_DIR = str(Path(__file__).resolve().parents[1] / "conf")
 STOP_FILE = ".stop"
 #: in a sweep's folder: one line (a JSON object) for each of its jobs that was refused or raised
 FAILED_FILE = "failed.jsonl"
+#: the keys that say how a job is continued, not what it is: left out of the overrides a job
+#: records and compares (``resume=auto``, ``resume_code=continue``)
+RESUME_KEYS = ("resume", "resume_code")
 
 
 class BadConfig(CompactHydraException):
@@ -172,7 +175,7 @@ class Job:
         whose job had the same overrides (``resume`` aside)."""
         if self.output_dir is None or self.pinned:
             return None
-        wanted = sorted(_without_resume(self.overrides))
+        wanted = sorted(without_resume(self.overrides))
         if self.sweep_dir is not None:
             here, inside = self.sweep_dir, self.output_dir.relative_to(self.sweep_dir)
         else:
@@ -184,7 +187,12 @@ class Job:
             recorded = candidate / ".hydra" / "overrides.yaml"
             if sibling == here or not recorded.is_file():
                 continue
-            if sorted(_without_resume(OmegaConf.load(recorded))) == wanted:
+            try:
+                theirs = sorted(without_resume(OmegaConf.load(recorded)))
+            except Exception:  # noqa: BLE001  (a record that cannot be read is no job's)
+                log.warning("%s cannot be read: that folder is not looked at", recorded)
+                continue
+            if theirs == wanted:
                 return candidate
         return None
 
@@ -212,8 +220,10 @@ class Job:
             remove_if_empty(self.output_dir, top)
 
 
-def _without_resume(overrides: Any) -> list[str]:
-    return [str(o) for o in overrides if not str(o).startswith("resume=")]
+def without_resume(overrides: Any) -> list[str]:
+    """``overrides`` without those of ``RESUME_KEYS``."""
+    keys = tuple(f"{key}=" for key in RESUME_KEYS)
+    return [str(o) for o in overrides if not str(o).lstrip("+~").startswith(keys)]
 
 
 @functools.cache  # registered once per process
@@ -276,12 +286,19 @@ def run_job(cfg: DictConfig, train: Callable[..., dict[str, Any] | None]) -> dic
 def record_failure(job: Job, reason: str) -> None:
     """One line in the sweep's ``FAILED_FILE`` for a job that was refused or raised: its
     number, its overrides and the reason (the analysis reads it: ``analysis.data``). A line is
-    one write to a file opened for appending, so jobs in other processes add theirs whole."""
+    one write to a file opened for appending, so jobs in other processes add theirs whole.
+
+    A job refused again for the reason its last line gives (each ``resume=auto`` of a sweep
+    with a job whose checkpoint cannot be read) adds no line: the file says each failure once,
+    with the time it was first seen."""
     if job.sweep_dir is None:
         return
     from mixfs_torch.provenance import utc_now
 
-    line = json.dumps({"job": job.number, "overrides": _without_resume(job.overrides),
+    overrides = without_resume(job.overrides)
+    if _last_failure(job.sweep_dir / FAILED_FILE, overrides) == reason:
+        return
+    line = json.dumps({"job": job.number, "overrides": overrides,
                        "status": "failed", "reason": reason, "at": utc_now()})
     job.sweep_dir.mkdir(parents=True, exist_ok=True)
     fd = os.open(job.sweep_dir / FAILED_FILE, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
@@ -289,6 +306,42 @@ def record_failure(job: Job, reason: str) -> None:
         os.write(fd, (line + "\n").encode())
     finally:
         os.close(fd)
+
+
+def _last_failure(file: Path, overrides: list[str]) -> str | None:
+    """The reason of the last line of ``file`` for the job of ``overrides`` (None: none)."""
+    if not file.is_file():
+        return None
+    wanted, reason = sorted(overrides), None
+    for line in file.read_text(errors="replace").splitlines():
+        try:
+            item = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(item, dict) and sorted(without_resume(item.get("overrides") or [])) == \
+                wanted:
+            reason = item.get("reason")
+    return reason
+
+
+def read_metrics(path: Path) -> dict[str, Any] | None:
+    """A job's ``metrics.json`` for its resume: None where there is none, and where it cannot
+    be read (truncated, not JSON, not a JSON object), which the log says, naming the file: such
+    a job continues from its checkpoint, which writes the file anew (``resume=auto``: a job
+    without one starts again)."""
+    if not path.is_file():
+        return None
+    try:
+        metrics = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        log.warning("%s cannot be read (%s: %s): taken as no metrics (the job continues "
+                    "from its checkpoint, where it has one)", path, type(err).__name__, err)
+        return None
+    if not isinstance(metrics, dict):
+        log.warning("%s is not a JSON object: taken as no metrics (the job continues from its "
+                    "checkpoint, where it has one)", path)
+        return None
+    return metrics
 
 
 def remove_if_empty(output_dir: Path | None, top: Path) -> None:
@@ -343,7 +396,7 @@ class SweepStop(Callback):
         self._stop.unlink(missing_ok=True)
         sweep_dir = self._stop.parent
         done = sum(1 for p in sweep_dir.rglob("metrics.json")
-                   if '"status": "complete"' in p.read_text())
+                   if '"status": "complete"' in p.read_text(errors="replace"))
         message = (f"sweep stopped by {name}: complete jobs {done}; the running ones saved a "
                    f"checkpoint, and no job started after. Continue with:\n  "
                    f"{continue_command(sys.argv, {'hydra.sweep.dir': sweep_dir})}")

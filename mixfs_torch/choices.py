@@ -50,6 +50,16 @@ class OnNonFinite(str, Enum):
     drop = "drop"  # leave that run out and go on with the others
 
 
+class ResumeCode(str, Enum):
+    """What ``resume`` does with a job whose own code changed since its checkpoint (a class
+    from outside the package with another source digest, or another class: ``provenance``'s
+    ``code``). ``refuse``: the clean exit, one line naming the part, the class and both
+    digests. ``continue``: the job goes on with the new code, and its provenance keeps both."""
+
+    refuse = "refuse"
+    go_on = "continue"  # (continue is Python's word)
+
+
 class KernelPath(str, Enum):
     """How a step is computed on the CPU (``mixfs_torch.kernels``). ``compiled``: the compiled
     kernels, built on first use (where no C compiler is found, or on a GPU, the torch path, said

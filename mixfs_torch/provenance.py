@@ -10,7 +10,13 @@ tab, as ``provenance``), so that a number cited months later can be traced to wh
 - ``started``: when the job first started (ISO 8601, UTC); ``resumed``: each later segment of a
   job continued from its checkpoint (``resume=``), with its start, host, git state and command;
 - ``wall_s``: seconds of wall time, summed over the job's segments;
-- ``host``, ``device`` and ``command``, the command line that started it.
+- ``host``, ``device`` and ``command``, the command line that started it;
+- ``code``: for each part of the job built from a ``_target_`` (``planner``, ``model``), the
+  code it ran under, in order: a list of ``{"class", "source", "file"}``
+  (``mixfs_torch.identity``: the class's import path, and for a class from outside the package
+  the sha256 of its source files and its file). One entry for a job whose code never changed; a
+  job resumed with changed code (``resume_code=continue``) adds one, so that both digests are
+  kept. A checkpoint of an earlier version names no code: its job's list starts at its resume.
 
 It describes how a result was made, not the result: comparisons of results leave it out
 (``without_provenance``).
@@ -28,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 KEY = "provenance"  # its key in metrics.json and in checkpoints
+CODE = "code"  # the record's entry of the code of the job's parts
 #: the distributions whose versions a job records, by the name pip knows them by
 PACKAGES = ("torch", "numpy", "hydra-core", "gymnasium", "tensorboard")
 PACKAGE_DIR = Path(__file__).resolve().parent
@@ -110,6 +117,29 @@ class Provenance:
     def tick(self) -> dict[str, Any]:
         self.record["wall_s"] = round(self._before + time.perf_counter() - self._start, 3)
         return self.record
+
+    def changed_code(self, now: dict[str, dict[str, Any]]) -> list[tuple[str, dict, dict]]:
+        """The parts whose code ``now`` (``{part: {"class", "source", "file"}}``,
+        ``identity.code``) is not the code the record's last segment ran under: another class
+        or another source digest, as ``(part, then, now)``. None for a new job, or a resumed
+        one whose checkpoint names no code."""
+        ran = self.record.get(CODE) or {}
+        return [(part, ran[part][-1], facts) for part, facts in now.items()
+                if ran.get(part) and not _same(ran[part][-1], facts)]
+
+    def add_code(self, now: dict[str, dict[str, Any]]) -> None:
+        """The record's ``code`` with ``now`` at the end of each part's list, where it is not
+        the code the list ends with already."""
+        ran = {part: list(entries) for part, entries in (self.record.get(CODE) or {}).items()}
+        for part, facts in now.items():
+            entries = ran.setdefault(part, [])
+            if not entries or not _same(entries[-1], facts):
+                entries.append(dict(facts))
+        self.record[CODE] = ran
+
+
+def _same(then: dict[str, Any], now: dict[str, Any]) -> bool:
+    return (then.get("class"), then.get("source")) == (now.get("class"), now.get("source"))
 
 
 def table(record: dict[str, Any]) -> str:

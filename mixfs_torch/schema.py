@@ -24,6 +24,7 @@ from mixfs_torch.choices import (
     OnNonFinite,
     Optimizer,
     PlanOrder,
+    ResumeCode,
     RewardSignal,
     UpdateRule,
 )
@@ -237,6 +238,8 @@ class ControlConfig(CommonConfig):
     keep_checkpoint: bool = key()
     on_nonfinite: str = key(one_of(OnNonFinite))
     resume: Optional[str] = None  # auto, or a job's folder (checked when the job starts)
+    # a resumed job whose own code changed since its checkpoint: refuse | continue
+    resume_code: str = key(one_of(ResumeCode))
 
 
 #: the schema of each config group's options, by the name its yaml files give in their defaults

@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from mixfs_torch.analysis import ablation, compare, fig2, navigation, paired, style, sweeps
+from mixfs_torch.identity import label
 
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
 SIMPLE = {"planner": "dyna_mg", "model": "simple", "update_rule": None, "reward_sources": False}
@@ -307,7 +308,7 @@ def test_identity_comes_from_the_fields_never_from_a_label(tmp_path, capsys):
 def test_the_rows_keep_the_papers_order():
     identities = [sources(AUTOGRAD), AUTOGRAD, sources(MIXFS), SIMPLE, MIXFS, Q0,
                   sources(SIMPLE)]
-    assert [style.label(i) for i in sorted(identities, key=style.order)] == [
+    assert [label(i) for i in sorted(identities, key=style.order)] == [
         "Q(0)", "Dyna-MG(Simple)", "Dyna-MG(Simple) + reward sources", "Dyna-MG(MixFS)",
         "Dyna-MG(MixFS) + reward sources", "Dyna-MG(MixFS, autograd)",
         "Dyna-MG(MixFS, autograd) + reward sources"]
@@ -321,13 +322,13 @@ RANDOM_MIXFS = {**MIXFS, "planner": "dyna_random"}
 
 
 def test_labels_of_dyna_random_and_mixfs3():
-    assert [style.label(i) for i in (RANDOM_SIMPLE, RANDOM_MIXFS, MIXFS3, MIXFS3_AUTOGRAD,
+    assert [label(i) for i in (RANDOM_SIMPLE, RANDOM_MIXFS, MIXFS3, MIXFS3_AUTOGRAD,
                                      sources(RANDOM_MIXFS))] == [
         "Dyna-Random(Simple)", "Dyna-Random(MixFS)", "Dyna-MG(MixFS3)",
         "Dyna-MG(MixFS3, autograd)", "Dyna-Random(MixFS) + reward sources"]
     # an accuracy job's model
-    assert style.label({"model": "mixfs3", "update_rule": "two_step"}) == "MixFS3"
-    assert style.label({"model": "mixfs3", "update_rule": "autograd"}) == "MixFS3 (autograd)"
+    assert label({"model": "mixfs3", "update_rule": "two_step"}) == "MixFS3"
+    assert label({"model": "mixfs3", "update_rule": "autograd"}) == "MixFS3 (autograd)"
 
 
 def test_the_models_colour_and_the_planners_line_tell_every_agent_apart():
@@ -336,7 +337,7 @@ def test_the_models_colour_and_the_planners_line_tell_every_agent_apart():
     looks = [tuple(style.agent_style(i).values()) for i in agents]
     assert len(set(looks)) == len(agents)
     # what the figures drew before keeps its look
-    assert {style.label(i): style.agent_style(i) for i in (Q0, SIMPLE, sources(MIXFS))} == {
+    assert {label(i): style.agent_style(i) for i in (Q0, SIMPLE, sources(MIXFS))} == {
         "Q(0)": {"color": "0.45", "linestyle": "-"},
         "Dyna-MG(Simple)": {"color": "tab:blue", "linestyle": "-"},
         "Dyna-MG(MixFS) + reward sources": {"color": "tab:red", "linestyle": "--"}}
@@ -361,8 +362,8 @@ def test_the_rows_order_planner_then_model_then_reward_sources():
                 sources(MIXFS3), MIXFS3_AUTOGRAD, RANDOM_SIMPLE, sources(RANDOM_SIMPLE),
                 RANDOM_MIXFS, sources(RANDOM_MIXFS)]
     shuffled = [expected[k] for k in np.random.default_rng(0).permutation(len(expected))]
-    assert ([style.label(i) for i in sorted(shuffled, key=style.order)]
-            == [style.label(i) for i in expected])
+    assert ([label(i) for i in sorted(shuffled, key=style.order)]
+            == [label(i) for i in expected])
     models = [{"model": m, "update_rule": r} for m, r in (
         ("simple", None), ("mixfs", "two_step"), ("mixfs", "autograd"), ("mixfs3", "two_step"),
         ("mixfs3", "autograd"))]

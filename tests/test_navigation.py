@@ -16,10 +16,10 @@ from omegaconf.errors import OmegaConfBaseException
 
 from mixfs_torch import kernels
 from mixfs_torch.agent import DynaMG, PlanOrder
-from mixfs_torch.analysis.style import label
 from mixfs_torch.config import ConfigError
 from mixfs_torch.envs.maze2d import MAPS
 from mixfs_torch.experiments.control import train
+from mixfs_torch.identity import label
 from mixfs_torch.models import MixFS, SimpleDynamics, UpdateRule
 from mixfs_torch.provenance import without_provenance
 
@@ -135,11 +135,17 @@ def test_every_option_composes_builds_and_runs(tmp_path, overrides, name, model,
     returned, metrics = run_job(cfg, out)
     assert KEYS <= metrics.keys() and label(metrics["agent"]) == name
     assert returned["agent"] == metrics["agent"]
+    # the package's own classes, by their import paths (no file, no digest: mixfs_torch.identity)
+    classes = {MixFS: "mixfs_torch.models.mixfs.MixFS",
+               SimpleDynamics: "mixfs_torch.models.simple.SimpleDynamics"}
     assert identity(metrics["agent"]) == {
         "planner": "none" if model is None else "dyna_mg",
         "model": None if model is None else model.name,
         "update_rule": None if rule is None else rule.value,
-        "reward_sources": model is not None and "experiment=fig5" in overrides}
+        "reward_sources": model is not None and "experiment=fig5" in overrides,
+        "planner_class": None if model is None else "mixfs_torch.agent.dyna_mg.DynaMG",
+        "planner_source": None, "planner_file": None,
+        "model_class": classes.get(model), "model_source": None, "model_file": None}
     assert metrics["agent"]["kernels"] == expected_paths(model, rule, order)
     assert metrics["task"]["env"] == "maze2d" and metrics["task"]["map"] == cfg.env.map
     walls = MAPS[cfg.env.map] if cfg.env.walls is None else cfg.env.walls
@@ -309,7 +315,9 @@ def test_q0_ignores_reward_sources(tmp_path):
     assert with_sources["returns"] == without["returns"]
     assert with_sources["agent"] == without["agent"]
     assert identity(without["agent"]) == {
-        "planner": "none", "model": None, "update_rule": None, "reward_sources": False}
+        "planner": "none", "model": None, "update_rule": None, "reward_sources": False,
+        "planner_class": None, "planner_source": None, "planner_file": None,
+        "model_class": None, "model_source": None, "model_file": None}
     assert torch.equal(final_theta(tmp_path / "a"), final_theta(tmp_path / "b"))
 
 

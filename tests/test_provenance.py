@@ -28,7 +28,7 @@ from mixfs_torch.app import Job
 from mixfs_torch.experiments import accuracy, control
 from mixfs_torch.experiments.hooks import Stopped
 
-KEYS = {"git", "versions", "started", "resumed", "wall_s", "host", "device", "command"}
+KEYS = {"git", "versions", "started", "resumed", "wall_s", "host", "device", "command", "code"}
 
 
 def git(*args: str) -> str | None:
@@ -70,6 +70,10 @@ def test_a_control_job_records_where_it_came_from(tmp_path):
     assert 0 < made["wall_s"] <= elapsed and made["resumed"] == []
     assert (made["host"], made["device"]) == (socket.gethostname(), "cpu")
     assert made["command"] == "python -m mixfs_torch.navigate runs=2"
+    # the package's classes, named by the package's version and git state: no file, no digest
+    assert made["code"] == {
+        "planner": [{"class": "mixfs_torch.agent.dyna_mg.DynaMG", "source": None, "file": None}],
+        "model": [{"class": "mixfs_torch.models.mixfs.MixFS", "source": None, "file": None}]}
     # TensorBoard's text tab, and load's columns
     (event_file,) = tmp_path.glob("events.out.tfevents.*")
     events = EventAccumulator(str(event_file))
@@ -120,6 +124,8 @@ def test_an_accuracy_job_records_it_too(tmp_path):
     made = json.loads((tmp_path / "metrics.json").read_text())["provenance"]
     assert set(made) == KEYS and made == metrics["provenance"]
     assert made["command"] == "python -m mixfs_torch.accuracy" and made["wall_s"] > 0
+    assert made["code"] == {
+        "model": [{"class": "mixfs_torch.models.mixfs.MixFS", "source": None, "file": None}]}
 
 
 @pytest.mark.quick

@@ -12,10 +12,10 @@ job:
     override_dirname:
       kv_sep: "="
       item_sep: ","
-      # only the seed, which the subdir adds itself, and resume, which continues a job in
-      # its own folder: a key left out here would make two jobs that differ only in it
-      # (experiment=fig4,fig5) share one folder
-      exclude_keys: [seed, resume]
+      # only the seed, which the subdir adds itself, and resume and resume_code, which
+      # continue a job in its own folder: a key left out here would make two jobs that differ
+      # only in it (experiment=fig4,fig5) share one folder
+      exclude_keys: [seed, resume, resume_code]
 job_logging:
   handlers:
     console:

@@ -9,6 +9,7 @@ from torch import nn
 
 from mixfs_torch.agent.dyna_mg import DynaMG
 from mixfs_torch.agent.q import LinearQ
+from mixfs_torch.identity import code_fields, no_code
 from mixfs_torch.kernels.twins import has_twin, unchanged
 from mixfs_torch.models.base import DynamicsModel, Transition
 from mixfs_torch.models.reward import RewardModel
@@ -79,13 +80,18 @@ class DynaAgent(nn.Module):
 
     def identity(self) -> dict[str, str | bool | None]:
         """What the agent is, as ``metrics.json``'s ``agent`` says it: the planner
-        (``"none"`` for Q(0)), the model and its update rule (None without one), and whether
-        the reward model starts from reward sources."""
+        (``"none"`` for Q(0)), the model and its update rule (None without one), whether the
+        reward model starts from reward sources, and the code of the planner and of the model
+        (``planner_class``, ``planner_source``, ``planner_file``, ``model_class``, ...:
+        ``mixfs_torch.identity``; all None for Q(0), which has neither)."""
         if not self.plans:
             return {"planner": "none", "model": None, "update_rule": None,
-                    "reward_sources": False}
-        return {"planner": self.planner.name, **self.model.identity(),
-                "reward_sources": self.reward.has_sources}
+                    "reward_sources": False, **no_code("planner"), **no_code("model")}
+        model = self.model.identity()
+        return {"planner": self.planner.name, "model": model.pop("model"),
+                "update_rule": model.pop("update_rule", None),
+                "reward_sources": self.reward.has_sources,
+                **code_fields("planner", type(self.planner)), **model}
 
     #: where ``act`` finds the runs that step now (``count_feature_mass``); None: no counting
     _stepping: Callable[[], torch.Tensor] | None = None

@@ -7,11 +7,11 @@ episode, or per job, run and N_smp1), ``jobs(path)`` one row per job with its st
 
 Jobs say what they are in ``metrics.json`` (``agent``, ``task``, ``config``); every module here
 reads identity from those fields, and makes display labels from them for figures and tables only
-(``style.label``).
+(``mixfs_torch.identity.label``).
 
 Modules:
 
-- ``style``: labels, colours and line styles per agent (from its identity fields), the tables'
+- ``style``: colours and line styles per agent (from its identity fields), the tables'
   row order, Markdown tables, and the mean-with-bootstrap-band plot every figure uses.
 - ``data``: the jobs of sweep directories, every one a sweep's record plans with its status,
   and ``load``'s frame of their observations.

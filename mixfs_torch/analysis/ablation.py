@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mixfs_torch.analysis import fig2, navigation, style, sweeps
+from mixfs_torch.identity import label
 
 log = logging.getLogger(__name__)
 
@@ -209,7 +210,7 @@ def plot(accuracy: dict[str, dict], navigation_curves: dict[str, dict[str, dict]
         names = []
         for rule, c in zip(RULES, curves, strict=True):
             # the planner and model without the rule, which the legend words itself
-            planner = style.label({**c["agent"].identity, "update_rule": None})
+            planner = label({**c["agent"].identity, "update_rule": None})
             auc = style.mean_interval(*c["auc"], "{:.3f}")
             names.append(f"{planner}, {RULE_LEGEND[rule]}\n{len(c['returns'])} runs, AUC {auc}")
         navigation.draw_returns(ax, curves, smooth, names=names, lw=1.4)

@@ -19,6 +19,7 @@ import argparse
 import numpy as np
 
 from mixfs_torch.analysis import style, sweeps
+from mixfs_torch.identity import label
 from mixfs_torch.stats import bootstrap_ci
 
 
@@ -61,7 +62,7 @@ def rows(first: dict[tuple, sweeps.Setting], second: dict[tuple, sweeps.Setting]
     body = []
     for key in sorted(set(first) & set(second), key=lambda k: style.order(dict(k))):
         a_agent, b_agent = first[key], second[key]
-        name = style.label(dict(key))
+        name = label(dict(key))
         a, b = a_agent.stack("returns"), b_agent.stack("returns")
         if a.shape[1] != b.shape[1]:
             raise sweeps.SweepError(f"{name}: {a.shape[1]} episodes in one sweep, {b.shape[1]} in "

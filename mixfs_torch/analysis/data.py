@@ -50,7 +50,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from mixfs_torch.analysis import style, sweeps
+from mixfs_torch.analysis import sweeps
 from mixfs_torch.analysis.sweeps import (
     ACCURACY,
     AGENT_FIELDS,
@@ -61,6 +61,7 @@ from mixfs_torch.analysis.sweeps import (
     SweepError,
 )
 from mixfs_torch.app import FAILED_FILE
+from mixfs_torch.identity import label
 
 log = logging.getLogger(__name__)
 
@@ -137,7 +138,7 @@ class Job:
 
     @property
     def label(self) -> str:
-        return style.label(self.identity)
+        return label(self.identity)
 
     def value(self, key: str) -> Any:
         """The job's value of ``key``: an identity field (``agent.model``; an accuracy job's

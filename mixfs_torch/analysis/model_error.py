@@ -26,8 +26,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from mixfs_torch.analysis.style import label
 from mixfs_torch.analysis.sweeps import SweepError
+from mixfs_torch.identity import label
 from mixfs_torch.stats import bootstrap_ci
 
 

@@ -42,6 +42,7 @@ import numpy as np
 import pandas as pd
 
 from mixfs_torch.analysis import data, style
+from mixfs_torch.identity import model_label
 
 log = logging.getLogger(__name__)
 
@@ -58,7 +59,7 @@ RESAMPLES = 2000
 def variant_name(identity: dict, config: dict) -> str:
     """``two-step``, ``autograd, adam, lambda_x = 1``, ``Simple``: the variant of a job."""
     if identity.get("model") != "mixfs":
-        return style.model_label(identity.get("model"), identity.get("update_rule"))
+        return model_label(identity.get("model"), identity.get("update_rule"))
     if identity.get("update_rule") != "autograd":
         return "MixFS, two-step"
     model = config.get("model") or {}

@@ -1,10 +1,11 @@
-"""How agents are named and drawn, and what every figure and table shares.
+"""How agents are drawn, and what every figure and table shares.
 
-A label is for people only: it is made from ``metrics.json``'s identity fields (``agent`` of a
-navigation job, ``model`` and ``update_rule`` of an accuracy job) and never read back. Colours,
-line styles and the order of the tables' rows come from the same fields: the model (with its
-update rule) fixes an agent's colour in every figure, the planner and reward sources its line
-(Dyna-MG solid, Dyna-Random dotted; reward sources dashed, dash-dotted with Dyna-Random).
+An agent's label (``mixfs_torch.identity.label``) is for people only: it is made from
+``metrics.json``'s identity fields (``agent`` of a navigation job, ``model`` and
+``update_rule`` of an accuracy job) and never read back. Colours, line styles and the order of
+the tables' rows come from the same fields: the model (with its update rule) fixes an agent's
+colour in every figure, the planner and reward sources its line (Dyna-MG solid, Dyna-Random
+dotted; reward sources dashed, dash-dotted with Dyna-Random).
 """
 
 from __future__ import annotations
@@ -14,38 +15,16 @@ from typing import Any
 
 import numpy as np
 
-PLANNERS = {"none": "Q(0)", "dyna_mg": "Dyna-MG", "dyna_random": "Dyna-Random"}
-MODELS = {"simple": "Simple", "mixfs": "MixFS", "mixfs3": "MixFS3"}
+from mixfs_torch.identity import label as _label
 
 DPI = 150  # of every PNG the package writes
-
-
-def model_label(model: str | None, update_rule: str | None = None, sep: str = " ") -> str:
-    """``Simple``, ``MixFS``, ``MixFS (autograd)`` (``sep=", "``: ``MixFS, autograd``)."""
-    name = MODELS.get(str(model), str(model))
-    if update_rule not in (None, "two_step"):
-        name += f" ({update_rule})" if sep == " " else f"{sep}{update_rule}"
-    return name
-
-
-def label(identity: Mapping[str, Any]) -> str:
-    """The display name of an agent (``Dyna-MG(MixFS) + reward sources``, ``Q(0)``) or, for an
-    accuracy job's ``{"model", "update_rule"}``, of a model (``MixFS (autograd)``)."""
-    if "planner" not in identity:
-        return model_label(identity.get("model"), identity.get("update_rule"))
-    planner = identity["planner"]
-    if planner == "none" or identity.get("model") is None:
-        return PLANNERS.get(planner, planner)
-    name = (f"{PLANNERS.get(planner, planner)}"
-            f"({model_label(identity['model'], identity.get('update_rule'), sep=', ')})")
-    return name + (" + reward sources" if identity.get("reward_sources") else "")
 
 
 # --- colours, line styles and row order, from the identity fields ------------------------------
 
 def model_key(identity: Mapping[str, Any]) -> tuple[str | None, str | None]:
     """``(model, update_rule)`` of an agent or a model, ``(None, None)`` for Q(0), which learns
-    none. A rule that ``label`` leaves unnamed (``two_step``, Alg. 2, or none) is ``None``."""
+    none. A rule that the label leaves unnamed (``two_step``, Alg. 2, or none) is ``None``."""
     if identity.get("planner") == "none":
         return None, None
     rule = identity.get("update_rule")
@@ -111,7 +90,7 @@ def order(identity: Mapping[str, Any]) -> tuple:
     key = model_key(identity)
     rank = _ORDER.index(key) if key in _ORDER else len(_ORDER)
     return (planner_rank, "" if planner in _PLANNER_ORDER else str(planner), rank,
-            bool(identity.get("reward_sources")), label(identity))
+            bool(identity.get("reward_sources")), _label(identity))
 
 
 # --- numbers ------------------------------------------------------------------------------------

@@ -35,6 +35,7 @@ from pathlib import Path
 from typing import Any
 
 from mixfs_torch.analysis import fig2, navigation, style, sweeps
+from mixfs_torch.identity import label
 
 log = logging.getLogger(__name__)
 
@@ -51,7 +52,7 @@ def navigation_rows(curves: list[dict], keys: list[str], last: int) -> list[dict
     rows = []
     for c in sorted(curves, key=lambda c: -c["auc"][0]):
         setting = c["agent"]
-        rows.append({"values": setting.values, "agent": style.label(setting.identity),
+        rows.append({"values": setting.values, "agent": label(setting.identity),
                      "runs": len(c["returns"]), "AUC": c["auc"], "last": c["last"],
                      "last_episodes": c["last_n"], "jobs": [j.id for j in setting.jobs]})
     return rows
@@ -83,7 +84,7 @@ def accuracy_rows(curves: list[dict], keys: list[str], at: tuple[int, ...]) -> l
         for n in at:
             i = fig2.nearest(c, n)
             at_n[n] = (int(c["n"][i]), (c["mean"][i], c["lo"][i], c["hi"][i]))
-        rows.append({"values": setting.values, "agent": style.label(setting.identity),
+        rows.append({"values": setting.values, "agent": label(setting.identity),
                      "runs": len(c["rms"]), "rms": at_n, "jobs": [j.id for j in setting.jobs]})
     return rows
 
@@ -95,7 +96,7 @@ def accuracy_table(curves: list[dict], keys: list[str], at: tuple[int, ...]) -> 
     rows = []
     for c in sorted(curves, key=lambda c: c["mean"][fig2.nearest(c, at[-1])]):
         rows.append([*(sweeps.format_values(c["agent"].values[k]) for k in keys),
-                     style.label(c["agent"].identity), str(len(c["rms"])),
+                     label(c["agent"].identity), str(len(c["rms"])),
                      *fig2.rms_cells(c, at, fmt)])
     return style.markdown_table(header, rows, right={len(keys) + 1})
 

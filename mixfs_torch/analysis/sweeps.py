@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from mixfs_torch.analysis import style
+from mixfs_torch.identity import label
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -50,7 +51,7 @@ AGENT_FIELDS = ("planner", "model", "update_rule", "reward_sources")
 # ran, not what the agent is; never a grouping key unless asked for (--group-by)
 RUN_KEYS = {"seed", "first_run", "runs", "device", "dtype", "threads", "hydra", "tensorboard",
             "per_run_curves", "log_every", "checkpoint_every", "guard_every", "resume",
-            "progress_every", "progress_seconds", "keep_checkpoint"}
+            "resume_code", "progress_every", "progress_seconds", "keep_checkpoint"}
 # the config keys the identity fields are read from: where two jobs' identities are equal these
 # say nothing more (Q(0) has no reward sources whatever ``reward_sources`` says)
 IDENTITY_KEYS = {NAVIGATION: ("planner._target_", "model._target_", "model.update_rule",
@@ -234,7 +235,7 @@ class Setting:
     def label(self) -> str:
         """The identity's label, then ``key=value`` of the grouping keys it does not say
         (``Dyna-MG(MixFS), alpha=0.1``)."""
-        return ", ".join([style.label(self.identity),
+        return ", ".join([label(self.identity),
                           *(f"{k}={format_values(self.values[k])}" for k in self.shown)])
 
     @property

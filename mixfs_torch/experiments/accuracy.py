@@ -19,11 +19,11 @@ from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
 from mixfs_torch import kernels
-from mixfs_torch.analysis.style import label
 from mixfs_torch.app import Job
-from mixfs_torch.config import keys, overridden, runtime, validate
+from mixfs_torch.config import keys, overridden, runtime, scalar, validate
 from mixfs_torch.experiments.control import job_kernels
 from mixfs_torch.features import NGnet
+from mixfs_torch.identity import code, fields, label
 from mixfs_torch.logging import Writer, write_json
 from mixfs_torch.models.base import DynamicsModel, Transition
 from mixfs_torch.provenance import KEY as PROVENANCE
@@ -78,6 +78,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
     compiled = job_kernels(cfg, device, dtype)
     kernels.attach(model, kernels=compiled)
     identity = model.identity()
+    made.add_code(code(identity))
     name = label(identity)
 
     # every sample of every run up front: the loop below only learns
@@ -133,8 +134,9 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
              metrics["rms_mean"][0], n_samples[0], runs, n_samples[-1],
              time.perf_counter() - clock, where)
     if output_dir is not None:
-        writer.hparams({**_flat_hparams(cfg), **overridden(cfg, overrides),
-                        "model": name, **{f"task.{k}": v for k, v in metrics["task"].items()}},
+        writer.hparams({**_flat_hparams(cfg), **overridden(cfg, overrides), "model": name,
+                        **{k: scalar(identity[k]) for k in fields("model")},
+                        **{f"task.{k}": v for k, v in metrics["task"].items()}},
                        {"hparams/final_rms": metrics["rms_mean"][-1]})
         write_json(Path(output_dir) / "metrics.json", metrics)
     writer.close()

@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import gc
-import json
 import logging
+import pickle
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import partial
@@ -35,9 +35,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from mixfs_torch import kernels, memory
 from mixfs_torch.agent import DynaAgent, LinearQ
-from mixfs_torch.analysis.style import label
-from mixfs_torch.app import Job
-from mixfs_torch.choices import KernelPath
+from mixfs_torch.app import Job, read_metrics, without_resume
+from mixfs_torch.choices import KernelPath, ResumeCode
 from mixfs_torch.config import (
     ConfigError,
     keys,
@@ -51,6 +50,7 @@ from mixfs_torch.experiments import hooks as H
 from mixfs_torch.experiments.images import ValueImage
 from mixfs_torch.experiments.model_error import MatrixError, ModelState, model_state
 from mixfs_torch.features import NGnet
+from mixfs_torch.identity import code, label, short
 from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.logging import Writer, load_checkpoint
 from mixfs_torch.models import RewardModel, Transition
@@ -558,7 +558,7 @@ def starting_point(cfg: DictConfig, job: Job) -> Start:
       continues; not there yet, it starts. Refused: a stopped job that ran with other overrides.
     """
     resume = cfg.get("resume")
-    overrides = [o for o in job.overrides if not o.startswith("resume=")]
+    overrides = without_resume(job.overrides)
     if not resume:
         return Start(cfg, job.output_dir, overrides)
     if resume == "auto":
@@ -571,7 +571,7 @@ def starting_point(cfg: DictConfig, job: Job) -> Start:
     done = _complete_metrics(run_dir / H.METRICS)
     checkpoint = None
     if done is None and (run_dir / H.CHECKPOINT).is_file():
-        checkpoint = load_checkpoint(run_dir / H.CHECKPOINT, map_location="cpu")
+        checkpoint = _read_checkpoint(run_dir / H.CHECKPOINT, resume)
     if done is None and checkpoint is None:
         if resume != "auto":
             raise ConfigError(refusal("resume", resume, "the folder of a stopped job, one that "
@@ -589,10 +589,45 @@ def starting_point(cfg: DictConfig, job: Job) -> Start:
 
 
 def _complete_metrics(path: Path) -> dict[str, Any] | None:
-    if not path.is_file():
-        return None
-    metrics = json.loads(path.read_text())
-    return metrics if metrics.get("status") == "complete" else None
+    """A complete job's metrics; None where the job is not complete, or where its
+    ``metrics.json`` cannot be read (``app.read_metrics``: then its checkpoint decides)."""
+    metrics = read_metrics(path)
+    return metrics if metrics is not None and metrics.get("status") == "complete" else None
+
+
+class UnreadableCheckpoint(ConfigError, pickle.UnpicklingError):
+    """A checkpoint that cannot be read (truncated, not a checkpoint, or holding what
+    ``load_checkpoint`` refuses to unpickle): refused as a bad ``resume``, in one line naming
+    the file. It is a ``pickle.UnpicklingError`` too, as a crafted file's refusal was."""
+
+
+#: what a checkpoint holds beside the rollout's state (``rollout``, or ``navigation`` in
+#: checkpoints of earlier versions)
+_CHECKPOINT_KEYS = ("config", "progress")
+
+
+def _read_checkpoint(path: Path, resume: str) -> dict[str, Any]:
+    """The checkpoint at ``path``, or ``UnreadableCheckpoint`` where it cannot be read or does
+    not hold a job's state: one line naming the file and why, and what to do (remove it to
+    start the job again)."""
+    try:
+        checkpoint = load_checkpoint(path, map_location="cpu")
+    except Exception as err:  # noqa: BLE001  (every way a file can be damaged: one refusal)
+        # the error's first sentence (torch's go on with advice for its own API)
+        first = next(iter(str(err).strip().splitlines()), "").split(". ")[0].rstrip(".")
+        why = f"{type(err).__name__}: {first}" if first else type(err).__name__
+    else:
+        missing = [k for k in _CHECKPOINT_KEYS if not isinstance(checkpoint, dict)
+                   or k not in checkpoint]
+        if isinstance(checkpoint, dict) and not ({"rollout", "navigation"} & checkpoint.keys()):
+            missing.append("rollout")
+        if not missing:
+            return checkpoint
+        why = f"it holds no {', '.join(missing)}"
+    size = path.stat().st_size
+    raise UnreadableCheckpoint(refusal("resume", resume, f"{path} cannot be read as a job's "
+                                       f"checkpoint ({why}; {size} bytes); remove it to start "
+                                       "the job again"))
 
 
 def _unchanged(cfg: DictConfig, saved: DictConfig, overrides: list[str],
@@ -637,6 +672,8 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     job = job if job is not None else Job(Path(output_dir) if output_dir is not None else None)
     schema = OmegaConf.get_type(cfg)  # the resumed config is plain: check it against this
     schema = schema if dataclasses.is_dataclass(schema) else None
+    # how to continue is the command's to say, not the checkpoint's config's
+    resume, resume_code = cfg.get("resume"), cfg.get("resume_code", ResumeCode.refuse.value)
     start = starting_point(cfg, job)
     cfg, out = start.cfg, start.out
     if out is not None and job.output_dir is not None:
@@ -648,6 +685,10 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     device, dtype = runtime(cfg)
     made = Provenance(device, job.command, (start.checkpoint or {}).get(PROVENANCE))
     rollout = rollout_from_config(cfg, device, dtype, builder)
+    identity, task = rollout.agent.identity(), rollout.task.settings()
+    if start.checkpoint is not None:
+        same_code(made, code(identity), resume, resume_code, out)
+    made.add_code(code(identity))
     progress = H.Progress()
     if start.checkpoint is not None:
         rollout.load_state_dict(_rollout_state(start.checkpoint))
@@ -656,7 +697,6 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     record = {"overrides": start.overrides,
               "config": OmegaConf.to_container(cfg, resolve=True, enum_to_str=True),
               PROVENANCE: made.record}
-    identity, task = rollout.agent.identity(), rollout.task.settings()
     name = label(identity)
     unmeasured = cannot_step_from(rollout.task) if rollout.agent.plans else None
     if unmeasured is not None:
@@ -690,6 +730,32 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     loop = Loop(rollout, hooks, H.NumericalGuard(cfg.guard_every, cfg.on_nonfinite), record,
                 progress)
     return loop.fit()
+
+
+def same_code(made: Provenance, now: dict[str, dict[str, Any]], resume: str,
+              resume_code: str, out: Path | None) -> None:
+    """Refuse to resume a job whose own code changed since its checkpoint (``ConfigError``: a
+    line per part, naming it, its class and both source digests, their first 12 hex digits),
+    unless ``resume_code`` is ``continue``: then the job goes on with the new code, said in its
+    log, and its provenance's ``code`` keeps both (``Provenance.add_code``). A package class is
+    named by the package's version and git state, so only another class changes it; a class of
+    one's own changes with its source files (``mixfs_torch.identity``)."""
+    lines = []
+    for part, then, code_now in made.changed_code(now):
+        was, cls = then.get("class"), code_now.get("class")
+        digests = f"source {short(then.get('source'))} then, {short(code_now.get('source'))} now"
+        what = (f"the job in {out}: the {part}'s code changed since its checkpoint ({cls}: "
+                f"{digests})" if was == cls else
+                f"the job in {out}: the {part}'s class changed since its checkpoint ({was} "
+                f"then, {cls} now; {digests})")
+        if resume_code == ResumeCode.go_on.value:
+            log.warning("%s; resume_code=continue: it goes on with the new code, and "
+                        "provenance.code keeps both", what)
+        else:
+            lines.append(refusal("resume", resume, f"{what}; resume_code=continue goes on "
+                                 "with the new code"))
+    if lines:
+        raise ConfigError("\n".join(lines))
 
 
 def _rollout_state(checkpoint: dict[str, Any]) -> dict[str, Any]:

@@ -15,9 +15,9 @@ import logging
 from typing import TYPE_CHECKING, Any
 
 from mixfs_torch.analysis import navigation
-from mixfs_torch.analysis.style import label
 from mixfs_torch.experiments import raster
 from mixfs_torch.experiments.hooks import Hook
+from mixfs_torch.identity import label
 from mixfs_torch.logging import Writer
 
 if TYPE_CHECKING:

@@ -22,11 +22,11 @@ import numpy as np
 import torch
 
 from mixfs_torch.analysis.panels import ValuePanel
-from mixfs_torch.analysis.style import label
 from mixfs_torch.experiments import raster
 from mixfs_torch.experiments.hooks import Checkpoint, Hook
 from mixfs_torch.experiments.images import GRID, cannot_draw
 from mixfs_torch.features import NGnet
+from mixfs_torch.identity import label
 from mixfs_torch.logging import Writer, link_file, save_checkpoint
 from mixfs_torch.models.matrix_error import cannot_step_from, summaries
 

@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from mixfs_torch.features import NGnet
+from mixfs_torch.identity import code_fields
 from mixfs_torch.rules import check_args
 
 
@@ -155,9 +156,12 @@ class DynamicsModel(nn.Module, ABC):
         self.kernels = None  # compiled twins of update and the refresh (mixfs_torch.kernels)
 
     def identity(self) -> dict[str, str | None]:
-        """What the model is: ``{"model": name, "update_rule": ...}`` (None where it has none)."""
+        """What the model is: ``{"model": name, "update_rule": ...}`` (None where it has none)
+        and its code, ``model_class``, ``model_source`` and ``model_file``
+        (``mixfs_torch.identity.code_fields``; a subclass that overrides this keeps them)."""
         rule = getattr(self, "update_rule", None)
-        return {"model": self.name, "update_rule": None if rule is None else str(rule.value)}
+        return {"model": self.name, "update_rule": None if rule is None else str(rule.value),
+                **code_fields("model", type(self))}
 
     @property
     def runs(self) -> int:

@@ -66,6 +66,12 @@ def of_package(path: str | None) -> bool:
     return path is None or path == PACKAGE or path.startswith(PACKAGE + ".")
 
 
+def fields(part: str) -> tuple[str, ...]:
+    """The identity's keys of ``part``'s code: ``model_class``, ``model_source``,
+    ``model_file``."""
+    return tuple(f"{part}_{name}" for name in FIELDS)
+
+
 def no_code(part: str) -> dict[str, None]:
     """The fields of a part the agent does not have: ``{"model_class": None, ...}``."""
     return dict.fromkeys(fields(part))
@@ -74,17 +80,8 @@ def no_code(part: str) -> dict[str, None]:
 def code_fields(part: str, cls: type) -> dict[str, str | None]:
     """``<part>_class``, ``<part>_source`` and ``<part>_file`` of ``cls`` (this module's
     docstring)."""
-    path = class_path(cls)
-    if of_package(cls.__module__):
-        return {f"{part}_class": path, f"{part}_source": None, f"{part}_file": None}
-    source, file = _code(cls)
-    return {f"{part}_class": path, f"{part}_source": source, f"{part}_file": file}
-
-
-def fields(part: str) -> tuple[str, ...]:
-    """The identity's keys of ``part``'s code: ``model_class``, ``model_source``,
-    ``model_file``."""
-    return tuple(f"{part}_{name}" for name in FIELDS)
+    source, file = (None, None) if of_package(cls.__module__) else _code(cls)
+    return dict(zip(fields(part), (class_path(cls), source, file), strict=True))
 
 
 def code(identity: Mapping[str, Any]) -> dict[str, dict[str, Any]]:

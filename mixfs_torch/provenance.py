@@ -121,7 +121,7 @@ class Provenance:
     def changed_code(self, now: dict[str, dict[str, Any]]) -> list[tuple[str, dict, dict]]:
         """The parts whose code ``now`` (``{part: {"class", "source", "file"}}``,
         ``identity.code``) is not the code the record's last segment ran under: another class
-        or another source digest, as ``(part, then, now)``. None for a new job, or a resumed
+        or another source digest, as ``(part, then, now)``; none for a new job, or a resumed
         one whose checkpoint names no code."""
         ran = self.record.get(CODE) or {}
         return [(part, ran[part][-1], facts) for part, facts in now.items()

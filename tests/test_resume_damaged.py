@@ -173,3 +173,20 @@ def test_a_failure_said_again_for_the_same_reason_adds_no_line(tmp_path):
     assert [(x["job"], x["overrides"], x["reason"]) for x in lines] == [
         (1, ["seed=1"], "the reason"), (1, ["seed=1"], "another reason"),
         (2, ["seed=2"], "the reason"), (1, ["seed=1"], "the reason")]
+
+
+@pytest.mark.quick
+def test_resume_auto_passes_over_a_folder_whose_record_cannot_be_read(tmp_path):
+    """The search for the folder the same command gave a job before (a command that named
+    none) skips a sibling whose Hydra record is broken, and finds the readable one."""
+    def folder(name: str, overrides: str) -> Path:
+        record = tmp_path / name / ".hydra" / "overrides.yaml"
+        record.parent.mkdir(parents=True)
+        record.write_text(overrides)
+        return tmp_path / name
+
+    same = folder("2026-12-14_11-00-00", "- seed=4\n")
+    folder("2026-12-14_11-00-01", "- seed=4\n  ] not: [yaml\n")  # newer, and broken
+    now = folder("2026-12-14_11-00-02", "- seed=4\n- resume=auto\n")
+    job = Job(now, overrides=["seed=4", "resume=auto"], pinned=False)
+    assert job.previous_dir() == same

@@ -135,7 +135,7 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None,
              time.perf_counter() - clock, where)
     if output_dir is not None:
         writer.hparams({**_flat_hparams(cfg), **overridden(cfg, overrides), "model": name,
-                        **{k: scalar(identity[k]) for k in fields("model")},
+                        **{k: scalar(identity.get(k)) for k in fields("model")},
                         **{f"task.{k}": v for k, v in metrics["task"].items()}},
                        {"hparams/final_rms": metrics["rms_mean"][-1]})
         write_json(Path(output_dir) / "metrics.json", metrics)

@@ -3,9 +3,9 @@
 from mixfs_torch.analysis import load
 
 df = load("outputs/multirun/alpha")  # a row per job, run and episode, every job with its status
-print(df.groupby("status")["job"].nunique())  # how many jobs finished, stopped, failed, ...
+print(df.groupby("status")["job"].nunique())  # how many jobs are complete, stopped, failed, ...
 
-done = df[df["status"] == "finished"]
+done = df[df["status"] == "complete"]
 # a run's AUC: its mean return over all episodes; a run that several jobs hold (the same seed and
 # run index) is their mean, counted once, as the tables count it
 per_run = (done.groupby(["alpha", "seed", "run", "episode"])["return"].mean()

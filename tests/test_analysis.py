@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 import torch
 
-from mixfs_torch.analysis import ablation, compare, fig2, navigation, paired, style, sweeps
+from mixfs_torch.analysis import ablation, compare, data, fig2, navigation, paired, style, sweeps
 from mixfs_torch.identity import label
 
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
@@ -295,7 +295,10 @@ def test_identity_comes_from_the_fields_never_from_a_label(tmp_path, capsys):
     edit_metrics(second, label="Q(0)")
     navigation_job(tmp_path / "m" / "2", MIXFS, np.zeros((2, 10)), seed=2)
     agents = sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.NAVIGATION))
-    assert [a.identity for a in agents] == [Q0, MIXFS, AUTOGRAD]
+    # an old metrics.json's classes are unknown: None, for every agent alike
+    unknown = {f"{part}_{name}": None for part in ("planner", "model")
+               for name in ("class", "source")}
+    assert [a.identity for a in agents] == [{**i, **unknown} for i in (Q0, MIXFS, AUTOGRAD)]
     assert style.agent_style(agents[2].identity)["color"] == "tab:purple"
     assert style.agent_style(agents[0].identity)["color"] == "0.45"
     navigation.main([str(tmp_path / "m"), "--table-only"])
@@ -417,7 +420,9 @@ def test_a_directory_without_metrics_is_an_error(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_info:
         fig2.main([str(tmp_path / "m")])
     assert exit_info.value.code == 2
-    assert "no finished job" in capsys.readouterr().err
+    # one line: what the folder lacks
+    (line,) = capsys.readouterr().err.splitlines()
+    assert "m: no job or sweep in it: no metrics.json, .hydra/ or multirun.yaml" in line
     with pytest.raises(sweeps.SweepError, match="not a directory"):
         sweeps.load([tmp_path / "missing"], sweeps.ACCURACY)
 
@@ -427,8 +432,8 @@ def test_unfinished_jobs_are_skipped_with_a_warning(tmp_path, caplog):
     (tmp_path / "m" / "1").mkdir()
     with caplog.at_level(logging.WARNING):
         sweep = sweeps.load([tmp_path / "m"], sweeps.ACCURACY)
-    assert [j.path.name for j in sweep.finished()] == ["0"]
-    assert [j.status for j in sweep.jobs] == ["finished", "unfinished"]
+    assert [j.path.name for j in sweep.complete()] == ["0"]
+    assert [j.status for j in sweep.jobs] == ["complete", "unfinished"]
     assert "1: unfinished: no metrics.json" in caplog.text
 
 
@@ -466,11 +471,14 @@ def test_an_old_metrics_json_is_a_clear_error(tmp_path, capsys, kind):
 
 
 def test_ragged_returns_are_an_error(tmp_path):
+    """A complete job whose runs have done different numbers of episodes cannot be read: it is
+    ``unreadable``, with why, and where it is the only job nothing can be read."""
     job = navigation_job(tmp_path / "m" / "0", Q0, np.zeros((2, 2)))
     edit_metrics(job, returns=[[0.0, 1.0], [0.0]])
-    agents = sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.NAVIGATION))
+    (found,) = data.read(tmp_path / "m").jobs
+    assert found.status == "unreadable" and "returns are ragged (1 to 2 episodes)" in found.reason
     with pytest.raises(sweeps.SweepError, match="ragged"):
-        navigation.learning_curves(agents, last=20)
+        sweeps.load([tmp_path / "m"], sweeps.NAVIGATION)
 
 
 @pytest.mark.parametrize("tool", [fig2, navigation, paired])

@@ -93,9 +93,9 @@ def test_a_row_per_job_run_and_episode_with_the_global_run_index(tmp_path):
     assert first["run"].tolist() == [0, 0, 0, 1, 1, 1]
     assert first["episode"].tolist() == [0, 1, 2, 0, 1, 2]
     assert first["return"].tolist() == [1, 2, 3, 4, 5, 6]
-    assert set(first["status"]) == {"finished"} and set(first["alpha"]) == {0.05}
+    assert set(first["status"]) == {"complete"} and set(first["alpha"]) == {0.05}
     second = df[df["job"] == "alpha=0.1/seed=0"]
-    kept = second[second["status"] == "finished"]
+    kept = second[second["status"] == "complete"]
     assert kept["run"].tolist() == [2, 2, 2, 4, 4, 4]
     (dropped,) = (row for _, row in second[second["status"] == "dropped"].iterrows())
     assert dropped["run"] == 3 and pd.isna(dropped["episode"]) and pd.isna(dropped["return"])
@@ -108,7 +108,7 @@ def test_a_row_per_job_run_and_episode_with_the_global_run_index(tmp_path):
     assert set(df["provenance.wall_s"]) == {1.5}
     assert df["seed"].dtype == "Int64" and df["return"].dtype == "float64"
     # a run's AUC, the mean of its episodes: alpha 0.05's runs 2 and 5
-    auc = df[df["status"] == "finished"].groupby(["alpha", "run"])["return"].mean()
+    auc = df[df["status"] == "complete"].groupby(["alpha", "run"])["return"].mean()
     assert auc.loc[0.05].tolist() == [2.0, 5.0] and auc.loc[0.1].tolist() == [1 / 3, 1.0]
 
 
@@ -165,7 +165,7 @@ def test_every_job_the_record_plans_is_listed_with_its_status(record_sweep):
         "agent=dyna_mixfs,alpha=0.05,episodes=3,runs=2/seed=0",
         "agent=dyna_mixfs,alpha=0.1,episodes=3,runs=2/seed=0",
         "agent=dyna_mixfs,alpha=0.2,episodes=3,runs=2/seed=0"]
-    assert found["status"].tolist() == ["finished", "stopped", "failed", "unfinished",
+    assert found["status"].tolist() == ["complete", "stopped", "failed", "unfinished",
                                         "not started", "not started"]
     assert found["number"].tolist() == [0, 1, 2, 3, 4, 5]
     assert found["agent"].tolist() == ["q0"] * 3 + ["dyna_mixfs"] * 3
@@ -185,7 +185,7 @@ def test_every_job_the_record_plans_is_listed_with_its_status(record_sweep):
         rows = df[df["status"] == status]
         assert rows["run"].isna().all() and rows["return"].isna().all()
     assert df.groupby("status", sort=False)["job"].nunique().to_dict() == {
-        "finished": 1, "stopped": 1, "failed": 1, "unfinished": 1, "not started": 2}
+        "complete": 1, "stopped": 1, "failed": 1, "unfinished": 1, "not started": 2}
 
 
 def test_the_table_accounts_for_every_job_and_keeps_the_swept_columns(record_sweep, capsys):
@@ -219,9 +219,9 @@ def test_csv_and_json_carry_the_rows_and_every_status(record_sweep, capsys):
     rows = list(csv.DictReader(io.StringIO(out)))
     assert list(rows[0]) == ["agent", "alpha", "label", "runs", "AUC", "AUC_lo", "AUC_hi",
                              "last20_return", "last20_return_lo", "last20_return_hi",
-                             "last_episodes", "status", "job"]
+                             "last_episodes", "status", "job", "reason"]
     assert [(r["agent"], r["alpha"], r["status"]) for r in rows] == [
-        ("q0", "0.05", "finished"), ("q0", "0.1", "stopped"), ("q0", "0.2", "failed"),
+        ("q0", "0.05", "complete"), ("q0", "0.1", "stopped"), ("q0", "0.2", "failed"),
         ("dyna_mixfs", "0.05", "unfinished"), ("dyna_mixfs", "0.1", "not started"),
         ("dyna_mixfs", "0.2", "not started")]
     # the finished row: runs 1 and 3 (AUCs 1 and 3): mean 2, a resample of two is 1, 2 or 3,
@@ -255,11 +255,13 @@ def test_several_directories_keep_their_jobs_apart(tmp_path):
 
 # --- no pandas in a job --------------------------------------------------------------------------
 
-def test_a_job_imports_neither_pandas_nor_the_frame():
+def test_a_job_imports_no_pandas():
+    """The job's value pictures import the analysis' reading of jobs (``data``, through
+    ``sweeps``), which imports pandas only when a frame is made."""
     done = subprocess.run([sys.executable, "-c", (
         "import sys, mixfs_torch.experiments.control, mixfs_torch.experiments.images, "
         "mixfs_torch.experiments.accuracy, mixfs_torch.navigate, mixfs_torch.accuracy; "
-        "print(sorted(m for m in ('pandas', 'mixfs_torch.analysis.data') if m in sys.modules))")],
+        "print(sorted(m for m in ('pandas',) if m in sys.modules))")],
         capture_output=True, text=True, timeout=300, cwd=helpers.ROOT)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"

@@ -159,7 +159,7 @@ def test_csv_and_json_give_the_rows_at_full_precision(alpha_sweep, capsys):
     for row, record in zip(rows, records, strict=True):
         r = returns[record["alpha"]]
         assert row["agent"] == record["agent"] == "Dyna-MG(MixFS)"
-        assert row["runs"] == "6" and record["runs"] == 6 and record["status"] == "finished"
+        assert row["runs"] == "6" and record["runs"] == 6 and record["status"] == "complete"
         lo, hi = bootstrap_ci(r.mean(axis=1))
         assert (record["AUC"], record["AUC_lo"], record["AUC_hi"]) == pytest.approx(
             (r.mean(), lo, hi), rel=1e-12)
@@ -376,16 +376,18 @@ def test_fig4_and_fig5_together_hold_q0_once(tmp_path, capsys):
                      "(seed 0: runs 0 to 1)"]
 
 
-def test_the_figure_tools_leave_a_stopped_job_out_with_a_warning(alpha_sweep, capsys, caplog):
+def test_the_figure_tools_name_a_stopped_job_under_the_table(alpha_sweep, capsys):
     root, returns = alpha_sweep
     navigation_job(root / "alpha=0.05" / "seed=2", [[0.0] * 4, [0.0] * 5], ["alpha=0.05",
                    "seed=2"], seed=2, alpha=0.05, status="stopped by SIGINT")
-    with caplog.at_level(logging.WARNING):
-        navigation.main([str(root), "--table-only"])
-    rows = [line.split("|") for line in capsys.readouterr().out.splitlines()[2:]]
+    navigation.main([str(root), "--table-only"])
+    out = capsys.readouterr().out.splitlines()
+    rows = [line.split("|") for line in out[2:] if line.startswith("|")]
     assert [(r[1].strip(), r[2].strip()) for r in rows] == [
         ("Dyna-MG(MixFS), alpha=0.05", "6"), ("Dyna-MG(MixFS), alpha=0.1", "6")]
-    assert "stopped by SIGINT after 4 to 5 of 30 episodes; 'resume=" in caplog.text
+    assert out[len(rows) + 3] == "Not in the table (1 of 5 jobs: 1 stopped):"
+    assert out[-1].startswith(f"- {root / 'alpha=0.05' / 'seed=2'}: stopped by SIGINT after 4 "
+                              "to 5 of 30 episodes; 'resume=")
 
 
 # --- accuracy sweeps -------------------------------------------------------------------------

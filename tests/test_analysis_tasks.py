@@ -105,7 +105,7 @@ def control_job(job: Path, task: dict, theta: torch.Tensor, basis, agent: dict =
 
 
 def trajectory_of(job: Path, env_factory=None) -> navigation.Trajectory:
-    (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).finished()
+    (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).complete()
     theta, features = navigation.load_final_state(loaded)
     return navigation.greedy_trajectory(theta, features, navigation.box_task(loaded), env_factory)
 
@@ -168,7 +168,7 @@ def test_the_value_map_is_max_q_with_velocity_along_the_rows(tmp_path):
     theta = torch.zeros(2, 3, 2, dtype=torch.float64)
     theta[:, RIGHT, 1] = 1.0  # max_a Q = phi_1: depends on v only, grows with it, 1/2 at v = 0
     job = control_job(tmp_path / "m" / "0", MOUNTAIN_CAR, theta, velocity_sign_basis())
-    (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).finished()
+    (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).complete()
     value = navigation.value_map(*navigation.load_final_state(loaded), np.array(LOW),
                                  np.array(HIGH), grid=21)
     assert value.shape == (21, 21)

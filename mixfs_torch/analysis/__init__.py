@@ -13,11 +13,13 @@ Modules:
 
 - ``style``: colours and line styles per agent (from its identity fields), the tables'
   row order, Markdown tables, and the mean-with-bootstrap-band plot every figure uses.
-- ``data``: the jobs of sweep directories, every one a sweep's record plans with its status,
-  and ``load``'s frame of their observations.
+- ``data``: the jobs of sweep directories, every one a sweep's record plans with its status
+  (a job whose files cannot be read too, ``unreadable``), what each is (its classes and their
+  source included) and its label, and the frames of their observations.
 - ``sweeps``: the jobs grouped into settings (an agent and the values of the grouping keys,
   ``--group-by``; a run that several jobs of a setting hold counted once), what was left out
-  and why, and the pairing of two agents' runs by seed and run index.
+  and why, the pairing of two agents' runs by seed and run index, and ``load``'s frame with
+  each job's setting. ``sweeps`` imports ``data``, never the other way.
 - ``sweep``: any sweep as a table, one row per setting, best first, and its curves::
 
       python -m mixfs_torch.analysis.sweep outputs/multirun/alpha --plot alpha.png
@@ -67,14 +69,36 @@ Modules:
 """
 
 
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import pandas as pd
+
 __all__ = ["jobs", "load"]
 
+# pandas loads on first use: a job imports this package for its value pictures, and must not
+# wait for pandas
 
-def __getattr__(name: str):
-    # pandas loads on first use: a job imports this package for its value pictures, and must not
-    # wait for pandas
-    if name in __all__:
-        from mixfs_torch.analysis import data
 
-        return getattr(data, name)
-    raise AttributeError(f"module 'mixfs_torch.analysis' has no attribute {name!r}")
+def load(paths: str | Path | Iterable[str | Path]) -> pd.DataFrame:
+    """The results of the sweep (or job) directories ``paths`` as one tidy frame: a row per
+    (job, run, episode) of control jobs, per (job, run, N_smp1) of accuracy jobs, with every
+    job's status, identity, label, setting, varying keys and provenance beside (``data``'s
+    docstring). A job that cannot be read is there, ``unreadable``, with the file and why; a
+    directory without jobs gives a frame without rows."""
+    from mixfs_torch.analysis import data, sweeps
+
+    return sweeps.observations(data.read(paths))
+
+
+def jobs(paths: str | Path | Iterable[str | Path]) -> pd.DataFrame:
+    """One row per job of the sweep (or job) directories ``paths``: every job their sweeps
+    launched or would launch, with its ``status`` and ``reason``, its overrides, the keys that
+    vary, its identity, label and setting, and its provenance."""
+    from mixfs_torch.analysis import data, sweeps
+
+    return sweeps.job_rows(data.read(paths))

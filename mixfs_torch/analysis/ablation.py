@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mixfs_torch.analysis import fig2, navigation, style, sweeps
-from mixfs_torch.identity import label
+from mixfs_torch.identity import PARTS, label, of_package
 
 log = logging.getLogger(__name__)
 
@@ -46,15 +46,19 @@ TASK_NAME = {"fig2": "Fig. 2 (1-D)", "fig4": "Fig. 4 (maze)",
 
 # --- loading -----------------------------------------------------------------------------------
 
-def by_rule(agents: list[sweeps.Setting], where: str) -> dict[str, sweeps.Setting]:
-    """The two MixFS agents of a sweep, by the update rule their metrics name; any other agent
-    is left out."""
+def by_rule(agents: list[sweeps.Setting], where: str,
+            left_out: list[sweeps.LeftOut]) -> dict[str, sweeps.Setting]:
+    """The two MixFS agents of a sweep, by the update rule their metrics name: the package's
+    MixFS (a class of one's own, whatever ``model`` it says, is another model); any other agent
+    goes into ``left_out``."""
     found: dict[str, sweeps.Setting] = {}
     for agent in agents:
         rule = agent.identity.get("update_rule")
-        if agent.identity.get("model") != "mixfs" or rule not in RULES:
-            log.warning("%s: %s is not a MixFS agent with one of the rules %s; left out",
-                        where, agent.label, ", ".join(RULES))
+        if agent.identity.get("model") != "mixfs" or rule not in RULES or not all(
+                of_package(agent.identity.get(f"{part}_class")) for part in PARTS):
+            left_out.append(sweeps.LeftOut(
+                where, f"{agent.label} is not the package's MixFS agent with one of the rules "
+                       f"{', '.join(RULES)}; left out ({', '.join(j.id for j in agent.jobs)})"))
             continue
         if rule in found:
             raise sweeps.SweepError(f"{where}: two agents learn by the {rule} rule, "
@@ -69,10 +73,11 @@ def by_rule(agents: list[sweeps.Setting], where: str) -> dict[str, sweeps.Settin
     return found
 
 
-def load(root: Path, kind: str, argname: str) -> sweeps.Sweep:
-    """The jobs of one sweep directory, with an error that names the argument."""
+def load(root: Path, kind: str, argname: str, left_out: list[sweeps.LeftOut]) -> sweeps.Sweep:
+    """The jobs of one sweep directory, with an error that names the argument; the jobs no row
+    holds go into ``left_out``."""
     try:
-        return sweeps.load([root], kind)
+        return sweeps.load([root], kind, left_out=left_out)
     except sweeps.SweepError as e:
         other = sweeps.NAVIGATION if kind == sweeps.ACCURACY else sweeps.ACCURACY
         try:
@@ -83,10 +88,11 @@ def load(root: Path, kind: str, argname: str) -> sweeps.Sweep:
                                 "accuracy sweep comes first, the navigation sweep second") from None
 
 
-def accuracy_panel(root: Path) -> dict[str, dict]:
-    """Per rule, ``fig2.accuracy_curves``'s curve."""
-    agents = by_rule(sweeps.group_agents(load(root, sweeps.ACCURACY, "ACCURACY_SWEEP_DIR")),
-                     f"ACCURACY_SWEEP_DIR {root}")
+def accuracy_panel(root: Path, left_out: list[sweeps.LeftOut]) -> dict[str, dict]:
+    """Per rule, ``fig2.accuracy_curves``'s curve; the jobs and agents it leaves out go into
+    ``left_out``."""
+    sweep = load(root, sweeps.ACCURACY, "ACCURACY_SWEEP_DIR", left_out)
+    agents = by_rule(sweeps.group_agents(sweep), f"ACCURACY_SWEEP_DIR {root}", left_out)
     curves = {rule: fig2.accuracy_curves([agent])[0] for rule, agent in agents.items()}
     if not np.array_equal(curves[TWO_STEP]["n"], curves[AUTOGRAD]["n"]):
         raise sweeps.SweepError(f"ACCURACY_SWEEP_DIR {root}: the two rules were evaluated at "
@@ -94,19 +100,21 @@ def accuracy_panel(root: Path) -> dict[str, dict]:
     return curves
 
 
-def navigation_panels(root: Path, last: int | None) -> tuple[dict[str, dict[str, dict]], int]:
+def navigation_panels(root: Path, last: int | None, left_out: list[sweeps.LeftOut]
+                      ) -> tuple[dict[str, dict[str, dict]], int]:
     """``{"fig4": {rule: curve}, "fig5": {rule: curve}}``, the curves of
-    ``navigation.learning_curves``, and the window of their "last episodes" summaries."""
-    sweep = load(root, sweeps.NAVIGATION, "NAVIGATION_SWEEP_DIR")
-    last = sweeps.last_episodes(sweep.finished(), last)
+    ``navigation.learning_curves``, and the window of their "last episodes" summaries; the
+    jobs and agents they leave out go into ``left_out``."""
+    sweep = load(root, sweeps.NAVIGATION, "NAVIGATION_SWEEP_DIR", left_out)
+    last = sweeps.last_episodes(sweep.complete(), last)
     panels = {}
     for task, sources in (("fig4", False), ("fig5", True)):
-        part = [j for j in sweep.finished() if bool(j.identity["reward_sources"]) == sources]
+        part = [j for j in sweep.complete() if bool(j.identity["reward_sources"]) == sources]
         where = f"NAVIGATION_SWEEP_DIR {root} (reward_sources={str(sources).lower()})"
         if not part:
             raise sweeps.SweepError(f"{where}: no jobs; run the navigation sweep with "
                                     "reward_sources=false,true to get Figs. 4 and 5")
-        agents = by_rule(sweeps.group_agents(sweep, part), where)
+        agents = by_rule(sweeps.group_agents(sweep, part), where, left_out)
         panels[task] = {rule: navigation.learning_curves([agent], last)[0]
                         for rule, agent in agents.items()}
     return panels, last
@@ -250,15 +258,17 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--table-only", action="store_true", help="print the table, no figure")
     args = navigation.check_episode_options(parser, parser.parse_args(argv))
     sweeps.setup_logging()
+    left_out: list[sweeps.LeftOut] = []
     try:
-        accuracy = accuracy_panel(args.accuracy)
-        navigation_curves, last = navigation_panels(args.navigation, args.last)
+        accuracy = accuracy_panel(args.accuracy, left_out)
+        navigation_curves, last = navigation_panels(args.navigation, args.last, left_out)
         rows = summaries(accuracy, navigation_curves, last)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     print(table(rows))
     print()
     print(NOTE)
+    sweeps.print_left_out(left_out)
     if not args.table_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         plot(accuracy, navigation_curves, args.out, args.title, args.smooth)

@@ -3,13 +3,15 @@
     python -m mixfs_torch.analysis.compare outputs/multirun/fig4 outputs/multirun/fig5
 
 An agent of one sweep is compared with the agent of the other that has the same planner, model
-and update rule, whether or not either starts from reward sources. Runs are paired by seed and
+and update rule (their classes and sources too), whether or not either starts from reward
+sources. Runs are paired by seed and
 run index (``sweeps.pair_runs``): both share the basis and the random streams of (seed, run); a
 run that several jobs of one agent hold is their mean, counted once.
 For every such agent it prints a Markdown table of the paired AUC difference (second minus
 first) with its bootstrap interval over pairs, the runs that improved, the median episode of the
 first goal, and the first episode where the 10-episode moving average of the mean return passes
-``--level``; all over the paired runs only.
+``--level``; all over the paired runs only. The jobs of either sweep that no row holds are
+named under the table.
 """
 
 from __future__ import annotations
@@ -18,8 +20,7 @@ import argparse
 
 import numpy as np
 
-from mixfs_torch.analysis import style, sweeps
-from mixfs_torch.identity import label
+from mixfs_torch.analysis import data, style, sweeps
 from mixfs_torch.stats import bootstrap_ci
 
 
@@ -44,10 +45,12 @@ def plain(identity: dict) -> dict:
     return {**identity, "reward_sources": False}
 
 
-def by_agent(root: str) -> dict[tuple, sweeps.Setting]:
-    """The agents of one sweep by ``plain`` identity."""
+def by_agent(root: str, left_out: list[sweeps.LeftOut] | None = None
+             ) -> dict[tuple, sweeps.Setting]:
+    """The agents of one sweep by ``plain`` identity (their classes and sources included: two
+    classes are two agents); the jobs that no row holds go into ``left_out``."""
     found: dict[tuple, sweeps.Setting] = {}
-    for agent in sweeps.group_agents(sweeps.load([root], sweeps.NAVIGATION)):
+    for agent in sweeps.group_agents(sweeps.load([root], sweeps.NAVIGATION, left_out)):
         key = tuple(sorted(plain(agent.identity).items()))
         if key in found:
             raise sweeps.SweepError(f"{root}: {found[key].label} and {agent.label} are both in "
@@ -58,11 +61,13 @@ def by_agent(root: str) -> dict[tuple, sweeps.Setting]:
 
 def rows(first: dict[tuple, sweeps.Setting], second: dict[tuple, sweeps.Setting],
          level: float) -> list[list[str]]:
-    """One table row per agent in both sweeps, in the tables' order."""
+    """One table row per agent in both sweeps, in the tables' order, each named by its label
+    among the agents of both (``data.labels``)."""
+    names = data.labels(dict(k) for k in {*first, *second})
     body = []
     for key in sorted(set(first) & set(second), key=lambda k: style.order(dict(k))):
         a_agent, b_agent = first[key], second[key]
-        name = label(dict(key))
+        name = names[sweeps.freeze(dict(key))]
         a, b = a_agent.stack("returns"), b_agent.stack("returns")
         if a.shape[1] != b.shape[1]:
             raise sweeps.SweepError(f"{name}: {a.shape[1]} episodes in one sweep, {b.shape[1]} in "
@@ -94,16 +99,18 @@ def main(argv: list[str] | None = None) -> None:
                         help="return level for the 'passes' column (default 0.8)")
     args = parser.parse_args(argv)
     sweeps.setup_logging()
+    left_out: list[sweeps.LeftOut] = []
     try:
-        body = rows(by_agent(args.first), by_agent(args.second), args.level)
+        body = rows(by_agent(args.first, left_out), by_agent(args.second, left_out), args.level)
     except sweeps.SweepError as err:
-        parser.error(str(err))
+        sweeps.refuse(parser, err)
     if not body:
-        parser.error("no agent is in both sweeps")
+        sweeps.refuse(parser, "no agent is in both sweeps")
     print(style.markdown_table(
         ["agent", "runs", "AUC difference (second - first), 95% CI", "runs improved",
          "median first goal (first / second)", f"MA10 passes {args.level:g} (first / second)"],
         body, right={1}))
+    sweeps.print_left_out(left_out)
 
 
 if __name__ == "__main__":

@@ -1,73 +1,111 @@
-"""A sweep's results as data: one row per observation, one column per variable.
+"""A sweep's jobs read from disk, whatever state they are in, and their results as data.
 
-    from mixfs_torch.analysis import load
-
-    df = load("outputs/multirun/alpha")   # a sweep directory, a job directory, or a list of them
-
-``load`` gives one row per (job, run, episode) of control jobs (``python -m
+``mixfs_torch.analysis.load(path)`` (a sweep directory, a job directory, or a list of them)
+gives one row per (job, run, episode) of control jobs (``python -m
 mixfs_torch.navigate|control``): ``job``, ``status``, ``seed``, ``run`` (the global run index,
 ``first_run`` + the run's place in its batch), ``episode`` (from 0), ``return``, ``length``,
 ``terminated``; and one row per (job, run, ``N_smp1``) of accuracy jobs (``python -m
-mixfs_torch.accuracy``) with ``rms``. Beside them, in every row: the agent's and the task's
-identity fields (``agent.planner``, ``agent.model``, ``agent.update_rule``,
-``agent.reward_sources``, ``agent.kernels.*``, ``task.env``, ``task.map``, ...), a control
-job's model errors per run (``model_errors.feature_rms``, ``model_errors.state_error``,
+mixfs_torch.accuracy``) with ``rms``. Beside them, in every row: every key that takes more than
+one value across the jobs that have it, under its dotted name (``alpha``, ``th1``,
+``model.lambda_x``, and the groups and presets of the overrides: ``agent``, ``experiment``;
+``differing_keys`` says which), the agent's ``label`` and the ``setting`` (the row of the tables
+that holds the job: ``mixfs_torch.analysis.sweeps``), the identity fields (``agent.planner``,
+``agent.model``, ``agent.update_rule``, ``agent.reward_sources``, and for each part built from a
+``_target_`` its code: ``agent.model_class``, ``agent.model_source``, ``agent.model_file``,
+``agent.planner_class``, ...; ``agent.kernels.*``), the task (``task.env``, ``task.map``, ...), a
+control job's model errors per run (``model_errors.feature_rms``, ``model_errors.state_error``,
 ``model_errors.matrix_error``, ``model_errors.matrix_error_visited``: ``metrics.json``'s
-``model_errors``, the same number on each of a run's rows; missing where the job has none),
-every key that takes more than one value across the jobs under its dotted name (``alpha``, ``th1``,
-``model.lambda_x``, and the groups and presets of the overrides: ``agent``, ``experiment``),
-the job's provenance (``provenance.git.commit``, ``provenance.versions.torch``,
-``provenance.started``, ``provenance.wall_s``, ...), and ``sweep``, ``path``, ``overrides``,
-``reason``. A list or a dict is a cell as its JSON text.
+``model_errors``, the same number on each of a run's rows; missing where the job has none), the
+job's provenance (``provenance.git.commit``, ``provenance.versions.torch``, ``provenance.code.*``,
+...), and ``reason``, ``sweep``, ``path``, ``overrides``, ``number``. A list or a dict is a cell
+as its JSON text.
 
-Nothing vanishes. ``jobs`` gives one row per job with the same columns but the observations;
+**What a job is** (``Job.identity``): a control job's ``agent`` record, an accuracy job's
+``model`` and ``update_rule``, each with the class and source digest of every part built from a
+``_target_`` (``mixfs_torch.identity``); None for a ``metrics.json`` written before those were
+recorded, which is read as before. The folders of the code (``*_file``) say where it was, not
+what it is: they are columns, never part of what tells two agents apart. Two jobs whose classes
+or source digests differ are two agents, wherever their labels would agree; where two different
+agents get the same label, both are labelled with their classes' import paths
+(``identity.label(..., qualified=True)``), and where that is the same too (one class whose
+source changed), the fields they differ in follow (``labels``).
+
+**Nothing vanishes.** ``jobs`` gives one row per job with the same columns but the observations;
 every job a sweep launched or would launch is there, read from Hydra's record of the sweep
 (``multirun.yaml``: its overrides and the preset's sweeper parameters, expanded as Hydra's
-basic sweeper expands them), with its ``status``:
+basic sweeper expands them), with its ``status`` (``STATUSES``), in the words the jobs write:
 
-- ``finished``: it did all its episodes (an accuracy job: all its samples);
-- ``stopped``: it stopped early (a signal, a non-finite value) and saved the episodes done,
-  which ``load`` holds (``reason`` says how many); ``resume=`` continues it;
-- ``failed``: it was refused (a bad config value) or raised; ``reason`` is the line a sweep's
-  job leaves in the sweep's ``failed.jsonl``;
-- ``unfinished``: its folder has no ``metrics.json``: it is running, or ended without a word;
-- ``not started``: the sweep never got to it.
+- ``complete``: ``metrics.json``'s own status of a job that did all its episodes (an accuracy
+  job, which writes its ``metrics.json`` only at the end, writes none: it is complete);
+- ``stopped``: ``metrics.json``'s status begins with it (``stopped by SIGINT``, ``stopped:
+  non-finite``): the job stopped early and saved the episodes done, which ``load`` holds
+  (``reason`` has the job's own words and how many episodes); ``resume=`` continues it;
+- ``failed``: the status of its line in the sweep's ``failed.jsonl``: it was refused (a bad
+  config value) or raised; ``reason`` is that line's;
+- ``unreadable``: a file of it cannot be read (a truncated or non-JSON ``metrics.json``, one
+  without what the job ran, arrays of the wrong shape); ``reason`` names the file and what the
+  parser said. The other jobs are read as usual.
 
-A job without observations is one row of ``load`` with no run; a run the job itself dropped
-(``on_nonfinite=drop``) is one row with ``status`` ``dropped`` and no episode. The tables count
-finished jobs only (``df[df.status == "finished"]``).
+and two words of the frame's own, for jobs that wrote nothing: ``unfinished`` (its folder has
+no ``metrics.json``: it is running, or ended without a word) and ``not started`` (the sweep
+never got to it). A run the job itself dropped (``on_nonfinite=drop``, ``metrics.json``'s
+``dropped_runs``) is one row with ``status`` ``dropped`` and no episode; a job without
+observations is one row with no run. The tables count complete jobs only
+(``df[df.status == "complete"]``).
+
+**The columns.** A key is a column where it takes more than one value among the jobs that have
+it: a key that one part has and another lacks (Simple has no ``model.lambda_x``) is no column
+unless it varies among the jobs that have it, and is empty where a job lacks it. A dotted key
+that copies a top-level one (``planner.th2`` is ``${th2}``, ``model.lr`` is ``${alpha}``: the
+same value in every job that has it) is left out beside it.
+
+Nothing here imports pandas at import time (the jobs import the analysis package for their
+value pictures): the frames import it when they are made.
 """
 
 from __future__ import annotations
 
 import json
 import logging
-from collections.abc import Iterable, Sequence
+import re
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
-from mixfs_torch.analysis import sweeps
-from mixfs_torch.analysis.sweeps import (
-    ACCURACY,
-    AGENT_FIELDS,
-    DELETED,
-    NAVIGATION,
-    RUN_KEYS,
-    UNSET,
-    SweepError,
-)
 from mixfs_torch.app import FAILED_FILE
-from mixfs_torch.identity import label
+from mixfs_torch.identity import FIELDS, PARTS, label, short
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 log = logging.getLogger(__name__)
 
-FINISHED, STOPPED, FAILED = "finished", "stopped", "failed"
+ACCURACY = "accuracy"
+NAVIGATION = "navigation"  # a control job's kind (python -m mixfs_torch.navigate or .control)
+AGENT_FIELDS = ("planner", "model", "update_rule", "reward_sources")
+#: the parts each kind of job builds from a ``_target_``, whose code its identity names
+CODE_PARTS = {NAVIGATION: PARTS, ACCURACY: ("model",)}
+#: the identity fields that say where a part's code was, not what it is
+CODE_FILES = frozenset(f"{part}_file" for part in PARTS)
+
+# keys in which the jobs of one setting may differ: they say which runs a job holds and how it
+# ran, not what the agent is; never a grouping key unless asked for (--group-by)
+RUN_KEYS = {"seed", "first_run", "runs", "device", "dtype", "threads", "hydra", "tensorboard",
+            "per_run_curves", "log_every", "checkpoint_every", "guard_every", "resume",
+            "resume_code", "progress_every", "progress_seconds", "keep_checkpoint"}
+# the config keys the identity fields are read from: where two jobs' identities are equal these
+# say nothing more (Q(0) has no reward sources whatever ``reward_sources`` says)
+IDENTITY_KEYS = {NAVIGATION: ("planner._target_", "model._target_", "model.update_rule",
+                              "reward_sources"),
+                 ACCURACY: ("model._target_", "model.update_rule")}
+
+# the statuses, in the jobs' own words (this module's docstring)
+COMPLETE, STOPPED, FAILED, UNREADABLE = "complete", "stopped", "failed", "unreadable"
 UNFINISHED, NOT_STARTED, DROPPED = "unfinished", "not started", "dropped"
-STATUSES = (FINISHED, STOPPED, FAILED, UNFINISHED, NOT_STARTED)
+STATUSES = (COMPLETE, STOPPED, FAILED, UNREADABLE, UNFINISHED, NOT_STARTED)
 SWEEP_RECORD = "multirun.yaml"
 
 OBSERVATIONS = {NAVIGATION: ["seed", "run", "episode", "return", "length", "terminated"],
@@ -76,6 +114,37 @@ INTEGERS = ("seed", "run", "episode", "length", "N_smp1")
 #: the prefix of the model's errors per run (``metrics.json``'s ``model_errors``): a column
 #: ``model_errors.feature_rms``, ``.state_error``, ``.matrix_error``, ``.matrix_error_visited``
 MODEL_ERRORS = "model_errors"
+#: the columns every job has, whatever it holds
+JOB_COLUMNS = ("job", "status", "label", "setting")
+WHERE_COLUMNS = ("reason", "sweep", "path", "overrides", "number")
+
+
+class SweepError(ValueError):
+    """Jobs that the analysis cannot read or use; the message says which file and why."""
+
+
+class _Marker:
+    """A value no job wrote: shown as its text."""
+
+    def __init__(self, text: str) -> None:
+        self.text = text
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+UNSET = _Marker("(unset)")  # a key the job has no value for
+DELETED = _Marker("(deleted)")  # a key the job deleted (``~key``)
+
+
+def top(key: str) -> str:
+    """The first part of a key: ``hydra`` of ``hydra/launcher`` and of ``hydra.job.name``."""
+    return re.split(r"[./@]", key, maxsplit=1)[0]
+
+
+def freeze(value: Any) -> str:
+    """A value as a hashable, comparable key (lists and dicts included)."""
+    return json.dumps(value, sort_keys=True, default=repr)
 
 
 # --- one job ----------------------------------------------------------------------------------
@@ -86,7 +155,10 @@ class Job:
 
     ``id`` is its folder below the directory it was loaded from (``alpha=0.1/seed=0``), or for a
     job that never made one, the folder it would have had; ``overrides`` Hydra's task overrides
-    of the job (``resume=`` left out); ``metrics`` its ``metrics.json`` (None where it has none).
+    of the job (``resume=`` left out); ``metrics`` its ``metrics.json`` (None where it has none,
+    or where a file of it cannot be read: ``unreadable``); ``kind`` ``NAVIGATION`` or
+    ``ACCURACY`` (None without metrics); ``arrays`` its observations, checked as it was read
+    (``OBSERVATIONS``' columns, and the model's errors per row).
     """
 
     id: str
@@ -98,6 +170,8 @@ class Job:
     number: int | None = None
     metrics: dict | None = None
     parsed: dict[str, tuple[str, Any]] = field(default_factory=dict)  # key -> (op, value)
+    kind: str | None = None
+    arrays: dict[str, np.ndarray] | None = None
 
     @property
     def file(self) -> Path:
@@ -108,26 +182,28 @@ class Job:
         return (self.metrics or {}).get("config") or {}
 
     @property
-    def kind(self) -> str | None:
-        if self.metrics is None:
-            return None
-        if "rms_runs" in self.metrics:
-            return ACCURACY
-        if "returns" in self.metrics:
-            return NAVIGATION
-        raise SweepError(f"{self.file}: neither 'rms_runs' (an accuracy job) nor 'returns' (a "
-                         "control job) is in it")
-
-    @property
-    def identity(self) -> dict[str, Any]:
-        """What the job ran, as ``metrics.json`` says it: a control job's ``agent`` (without
-        ``kernels``, which says how it ran, not what), an accuracy job's ``model`` and
-        ``update_rule``; empty for a job without metrics."""
+    def record(self) -> dict[str, Any]:
+        """The identity as ``metrics.json`` writes it (a control job's ``agent`` without
+        ``kernels``; an accuracy job's ``model``, ``update_rule`` and its model's code), every
+        part's ``<part>_class``, ``_source`` and ``_file`` None where the file predates them;
+        empty for a job without metrics."""
         if self.metrics is None:
             return {}
         if self.kind == NAVIGATION:
-            return {k: v for k, v in self.metrics["agent"].items() if k != "kernels"}
-        return {"model": self.metrics["model"], "update_rule": self.metrics.get("update_rule")}
+            found = {k: v for k, v in self.metrics["agent"].items() if k != "kernels"}
+        else:
+            found = {"model": self.metrics["model"], "update_rule": self.metrics.get("update_rule")}
+            found.update({f"model_{name}": self.metrics.get(f"model_{name}") for name in FIELDS})
+        for part in CODE_PARTS[self.kind]:
+            for name in FIELDS:
+                found.setdefault(f"{part}_{name}", None)
+        return found
+
+    @property
+    def identity(self) -> dict[str, Any]:
+        """What the job ran: ``record`` without the code's files (``CODE_FILES``), which say
+        where the code was, not what it is."""
+        return {k: v for k, v in self.record.items() if k not in CODE_FILES}
 
     @property
     def kernels(self) -> dict[str, Any]:
@@ -136,20 +212,16 @@ class Job:
         where = self.metrics.get("agent") if self.kind == NAVIGATION else self.metrics
         return dict((where or {}).get("kernels") or {})
 
-    @property
-    def label(self) -> str:
-        return label(self.identity)
-
     def value(self, key: str) -> Any:
-        """The job's value of ``key``: an identity field (``agent.model``; an accuracy job's
-        ``model`` is ``agent.model`` too), else the config's value (``alpha``,
+        """The job's value of ``key``: an identity field (``agent.model``, ``agent.model_class``;
+        an accuracy job's ``model`` is ``agent.model`` too), else the config's value (``alpha``,
         ``model.lambda_x``: what the job ran with, whichever way it was set), else its
         override's value (a group or a preset: ``agent=q0``, ``experiment=fig4``; for a job
         that never ran, every key it was given), else ``UNSET``."""
         if key.startswith("agent."):
-            identity = self.identity
-            if key.removeprefix("agent.") in identity:
-                return identity[key.removeprefix("agent.")]
+            record = self.record
+            if key.removeprefix("agent.") in record:
+                return record[key.removeprefix("agent.")]
         found = _lookup(self.config, key)
         if found is not UNSET and not isinstance(found, dict):
             return found
@@ -170,6 +242,8 @@ class Job:
         elif not isinstance(self.metrics.get("model"), str):
             raise SweepError(f"{self.file}: no 'model' (what the accuracy job learned); a "
                              "metrics.json of an older version: run the job again")
+        if not isinstance(self.metrics.get("config", {}), dict):
+            raise SweepError(f"{self.file}: 'config' is not a JSON object")
         for key in ("seed", "first_run"):
             if not isinstance(self.config.get(key), int):
                 raise SweepError(f"{self.file}: no config.{key}, which says which runs the "
@@ -179,10 +253,90 @@ class Job:
         """The config but the run keys (``RUN_KEYS``, less ``keep``) and the keys the identity
         already says, with the identity: equal for two jobs that ran the same agent on the same
         task, whichever runs they hold."""
-        flat = _flatten(self.config, RUN_KEYS - {sweeps.top(k) for k in keep})
-        for key in sweeps.IDENTITY_KEYS[self.kind]:
+        flat = _flatten(self.config, RUN_KEYS - {top(k) for k in keep})
+        for key in IDENTITY_KEYS[self.kind]:
             flat.pop(key, None)
-        return sweeps.freeze({"identity": self.identity, "config": flat})
+        return freeze({"identity": self.identity, "config": flat})
+
+
+def _kind(metrics: dict, file: Path) -> str:
+    if "rms_runs" in metrics:
+        return ACCURACY
+    if "returns" in metrics:
+        return NAVIGATION
+    raise SweepError(f"{file}: neither 'rms_runs' (an accuracy job) nor 'returns' (a control "
+                     "job) is in it")
+
+
+# --- a job's observations, checked as it is read ------------------------------------------------
+
+def _numbers(value: Any, dtype: Any, what: str, file: Path) -> np.ndarray:
+    try:
+        return np.asarray(value, dtype=dtype)
+    except (TypeError, ValueError) as e:
+        raise SweepError(f"{file}: {what} cannot be read as numbers ({e})") from None
+
+
+def _rows(rows: Any, dtype: Any, what: str, file: Path) -> list[np.ndarray]:
+    """``metrics[what]``, a list of runs, each a list of numbers (a stopped job's are ragged)."""
+    if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
+        raise SweepError(f"{file}: {what} must be a list of runs, each a list of numbers")
+    return [_numbers(r, dtype, what, file).reshape(-1) for r in rows]
+
+
+def _concatenate(rows: Sequence[np.ndarray], dtype: Any) -> np.ndarray:
+    """Ragged rows, one after another."""
+    return np.concatenate(rows) if rows else np.zeros(0, dtype=dtype)
+
+
+def _kept(job: Job, rows: int) -> np.ndarray:
+    kept = job.metrics.get("runs_kept")
+    if kept is None:
+        return np.arange(rows)
+    kept = _numbers(kept, np.int64, "runs_kept", job.file).reshape(-1)
+    if len(kept) != rows:
+        raise SweepError(f"{job.file}: runs_kept names {len(kept)} runs but the job holds {rows}")
+    return kept
+
+
+def _arrays(job: Job) -> dict[str, np.ndarray]:
+    """The job's observations as columns (``OBSERVATIONS``, and ``model_errors.*`` per row);
+    fails, naming the file, where its arrays do not fit together."""
+    metrics, file = job.metrics, job.file
+    seed, first = job.config["seed"], job.config["first_run"]
+    if job.kind == ACCURACY:
+        rms = _numbers(metrics["rms_runs"], np.float64, "rms_runs", file)  # [R, N]
+        n = _numbers(metrics.get("n_samples"), np.int64, "n_samples", file).reshape(-1)
+        if rms.ndim != 2 or rms.shape[1] != n.size:
+            raise SweepError(f"{file}: rms_runs must be a list of runs, each with one RMS per "
+                             f"n_samples ({n.size})")
+        runs = first + _kept(job, len(rms))
+        return {"seed": np.full(rms.size, seed, dtype=np.int64), "run": np.repeat(runs, n.size),
+                "N_smp1": np.tile(n, len(rms)), "rms": rms.reshape(-1)}
+    returns = _rows(metrics["returns"], np.float64, "returns", file)
+    counts = np.array([len(r) for r in returns], dtype=np.int64)
+    if job.status == COMPLETE and len(set(counts.tolist())) > 1:
+        raise SweepError(f"{file}: its runs' returns are ragged ({counts.min()} to "
+                         f"{counts.max()} episodes) though the job is complete")
+    runs = first + _kept(job, len(returns))
+    found = {"seed": np.full(int(counts.sum()), seed, dtype=np.int64),
+             "run": np.repeat(runs, counts),
+             "episode": _concatenate([np.arange(c) for c in counts], np.int64),
+             "return": _concatenate(returns, np.float64)}
+    for key, column, dtype in (("lengths", "length", np.int64),
+                               ("terminated", "terminated", bool)):
+        rows = metrics.get(key)
+        if isinstance(rows, list) and [len(r) if isinstance(r, list) else -1
+                                       for r in rows] == counts.tolist():
+            found[column] = _concatenate(_rows(rows, dtype, key, file), dtype)
+    # the model's errors, one number per run (metrics.json's model_errors), on each of its rows
+    errors = metrics.get("model_errors") or {}
+    for key, values in (errors.items() if isinstance(errors, dict) else ()):
+        if isinstance(values, list) and len(values) == len(returns):
+            per_run = _numbers([np.nan if v is None else v for v in values], np.float64,
+                               f"model_errors.{key}", file)
+            found[f"{MODEL_ERRORS}.{key}"] = np.repeat(per_run, counts)
+    return found
 
 
 # --- reading a sweep --------------------------------------------------------------------------
@@ -226,17 +380,23 @@ def _position(path: Path, root: Path) -> tuple:
                  for part in path.relative_to(root).parts)
 
 
+def _is_job(path: Path) -> bool:
+    """Whether ``path`` is a job's folder by what it holds: a ``metrics.json`` or Hydra's
+    ``.hydra/`` record."""
+    return (path / "metrics.json").is_file() or (path / ".hydra").is_dir()
+
+
 def _folders(root: Path) -> list[Path]:
     """The job folders under ``root``: every folder that holds a ``metrics.json`` or Hydra's
     ``.hydra/`` record, and every leaf folder (a job that left nothing else), at any depth."""
-    if (root / "metrics.json").is_file() or (root / ".hydra").is_dir():
+    if _is_job(root):
         return [root]
     found = []
     for sub in sorted((p for p in root.rglob("*") if p.is_dir()), key=lambda p: _position(p, root)):
         if any(part.startswith(".") for part in sub.relative_to(root).parts):
             continue
         inner = [c for c in sub.iterdir() if c.is_dir() and not c.name.startswith(".")]
-        if (sub / "metrics.json").is_file() or (sub / ".hydra").is_dir() or not inner:
+        if _is_job(sub) or not inner:
             if not any(sub.is_relative_to(f) for f in found):
                 found.append(sub)
     return found
@@ -248,8 +408,10 @@ def _read_metrics(path: Path) -> dict | None:
         return None
     try:
         metrics = json.loads(file.read_text())
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise SweepError(f"{file}: not valid JSON ({e})") from None
+    except OSError as e:
+        raise SweepError(f"{file}: cannot be read ({e})") from None
     if not isinstance(metrics, dict):
         raise SweepError(f"{file}: not a JSON object")
     return metrics
@@ -258,20 +420,27 @@ def _read_metrics(path: Path) -> dict | None:
 def _recorded_overrides(path: Path, metrics: dict | None) -> list[str]:
     """A job folder's overrides: its ``metrics.json``'s, else Hydra's ``.hydra/overrides.yaml``."""
     raw = (metrics or {}).get("overrides")
-    if raw is None and (path / ".hydra" / "overrides.yaml").is_file():
+    record = path / ".hydra" / "overrides.yaml"
+    if raw is None and record.is_file():
         from omegaconf import OmegaConf
 
-        raw = list(OmegaConf.load(path / ".hydra" / "overrides.yaml"))
+        try:
+            raw = OmegaConf.to_container(OmegaConf.load(record))
+        except Exception as e:  # noqa: BLE001  (any parser's error: the file is named)
+            raise SweepError(f"{record}: cannot be read ({e})") from None
+        where = record
+    else:
+        where = path / "metrics.json"
     if raw is None:
         return []
     if not isinstance(raw, list) or not all(isinstance(o, str) for o in raw):
-        raise SweepError(f"{path / 'metrics.json'}: 'overrides' must be a list of strings "
-                         f"(key=value), got {raw!r}")
+        raise SweepError(f"{where}: 'overrides' must be a list of strings (key=value), got "
+                         f"{raw!r}")
     return _without_resume(raw)
 
 
 def _stopped_reason(path: Path, metrics: dict) -> str:
-    done = sorted({len(r) for r in metrics.get("returns") or []})
+    done = sorted({len(r) for r in metrics.get("returns") or [] if isinstance(r, list)})
     episodes = (metrics.get("config") or {}).get("episodes")
     if not done:
         what = "with no run"
@@ -284,15 +453,35 @@ def _stopped_reason(path: Path, metrics: dict) -> str:
             "resume=auto with the sweep's command)")
 
 
-def _found(path: Path, root: Path, label: str) -> Job:
-    metrics = _read_metrics(path)
-    overrides = _recorded_overrides(path, metrics)
-    job = Job(id=label, sweep=root, overrides=overrides, status=FINISHED, path=path,
-              metrics=metrics, parsed=_parsed(overrides, path / "metrics.json"))
+def _found(path: Path, root: Path, name: str) -> Job:
+    """The job in the folder ``path``, with its status; ``unreadable`` (and no metrics) where a
+    file of it cannot be read."""
+    job = Job(id=name, sweep=root, overrides=[], status=COMPLETE, path=path)
+    try:
+        metrics = _read_metrics(path)
+    except SweepError as e:
+        job.status, job.reason, metrics = UNREADABLE, str(e), None
+    try:
+        job.overrides = _recorded_overrides(path, metrics)
+        job.parsed = _parsed(job.overrides, path / "metrics.json")
+    except SweepError as e:
+        job.overrides, job.parsed = [], {}
+        if job.status != UNREADABLE:
+            job.status, job.reason = UNREADABLE, str(e)
+    if job.status == UNREADABLE:
+        return job
     if metrics is not None:
-        job.check()
-        if job.kind == NAVIGATION and metrics.get("status", "complete") != "complete":
+        status = metrics.get("status", COMPLETE)
+        if status != COMPLETE:
             job.status, job.reason = STOPPED, _stopped_reason(path, metrics)
+        job.metrics = metrics
+        try:
+            job.kind = _kind(metrics, job.file)
+            job.check()
+            job.arrays = _arrays(job)
+        except SweepError as e:
+            job.metrics, job.kind, job.arrays = None, None, None
+            job.status, job.reason = UNREADABLE, str(e)
     elif (path / "checkpoint.pt").is_file():
         from mixfs_torch.app import override
 
@@ -327,7 +516,10 @@ def planned(record: Path) -> tuple[list[list[str]], Any]:
 
     from mixfs_torch.preflight import BASIC_SWEEPER, points, sweep_overrides
 
-    cfg = OmegaConf.load(record)
+    try:
+        cfg = OmegaConf.load(record)
+    except Exception as e:  # noqa: BLE001  (any parser's error: the file is named)
+        raise SweepError(f"{record}: cannot be read ({e})") from None
     sweeper = OmegaConf.select(cfg, "hydra.sweeper._target_") or ""
     if not sweeper.endswith(BASIC_SWEEPER):
         log.warning("%s: the sweeper is %s, not Hydra's basic sweeper: its jobs are the folders "
@@ -379,18 +571,28 @@ def _failures(root: Path) -> dict[tuple[str, ...], dict]:
         except json.JSONDecodeError:
             log.warning("%s, line %d: not a JSON object; skipped", file, number)
             continue
-        found[tuple(sorted(_without_resume(item.get("overrides") or [])))] = item
+        if isinstance(item, dict) and isinstance(item.get("overrides") or [], list):
+            found[tuple(sorted(_without_resume(item.get("overrides") or [])))] = item
+        else:
+            log.warning("%s, line %d: not a job's line (no list of overrides); skipped", file,
+                        number)
     return found
 
 
 def read_root(root: Path) -> list[Job]:
     """Every job of the sweep (or job) directory ``root``, in the sweep's order: the jobs its
     record plans (each matched with its folder by its overrides, or with the line its failure
-    left, or not started), then any other job folder below it."""
+    left, or not started), then any other job folder below it. A directory that holds no job
+    (no ``metrics.json``, ``.hydra/``, sweep record or ``failed.jsonl`` in it or below it)
+    has none, whatever folders it holds."""
     if not root.is_dir():
         raise SweepError(f"{root}: not a directory")
     folders = _folders(root)
     single = folders == [root]
+    record = root / SWEEP_RECORD
+    if not single and not record.is_file() and not (root / FAILED_FILE).is_file() and \
+            not any(_is_job(f) for f in folders):
+        return []  # folders, but none of them a job's
     jobs = [_found(path, root, path.name if single else path.relative_to(root).as_posix())
             for path in folders]
     failures = {} if single else _failures(root)
@@ -398,7 +600,6 @@ def read_root(root: Path) -> list[Job]:
     for job in jobs:
         by_overrides.setdefault(tuple(sorted(job.overrides)), []).append(job)
     ordered: list[Job] = []
-    record = root / SWEEP_RECORD
     if not single and record.is_file():
         plan, cfg = planned(record)
         for number, overrides in enumerate(plan):
@@ -441,10 +642,12 @@ class Sweep:
     jobs: list[Job]
     roots: list[Path]
     _frame: Any = field(default=None, repr=False)
+    _labels: Any = field(default=None, repr=False)
 
     @property
     def frame(self) -> pd.DataFrame:
-        """``load``'s frame of these jobs (made once)."""
+        """``observation_frame`` of these jobs (made once), without their settings: what the
+        settings' rows are taken from."""
         if self._frame is None:
             self._frame = observation_frame(self)
         return self._frame
@@ -459,32 +662,45 @@ class Sweep:
                 for k, p in per_kind.items()))
         return next(iter(kinds), None)
 
-    def finished(self) -> list[Job]:
-        return [j for j in self.jobs if j.status == FINISHED]
+    def complete(self) -> list[Job]:
+        """The jobs that did all their episodes (all their samples): what the tables hold."""
+        return [j for j in self.jobs if j.status == COMPLETE]
+
+    def label(self, identity: Mapping[str, Any]) -> str:
+        """An identity's label among the identities of every job here (``labels``)."""
+        if self._labels is None:
+            self._labels = labels(j.identity for j in self.jobs if j.metrics is not None)
+        return self._labels.get(freeze(dict(identity))) or label(identity)
 
     @property
     def swept(self) -> list[str]:
         keys: dict[str, None] = {}
         for job in self.jobs:
             for key in job.parsed:
-                if sweeps.top(key) not in RUN_KEYS:
+                if top(key) not in RUN_KEYS:
                     keys.setdefault(key)
-        return [k for k in keys if len({sweeps.freeze(j.value(k)) for j in self.jobs}) > 1]
+        return [k for k in keys if len({freeze(j.value(k)) for j in self.jobs}) > 1]
 
     def differing(self) -> list[str]:
-        """The dotted config keys whose values are not the same in every job with a config,
-        ``seed`` aside (it has a column of its own)."""
+        """The dotted config keys that take more than one value among the jobs that have them,
+        ``seed`` aside (it has a column of its own), less the copies of a top-level key (the
+        module's docstring)."""
         flat = [_flatten(j.config, ()) for j in self.jobs if j.metrics is not None]
-        if not flat:
-            return []
         keys = list(dict.fromkeys(k for f in flat for k in f))
-        return [k for k in keys if k != "seed" and
-                len({sweeps.freeze(f.get(k, UNSET)) for f in flat}) > 1]
+        values = {k: [freeze(f[k]) if k in f else None for f in flat] for k in keys}
+        varying = [k for k in keys if k != "seed" and len(set(values[k]) - {None}) > 1]
+        tops = [k for k in varying if "." not in k]
+
+        def copies(key: str, of: str) -> bool:
+            return all(v is None or v == w for v, w in zip(values[key], values[of], strict=True))
+
+        return [k for k in varying if "." not in k or not any(copies(k, t) for t in tops)]
 
 
 def read(paths: str | Path | Iterable[str | Path]) -> Sweep:
     """The jobs of the sweep (or job) directories ``paths``, each read once, their ids made
-    unique by the directory's name where several are given."""
+    unique by the directory's name where several are given. A job whose files cannot be read is
+    ``unreadable``, the others read as usual; a directory without any job gives none."""
     roots = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
     if not roots:
         raise SweepError("no directory given")
@@ -502,6 +718,39 @@ def read(paths: str | Path | Iterable[str | Path]) -> Sweep:
     sweep = Sweep(found, roots)
     sweep.kind  # noqa: B018  (fails here where the kinds are mixed)
     return sweep
+
+
+# --- labels -------------------------------------------------------------------------------------
+
+def _field_text(name: str, value: Any) -> str:
+    if name.endswith("_source") and isinstance(value, str):
+        return short(value)
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+def labels(identities: Iterable[Mapping[str, Any]]) -> dict[str, str]:
+    """Each distinct identity's label among ``identities``, by ``freeze(identity)``:
+    ``identity.label``; where two different identities get the same label, each its qualified
+    label (``Dyna-MG(my_models.ClipMixFS)``); where those are the same too (one class whose
+    source changed; a class unknown to an older ``metrics.json``), each followed by the fields
+    they differ in (``Dyna-MG(my_models.ClipMixFS), agent.model_source=1f0c2a9d4e3b``: a
+    source digest by its first 12 hex digits)."""
+    distinct = {freeze(dict(i)): dict(i) for i in identities}
+    plain = {key: label(i) for key, i in distinct.items()}
+    found = {}
+    for key, identity in distinct.items():
+        same = [k for k in distinct if plain[k] == plain[key]]
+        if len(same) == 1:
+            found[key] = plain[key]
+            continue
+        name = label(identity, qualified=True)
+        twins = [k for k in same if label(distinct[k], qualified=True) == name]
+        if len(twins) > 1:
+            apart = [f for f in identity
+                     if len({freeze(distinct[k].get(f)) for k in twins}) > 1]
+            name += "".join(f", agent.{f}={_field_text(f, identity.get(f))}" for f in apart)
+        found[key] = name
+    return found
 
 
 # --- the frames -------------------------------------------------------------------------------
@@ -527,17 +776,30 @@ def _flat_dict(prefix: str, value: Any) -> dict[str, Any]:
     return found
 
 
-def job_frame(sweep: Sweep) -> pd.DataFrame:
-    """One row per job: ``job``, ``status``, the keys that vary (``swept``, then the other
-    config keys that differ), the identity fields, the task, the provenance, and ``reason``,
-    ``sweep``, ``path``, ``overrides``, ``number`` (its place in its sweep)."""
-    keys = list(dict.fromkeys([*sweep.swept, *sweep.differing()]))
+def differing_keys(sweep: Sweep) -> list[str]:
+    """The keys that are the frame's columns of values: the keys the sweep varies
+    (``Sweep.swept``), then the config keys that take more than one value
+    (``Sweep.differing``)."""
+    return list(dict.fromkeys([*sweep.swept, *sweep.differing()]))
+
+
+def job_frame(sweep: Sweep, settings: Mapping[str, str] | None = None) -> pd.DataFrame:
+    """One row per job: ``job``, ``status``, the keys that vary (``differing_keys``), its
+    ``label`` (``Sweep.label``) and ``setting`` (``settings``: the label of the tables' row
+    that holds it, by job id; None for a job in none), the identity fields, the task, the
+    provenance, and ``reason``, ``sweep``, ``path``, ``overrides``, ``number`` (its place in its
+    sweep)."""
+    import pandas as pd
+
+    keys = differing_keys(sweep)
+    settings = settings or {}
     rows = []
     for job in sweep.jobs:
         row: dict[str, Any] = {"job": job.id, "status": job.status}
         row.update({k: _cell(job.value(k)) for k in keys})
-        identity = job.identity
-        row.update({f"agent.{k}": _cell(v) for k, v in identity.items()})
+        row.update(label=sweep.label(job.identity) if job.metrics is not None else None,
+                   setting=settings.get(job.id))
+        row.update({f"agent.{k}": _cell(v) for k, v in job.record.items()})
         row.update({f"agent.kernels.{k}": _cell(v) for k, v in job.kernels.items()})
         task = (job.metrics or {}).get("task")
         if isinstance(task, dict):
@@ -549,78 +811,38 @@ def job_frame(sweep: Sweep) -> pd.DataFrame:
                     "path": None if job.path is None else str(job.path),
                     "overrides": " ".join(job.overrides), "number": job.number})
         rows.append(row)
-    frame = pd.DataFrame(rows)
-    if "number" in frame:
-        frame["number"] = frame["number"].astype("Int64")
+    frame = pd.DataFrame(rows, columns=None if rows else [*JOB_COLUMNS, *WHERE_COLUMNS])
+    frame["number"] = frame["number"].astype("Int64")
     return frame
 
 
 def _observations(job: Job) -> pd.DataFrame | None:
-    """The job's rows of observations (``OBSERVATIONS``), None where it has none."""
-    metrics = job.metrics
-    if metrics is None:
-        return None
-    seed, first = job.config["seed"], job.config["first_run"]
-    if job.kind == ACCURACY:
-        rms = np.asarray(metrics["rms_runs"], dtype=np.float64)  # [R, N]
-        n = np.asarray(metrics["n_samples"])
-        if rms.ndim != 2 or rms.shape[1] != n.size:
-            raise SweepError(f"{job.file}: rms_runs must be a list of runs, each with one RMS "
-                             f"per n_samples ({n.size})")
-        runs = first + _kept(job, len(rms))
-        return pd.DataFrame({"seed": seed, "run": np.repeat(runs, n.size),
-                             "N_smp1": np.tile(n, len(rms)), "rms": rms.reshape(-1)})
-    returns = metrics["returns"]
-    counts = np.array([len(r) for r in returns], dtype=np.int64)  # a stopped job's are ragged
-    runs = first + _kept(job, len(returns))
-    frame = pd.DataFrame({"seed": seed, "run": np.repeat(runs, counts),
-                          "episode": _concatenate([np.arange(c) for c in counts], np.int64),
-                          "return": _concatenate(returns, np.float64)})
-    for key, column, dtype in (("lengths", "length", np.int64),
-                               ("terminated", "terminated", bool)):
-        if key in metrics and [len(r) for r in metrics[key]] == counts.tolist():
-            frame[column] = _concatenate(metrics[key], dtype)
-        else:  # a job that does not record it
-            frame[column] = None
-    # the model's errors, one number per run (metrics.json's model_errors), on each of its rows
-    for key, values in (metrics.get("model_errors") or {}).items():
-        if isinstance(values, list) and len(values) == len(returns):
-            frame[f"{MODEL_ERRORS}.{key}"] = np.repeat(np.asarray(values, dtype=np.float64),
-                                                       counts)
-    return frame
+    """The job's rows of observations (``Job.arrays``), None where it has none."""
+    import pandas as pd
 
-
-def _concatenate(rows: Sequence, dtype: Any) -> np.ndarray:
-    """Ragged rows, one after another."""
-    parts = [np.asarray(r, dtype=dtype).reshape(-1) for r in rows]
-    return np.concatenate(parts) if parts else np.zeros(0, dtype=dtype)
-
-
-def _kept(job: Job, rows: int) -> np.ndarray:
-    kept = job.metrics.get("runs_kept")
-    if kept is None:
-        return np.arange(rows)
-    if len(kept) != rows:
-        raise SweepError(f"{job.file}: runs_kept names {len(kept)} runs but the job holds {rows}")
-    return np.asarray(kept, dtype=np.int64)
+    return None if job.arrays is None else pd.DataFrame(job.arrays)
 
 
 def _dropped(job: Job) -> pd.DataFrame | None:
     """One row per run the job dropped itself (``on_nonfinite=drop``)."""
+    import pandas as pd
+
     dropped = (job.metrics or {}).get("dropped_runs") or []
-    runs = [d.get("run") for d in dropped if isinstance(d, dict) and isinstance(d.get("run"), int)]
-    if not runs:
+    dropped = [d for d in dropped if isinstance(d, dict) and isinstance(d.get("run"), int)]
+    if not dropped:
         return None
     reasons = [f"non-finite {', '.join(d.get('tensors') or ['values'])} at step {d.get('step')}"
-               for d in dropped if isinstance(d, dict) and isinstance(d.get("run"), int)]
+               for d in dropped]
     return pd.DataFrame({"seed": job.config["seed"],
-                         "run": [job.config["first_run"] + r for r in runs],
+                         "run": [job.config["first_run"] + d["run"] for d in dropped],
                          "status": DROPPED, "reason": reasons})
 
 
 def observation_frame(sweep: Sweep, jobs: pd.DataFrame | None = None) -> pd.DataFrame:
     """``load``'s frame of ``sweep``: each job's observations (or one row without any) with the
-    job's columns (``job_frame``)."""
+    job's columns (``job_frame``, or ``jobs``)."""
+    import pandas as pd
+
     jobs = job_frame(sweep) if jobs is None else jobs
     kind = sweep.kind or NAVIGATION
     parts, dropped = [], []
@@ -657,20 +879,6 @@ def observation_frame(sweep: Sweep, jobs: pd.DataFrame | None = None) -> pd.Data
     return frame[[*front, *(c for c in frame.columns if c not in front)]]
 
 
-def load(paths: str | Path | Iterable[str | Path]) -> pd.DataFrame:
-    """The results of the sweep (or job) directories ``paths`` as one tidy frame: a row per
-    (job, run, episode) of control jobs, per (job, run, N_smp1) of accuracy jobs, with every
-    job's status, identity, varying keys and provenance beside (this module's docstring)."""
-    return observation_frame(read(paths))
-
-
-def jobs(paths: str | Path | Iterable[str | Path]) -> pd.DataFrame:
-    """One row per job of the sweep (or job) directories ``paths``: every job their sweeps
-    launched or would launch, with its ``status`` and ``reason``, its overrides, the keys that
-    vary, its identity and its provenance."""
-    return job_frame(read(paths))
-
-
 # --- helpers shared with the tables -----------------------------------------------------------
 
 def _lookup(config: dict, key: str) -> Any:
@@ -702,5 +910,4 @@ def config_differences(jobs: Sequence[Job]) -> list[str]:
     flat = [_flatten(j.config) for j in jobs]
     keys = sorted(set().union(*flat))
     return [k for k in keys
-            if len({sweeps.freeze(f.get(k, "<unset>")) for f in flat}) > 1]
-
+            if len({freeze(f.get(k, "<unset>")) for f in flat}) > 1]

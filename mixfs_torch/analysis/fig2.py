@@ -127,17 +127,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--table-only", action="store_true", help="print the table, no figure")
     args = parser.parse_args(argv)
     sweeps.setup_logging()
+    left_out: list[sweeps.LeftOut] = []
     try:
-        sweep = sweeps.load(args.dirs, sweeps.ACCURACY)
+        sweep = sweeps.load(args.dirs, sweeps.ACCURACY, left_out=left_out)
         settings = sweeps.settings(sweep, args.group_by)[1]
         curves = accuracy_curves(settings)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     print(table(curves))
     averaged = sweeps.averaged_lines(settings, sweep)
     if averaged:
         print()
         print(sweeps.averaged_text(averaged))
+    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
     if not args.table_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         plot(curves, args.out, args.title, log_x=not args.linear_x, log_y=not args.linear_y)

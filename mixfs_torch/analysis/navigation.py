@@ -659,20 +659,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--table-only", action="store_true", help="print the table, no figures")
     args = check_episode_options(parser, parser.parse_args(argv))
     sweeps.setup_logging()
+    left_out: list[sweeps.LeftOut] = []
     try:
-        sweep = sweeps.load(args.dirs, sweeps.NAVIGATION)
-        last = sweeps.last_episodes(sweep.finished(), args.last)
+        sweep = sweeps.load(args.dirs, sweeps.NAVIGATION, left_out=left_out)
+        last = sweeps.last_episodes(sweep.complete(), args.last)
         settings = sweeps.settings(sweep, args.group_by)[1]
         curves = learning_curves(settings, last)
         # before anything is drawn: a task without a value figure fails here
         kind = None if args.values is None or args.table_only else value_figure(curves)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     print(table(curves, last))
     averaged = sweeps.averaged_lines(settings, sweep)
     if averaged:
         print()
         print(sweeps.averaged_text(averaged))
+    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
     if args.table_only:
         return
     for out in (args.out, args.values):
@@ -691,7 +693,7 @@ def main(argv: list[str] | None = None) -> None:
         try:
             plot_values(curves, args.values, values_title)
         except sweeps.SweepError as e:
-            parser.error(str(e))
+            sweeps.refuse(parser, e)
         log.info("wrote %s", args.values)
 
 

@@ -228,7 +228,7 @@ def pairs(sweep: sweeps.Sweep, given: list[tuple[Selector, Selector]], keys: lis
           by: str | None, last: int | None, at: tuple[int, ...]) -> list[Pair]:
     """Every ``--pair``, at every value of ``by`` that its two have (each, if by is None, once);
     ``keys`` group the selected jobs into settings (``by`` is never among them)."""
-    jobs = sweep.finished()
+    jobs = sweep.complete()
     found = []
     for selectors in given:
         if by is None:
@@ -280,7 +280,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         given = [(Selector.parse(a), Selector.parse(b)) for a, b in args.pair]
         sweep = sweeps.load(args.dirs, left_out=left_out)
-        kind, jobs = sweep.kind, sweep.finished()
+        kind, jobs = sweep.kind, sweep.complete()
         if kind == sweeps.NAVIGATION and args.at is not None:
             parser.error("--at is for accuracy sweeps; these are navigation jobs")
         if kind == sweeps.ACCURACY and args.last is not None:
@@ -297,7 +297,7 @@ def main(argv: list[str] | None = None) -> None:
         keys = [k for k in sweep.swept if k != args.by]
         found = pairs(sweep, given, keys, args.by, args.last, at)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     print("\n\n".join(map(report, found)))
     print()
     print(NOTE)
@@ -306,10 +306,7 @@ def main(argv: list[str] | None = None) -> None:
     if averaged:
         print()
         print(sweeps.averaged_text(averaged))
-    unique = list({str(item): item for item in left_out}.values())
-    if unique:
-        print()
-        print(sweeps.left_out_lines(unique))
+    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
 
 
 if __name__ == "__main__":

@@ -42,7 +42,7 @@ import numpy as np
 import pandas as pd
 
 from mixfs_torch.analysis import data, style
-from mixfs_torch.identity import model_label
+from mixfs_torch.identity import PARTS, model_label, of_package
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +57,15 @@ RESAMPLES = 2000
 
 
 def variant_name(identity: dict, config: dict) -> str:
-    """``two-step``, ``autograd, adam, lambda_x = 1``, ``Simple``: the variant of a job."""
+    """``two-step``, ``autograd, adam, lambda_x = 1``, ``Simple``: the variant of a job; a
+    model or planner class from outside the package is a variant of its own, named first by
+    its import path (``my_models.ClipMixFS: MixFS, two-step``), never pooled with the
+    package's."""
+    own = [identity[f"{part}_class"] for part in PARTS
+           if not of_package(identity.get(f"{part}_class"))]
+    if own:
+        as_package = {**identity, **{f"{part}_class": None for part in PARTS}}
+        return f"{', '.join(own)}: {variant_name(as_package, config)}"
     if identity.get("model") != "mixfs":
         return model_label(identity.get("model"), identity.get("update_rule"))
     if identity.get("update_rule") != "autograd":
@@ -78,7 +86,7 @@ def runs_frame(paths: Sequence[str | Path], structure: bool = False) -> pd.DataF
 
     rows = []
     for job in data.read(list(paths)).jobs:
-        if job.status != data.FINISHED or job.metrics is None or job.kind != data.NAVIGATION:
+        if job.status != data.COMPLETE or job.metrics is None or job.kind != data.NAVIGATION:
             continue
         errors = job.metrics.get("model_errors")
         if not errors:
@@ -106,7 +114,7 @@ def runs_frame(paths: Sequence[str | Path], structure: bool = False) -> pd.DataF
                             for e in ERRORS},
                          **{key: values[n] for key, values in extra.items()}})
     if not rows:
-        raise data.SweepError("no finished job of an agent with a model and its matrix errors")
+        raise data.SweepError("no complete job of an agent with a model and its matrix errors")
     return pd.DataFrame(rows)
 
 

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mixfs_torch.analysis import navigation, paired, style, sweeps
+from mixfs_torch.identity import PARTS, of_package
 
 #: the agents, by their identity fields (``metrics.json``'s ``agent``), in the suite's words
 AGENTS = {"Q(0)": ("none", None), "Simple": ("dyna_mg", "simple"),
@@ -64,8 +65,12 @@ def task_name(task: dict, config: dict) -> str:
 
 def agent_name(identity: dict) -> str | None:
     """The suite's name of an agent (``AGENTS``), None for any other (which the tables show by
-    its label but no link compares); reward sources and the autograd rule are other agents."""
+    its label but no link compares); reward sources, the autograd rule and a class from
+    outside the package (a subclass of MixFS of one's own, whatever ``model`` it says) are
+    other agents."""
     if identity.get("reward_sources") or identity.get("update_rule") == "autograd":
+        return None
+    if not all(of_package(identity.get(f"{part}_class")) for part in PARTS):
         return None
     key = (identity.get("planner"), identity.get("model"))
     return next((name for name, fields in AGENTS.items() if fields == key), None)
@@ -74,7 +79,7 @@ def agent_name(identity: dict) -> str | None:
 def tasks(sweep: sweeps.Sweep, last: int | None) -> list[Task]:
     """The sweep's finished jobs by task, each with its agents, curves and paired comparisons."""
     by_task: dict[str, list] = {}
-    for job in sweep.finished():
+    for job in sweep.complete():
         by_task.setdefault(sweeps.freeze(job.metrics["task"]), []).append(job)
     found = []
     for jobs in by_task.values():
@@ -193,7 +198,7 @@ def main(argv: list[str] | None = None) -> None:
         sweep = sweeps.load(args.dirs, kind=sweeps.NAVIGATION, left_out=left_out)
         found = tasks(sweep, args.last)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     print("\n\n".join(report(t, args.last) for t in found))
     print()
     print("## Summary")
@@ -201,9 +206,7 @@ def main(argv: list[str] | None = None) -> None:
     print(summary(found))
     print()
     print(NOTE)
-    if left_out:
-        print()
-        print(sweeps.left_out_lines(list({str(i): i for i in left_out}.values())))
+    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
     if args.out is not None:
         plot(found, args.out, max(args.smooth, 1))
         print(f"\nwrote {args.out}")

@@ -8,7 +8,7 @@ A setting is an agent with one value of each key the sweep varies (``sweeps.sett
 default the keys of the sweep's overrides (its record's, ``multirun.yaml``, and its jobs') whose
 value is not the same in every job, seed excepted, since a setting pools its seeds' runs;
 ``--group-by`` names the keys instead. Each row gives those keys' values, the agent's label and
-its runs (the distinct seeds and run indices of its finished jobs: a run that several of its
+its runs (the distinct seeds and run indices of its complete jobs: a run that several of its
 jobs hold is their mean, counted once), then, for control jobs, the area under the curve (a
 run's mean return over all episodes) and the mean return over the last episodes (the jobs'
 ``config.last_episodes``, or ``--last``), sorted by the AUC (best first); for accuracy jobs,
@@ -16,11 +16,13 @@ the mean RMS at N_smp1 = ``--at``, sorted by the RMS at the last of them (lowest
 number is a mean over runs with its 95% percentile-bootstrap interval.
 
 Every job of the sweep is in a row or in a line after the table that gives its status
-(stopped, failed, unfinished, not started) and why, and so are the runs a job dropped itself;
-a key the sweep varies stays a column even where one value alone finished. ``--csv`` and
-``--json`` print the same rows as data, with full precision, a ``status`` column (``finished``
-for a row; a job that is in none has a row of its own with its status) and the ``job`` ids,
-and no other text. ``--plot`` draws one curve per setting with its band.
+(stopped, failed, unreadable, unfinished, not started) and why, and so are the runs a job
+dropped itself; a key the sweep varies stays a column even where one value alone is complete.
+Two agents whose labels would agree (two classes named ``ClipMixFS``) are two rows, labelled
+with their classes' import paths. ``--csv`` and ``--json`` print the same rows as data, with
+full precision, a ``status`` column (``complete`` for a row; a job that is in none has a row of
+its own with its status and ``reason``) and the ``job`` ids, and no other text. ``--plot``
+draws one curve per setting with its band.
 """
 
 from __future__ import annotations
@@ -34,8 +36,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from mixfs_torch.analysis import fig2, navigation, style, sweeps
-from mixfs_torch.identity import label
+from mixfs_torch.analysis import data, fig2, navigation, style, sweeps
 
 log = logging.getLogger(__name__)
 
@@ -52,7 +53,7 @@ def navigation_rows(curves: list[dict], keys: list[str], last: int) -> list[dict
     rows = []
     for c in sorted(curves, key=lambda c: -c["auc"][0]):
         setting = c["agent"]
-        rows.append({"values": setting.values, "agent": label(setting.identity),
+        rows.append({"values": setting.values, "agent": setting.name,
                      "runs": len(c["returns"]), "AUC": c["auc"], "last": c["last"],
                      "last_episodes": c["last_n"], "jobs": [j.id for j in setting.jobs]})
     return rows
@@ -84,7 +85,7 @@ def accuracy_rows(curves: list[dict], keys: list[str], at: tuple[int, ...]) -> l
         for n in at:
             i = fig2.nearest(c, n)
             at_n[n] = (int(c["n"][i]), (c["mean"][i], c["lo"][i], c["hi"][i]))
-        rows.append({"values": setting.values, "agent": label(setting.identity),
+        rows.append({"values": setting.values, "agent": setting.name,
                      "runs": len(c["rms"]), "rms": at_n, "jobs": [j.id for j in setting.jobs]})
     return rows
 
@@ -96,7 +97,7 @@ def accuracy_table(curves: list[dict], keys: list[str], at: tuple[int, ...]) -> 
     rows = []
     for c in sorted(curves, key=lambda c: c["mean"][fig2.nearest(c, at[-1])]):
         rows.append([*(sweeps.format_values(c["agent"].values[k]) for k in keys),
-                     label(c["agent"].identity), str(len(c["rms"])),
+                     c["agent"].name, str(len(c["rms"])),
                      *fig2.rms_cells(c, at, fmt)])
     return style.markdown_table(header, rows, right={len(keys) + 1})
 
@@ -118,8 +119,8 @@ def _value(values: tuple) -> Any:
 
 def data_rows(kind: str, rows: list[dict], keys: list[str], last: int, at: tuple[int, ...],
               sweep, used: set[str]) -> list[dict[str, Any]]:
-    """The table's rows as records (``status`` ``finished``), then a record for every job of
-    the sweep that no row holds, with its status and its keys' values."""
+    """The table's rows as records (``status`` ``complete``), then a record for every job of
+    the sweep that no row holds, with its status, its keys' values and its ``reason``."""
     name = _label_header("agent" if kind == sweeps.NAVIGATION else "model", keys)
     records = []
     for r in rows:
@@ -136,14 +137,15 @@ def data_rows(kind: str, rows: list[dict], keys: list[str], last: int, at: tuple
                 record.update({f"RMS_{n}": _number(triple[0]), f"RMS_{n}_lo": _number(triple[1]),
                                f"RMS_{n}_hi": _number(triple[2])})
                 record[f"RMS_{n}_N_smp1"] = r["rms"][n][0]
-        record.update(status="finished", job=";".join(r["jobs"]))
+        record.update(status=data.COMPLETE, job=";".join(r["jobs"]))
         records.append(record)
     for job in sweep.jobs:
         if job.id in used:
             continue
         record = {k: _value((job.value(k),)) for k in keys}
-        record.update({name: job.label if job.metrics is not None else None, "runs": None,
-                       "status": job.status, "job": job.id})
+        record.update({name: sweep.label(job.identity) if job.metrics is not None else None,
+                       "runs": None, "status": job.status, "job": job.id,
+                       "reason": job.reason or None})
         records.append(record)
     columns = list(dict.fromkeys(k for record in records for k in record))
     return [{c: record.get(c) for c in columns} for record in records]
@@ -182,7 +184,8 @@ def main(argv: list[str] | None = None) -> None:
                     "accuracy jobs: the mean RMS at the N_smp1 of --at, lowest RMS at the last "
                     "of them first. Each a mean over runs with its 95% bootstrap interval. "
                     "Every job of the sweep that no row holds is listed after the table, with "
-                    "its status (stopped, failed, unfinished, not started) and why.")
+                    "its status (stopped, failed, unreadable, unfinished, not started) and "
+                    "why.")
     parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
                         help="Hydra multirun directories (or job directories), all of "
                              "control jobs or all of accuracy jobs")
@@ -227,7 +230,7 @@ def main(argv: list[str] | None = None) -> None:
             rows = accuracy_rows(curves, keys, at)
             text = accuracy_table(curves, keys, at)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     if args.csv or args.json:
         used = {j.id for s in settings for j in s.jobs}
         print_data(data_rows(kind, rows, keys, last, at, sweep, used), args.json)
@@ -237,9 +240,7 @@ def main(argv: list[str] | None = None) -> None:
         if averaged:
             print()
             print(sweeps.averaged_text(averaged))
-        if left_out:
-            print()
-            print(sweeps.left_out_lines(left_out, jobs=len(sweep.jobs)))
+        sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
     if args.plot is None:
         return
     title = args.title or ("sweep over " + ", ".join(keys) if keys else "sweep")

@@ -1,7 +1,8 @@
 """A sweep's jobs grouped into settings, the rows of every table, and two settings' runs paired.
 
-The jobs and their observations are read by ``mixfs_torch.analysis.data`` (``load``'s frame);
-this module groups them. A *setting* is what one row of a table and one curve of a figure stand
+The jobs and their observations are read by ``mixfs_torch.analysis.data``; this module groups
+them, and gives ``mixfs_torch.analysis.load``'s frame with each job's setting
+(``observations``). A *setting* is what one row of a table and one curve of a figure stand
 for: an agent (its identity) with one value of every grouping key, by default the keys the
 sweep varies (``data.Sweep.swept``; seed excepted). Jobs that ran the same agent on the same
 config are one setting whatever key tells them apart (Fig. 5's Q(0) is Fig. 4's).
@@ -12,8 +13,15 @@ held by several of the setting's jobs (pooled by ``--group-by`` over a key that 
 or the same job twice) is first averaged over those jobs, episode by episode, and counted once;
 pairs that differ are pooled as independent runs. Every table says beneath it where it averaged.
 
-Only finished jobs make rows; every other job of the sweep, and every run a job dropped itself,
-is named after the table, with why (``left_out``).
+Two jobs whose identities differ are never one setting: their classes and the digests of their
+source are part of it (``data.Job.identity``), and where two such agents' labels would agree,
+the labels name the classes' import paths (``data.labels``).
+
+Only complete jobs make rows; every other job of the sweep (stopped, failed, unreadable,
+unfinished, not started), and every run a job dropped itself, is named after the table, with why
+(``left_out``, ``print_left_out``): every command prints them. A job that cannot be read is one
+such line; the commands refuse, in one line with status 2 (``refuse``), only where nothing can
+be read, no job is complete, or the directories hold no job at all.
 
 Nothing here imports pandas at import time: the jobs' processes import this module's package
 for the value pictures and must start fast.
@@ -23,7 +31,6 @@ from __future__ import annotations
 
 import json
 import logging
-import re
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,50 +38,30 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mixfs_torch.analysis import style
+from mixfs_torch.analysis import data, style
+from mixfs_torch.analysis.data import (
+    ACCURACY,
+    AGENT_FIELDS,
+    COMPLETE,
+    DELETED,  # noqa: F401  (the tables' modules name the markers as sweeps.UNSET, sweeps.DELETED)
+    NAVIGATION,
+    NOT_STARTED,
+    UNSET,
+    Job,
+    Sweep,
+    SweepError,
+    _Marker,
+    freeze,
+)
 from mixfs_torch.identity import label
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from mixfs_torch.analysis.data import Job, Sweep
-
 log = logging.getLogger(__name__)
 
-ACCURACY = "accuracy"
-NAVIGATION = "navigation"  # a control job's kind (python -m mixfs_torch.navigate or .control)
 _COMMAND = {ACCURACY: "python -m mixfs_torch.analysis.fig2",
             NAVIGATION: "python -m mixfs_torch.analysis.navigation"}
-AGENT_FIELDS = ("planner", "model", "update_rule", "reward_sources")
-
-# keys in which the jobs of one setting may differ: they say which runs a job holds and how it
-# ran, not what the agent is; never a grouping key unless asked for (--group-by)
-RUN_KEYS = {"seed", "first_run", "runs", "device", "dtype", "threads", "hydra", "tensorboard",
-            "per_run_curves", "log_every", "checkpoint_every", "guard_every", "resume",
-            "resume_code", "progress_every", "progress_seconds", "keep_checkpoint"}
-# the config keys the identity fields are read from: where two jobs' identities are equal these
-# say nothing more (Q(0) has no reward sources whatever ``reward_sources`` says)
-IDENTITY_KEYS = {NAVIGATION: ("planner._target_", "model._target_", "model.update_rule",
-                              "reward_sources"),
-                 ACCURACY: ("model._target_", "model.update_rule")}
-
-
-class _Marker:
-    """A value no job wrote: shown as its text."""
-
-    def __init__(self, text: str) -> None:
-        self.text = text
-
-    def __repr__(self) -> str:
-        return self.text
-
-
-UNSET = _Marker("(unset)")  # a key the job has no value for
-DELETED = _Marker("(deleted)")  # a key the job deleted (``~key``)
-
-
-class SweepError(ValueError):
-    """Jobs that the analysis cannot read; the message says which file and why."""
 
 
 @dataclass(frozen=True)
@@ -90,8 +77,9 @@ class LeftOut:
 
 
 def left_out_lines(left_out: Sequence[LeftOut], jobs: int | None = None) -> str:
-    """The lines printed after a table: each job, or runs of a job, that no row holds; with
-    ``jobs``, how many of them there are and their statuses."""
+    """The lines printed after a table: each job, or runs of a job, that no row holds (each
+    once); with ``jobs``, how many of them there are and their statuses."""
+    left_out = list({str(item): item for item in left_out}.values())
     head = "Not in the table"
     counted = [item.status for item in left_out if item.status]
     if jobs is not None and counted:
@@ -100,17 +88,21 @@ def left_out_lines(left_out: Sequence[LeftOut], jobs: int | None = None) -> str:
     return "\n".join([f"{head}:", *(f"- {item}" for item in left_out)])
 
 
+def print_left_out(left_out: Sequence[LeftOut], jobs: int | None = None) -> None:
+    """``left_out_lines`` after a blank line, where there are any: every command prints them
+    under its table."""
+    if left_out:
+        print()
+        print(left_out_lines(left_out, jobs))
+
+
+def refuse(parser, error: Exception | str) -> None:
+    """Exit with status 2 and one line, ``PROG: error: ...``: what the commands do with jobs
+    they cannot use (a bad option is argparse's ``parser.error``, with the usage)."""
+    parser.exit(2, f"{parser.prog}: error: {error}\n")
+
+
 # --- values -------------------------------------------------------------------------------------
-
-def top(key: str) -> str:
-    """The first part of a key: ``hydra`` of ``hydra/launcher`` and of ``hydra.job.name``."""
-    return re.split(r"[./@]", key, maxsplit=1)[0]
-
-
-def freeze(value: Any) -> str:
-    """A value as a hashable, comparable key (lists and dicts included)."""
-    return json.dumps(value, sort_keys=True, default=repr)
-
 
 def format_values(values: Sequence[Any]) -> str:
     """A setting's values of one key as a table cell: ``0.1``, ``true``, ``fig4 / fig5``."""
@@ -148,26 +140,30 @@ def runs_text(ids: Iterable[tuple[int, int]]) -> str:
 def load(dirs: Iterable[str | Path], kind: str | None = None,
          left_out: list[LeftOut] | None = None) -> Sweep:
     """The jobs of the sweep (or job) directories ``dirs`` (``data.read``); all with metrics
-    must be of ``kind`` (if given: ``ACCURACY`` or ``NAVIGATION``), and one at least finished.
+    must be of ``kind`` (if given: ``ACCURACY`` or ``NAVIGATION``), and one at least complete.
 
-    Every job that is not finished, and every run a job dropped itself, goes into ``left_out``
-    (or is logged as a warning where it is None), with why.
+    Every job that is not complete (``unreadable`` ones included, with the file and why), and
+    every run a job dropped itself, goes into ``left_out`` (or is logged as a warning where it
+    is None), with why. Fails, in one line, where the directories hold no job, where nothing in
+    them can be read, or where no job is complete.
     """
-    from mixfs_torch.analysis import data
-
     sweep = data.read(list(dirs))
     found = sweep.kind
     if kind is not None and found is not None and found != kind:
         name = "navigation" if found == NAVIGATION else found
-        raise SweepError(f"these are {name} jobs ({sweep.jobs[0].path}, ...); read them with "
+        first = next(j for j in sweep.jobs if j.kind == found)
+        raise SweepError(f"these are {name} jobs ({first.path}, ...); read them with "
                          f"{_COMMAND[found]}")
-    notes = [*not_finished(sweep), *dropped_runs(sweep)]
-    if not sweep.finished():
+    notes = [*not_complete(sweep), *dropped_runs(sweep)]
+    if not sweep.complete():
         if not sweep.jobs:
-            raise SweepError(f"{', '.join(map(str, sweep.roots))}: no metrics.json in it or in "
-                             "any of its subdirectories, and no sweep record; is this a Hydra "
-                             "multirun directory?")
-        raise SweepError("no finished job: " + "; ".join(map(str, notes)))
+            raise SweepError(f"{', '.join(map(str, sweep.roots))}: no job or sweep in it: no "
+                             "metrics.json, .hydra/ or multirun.yaml in it or in any folder "
+                             "below it; is this a Hydra multirun directory or a job's?")
+        if all(j.status == data.UNREADABLE for j in sweep.jobs):
+            raise SweepError("nothing here can be read: " + "; ".join(j.reason
+                                                                     for j in sweep.jobs))
+        raise SweepError("no complete job: " + "; ".join(map(str, notes)))
     if left_out is not None:
         left_out.extend(notes)
     else:
@@ -176,15 +172,15 @@ def load(dirs: Iterable[str | Path], kind: str | None = None,
     return sweep
 
 
-def not_finished(sweep: Sweep) -> list[LeftOut]:
-    """A line for every job of ``sweep`` that is not finished: its folder (or the one it would
+def not_complete(sweep: Sweep) -> list[LeftOut]:
+    """A line for every job of ``sweep`` that is not complete: its folder (or the one it would
     have had) and its status with why."""
     found = []
     for job in sweep.jobs:
-        if job.status == "finished":
+        if job.status == COMPLETE:
             continue
         where = job.path if job.path is not None else job.sweep / job.id
-        if job.status == "not started":
+        if job.status == NOT_STARTED:
             why = f"not started ({' '.join(job.overrides) or 'no overrides'})"
         elif job.reason.startswith(job.status):
             why = job.reason
@@ -195,9 +191,9 @@ def not_finished(sweep: Sweep) -> list[LeftOut]:
 
 
 def dropped_runs(sweep: Sweep) -> list[LeftOut]:
-    """A line for every finished job that dropped runs itself (``on_nonfinite=drop``)."""
+    """A line for every complete job that dropped runs itself (``on_nonfinite=drop``)."""
     found = []
-    for job in sweep.finished():
+    for job in sweep.complete():
         dropped = (job.metrics or {}).get("dropped_runs") or []
         if not dropped:
             continue
@@ -215,13 +211,15 @@ def dropped_runs(sweep: Sweep) -> list[LeftOut]:
 
 @dataclass
 class Setting:
-    """The finished jobs of one setting: an agent (its identity) and one value of every grouping
+    """The complete jobs of one setting: an agent (its identity) and one value of every grouping
     key; ``frame`` holds their rows of ``load``'s frame.
 
-    ``values`` holds each grouping key's values over the setting's jobs (one, unless jobs that
-    ran the same were told apart by a key that changed nothing for this agent); ``shown`` the
-    keys its label names besides the identity; ``shade`` its place among the settings of the
-    same identity, which tells them apart by colour (``style.agent_style``).
+    ``name`` is the identity's label among the agents of its sweep (``data.labels``: with the
+    classes' import paths where two agents' labels would agree); ``values`` holds each grouping
+    key's values over the setting's jobs (one, unless jobs that ran the same were told apart by
+    a key that changed nothing for this agent); ``shown`` the keys its label names besides the
+    identity; ``shade`` its place among the settings of the same identity, which tells them
+    apart by colour (``style.agent_style``).
     """
 
     identity: dict[str, Any]
@@ -230,12 +228,13 @@ class Setting:
     shown: tuple[str, ...] = ()
     shade: tuple[int, int] = (0, 1)
     frame: Any = None  # pd.DataFrame
+    name: str = ""
 
     @property
     def label(self) -> str:
-        """The identity's label, then ``key=value`` of the grouping keys it does not say
-        (``Dyna-MG(MixFS), alpha=0.1``)."""
-        return ", ".join([label(self.identity),
+        """The identity's ``name``, then ``key=value`` of the grouping keys it does not say
+        (``Dyna-MG(MixFS), alpha=0.1``): a label no other setting of its sweep has."""
+        return ", ".join([self.name or label(self.identity),
                           *(f"{k}={format_values(self.values[k])}" for k in self.shown)])
 
     @property
@@ -246,20 +245,16 @@ class Setting:
     def table(self, value: str) -> pd.DataFrame:
         """Per (seed, run) pair, the mean over the setting's jobs that hold it of ``value``
         (``return`` at each ``episode``, ``rms`` at each ``N_smp1``): ``[R, T]``, the pairs in
-        order. Fails where a job's runs, or the setting's jobs, have different lengths."""
+        order. Fails where the setting's jobs have different lengths (a complete job's runs
+        have the same: ``data`` reads one whose runs are ragged as ``unreadable``)."""
         x = "episode" if value == "return" else "N_smp1"
         rows = self.frame.dropna(subset=[x])
         lengths = rows.groupby(["job", "seed", "run"], sort=False).size()
-        per_job = lengths.groupby(level="job", sort=False).agg(["min", "max"])
-        ragged = per_job[per_job["min"] != per_job["max"]]
+        per_job = lengths.groupby(level="job", sort=False).min()
         files = {j.id: j.file for j in self.jobs}
-        if len(ragged):
-            raise SweepError(f"{files[ragged.index[0]]}: its runs' {value} values are ragged; "
-                             "every run needs the same number of entries")
-        if per_job["min"].nunique() > 1:
+        if per_job.nunique() > 1:
             raise SweepError(f"{self.label}: the jobs disagree on the number of {x}s: "
-                             + ", ".join(f"{files[j]} has {n}"
-                                         for j, n in per_job["min"].items()))
+                             + ", ".join(f"{files[j]} has {n}" for j, n in per_job.items()))
         return rows.pivot_table(index=["seed", "run"], columns=x, values=value, aggfunc="mean")
 
     def stack(self, key: str) -> np.ndarray:
@@ -314,11 +309,21 @@ GROUP_BY_HELP = (
     "comma-separated keys whose values make the rows and curves: keys of the jobs' overrides "
     "as Hydra lists them (alpha, agent, experiment, model), dotted config keys "
     "(model.lambda_x, env.map), or the identity fields agent.planner, agent.model, "
-    "agent.update_rule and agent.reward_sources (an accuracy job's model and update_rule are "
-    "agent.model and agent.update_rule); rows always keep agents apart, and jobs that ran the "
+    "agent.update_rule, agent.reward_sources and the parts' code, agent.model_class, "
+    "agent.model_source, agent.planner_class, agent.planner_source (an accuracy job's model "
+    "and update_rule are agent.model and agent.update_rule); rows always keep agents apart, "
+    "two classes, or two sources of one class, included, and jobs that ran the "
     "same agent on the same config are one row whichever key tells them apart. Runs of the "
     "pooled jobs with the same seed and run index are one run (their mean). Default: the keys "
     "the sweep varies, the run keys (seed, first_run, runs, device, ...) excepted")
+
+
+def identity_fields(kind: str | None) -> list[str]:
+    """The identity fields of a kind of job, as ``--group-by`` and ``--pair`` take them after
+    ``agent.``: ``planner``, ``model``, ..., ``model_class``, ``model_source``."""
+    own = AGENT_FIELDS if kind == NAVIGATION else ("model", "update_rule")
+    parts = data.CODE_PARTS[kind or NAVIGATION]
+    return [*own, *(f"{part}_{name}" for part in parts for name in ("class", "source"))]
 
 
 def add_group_by_option(parser) -> None:
@@ -327,7 +332,7 @@ def add_group_by_option(parser) -> None:
 
 
 def grouping_keys(sweep: Sweep, group_by: str | None = None) -> list[str]:
-    """The keys of ``--group-by`` (``"alpha,model.lambda_x"``), each known to some finished
+    """The keys of ``--group-by`` (``"alpha,model.lambda_x"``), each known to some complete
     job, or by default the keys the sweep varies (``Sweep.swept``)."""
     if group_by is None:
         return sweep.swept
@@ -335,7 +340,7 @@ def grouping_keys(sweep: Sweep, group_by: str | None = None) -> list[str]:
     if any(not k for k in keys) or len(set(keys)) < len(keys):
         raise SweepError(f"--group-by {group_by!r}: give distinct keys separated by commas "
                          "(alpha,model.lambda_x)")
-    check_keys(sweep, sweep.finished(), keys, "--group-by")
+    check_keys(sweep, sweep.complete(), keys, "--group-by")
     return keys
 
 
@@ -347,8 +352,7 @@ def check_keys(sweep: Sweep, jobs: Sequence[Job], keys: Iterable[str], option: s
             raise SweepError(
                 f"{option}: no job has a value for {key!r}; give a key of the jobs' "
                 "overrides, a dotted config key or an identity field (agent."
-                + ", agent.".join(AGENT_FIELDS if sweep.kind == NAVIGATION
-                                  else ("model", "update_rule"))
+                + ", agent.".join(identity_fields(sweep.kind))
                 + "); the keys that vary across these jobs: "
                 + (", ".join(sweep.swept) or "none"))
 
@@ -365,15 +369,14 @@ def split_by(jobs: Sequence[Job], key: str) -> list[tuple[Any, list[Job]]]:
 
 def group_settings(sweep: Sweep, keys: Sequence[str] = (),
                    jobs: Sequence[Job] | None = None) -> list[Setting]:
-    """The finished jobs (or ``jobs``) grouped into settings: by identity and by their values
+    """The complete jobs (or ``jobs``) grouped into settings: by identity and by their values
     of ``keys``; in the tables' order (``style.order``, then the values). Jobs that ran the same
     agent on the same config (``Job.fingerprint``) are one setting, whatever key tells them
-    apart."""
+    apart; two jobs whose identities differ (their classes or the digests of their source
+    included) never are."""
     import pandas as pd
 
-    from mixfs_torch.analysis import data
-
-    jobs = list(sweep.finished() if jobs is None else jobs)
+    jobs = list(sweep.complete() if jobs is None else jobs)
     info = pd.DataFrame({"job": [j.id for j in jobs],
                          "identity": [freeze(j.identity) for j in jobs],
                          "point": [freeze([j.value(k) for k in keys]) for j in jobs],
@@ -388,8 +391,9 @@ def group_settings(sweep: Sweep, keys: Sequence[str] = (),
         part = [by_id[j] for j in members]
         values = {k: tuple({freeze(v): v for v in (j.value(k) for j in part)}.values())
                   for k in keys}
-        rows = frame[frame["job"].isin(members) & (frame["status"] == data.FINISHED)]
-        settings.append(Setting(dict(part[0].identity), part, values, frame=rows))
+        rows = frame[frame["job"].isin(members) & (frame["status"] == COMPLETE)]
+        settings.append(Setting(dict(part[0].identity), part, values, frame=rows,
+                                name=sweep.label(part[0].identity)))
     for s in settings:  # the keys that tell a setting from another of the same agent
         s.shown = tuple(k for k in keys if any(
             o.identity == s.identity and freeze(o.values[k]) != freeze(s.values[k])
@@ -410,15 +414,37 @@ def group_settings(sweep: Sweep, keys: Sequence[str] = (),
 
 
 def group_agents(sweep: Sweep, jobs: Sequence[Job] | None = None) -> list[Setting]:
-    """The finished jobs grouped by identity alone (``group_settings`` with no key)."""
+    """The complete jobs grouped by identity alone (``group_settings`` with no key)."""
     return group_settings(sweep, (), jobs)
 
 
 def settings(sweep: Sweep, group_by: str | None = None) -> tuple[list[str], list[Setting]]:
     """The grouping keys (``--group-by``, or the keys the sweep varies) and the settings they
-    make of the finished jobs."""
+    make of the complete jobs."""
     keys = grouping_keys(sweep, group_by)
     return keys, group_settings(sweep, keys)
+
+
+# --- the frames with their settings ---------------------------------------------------------------
+
+def setting_labels(sweep: Sweep) -> dict[str, str]:
+    """Each complete job's setting by the keys the sweep varies, the tables' default rows: the
+    setting's label by job id."""
+    return {j.id: s.label for s in group_settings(sweep, sweep.swept) for j in s.jobs}
+
+
+def observations(sweep: Sweep) -> pd.DataFrame:
+    """``mixfs_torch.analysis.load``'s frame (``data.observation_frame``) with every job's
+    ``setting`` (``setting_labels``; None for a job that no row holds)."""
+    frame = sweep.frame.copy()
+    frame["setting"] = frame["job"].map(setting_labels(sweep)).astype(object)
+    return frame
+
+
+def job_rows(sweep: Sweep) -> pd.DataFrame:
+    """``mixfs_torch.analysis.jobs``' frame: a row per job (``data.job_frame``) with its
+    ``setting``."""
+    return data.job_frame(sweep, setting_labels(sweep))
 
 
 def last_episodes(jobs: Iterable[Job], override: int | None = None) -> int:

@@ -20,6 +20,9 @@ and run index therefore share the basis (the 2-D task's noisy NGnet) and the ran
 1-D task's training samples, the 2-D task's action noise), so their difference removes what the
 runs share, and its bootstrap over pairs is a sharper test than two overlapping intervals
 (``sweeps.pair_runs``).
+
+The agents compared are the package's MixFS: any other agent of the two sweeps (a MixFS of
+one's own class among them), and every job that is not complete, is named under the table.
 """
 
 from __future__ import annotations

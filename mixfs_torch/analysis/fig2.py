@@ -6,6 +6,7 @@ Plots the mean RMS over runs per model with its 95% percentile-bootstrap band, a
 Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval. A curve and a
 row stand for a setting: a model with one value of each key the sweep varies (``--group-by``
 names the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs.
+Every job that no row holds (stopped, failed, unreadable, ...) is named under the table.
 """
 
 from __future__ import annotations

@@ -14,7 +14,8 @@ value function ``max_a Q(x, a)`` over the task's state box and its greedy path f
 state: in the maze from the maze's start, on Mountain Car from ``p = -0.5, v = 0``, in a
 Gymnasium env from its ``reset(seed=0)``; the task's state box must be 2-D. A curve and a row
 stand for a setting: an agent with one value of each key the sweep varies (``--group-by`` names
-the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs.
+the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs. Every
+job that no row holds (stopped, failed, unreadable, ...) is named under the table.
 """
 
 from __future__ import annotations

@@ -17,7 +17,9 @@ their difference removes what they share, and its 95% percentile-bootstrap inter
 pairs (``mixfs_torch.stats``) is a sharper test than two overlapping intervals. Per pair:
 navigation jobs, the AUC (a run's mean return over all episodes) and the mean return over the
 last episodes (the jobs' ``config.last_episodes``, or ``--last``); accuracy jobs, the RMS at
-N_smp1 = ``--at`` (lower is better); and the pairs in which second is the better.
+N_smp1 = ``--at`` (lower is better); and the pairs in which second is the better. Two classes
+are two agents: ``agent.model_class=my_models.ClipMixFS`` selects one. Every job that is not
+complete is named under the tables.
 """
 
 from __future__ import annotations

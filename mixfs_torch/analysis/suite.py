@@ -14,7 +14,10 @@ paired by seed and run index (``paired.compare``), and a verdict for each link: 
 where the paired AUC difference's interval lies above 0, ``reversed`` where it lies below,
 ``not shown`` where it holds 0. A score is the task's own return (CartPole's: its length, also
 where the learner had the failure signal; Acrobot's and Mountain Car's: minus their steps), so
-higher is better on every task. The figure has a panel of learning curves per task.
+higher is better on every task. The figure has a panel of learning curves per task. The
+links compare the package's own agents: an agent of one's own class (a subclass of MixFS, which
+says ``model: mixfs``) is a row of its task's table, labelled by its class, that no link
+compares. Every job that is not complete is named under the report.
 """
 
 from __future__ import annotations

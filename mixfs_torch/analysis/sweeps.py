@@ -18,10 +18,10 @@ source are part of it (``data.Job.identity``), and where two such agents' labels
 the labels name the classes' import paths (``data.labels``).
 
 Only complete jobs make rows; every other job of the sweep (stopped, failed, unreadable,
-unfinished, not started), and every run a job dropped itself, is named after the table, with why
-(``left_out``, ``print_left_out``): every command prints them. A job that cannot be read is one
-such line; the commands refuse, in one line with status 2 (``refuse``), only where nothing can
-be read, no job is complete, or the directories hold no job at all.
+unfinished, not started), and every run a job dropped itself, is named after the table, with
+why (``left_out``, ``print_left_out``): the table commands print them. A job that cannot be read
+is one such line; the commands refuse, in one line with status 2 (``refuse``), only where
+nothing can be read, no job is complete, or the directories hold no job at all.
 
 Nothing here imports pandas at import time: the jobs' processes import this module's package
 for the value pictures and must start fast.
@@ -34,7 +34,7 @@ import logging
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import numpy as np
 
@@ -96,7 +96,7 @@ def print_left_out(left_out: Sequence[LeftOut], jobs: int | None = None) -> None
         print(left_out_lines(left_out, jobs))
 
 
-def refuse(parser, error: Exception | str) -> None:
+def refuse(parser, error: Exception | str) -> NoReturn:
     """Exit with status 2 and one line, ``PROG: error: ...``: what the commands do with jobs
     they cannot use (a bad option is argparse's ``parser.error``, with the usage)."""
     parser.exit(2, f"{parser.prog}: error: {error}\n")

@@ -216,6 +216,21 @@ def test_paired_selects_by_class(classes):
                    "0.7000 [0.6000, 0.8000]", "0.4000 [0.4000, 0.4000]", "2/2"]
 
 
+def test_fig2_has_a_row_per_class(tmp_path):
+    """Accuracy jobs name their model's code at their top level: MixFS's RMS 0.2 and 0.4,
+    ClipMixFS's 0.1 and 0.3, at every N_smp1."""
+    root = tmp_path / "acc"
+    accuracy_job(root / "model._target_=mixfs_torch.models.MixFS" / "seed=0", [0.2, 0.4],
+                 ["model._target_=mixfs_torch.models.MixFS"], PACKAGE_MIXFS)
+    accuracy_job(root / f"model._target_={CLIP}" / "seed=0", [0.1, 0.3],
+                 [f"model._target_={CLIP}"], CLIP, source=SOURCE)
+    assert load(root).drop_duplicates("job")["label"].tolist() == ["MixFS", "ClipMixFS"]
+    status, out, _ = run("fig2", root, "--table-only")
+    assert status == 0
+    assert {r[0]: r[1:3] for r in table(out)} == {
+        "MixFS": ["2", "0.3000 [0.2000, 0.4000]"], "ClipMixFS": ["2", "0.2000 [0.1000, 0.3000]"]}
+
+
 def test_suite_links_the_packages_mixfs_and_shows_a_subclass_apart(tmp_path):
     """Q(0) 0.1, Simple 0.2, MixFS 0.4 and ClipMixFS 0.9 (with ``model: mixfs``) in both runs:
     MixFS - Simple is 0.2; were ClipMixFS taken for MixFS it would be 0.7."""

@@ -839,8 +839,9 @@ def _dropped(job: Job) -> pd.DataFrame | None:
 
 
 def observation_frame(sweep: Sweep, jobs: pd.DataFrame | None = None) -> pd.DataFrame:
-    """``load``'s frame of ``sweep``: each job's observations (or one row without any) with the
-    job's columns (``job_frame``, or ``jobs``)."""
+    """The frame of ``sweep``'s observations: each job's (or one row without any) with the job's
+    columns (``job_frame``, or ``jobs``); ``mixfs_torch.analysis.load``'s but the ``setting``,
+    which the grouping adds (``sweeps.observations``)."""
     import pandas as pd
 
     jobs = job_frame(sweep) if jobs is None else jobs

@@ -203,6 +203,13 @@ def test_compare_pairs_each_class_with_itself(classes, tmp_path):
     rows = {r[0]: r[1:4] for r in table(out)}
     assert rows == {"Dyna-MG(MixFS)": ["2", "0.4000 [0.3000, 0.5000]", "2/2"],
                     "Dyna-MG(ClipMixFS)": ["2", "0.1000 [0.0000, 0.2000]", "1/2"]}
+    # a class that one sweep lacks pairs with nothing, and is named so
+    control_job(second / "model._target_=other.Model" / "seed=0", [0.0, 0.0],
+                ["model._target_=other.Model"], dyna("other.Model", SOURCE, sources=True))
+    status, out, _ = run("compare", classes, second)
+    assert status == 0 and len(table(out)) == 2
+    assert out.splitlines()[-1] == (f"- {second}: Dyna-MG(Model) + reward sources: in this "
+                                    "sweep only, nothing to pair it with")
 
 
 def test_paired_selects_by_class(classes):

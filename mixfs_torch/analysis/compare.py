@@ -10,8 +10,8 @@ run that several jobs of one agent hold is their mean, counted once.
 For every such agent it prints a Markdown table of the paired AUC difference (second minus
 first) with its bootstrap interval over pairs, the runs that improved, the median episode of the
 first goal, and the first episode where the 10-episode moving average of the mean return passes
-``--level``; all over the paired runs only. The jobs of either sweep that no row holds are
-named under the table.
+``--level``; all over the paired runs only. The jobs of either sweep that no row holds, and
+the agents of one sweep that the other lacks, are named under the table.
 """
 
 from __future__ import annotations
@@ -101,11 +101,16 @@ def main(argv: list[str] | None = None) -> None:
     sweeps.setup_logging()
     left_out: list[sweeps.LeftOut] = []
     try:
-        body = rows(by_agent(args.first, left_out), by_agent(args.second, left_out), args.level)
+        first, second = by_agent(args.first, left_out), by_agent(args.second, left_out)
+        body = rows(first, second, args.level)
     except sweeps.SweepError as err:
         sweeps.refuse(parser, err)
     if not body:
         sweeps.refuse(parser, "no agent is in both sweeps")
+    for root, agents, other in ((args.first, first, second), (args.second, second, first)):
+        left_out += [sweeps.LeftOut(root, f"{agent.label}: in this sweep only, nothing to pair "
+                                          "it with")
+                     for key, agent in agents.items() if key not in other]
     print(style.markdown_table(
         ["agent", "runs", "AUC difference (second - first), 95% CI", "runs improved",
          "median first goal (first / second)", f"MA10 passes {args.level:g} (first / second)"],

@@ -6,6 +6,7 @@ Plots the mean RMS over runs per model with its 95% percentile-bootstrap band, a
 Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval. A curve and a
 row stand for a setting: a model with one value of each key the sweep varies (``--group-by``
 names the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs.
+Every job that no row holds (stopped, failed, unreadable, ...) is named under the table.
 """
 
 from __future__ import annotations
@@ -127,17 +128,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--table-only", action="store_true", help="print the table, no figure")
     args = parser.parse_args(argv)
     sweeps.setup_logging()
+    left_out: list[sweeps.LeftOut] = []
     try:
-        sweep = sweeps.load(args.dirs, sweeps.ACCURACY)
+        sweep = sweeps.load(args.dirs, sweeps.ACCURACY, left_out=left_out)
         settings = sweeps.settings(sweep, args.group_by)[1]
         curves = accuracy_curves(settings)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     print(table(curves))
     averaged = sweeps.averaged_lines(settings, sweep)
     if averaged:
         print()
         print(sweeps.averaged_text(averaged))
+    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
     if not args.table_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         plot(curves, args.out, args.title, log_x=not args.linear_x, log_y=not args.linear_y)

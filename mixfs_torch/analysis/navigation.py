@@ -14,7 +14,8 @@ value function ``max_a Q(x, a)`` over the task's state box and its greedy path f
 state: in the maze from the maze's start, on Mountain Car from ``p = -0.5, v = 0``, in a
 Gymnasium env from its ``reset(seed=0)``; the task's state box must be 2-D. A curve and a row
 stand for a setting: an agent with one value of each key the sweep varies (``--group-by`` names
-the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs.
+the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs. Every
+job that no row holds (stopped, failed, unreadable, ...) is named under the table.
 """
 
 from __future__ import annotations
@@ -659,20 +660,22 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--table-only", action="store_true", help="print the table, no figures")
     args = check_episode_options(parser, parser.parse_args(argv))
     sweeps.setup_logging()
+    left_out: list[sweeps.LeftOut] = []
     try:
-        sweep = sweeps.load(args.dirs, sweeps.NAVIGATION)
-        last = sweeps.last_episodes(sweep.finished(), args.last)
+        sweep = sweeps.load(args.dirs, sweeps.NAVIGATION, left_out=left_out)
+        last = sweeps.last_episodes(sweep.complete(), args.last)
         settings = sweeps.settings(sweep, args.group_by)[1]
         curves = learning_curves(settings, last)
         # before anything is drawn: a task without a value figure fails here
         kind = None if args.values is None or args.table_only else value_figure(curves)
     except sweeps.SweepError as e:
-        parser.error(str(e))
+        sweeps.refuse(parser, e)
     print(table(curves, last))
     averaged = sweeps.averaged_lines(settings, sweep)
     if averaged:
         print()
         print(sweeps.averaged_text(averaged))
+    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
     if args.table_only:
         return
     for out in (args.out, args.values):
@@ -691,7 +694,7 @@ def main(argv: list[str] | None = None) -> None:
         try:
             plot_values(curves, args.values, values_title)
         except sweeps.SweepError as e:
-            parser.error(str(e))
+            sweeps.refuse(parser, e)
         log.info("wrote %s", args.values)
 
 

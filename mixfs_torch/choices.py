@@ -74,3 +74,12 @@ class RewardSignal(str, Enum):
 
 #: the names of torch's dtypes a config may ask for
 DTYPES = ("float32", "float64")
+
+#: the named maps of the 2-D maze (``env.map``), each a list of wall segments ``[x1, y1, x2, y2]``:
+#: the maze (``envs.maze2d``) builds its walls from it, and the schema's rules check a map's
+#: name and that no wall passes through the start or the goal from it, without importing the
+#: tasks
+MAPS: dict[str, list[list[float]]] = {
+    "wall": [[-0.1, 1.0, 0.1, -0.2]],
+    "open": [],
+}

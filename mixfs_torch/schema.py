@@ -20,6 +20,7 @@ from hydra.core.config_store import ConfigStore
 
 from mixfs_torch.choices import (
     DTYPES,
+    MAPS,
     KernelPath,
     OnNonFinite,
     Optimizer,
@@ -27,7 +28,6 @@ from mixfs_torch.choices import (
     RewardSignal,
     UpdateRule,
 )
-from mixfs_torch.envs.maps import MAPS
 from mixfs_torch.rules import (
     below,
     count_or_counts,

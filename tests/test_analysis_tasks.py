@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import torch
 
+from mixfs_torch import drawing
 from mixfs_torch.analysis import navigation
 
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
@@ -104,10 +105,10 @@ def control_job(job: Path, task: dict, theta: torch.Tensor, basis, agent: dict =
     return job
 
 
-def trajectory_of(job: Path, env_factory=None) -> navigation.Trajectory:
+def trajectory_of(job: Path, env_factory=None) -> drawing.Trajectory:
     (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).finished()
     theta, features = navigation.load_final_state(loaded)
-    return navigation.greedy_trajectory(theta, features, navigation.box_task(loaded), env_factory)
+    return drawing.greedy_trajectory(theta, features, navigation.box_task(loaded), env_factory)
 
 
 @pytest.fixture
@@ -137,7 +138,7 @@ def test_pushing_right_from_rest_never_reaches_the_goal(tmp_path):
     assert (steps, terminated, truncated) == (200, False, True)
     assert trajectory.how == "truncated after 200 Gymnasium steps"
     assert (trajectory.steps, trajectory.terminated, trajectory.truncated) == (200, False, True)
-    assert trajectory.states[0] == pytest.approx(navigation.MOUNTAIN_CAR_START, abs=0)
+    assert trajectory.states[0] == pytest.approx(drawing.MOUNTAIN_CAR_START, abs=0)
     assert trajectory.actions.tolist() == actions == [RIGHT] * 50  # 200 steps, 4 a decision
     assert trajectory.states.shape == (51, 2)
     assert trajectory.states[-1] == pytest.approx([p, v], abs=1e-12)
@@ -169,7 +170,7 @@ def test_the_value_map_is_max_q_with_velocity_along_the_rows(tmp_path):
     theta[:, RIGHT, 1] = 1.0  # max_a Q = phi_1: depends on v only, grows with it, 1/2 at v = 0
     job = control_job(tmp_path / "m" / "0", MOUNTAIN_CAR, theta, velocity_sign_basis())
     (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).finished()
-    value = navigation.value_map(*navigation.load_final_state(loaded), np.array(LOW),
+    value = drawing.value_map(*navigation.load_final_state(loaded), np.array(LOW),
                                  np.array(HIGH), grid=21)
     assert value.shape == (21, 21)
     assert value == pytest.approx(np.repeat(value[:, :1], 21, axis=1), abs=1e-12)

@@ -1,8 +1,9 @@
 """The job's picture ``images/value_function`` in TensorBoard: written at the expected episodes,
 run 0's value panel with the goal where the task has it; nothing for a task without a 2-D
-state, nor without Pillow's font; no matplotlib. Its drawing (``experiments.raster``): viridis's
-colours at the places a known value map puts them, the walls, the goal, the path's ends, the
-colour bar, and a frame whose fixed parts stay as they are from one picture to the next."""
+state, nor without Pillow; no matplotlib. Its drawing (``drawing.picture``), against pixels
+worked out by hand from the layout (the map's corner at (8, 36), 300 x 300 pixels for the
+maze's area, 400 x 300 for a box): viridis's published colours where a known value map puts
+them, the walls, the goal, the path's ends, the box's edge and the colour bar."""
 
 from __future__ import annotations
 
@@ -14,10 +15,10 @@ import helpers
 import numpy as np
 import pytest
 
-from mixfs_torch.analysis import navigation
-from mixfs_torch.analysis.panels import ValuePanel
+from mixfs_torch import drawing
+from mixfs_torch.drawing import ValuePanel
 from mixfs_torch.experiments import hooks as H
-from mixfs_torch.experiments import images, raster
+from mixfs_torch.experiments import images
 from mixfs_torch.experiments.control import Loop
 from mixfs_torch.logging import Writer
 
@@ -67,23 +68,23 @@ def decode(event) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(event.encoded_image_string)).convert("RGB"))
 
 
-def at(frame: raster.Frame, picture: np.ndarray, x: float, y: float) -> np.ndarray:
+def at(task: dict, picture: np.ndarray, x: float, y: float) -> np.ndarray:
     """The colour of ``picture`` at the state ``(x, y)``, as integers."""
-    col, row = frame.pixel(x, y)
+    col, row = drawing.Frame.of(task).pixel(x, y)
     return picture[int(row), int(col)].astype(int)
 
 
-def is_viridis(colour: np.ndarray, tol: int = 3) -> bool:
-    return int(np.abs(raster.VIRIDIS.astype(int) - colour).max(axis=1).min()) <= tol
+def is_viridis(colour: np.ndarray, tol: int = 0) -> bool:
+    return int(np.abs(drawing.VIRIDIS.astype(int) - colour).max(axis=1).min()) <= tol
 
 
 def final_picture(run, picture) -> np.ndarray:
-    """The picture of the job's final learner, as the hook titles it, on a frame of its own."""
-    theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
-                                         run.features.covariances, 0)
-    panel = navigation.value_panel(run.task.settings(), theta, features, images.GRID)
-    return raster.Frame(run.task.settings()).draw(
-        panel, f"{picture.name}, run 0, episode {run.slowest - 1}")
+    """The picture of the job's final learner, as the hook titles it."""
+    theta, features = drawing.one_run(run.agent.q.theta, run.features.centres,
+                                      run.features.covariances, 0)
+    panel = drawing.value_panel(run.task.settings(), theta, features, images.GRID)
+    return drawing.picture(run.task.settings(), panel,
+                           f"{picture.name}, run 0, episode {run.slowest - 1}")
 
 
 # --- the job's pictures --------------------------------------------------------------------------
@@ -98,17 +99,19 @@ def test_a_maze_job_writes_run_0s_value_function(tmp_path, every, steps):
     assert images.TAG in events.Tags()["images"] or not steps
     if not steps:
         return
-    assert {(e.width, e.height) for e in shown} == {(460, 400)}
+    # 8 + 300 + 10 + 14 + 64 pixels across (margin, map, gap, colour bar, its words), and
+    # 36 + 300 + 20 down (the title's two lines, the map, the axes' line)
+    assert {(e.width, e.height) for e in shown} == {(396, 356)}
     last = decode(shown[-1])
-    assert last.shape == (400, 460, 3)
-    # the final learner's panel, as a frame of its own draws it (PNG is lossless)
+    # the final learner's panel, drawn again (PNG is lossless)
     np.testing.assert_array_equal(last, final_picture(run, picture))
-    # the goal's disc: gold at alpha 0.6 over a colour of the value map
-    task, frame = run.task.settings(), picture.frame
-    under = (at(frame, last, *task["goal"]) - 0.6 * GOLD) / 0.4
-    assert is_viridis(under, tol=4), under
+    # the goal's ring is gold 1.5 pixels inside its radius (0.15: 22.5 pixels), 150 pixels a
+    # unit of the state
+    task = run.task.settings()
+    (gx, gy), radius = task["goal"], task["goal_radius"]
+    np.testing.assert_array_equal(at(task, last, gx + radius - 1.5 / 150, gy), GOLD)
     # and a corner of the area, far from the goal and the path, is the value map itself
-    assert is_viridis(at(frame, last, 0.9, -0.9), tol=0)
+    assert is_viridis(at(task, last, 0.9, -0.9))
 
 
 @pytest.mark.parametrize("env", [("env=mountain_car",),
@@ -118,11 +121,11 @@ def test_a_mountain_car_job_writes_its_value_function(tmp_path, env):
     run, picture, events = job(tmp_path, *env)
     shown = events.Images(images.TAG)
     assert [e.step for e in shown] == [1, 3]
-    assert {(e.width, e.height) for e in shown} == {(560, 440)}
+    assert {(e.width, e.height) for e in shown} == {(496, 356)}
     last = decode(shown[-1])
     np.testing.assert_array_equal(last, final_picture(run, picture))
     # the goal line p = 0.5 in gold, near the top of the box, away from the trajectory
-    np.testing.assert_allclose(at(picture.frame, last, 0.5, 0.06), GOLD, atol=3)
+    np.testing.assert_array_equal(at(run.task.settings(), last, 0.5, 0.06), GOLD)
 
 
 def test_a_task_without_a_2d_state_writes_no_picture(tmp_path, caplog):
@@ -181,11 +184,13 @@ def test_a_writer_without_tensorboard_records_no_picture(tmp_path, monkeypatch):
     assert list(tmp_path.iterdir()) == []  # no event file, no folder
 
 
-# --- colours and ticks ---------------------------------------------------------------------------
+
+
+# --- the colours -----------------------------------------------------------------------------
 
 @pytest.mark.quick
 def test_the_colour_table_is_viridis():
-    colours = raster.VIRIDIS
+    colours = drawing.VIRIDIS
     assert colours.shape == (256, 3) and colours.dtype == np.uint8
     assert tuple(colours[0]) == VIRIDIS_LOW
     assert tuple(colours[128]) == VIRIDIS_MID
@@ -199,172 +204,120 @@ def test_the_colour_table_is_viridis():
 def test_values_pick_their_colours_as_matplotlib_does():
     # floor(256 v) on [0, 1], the ends clipped; not finite: the background
     value = np.array([0.0, 1 / 256, 0.5 - 1e-9, 0.5, 0.999, 1.0, -3.0, 7.0, np.nan, np.inf])
-    assert raster.colour_index(value, 0.0, 1.0).tolist() == [
-        0, 1, 127, 128, 255, 255, 0, 255, raster.BAD, raster.BAD]
-    assert tuple(raster.COLOURS[raster.BAD]) == (255, 255, 255)
+    assert drawing.colour_index(value, 0.0, 1.0).tolist() == [
+        0, 1, 127, 128, 255, 255, 0, 255, drawing.BAD, drawing.BAD]
+    assert tuple(drawing.COLOURS[drawing.BAD]) == (255, 255, 255)
     # and on another range, against matplotlib's own mapping where it is installed
     mpl = pytest.importorskip("matplotlib")
     values = np.random.default_rng(0).uniform(-2.0, 5.0, 1000)
     norm = mpl.colors.Normalize(-1.5, 4.0)
     expected = mpl.colormaps["viridis"](norm(values), bytes=True)[:, :3].astype(int)
-    got = raster.COLOURS[raster.colour_index(values, -1.5, 4.0)].astype(int)
+    got = drawing.COLOURS[drawing.colour_index(values, -1.5, 4.0)].astype(int)
     assert np.abs(got - expected).max() <= 1  # matplotlib's bytes are truncated, ours rounded
 
 
-@pytest.mark.parametrize(("lo", "hi", "most", "ticks", "labels"), [
-    (-0.0027, 0.0068, 6, [-0.002, 0.0, 0.002, 0.004, 0.006],
-     ["-0.002", "0.000", "0.002", "0.004", "0.006"]),
-    (-1.06, 1.06, 6, [-1.0, -0.5, 0.0, 0.5, 1.0], ["-1.0", "-0.5", "0.0", "0.5", "1.0"]),
-    (-1.254, 0.654, 8, [-1.25, -1.0, -0.75, -0.5, -0.25, 0.0, 0.25, 0.5],
-     ["-1.25", "-1.00", "-0.75", "-0.50", "-0.25", "0.00", "0.25", "0.50"]),
-    (-0.0742, 0.0742, 8, [-0.06, -0.04, -0.02, 0.0, 0.02, 0.04, 0.06],
-     ["-0.06", "-0.04", "-0.02", "0.00", "0.02", "0.04", "0.06"]),
-    (-12.3, 0.0, 6, [-12.5 + 2.5 * k for k in range(1, 6)],
-     ["-10.0", "-7.5", "-5.0", "-2.5", "0.0"]),
-    (3.0, 3.0, 6, [3.0], ["3"]),
-])
-def test_the_ticks_are_round_numbers_in_the_range(lo, hi, most, ticks, labels):
-    got = raster.nice_ticks(lo, hi, most)
-    np.testing.assert_allclose(got, ticks, atol=1e-12)
-    assert raster.tick_labels(got) == labels
-
-
-# --- the drawing ---------------------------------------------------------------------------------
+# --- the drawing, pixel by pixel -----------------------------------------------------------------
 
 def panel(value, states, how="no goal within 3 actions", actions=None, goal_line=None):
-    return ValuePanel(np.asarray(value, dtype=np.float64), np.asarray(states, dtype=np.float64),
+    return ValuePanel(np.asarray(value, dtype=np.float64),
+                      None if states is None else np.asarray(states, dtype=np.float64),
                       how, None if actions is None else np.asarray(actions), goal_line)
 
 
 @pytest.mark.quick
 def test_a_known_value_map_shows_its_colours_where_its_cells_are():
-    # a 4 x 4 map of 0..15, row i at the i-th x2 from below: cell (i, j) spans
-    # x1 in [-1 + j / 2, -1 + (j + 1) / 2] and x2 in [-1 + i / 2, -1 + (i + 1) / 2]
-    maze = {**MAZE, "walls": []}
+    # a 4 x 4 map of 0..15 but for 7.5 at row 1, column 3; row i at the i-th x2 from below,
+    # so cell (i, j) spans x1 in [-1 + j / 2, -1 + (j + 1) / 2] and x2 in [-1 + i / 2,
+    # -1 + (i + 1) / 2]: on 300 x 300 pixels from (8, 36), columns 8 + 75 j to 82 + 75 j and
+    # rows 36 + 75 (3 - i) to 110 + 75 (3 - i)
     value = np.arange(16.0).reshape(4, 4)
-    frame = raster.Frame(maze)
-    path = [[-0.95, -0.95], [-0.95, -0.9]]
-    picture = frame.draw(panel(value, path), "a known map")
-    assert picture.shape == (400, 460, 3) and picture.dtype == np.uint8
+    value[1, 3] = 7.5
+    picture = drawing.picture({**MAZE, "walls": []}, panel(value, None, "a known map"), "map")
+    assert picture.shape == (356, 396, 3) and picture.dtype == np.uint8
+    # the range 0..15 onto viridis's 256 colours: floor(256 v / 15), 15 clipped to 255
+    np.testing.assert_array_equal(picture[36 + 75 * 3 + 40, 8 + 40], VIRIDIS_LOW)  # v = 0
+    np.testing.assert_array_equal(picture[36 + 40, 8 + 75 * 3 + 40], VIRIDIS_HIGH)  # v = 15
+    np.testing.assert_array_equal(picture[36 + 75 * 2 + 10, 8 + 75 * 3 + 70], VIRIDIS_MID)
     for i in range(4):
         for j in range(4):
-            x1, x2 = -1 + (j + 0.5) / 2, -1 + (i + 0.5) / 2
-            if np.hypot(x1 - 0.75, x2) < 0.2:  # under the goal's disc
-                continue
-            index = min(int(256 * value[i, j] / 15), 255)  # 0..15 onto viridis's 256
-            for dx, dy in [(0, 0), (0.2, 0.2), (-0.2, -0.2)]:  # anywhere inside the cell
-                marks = [MAZE["start"], *path]  # the start's dot, the path's dots and end
-                if min(np.hypot(x1 + dx - a, x2 + dy - b) for a, b in marks) < 0.1:
-                    continue
-                np.testing.assert_array_equal(at(frame, picture, x1 + dx, x2 + dy),
-                                              raster.VIRIDIS[index], err_msg=f"cell {i}, {j}")
-    # the area's edge is the black border; the margin beyond it, inside the axes, is white
-    for x, y in [(-1.0, 0.3), (1.0, 0.3), (0.3, -1.0), (0.3, 1.0)]:
-        assert at(frame, picture, x, y).max() <= 40, (x, y)
-    for x, y in [(-1.045, 0.3), (1.045, 0.3), (0.3, 1.045)]:
-        np.testing.assert_array_equal(at(frame, picture, x, y), [255, 255, 255])
+            cell = picture[36 + 75 * (3 - i):111 + 75 * (3 - i), 8 + 75 * j:83 + 75 * j]
+            cell = cell.reshape(-1, 3)
+            shown = np.unique(cell, axis=0)
+            index = min(int(256 * value[i, j] / 15), 255)
+            if np.hypot(-0.75 + j / 2 - 0.75, -0.75 + i / 2) < 0.3:  # the goal's ring is here
+                assert (cell == drawing.VIRIDIS[index]).all(axis=1).mean() > 0.8
+            else:
+                assert shown.tolist() == [drawing.VIRIDIS[index].tolist()], (i, j)
 
 
-def test_the_maze_shows_its_walls_goal_and_path_ends():
-    # a flat map is its colour scale's middle, viridis's #21918c
-    frame = raster.Frame(MAZE)
+@pytest.mark.quick
+def test_the_maze_shows_its_walls_goal_edge_and_path_ends():
     states = [MAZE["start"], [-0.5, 0.1], [-0.5, -0.5]]
-    picture = frame.draw(panel(np.full((11, 11), 0.3), states), "flat")
-    assert is_viridis(at(frame, picture, 0.5, 0.6), tol=0)
-    np.testing.assert_array_equal(at(frame, picture, 0.5, 0.6), VIRIDIS_MID)
-    # the goal disc: gold at 0.6 over that colour; its centre and the wall's middle
-    np.testing.assert_allclose(at(frame, picture, 0.75, 0.0),
-                               0.6 * GOLD + 0.4 * np.array(VIRIDIS_MID), atol=2)
-    for t in (0.2, 0.5, 0.8):  # along the wall (-0.1, 1) -> (0.1, -0.2)
-        assert at(frame, picture, -0.1 + 0.2 * t, 1.0 - 1.2 * t).max() <= 10
-    # the start's white dot, the end's red X, the path's white line between them
-    np.testing.assert_array_equal(at(frame, picture, *MAZE["start"]), [255, 255, 255])
-    np.testing.assert_allclose(at(frame, picture, -0.5, -0.5), RED, atol=3)
-    np.testing.assert_allclose(at(frame, picture, -0.5, -0.2), [255, 255, 255], atol=3)
+    picture = drawing.picture(MAZE, panel(np.full((11, 11), 0.3), states), "flat")
+    # a flat map is its colour scale's middle (0.3 - 0.5 .. 0.3 + 0.5), viridis's #21918c
+    np.testing.assert_array_equal(picture[36 + 30, 8 + 250], VIRIDIS_MID)  # (0.667, 0.8)
+    # the wall (-0.1, 1) -> (0.1, -0.2), 4 pixels wide: at its middle (0, 0.4), column
+    # 8 + 150 and row 36 + 0.6 / 2 * 300, and 1 pixel either side of it
+    for dc in (-1, 0, 1):
+        np.testing.assert_array_equal(picture[126, 158 + dc], [0, 0, 0])
+    np.testing.assert_array_equal(picture[126, 158 + 5], VIRIDIS_MID)
+    # the goal (0.75, 0), radius 0.1: a ring of 15 pixels around column 270.5, row 186, gold
+    # from 12 to 15 pixels out with a black pixel either side; the map inside it
+    np.testing.assert_array_equal(picture[186, 270 + 14], GOLD)
+    np.testing.assert_array_equal(picture[186 - 14, 270], GOLD)
+    np.testing.assert_array_equal(picture[186, 270 + 17], VIRIDIS_MID)
+    np.testing.assert_array_equal(picture[186, 270], VIRIDIS_MID)
+    # the area's edge: black just outside the map (column 7, row 35), white beyond it
+    np.testing.assert_array_equal(picture[100, 7], [0, 0, 0])
+    np.testing.assert_array_equal(picture[35, 100], [0, 0, 0])
+    np.testing.assert_array_equal(picture[100, 5], [255, 255, 255])
+    # the start's white dot at (-0.8, 0.1): column 8 + 0.2 * 150 = 38, row 36 + 0.9 * 150 = 171
+    np.testing.assert_array_equal(picture[171, 38], [255, 255, 255])
+    # the end's red dot at (-0.5, -0.5): column 83, row 261; the path's white line between
+    np.testing.assert_array_equal(picture[261, 83], RED)
+    np.testing.assert_array_equal(picture[216, 83], [255, 255, 255])  # (-0.5, -0.2)
 
 
+@pytest.mark.quick
 def test_the_colour_bar_runs_from_the_lowest_colour_to_the_highest():
-    frame = raster.Frame(MAZE)
-    picture = frame.draw(panel(np.linspace(0, 1, 121).reshape(11, 11), [[0, 0.5]]), "ramp")
-    left, top, width, height = frame.layout.bar
-    bar = picture[top:top + height, left:left + width].astype(int)
+    picture = drawing.picture(MAZE, panel(np.linspace(0, 1, 121).reshape(11, 11), None), "ramp")
+    # right of the map: 10 pixels of gap, then 14 of bar, columns 318 to 331, rows 36 to 335
+    bar = picture[36:336, 318:332].astype(int)
     assert (bar == bar[:, :1]).all()  # one colour a row
     np.testing.assert_array_equal(bar[0, 0], VIRIDIS_HIGH)
     np.testing.assert_array_equal(bar[-1, 0], VIRIDIS_LOW)
-    # row r (from the top) at the share (height - r - 1/2) / height of the colour scale
-    shares = [(height - r - 0.5) / height for r in range(height)]
-    np.testing.assert_array_equal(bar[:, 0], raster.VIRIDIS[[int(256 * a) for a in shares]])
+    # row r (from the top) at the share (300 - r - 1/2) / 300 of the colour scale
+    np.testing.assert_array_equal(bar[150, 0], drawing.VIRIDIS[int(256 * 149.5 / 300)])
+    np.testing.assert_array_equal(picture[100, 317], [0, 0, 0])  # its frame
+    # its range's two ends are written beside it: dark pixels right of its top and bottom
+    assert picture[36:48, 334:360].min() < 100 and picture[324:336, 334:360].min() < 100
 
 
+@pytest.mark.quick
 def test_a_value_that_is_not_finite_shows_the_background():
-    frame = raster.Frame({**MAZE, "walls": []})
     value = np.zeros((2, 2))
     value[0, 0], value[1, 1] = np.nan, 1.0
-    picture = frame.draw(panel(value, [[0.9, 0.9]]), "not finite")
-    np.testing.assert_array_equal(at(frame, picture, -0.5, -0.5), [255, 255, 255])
-    np.testing.assert_array_equal(at(frame, picture, -0.5, 0.5), VIRIDIS_LOW)  # the finite 0
-    np.testing.assert_array_equal(at(frame, picture, 0.5, -0.5), VIRIDIS_LOW)
-    np.testing.assert_allclose(at(frame, picture, 0.5, 0.55), VIRIDIS_HIGH, atol=0)
+    task = {**MAZE, "walls": []}
+    picture = drawing.picture(task, panel(value, None), "not finite")
+    np.testing.assert_array_equal(at(task, picture, -0.5, -0.5), [255, 255, 255])
+    np.testing.assert_array_equal(at(task, picture, -0.5, 0.5), VIRIDIS_LOW)  # the finite 0
+    np.testing.assert_array_equal(at(task, picture, 0.5, -0.5), VIRIDIS_LOW)
+    np.testing.assert_array_equal(at(task, picture, 0.5, 0.5), VIRIDIS_HIGH)
 
 
-def test_mountain_car_shows_its_goal_line_and_pushes():
-    frame = raster.Frame(CAR)
+@pytest.mark.quick
+def test_mountain_car_shows_its_goal_line_and_trajectory():
     states = [[-0.5, 0.0], [-0.6, -0.02], [-0.9, 0.03], [-0.2, 0.04]]
-    picture = frame.draw(panel(np.zeros((5, 5)), states, actions=[0, 1, 2], goal_line=0.5),
-                         "pushes")
-    assert picture.shape == (440, 560, 3)
-    np.testing.assert_allclose(at(frame, picture, 0.5, -0.05), GOLD, atol=3)
-    np.testing.assert_array_equal(at(frame, picture, 0.0, -0.05), VIRIDIS_MID)
-    # the marks' insides are white, the end red
-    for x, y in states[1:3]:
-        np.testing.assert_allclose(at(frame, picture, x, y), [255, 255, 255], atol=3)
-    np.testing.assert_allclose(at(frame, picture, -0.2, 0.04), RED, atol=3)
+    picture = drawing.picture(CAR, panel(np.zeros((5, 5)), states, actions=[0, 1, 2],
+                                         goal_line=0.5), "pushes")
+    assert picture.shape == (356, 496, 3)
+    # p = 0.5 on 400 pixels over [-1.2, 0.6]: column 8 + 1.7 / 1.8 * 400 = 385.8, in gold
+    np.testing.assert_array_equal(picture[300, 385], GOLD)
+    np.testing.assert_array_equal(picture[300, 380], VIRIDIS_MID)
+    # the start (-0.5, 0): column 8 + 0.7 / 1.8 * 400 = 163.6, row 36 + 150; the end red
+    np.testing.assert_array_equal(picture[186, 163], [255, 255, 255])
+    np.testing.assert_array_equal(at(CAR, picture, -0.2, 0.04), RED)
+    np.testing.assert_array_equal(at(CAR, picture, 0.0, -0.05), VIRIDIS_MID)
     # the box's edge, and the margin beyond it
-    assert at(frame, picture, -1.2, 0.0).max() <= 40
-    np.testing.assert_array_equal(at(frame, picture, -1.225, 0.0), [255, 255, 255])
-
-
-def changing(frame: raster.Frame, shape) -> np.ndarray:
-    """Where a picture may change from one panel to the next: the title, the axes' inside and
-    the colour bar's ticks and numbers."""
-    lay = frame.layout
-    mask = np.zeros(shape[:2], dtype=bool)
-    mask[:36] = True
-    left, top, w, h = lay.axes
-    mask[top:top + h, left:left + w] = True
-    bl, bt, bw, bh = lay.bar
-    mask[bt - 8:bt + bh + 8, bl + bw + 1:bl + bw + 46] = True
-    return mask
-
-
-def test_the_frames_fixed_parts_stay_from_one_picture_to_the_next():
-    frame = raster.Frame(MAZE)
-    first = frame.draw(panel(np.zeros((11, 11)), [MAZE["start"], [0.5, -0.5]],
-                             "reached the goal in 1 actions"), "Q(0), run 0, episode 50")
-    ramp = np.add.outer(np.linspace(-3, 2, 21), np.linspace(0, 0.2, 21))
-    second = frame.draw(panel(ramp, [MAZE["start"], [-0.8, -0.6], [0.3, -0.6]]),
-                        "Dyna-MG(MixFS), run 0, episode 300")
-    fixed = ~changing(frame, first.shape)
-    np.testing.assert_array_equal(first[fixed], second[fixed])
-    assert (first[~fixed] != second[~fixed]).any()  # and what changes did
-    # the walls lie over the map, the same in both
-    for t in (0.2, 0.5, 0.8):
-        x, y = -0.1 + 0.2 * t, 1.0 - 1.2 * t
-        np.testing.assert_array_equal(at(frame, first, x, y), at(frame, second, x, y))
-    # nothing of a picture stays in the next: the first again is the first
-    again = frame.draw(panel(np.zeros((11, 11)), [MAZE["start"], [0.5, -0.5]],
-                             "reached the goal in 1 actions"), "Q(0), run 0, episode 50")
-    np.testing.assert_array_equal(again, first)
-
-
-def test_a_box_panel_that_starts_elsewhere_lays_the_frame_out_again():
-    states = np.array([[-0.5, 0.0], [-0.4, 0.01]])
-    frame = raster.Frame(CAR)
-    first = frame.draw(panel(np.zeros((5, 5)), states, actions=[2], goal_line=0.5), "a")
-    moved = frame.draw(panel(np.zeros((5, 5)), states + [0.1, 0.0], actions=[2],
-                             goal_line=0.5), "a")
-    fresh = raster.Frame(CAR).draw(panel(np.zeros((5, 5)), states + [0.1, 0.0], actions=[2],
-                                         goal_line=0.5), "a")
-    np.testing.assert_array_equal(moved, fresh)  # the legend names the new start
-    legend = slice(frame.layout.legend_top, None)
-    assert (first[legend] != moved[legend]).any()
+    np.testing.assert_array_equal(picture[186, 7], [0, 0, 0])
+    np.testing.assert_array_equal(picture[186, 4], [255, 255, 255])

@@ -364,7 +364,7 @@ def test_the_inspection_afterwards_gives_the_jobs_numbers(tmp_path, capsys):
     assert f"{np.mean(plain):.4f}  95% CI" in out
     from PIL import Image
 
-    assert Image.open(tmp_path / "model_error.png").size == (460, 400)
+    assert Image.open(tmp_path / "model_error.png").size == (396, 356)
 
 
 def test_the_load_frame_has_the_model_errors(tmp_path):

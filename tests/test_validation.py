@@ -183,8 +183,7 @@ def test_rules_with_siblings_read_them():
 
 @pytest.mark.quick
 def test_every_choice_rule_is_its_table():
-    from mixfs_torch.choices import DTYPES, OnNonFinite, PlanOrder, UpdateRule
-    from mixfs_torch.envs.maps import MAPS
+    from mixfs_torch.choices import DTYPES, MAPS, OnNonFinite, PlanOrder, UpdateRule
 
     def allowed(cls, name):
         return rules.rule_of(cls, name)

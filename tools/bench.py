@@ -192,8 +192,9 @@ def bench_float32(repeats: int, agents: list[str]) -> None:
 
 def bench_fixed(repeats: int) -> None:
     """What a job spends besides its steps, and what this project does about it: the value
-    pictures (whole processes with and without them, alternating), one picture laid out and
-    redrawn (``raster.Frame``) and written (PNG, ``Writer.image``), TensorBoard's record
+    pictures (whole processes with and without them, alternating), one picture computed
+    (``drawing.value_panel``), drawn (``drawing.picture``) and written (PNG, ``Writer.image``),
+    TensorBoard's record
     checksum (its own, in Python), and the end of a process with torch with and
     without the garbage collector frozen (``app.quick_exit``)."""
     import os
@@ -202,8 +203,7 @@ def bench_fixed(repeats: int) -> None:
     from profile_step import rollout
     from tensorboard.compat.tensorflow_stub.pywrap_tensorflow import masked_crc32c
 
-    from mixfs_torch.analysis import navigation
-    from mixfs_torch.experiments import raster
+    from mixfs_torch import drawing
     from mixfs_torch.logging import Writer
 
     names = ["experiment=fig4 (3 jobs)", "Dyna-MG(MixFS) (fig4)"]
@@ -224,26 +224,22 @@ def bench_fixed(repeats: int) -> None:
     while not nav.finished:  # a learner with a value map and a path worth drawing
         nav.step()
     task = nav.task.settings()
-    theta, features = navigation.one_run(nav.agent.q.theta, nav.features.centres,
-                                         nav.features.covariances, 0)
-    panel = navigation.value_panel(task, theta, features)
+    theta, features = drawing.one_run(nav.agent.q.theta, nav.features.centres,
+                                      nav.features.covariances, 0)
+    panel = drawing.value_panel(task, theta, features)
     number = 10
-    computed = min(timeit.repeat(lambda: navigation.value_panel(task, theta, features),
+    computed = min(timeit.repeat(lambda: drawing.value_panel(task, theta, features),
                                  number=number, repeat=repeats)) / number
-    first = min(timeit.repeat(lambda: raster.Frame(task).draw(panel, "laid out"), number=number,
+    image = drawing.picture(task, panel, "the first")
+    drawn = min(timeit.repeat(lambda: drawing.picture(task, panel, "drawn"), number=number,
                               repeat=repeats)) / number
-    frame = raster.Frame(task)
-    image = frame.draw(panel, "the first")
-    redrawn = min(timeit.repeat(lambda: frame.draw(panel, "redrawn"), number=number,
-                                repeat=repeats)) / number
     with tempfile.TemporaryDirectory() as tmp:
         writer = Writer(tmp)  # as a job's
         written = min(timeit.repeat(lambda: writer.image("bench", image, 0), number=number,
                                     repeat=repeats)) / number
         writer.close()
     print(f"one value picture (maze), best of {repeats}: panel computed {1e3 * computed:.1f} ms"
-          f", drawn with its frame laid out {1e3 * first:.1f} ms, redrawn "
-          f"{1e3 * redrawn:.1f} ms, written as PNG {1e3 * written:.1f} ms")
+          f", drawn {1e3 * drawn:.1f} ms, written as PNG {1e3 * written:.1f} ms")
 
     data = os.urandom(150_000)  # about one value picture's record
     python = min(timeit.repeat(lambda: masked_crc32c(data), number=1, repeat=repeats))

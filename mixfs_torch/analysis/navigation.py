@@ -23,29 +23,23 @@ import argparse
 import json
 import logging
 import textwrap
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from mixfs_torch import drawing
 from mixfs_torch.analysis import panels, style, sweeps
+from mixfs_torch.drawing import is_mountain_car, one_run, task_name
 
 if TYPE_CHECKING:
     from mixfs_torch.analysis import data
 
 log = logging.getLogger(__name__)
 
-MAX_PATH = 10_000  # actions; the environment truncates long before, this only guards the loop
-
-
 # --- what the jobs ran on ---------------------------------------------------------------------
 
 MAZE_TITLE = "Learning curves of the navigation task"  # the curves' title for the maze
-# where Gymnasium's MountainCar-v0 lives: a gym task made from it is Mountain Car
-GYM_MOUNTAIN_CAR = "gymnasium.envs.classic_control.mountain_car:MountainCarEnv"
-
-
 def tasks(curves: list[dict]) -> list[dict]:
     """The distinct ``task``s (``metrics["task"]``) of every job of ``curves``, in order."""
     found: dict[str, dict] = {}
@@ -55,21 +49,6 @@ def tasks(curves: list[dict]) -> list[dict]:
             task = task if isinstance(task, dict) else {}
             found.setdefault(json.dumps(task, sort_keys=True, default=str), task)
     return list(found.values())
-
-
-def is_mountain_car(task: dict) -> bool:
-    """Whether ``task`` is Mountain Car: the batched twin, or Gymnasium's own through the
-    bridge (an id whose entry point is ``MountainCarEnv``, whatever its kwargs)."""
-    if task.get("env") == "mountain_car":
-        return True
-    if task.get("env") != "gym":
-        return False
-    import gymnasium
-
-    try:
-        return gymnasium.spec(str(task.get("id"))).entry_point == GYM_MOUNTAIN_CAR
-    except (gymnasium.error.Error, ImportError, AttributeError):
-        return False
 
 
 def step_limit(task: dict) -> int | None:
@@ -83,15 +62,6 @@ def step_limit(task: dict) -> int | None:
 
     limit = (task.get("kwargs") or {}).get("max_episode_steps")
     return limit if limit is not None else gymnasium.spec(task["id"]).max_episode_steps
-
-
-def task_name(task: dict) -> str:
-    """A task as titles name it: ``Mountain Car (action repeat 4)``, ``Acrobot-v1``."""
-    env = task.get("env")
-    name = ("the navigation task" if env == "maze2d" else "Mountain Car" if env == "mountain_car"
-            else str(task.get("id")) if env == "gym" else str(env))
-    repeat = task.get("action_repeat", 1)
-    return name + (f" (action repeat {repeat})" if repeat != 1 else "")
 
 
 def curves_title(curves: list[dict]) -> str:
@@ -210,30 +180,6 @@ def load_final_state(job: data.Job, run: int = 0):
     return one_run(state["theta"], state["centres"], state["covariances"], run)
 
 
-def one_run(theta, centres, covariances, run: int = 0):
-    """``(theta [A, K], features)`` of run ``run`` of a learner's ``theta [R, A, K]`` and basis
-    (``centres [R, K, D]``, ``covariances [R, K, D, D]``), on the CPU in float64: what a value
-    panel draws (``draw_value_panel``)."""
-    import torch
-
-    from mixfs_torch.features import NGnet
-
-    theta = theta[run].cpu().to(torch.float64)  # [A, K]
-    features = NGnet(centres[run:run + 1].cpu().to(torch.float64),
-                     covariances[run:run + 1].cpu().to(torch.float64))
-    return theta, features
-
-
-def q_values(theta, features, x: np.ndarray) -> np.ndarray:
-    """``Q(x, a)`` for states ``x [..., D]``: ``[..., A]``."""
-    import torch
-
-    xt = torch.as_tensor(np.asarray(x, dtype=np.float64)).unsqueeze(0)  # [1, ..., D]
-    with torch.no_grad():
-        phi = features(xt)[0]  # [..., K]
-        return (phi @ theta.T).numpy()
-
-
 MAZE_KEYS = ("walls", "start", "goal", "goal_radius")  # what the figure draws from ``task``
 
 
@@ -252,65 +198,13 @@ def maze_task(job: data.Job) -> dict:
     return task
 
 
-def maze_env(task: dict):
-    """The reference environment (``Maze2DEnv``) on a job's task (``maze_task``)."""
-    try:
-        from mixfs_torch.envs.maze2d import Maze2DEnv
-    except ImportError as e:
-        raise sweeps.SweepError("the maze figure rolls out the greedy path in "
-                                "mixfs_torch.envs.maze2d.Maze2DEnv, which cannot be imported: "
-                                f"{e}") from e
-    return Maze2DEnv(**{k: v for k, v in task.items() if k != "env"})
-
-
-def greedy_path(theta, features, maze: dict, env_factory=None) -> tuple[np.ndarray, str]:
-    """Roll out ``argmax_a Q(x, a)`` from the start: positions ``[T + 1, D]`` and how it ended.
-
-    ``env_factory(maze)`` builds the environment (default: ``maze_env``).
-    """
-    env = (env_factory or maze_env)(maze)
-    obs, _ = env.reset(seed=0)
-    path = [np.asarray(obs, dtype=np.float64)]
-    terminated = truncated = False
-    for _ in range(MAX_PATH):
-        if terminated or truncated:
-            break
-        action = int(np.argmax(q_values(theta, features, path[-1])))
-        obs, _, terminated, truncated, _ = env.step(action)
-        path.append(np.asarray(obs, dtype=np.float64))
-    env.close()
-    end = path[-1]
-    steps = len(path) - 1
-    if np.linalg.norm(end - np.asarray(maze["goal"])) <= maze["goal_radius"]:
-        how = f"reached the goal in {steps} actions"
-    elif np.any(np.abs(end) > maze.get("bound", 1.0)):
-        how = f"left the area after {steps} actions"
-    elif truncated:
-        how = f"no goal within {steps} actions"
-    else:
-        how = f"ended after {steps} actions"
-    return np.stack(path), how
-
-
-def maze_panel(maze: dict, theta, features, grid: int = 101,
-               env_factory=None) -> panels.ValuePanel:
-    """One run's maze panel, computed: ``max_a Q`` (``theta [A, K]``, ``features`` of one run)
-    on a ``grid x grid`` map of the area and the greedy path from the start (``greedy_path``)."""
-    b = float(maze.get("bound", 1.0))
-    axis = np.linspace(-b, b, grid)
-    xx, yy = np.meshgrid(axis, axis, indexing="xy")  # row i is x2 = axis[i]
-    value = q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
-    path, how = greedy_path(theta, features, maze, env_factory)
-    return panels.ValuePanel(value, path, how)
-
-
 def draw_maze_panel(ax, maze: dict, theta, features, title: str, grid: int = 101,
                     env_factory=None, color=None) -> None:
     """One agent's maze panel on ``ax``: ``max_a Q`` of one run (``theta [A, K]``, ``features``
     of one run) on a ``grid x grid`` map of the area, the walls, the goal and the greedy path
-    from the start (``greedy_path``), titled ``title`` and how the path ended."""
-    panels.paint_maze_panel(ax, maze, maze_panel(maze, theta, features, grid, env_factory),
-                            title, color)
+    from the start (``drawing.greedy_path``), titled ``title`` and how the path ended."""
+    panel = drawing.maze_panel(maze, theta, features, grid, env_factory)
+    panels.paint_maze_panel(ax, maze, panel, title, color)
 
 
 def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
@@ -344,9 +238,6 @@ def plot_maze(curves: list[dict], out: Path, title: str, grid: int = 101,
 
 
 # --- the value figure of any task with a 2-D state box ---------------------------------------
-
-MOUNTAIN_CAR_START = (-0.5, 0.0)  # (p, v) of the greedy trajectory: mid start range, at rest
-
 
 def box_task(job: data.Job) -> dict:
     """The job's task, which must be one the value figure can roll out (``mountain_car``,
@@ -390,129 +281,6 @@ def value_figure(curves: list[dict]) -> str:
     return next(iter(kinds))
 
 
-class MountainCarRollout:
-    """``BatchedMountainCar`` with one run, sent to a fixed start (``MOUNTAIN_CAR_START``) by
-    ``reset``; what the greedy trajectory of a ``mountain_car`` job steps."""
-
-    def __init__(self, task: dict, start: tuple[float, float] = MOUNTAIN_CAR_START) -> None:
-        from mixfs_torch.envs.mountain_car import BatchedMountainCar
-
-        self.env = BatchedMountainCar(runs=1, action_repeat=task["action_repeat"],
-                                      max_steps=task["max_steps"])
-        self.start = start
-
-    def reset(self) -> np.ndarray:
-        import torch
-
-        # not the env's own reset: that draws the start from run 0's stream
-        self.env.position = torch.tensor([self.start[0]], dtype=torch.float64)
-        self.env.velocity = torch.tensor([self.start[1]], dtype=torch.float64)
-        self.env.t = torch.zeros(1, dtype=torch.long)
-        return self.env.observation()[0].numpy()
-
-    def step(self, action: int) -> tuple[np.ndarray, bool, bool]:
-        """One decision: ``(x [2], terminated, truncated)``."""
-        import torch
-
-        x, _, terminated, truncated = self.env.step(torch.tensor([action]))
-        return x[0].numpy(), bool(terminated[0]), bool(truncated[0])
-
-    @property
-    def steps(self) -> int:
-        """Gymnasium steps since ``reset``."""
-        return int(self.env.t[0])
-
-    def close(self) -> None:
-        pass
-
-
-class GymRollout:
-    """``gymnasium.make(id, **kwargs)`` of a ``gym`` job, reset with seed 0, each decision
-    applied for ``action_repeat`` Gymnasium steps or until one ends the episode."""
-
-    def __init__(self, task: dict) -> None:
-        import gymnasium
-
-        self.env = gymnasium.make(task["id"], **(task.get("kwargs") or {}))
-        self.repeat = int(task["action_repeat"])
-        self.first_action = int(self.env.action_space.start)
-        self.steps = 0
-
-    def reset(self) -> np.ndarray:
-        obs, _ = self.env.reset(seed=0)
-        self.steps = 0
-        return np.asarray(obs, dtype=np.float64)
-
-    def step(self, action: int) -> tuple[np.ndarray, bool, bool]:
-        terminated = truncated = False
-        for _ in range(self.repeat):
-            obs, _, terminated, truncated, _ = self.env.step(action + self.first_action)
-            self.steps += 1
-            if terminated or truncated:
-                break
-        return np.asarray(obs, dtype=np.float64), bool(terminated), bool(truncated)
-
-    def close(self) -> None:
-        self.env.close()
-
-
-def rollout_env(task: dict):
-    """The environment a greedy trajectory on ``task`` (``box_task``) steps."""
-    return MountainCarRollout(task) if task["env"] == "mountain_car" else GymRollout(task)
-
-
-@dataclass
-class Trajectory:
-    """A greedy rollout: the states before each decision and after the last ``[T + 1, D]``,
-    the actions ``[T]``, the Gymnasium steps they took and how the episode ended; ``goal``:
-    termination is reaching the goal (Mountain Car)."""
-
-    states: np.ndarray
-    actions: np.ndarray
-    steps: int
-    terminated: bool
-    truncated: bool
-    goal: bool
-
-    @property
-    def how(self) -> str:
-        # MountainCar-v0 truncates on the 200th step even where that step reaches the goal
-        if self.terminated:
-            return (f"reached the goal in {self.steps} Gymnasium steps" if self.goal
-                    else f"terminated after {self.steps} Gymnasium steps")
-        if self.truncated:
-            return f"truncated after {self.steps} Gymnasium steps"
-        return f"stopped after {len(self.actions)} decisions"
-
-
-def greedy_trajectory(theta, features, task: dict, env_factory=None) -> Trajectory:
-    """Roll out ``argmax_a Q(x, a)`` on ``task`` (``box_task``) from its start state.
-
-    ``env_factory(task)`` builds the environment (default: ``rollout_env``).
-    """
-    env = (env_factory or rollout_env)(task)
-    states, actions = [np.asarray(env.reset(), dtype=np.float64)], []
-    terminated = truncated = False
-    for _ in range(MAX_PATH):
-        if terminated or truncated:
-            break
-        actions.append(int(np.argmax(q_values(theta, features, states[-1]))))
-        x, terminated, truncated = env.step(actions[-1])
-        states.append(np.asarray(x, dtype=np.float64))
-    env.close()
-    return Trajectory(np.stack(states), np.asarray(actions, dtype=np.int64), env.steps,
-                      terminated, truncated, goal=is_mountain_car(task))
-
-
-def value_map(theta, features, low: np.ndarray, high: np.ndarray, grid: int) -> np.ndarray:
-    """``max_a Q(x, a)`` on a ``grid x grid`` map of the box ``[low, high]`` (``[2]`` each):
-    ``[grid, grid]``, row ``i`` at ``x2 = linspace(low[1], high[1], grid)[i]``, column ``j`` at
-    ``x1 = linspace(low[0], high[0], grid)[j]`` (``imshow(origin="lower")``'s order)."""
-    xx, yy = np.meshgrid(np.linspace(low[0], high[0], grid), np.linspace(low[1], high[1], grid),
-                         indexing="xy")
-    return q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
-
-
 def fit_title(title: str, chars: int) -> str:
     """``title`` in lines of at most ``chars`` characters, broken after its first colon where
     that is enough."""
@@ -524,36 +292,14 @@ def fit_title(title: str, chars: int) -> str:
     return textwrap.fill(title, chars)
 
 
-def box_panel(task: dict, theta, features, grid: int = 101,
-              env_factory=None) -> panels.ValuePanel:
-    """One run's panel of a task with a 2-D state box (``box_task``), computed: ``max_a Q``
-    (``theta [A, K]``, ``features`` of one run) on a ``grid x grid`` map of the box and the
-    greedy trajectory (``greedy_trajectory``); Mountain Car's goal position."""
-    from mixfs_torch.envs.mountain_car import GOAL_POSITION  # MountainCar-v0's goal_position
-
-    low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
-    value = value_map(theta, features, low, high, grid)
-    trajectory = greedy_trajectory(theta, features, task, env_factory)
-    return panels.ValuePanel(value, trajectory.states, trajectory.how, trajectory.actions,
-                             GOAL_POSITION if is_mountain_car(task) else None)
-
-
 def draw_box_panel(ax, task: dict, theta, features, title: str, grid: int = 101,
                    env_factory=None, color=None) -> None:
     """One agent's panel of a task with a 2-D state box (``box_task``) on ``ax``: ``max_a Q`` of
     one run (``theta [A, K]``, ``features`` of one run) on a ``grid x grid`` map of the box and
-    its greedy trajectory (``greedy_trajectory``), titled ``title`` and how the trajectory
-    ended; Mountain Car's goal line ``p = 0.5``, its pushes marked."""
-    panels.paint_box_panel(ax, task, box_panel(task, theta, features, grid, env_factory),
-                           title, color)
-
-
-def value_panel(task: dict, theta, features, grid: int = 101,
-                env_factory=None) -> panels.ValuePanel:
-    """One run's value panel of ``task`` computed (``maze_panel`` or ``box_panel``): what
-    ``panels.paint_value_panel`` draws, and a job's picture (``experiments.raster``)."""
-    compute = maze_panel if task.get("env") == "maze2d" else box_panel
-    return compute(task, theta, features, grid, env_factory)
+    its greedy trajectory (``drawing.greedy_trajectory``), titled ``title`` and how the
+    trajectory ended; Mountain Car's goal line ``p = 0.5``, its pushes marked."""
+    panel = drawing.box_panel(task, theta, features, grid, env_factory)
+    panels.paint_box_panel(ax, task, panel, title, color)
 
 
 def draw_value_panel(ax, task: dict, theta, features, title: str, grid: int = 101,
@@ -564,8 +310,8 @@ def draw_value_panel(ax, task: dict, theta, features, title: str, grid: int = 10
     ``settings()``), with the maze's walls and goal (``draw_maze_panel``) or a box's goal line
     (``draw_box_panel``) and one greedy path, titled ``title`` (in ``color``) and how the path
     ended. The README's value figures (``plot_maze``, ``plot_box_values``) are these panels;
-    the job's TensorBoard picture (``experiments.images``) shows the same panel, drawn without
-    matplotlib."""
+    the job's TensorBoard picture (``experiments.images``) shows the same panel, drawn with
+    Pillow (``drawing.picture``)."""
     draw = draw_maze_panel if task.get("env") == "maze2d" else draw_box_panel
     draw(ax, task, theta, features, title, grid, env_factory, color)
 

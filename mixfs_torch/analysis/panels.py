@@ -1,46 +1,21 @@
-"""The value panel: what ``navigation`` computes (``ValuePanel``), and its drawing on a
-matplotlib axes for the README's value figures.
+"""The value panel painted on a matplotlib axes, for the README's value figures.
 
-A value panel is one run's ``max_a Q`` over a task's 2-D state with one greedy path; computing
-it needs the learner (``navigation.value_panel``, which uses torch), drawing it needs only numpy
-and matplotlib (imported where a panel is painted). The analysis commands' figures paint it here
-(``paint_value_panel``); a job's TensorBoard picture shows the same panel, drawn without
-matplotlib (``experiments.raster``).
+A panel (``drawing.ValuePanel``: one run's ``max_a Q`` over a task's 2-D state with one greedy
+path) is computed by ``drawing.value_panel``, which uses torch; painting it here needs only
+numpy and matplotlib (imported where a panel is painted). The analysis commands' figures paint
+it here (``paint_value_panel``); a job's TensorBoard picture shows the same panel, drawn with
+Pillow (``drawing.picture``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
+
+from mixfs_torch.drawing import ValuePanel, colour_range
 
 MOUNTAIN_CAR_ACTIONS = ("push left", "no push", "push right")
 ACTION_MARKERS = ("<", "o", ">")  # Mountain Car's actions on the trajectory, as their push points
 VALUE_LABEL = r"$\mathrm{max}_a\,Q(x, a)$"
-
-
-@dataclass
-class ValuePanel:
-    """One run's value panel, computed: ``value [grid, grid]`` (``max_a Q``, row ``i`` at the
-    ``i``-th ``x2``, ``imshow(origin="lower")``'s order), the greedy path's states ``[T + 1, D]``,
-    how it ended (``how``), and for a box task its actions ``[T]`` and Mountain Car's goal
-    position (``goal_line``; None elsewhere). A map without a path (the model-error picture)
-    has ``states`` None and its caption in ``how``."""
-
-    value: np.ndarray
-    states: np.ndarray | None
-    how: str
-    actions: np.ndarray | None = None
-    goal_line: float | None = None
-
-
-def colour_range(value: np.ndarray) -> tuple[float, float]:
-    """The colour scale of one panel: reward sources lift an agent's values well above the
-    others', so each panel has its own."""
-    vmin, vmax = float(value.min()), float(value.max())
-    if vmax - vmin < 1e-12:  # an untrained agent: a flat map still needs a colour range
-        vmin, vmax = vmin - 0.5, vmax + 0.5
-    return vmin, vmax
 
 
 def outline():

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -72,7 +73,9 @@ def runs_frame(paths: Sequence[str | Path], structure: bool = False) -> pd.DataF
     """One row per run of every finished control job with a model: ``variant``, ``model``,
     ``update_rule``, ``reward_sources``, ``job``, ``run``, ``auc`` and the four errors; with
     ``structure``, also the predecessor links of the job's final matrix
-    (``analysis.model_error.predecessors``, from its ``model_state.pt``)."""
+    (``analysis.model_error.predecessors``, from its ``model_state.pt``). Raises ``SweepError``
+    where no job has what the rows need, and with ``structure`` at a job without them (a
+    planner without ``th2``, Dyna-Random's; a task that cannot be stepped from any state)."""
     from mixfs_torch.analysis import model_error
 
     rows = []
@@ -92,7 +95,13 @@ def runs_frame(paths: Sequence[str | Path], structure: bool = False) -> pd.DataF
         extra: dict[str, list[float]] = {}
         if structure:
             found = model_error.inspect(job.path)
-            edges = model_error.predecessors(found)
+            edges = found["predecessors"]
+            if edges is None or edges["recall"] is None:
+                why = (f"its planner ({identity.get('planner')}) has no th2" if edges is None
+                       else f"its task has no true columns ({found['cannot']})")
+                raise data.SweepError(f"{job.path}: --structure counts Dyna-MG's predecessor "
+                                      f"links (max_a F_a[i, j] > th2) against the true "
+                                      f"columns'; {why}")
             extra = {key: edges[part][found["runs_kept"]].tolist() for key, part in
                      zip(STRUCTURE, ("links", "recall", "precision"), strict=True)}
         for n, (run, returns) in enumerate(zip(job.metrics["runs_kept"], job.metrics["returns"],
@@ -256,7 +265,7 @@ def plot(frame: pd.DataFrame, out: Path) -> None:
         plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> None:
+def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m mixfs_torch.analysis.planning_errors",
         description="Which of a model's errors predicts planning: Spearman's rank correlation "
@@ -271,12 +280,17 @@ def main(argv: list[str] | None = None) -> None:
                              "F_a[i, j] > th2: how many, and their recall and precision against "
                              "the true columns'), read from its model_state.pt")
     args = parser.parse_args(argv)
-    frame = runs_frame(args.dirs, structure=args.structure)
+    try:
+        frame = runs_frame(args.dirs, structure=args.structure)
+    except data.SweepError as error:  # one line, not a traceback
+        print(f"{parser.prog}: {error}", file=sys.stderr)
+        return 2
     print(tables(frame))
     if args.out is not None:
         plot(frame, args.out)
         print(f"\nwrote {args.out}")
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

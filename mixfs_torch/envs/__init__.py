@@ -13,7 +13,7 @@ Registering needs Gymnasium only; the classes load torch when first used.
 
 import gymnasium
 
-from mixfs_torch.envs.maps import MAPS
+from mixfs_torch.choices import MAPS
 
 MAZE2D_ID = "mixfs_torch/Maze2D-v0"
 

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from mixfs_torch.envs.maps import MAPS
+from mixfs_torch.choices import MAPS
 from mixfs_torch.kernels.twins import has_twin
 from mixfs_torch.rules import BadValue, check_args, integer
 

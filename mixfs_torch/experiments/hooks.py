@@ -26,16 +26,13 @@ import time
 from collections.abc import Callable, Container, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import torch
 
 from mixfs_torch.app import JobStopped, request_stop
 from mixfs_torch.choices import OnNonFinite
 from mixfs_torch.logging import Writer, save_checkpoint, write_json
-
-if TYPE_CHECKING:
-    from mixfs_torch.experiments.control import Loop
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +79,19 @@ class NonFiniteError(JobStopped, FloatingPointError):
     """A run's learner state became NaN or infinite (``on_nonfinite=stop``)."""
 
     status = "stopped: non-finite"
+
+
+class Loop(Protocol):
+    """What a hook sees of the job: the runs' state between two steps (``rollout``, an
+    ``experiments.control.Rollout``), the job's ``progress``, what it was asked and where it
+    came from (``record``) and its metrics once it ends (``result``). The job's own loop,
+    ``experiments.control.Loop``, is one; the hooks name this instead of it, so that no hook
+    module imports the module that runs them."""
+
+    rollout: Any
+    progress: Progress
+    record: dict[str, Any]
+    result: dict[str, Any] | None
 
 
 class Hook:

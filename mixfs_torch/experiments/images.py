@@ -2,47 +2,26 @@
 
 ``images/value_function``: run 0's value function ``max_a Q(x, a)`` over the task's 2-D state,
 with the maze's walls and goal (Mountain Car's goal line) and one greedy path from the task's
-start, as one panel of the README's value figures shows it, on any task that figure draws: the
-maze (``maze2d``), Mountain Car (``mountain_car``) and a Gymnasium env with a 2-D state through
-the bridge (``gym``). The job computes the panel (``analysis.navigation.value_panel``) and draws
-it itself, with NumPy and Pillow (``experiments.raster``): a few milliseconds a picture, and no
-matplotlib.
+start, the panel of the README's value figures, on any task that figure draws: the maze
+(``maze2d``), Mountain Car (``mountain_car``) and a Gymnasium env with a 2-D state through the
+bridge (``gym``). The job computes the panel (``drawing.value_panel``) and draws it itself, with
+NumPy and Pillow (``drawing.picture``): about a millisecond a picture, and no matplotlib.
 """
 
 from __future__ import annotations
 
 import logging
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from mixfs_torch.analysis import navigation
+from mixfs_torch import drawing
 from mixfs_torch.analysis.style import label
-from mixfs_torch.experiments import raster
-from mixfs_torch.experiments.hooks import Hook
+from mixfs_torch.drawing import GRID, cannot_draw
+from mixfs_torch.experiments.hooks import Hook, Loop
 from mixfs_torch.logging import Writer
-
-if TYPE_CHECKING:
-    from mixfs_torch.experiments.control import Loop
 
 log = logging.getLogger(__name__)
 
 TAG = "images/value_function"
-GRID = 101  # states per axis of the value map, as in the README's figures
-
-
-def cannot_draw(task: dict[str, Any]) -> str | None:
-    """Why the value picture cannot be drawn for ``task`` (its ``settings()``), or None where
-    it can: a maze, or a ``mountain_car`` or ``gym`` task whose state box is 2-D."""
-    env = task.get("env")
-    if env == "maze2d":
-        return None
-    if env not in ("mountain_car", "gym"):
-        return (f"the task is {env!r}; the value picture draws 'maze2d', 'mountain_car' and "
-                "'gym' tasks")
-    dims = len(task.get("low") or ())
-    if dims != 2:
-        return (f"{navigation.task_name(task)} has a {dims}-D state; the value picture maps "
-                "max_a Q over a 2-D state only")
-    return None
 
 
 class ValueImage(Hook):
@@ -54,12 +33,10 @@ class ValueImage(Hook):
     guard has looked at the learner, and at the end unless the last one already shows the
     final learner. It shows run 0 (``loop.rollout.agent.q.theta[0]`` on run 0's basis) on
     ``task``, the task's ``settings()``; ``name`` (default: the agent's label) titles it. The
-    job draws each picture between two steps and writes it at once (``raster.Frame``: the
-    frame is laid out at the first picture, and each later one redraws what the learner
-    changed).
+    job draws each picture between two steps (``drawing.picture``) and writes it at once.
 
     A task the picture cannot draw (``cannot_draw``) gets one info line, and a job without
-    Pillow's font (``raster.missing``) one warning, at the start; neither writes anything. Nor
+    Pillow (``drawing.missing``) one warning, at the start; neither writes anything. Nor
     does a job whose run 0 the guard dropped, from then on. A picture that fails to draw is a
     warning, and the job goes on without pictures: none is worth stopping a job for.
     """
@@ -70,7 +47,6 @@ class ValueImage(Hook):
         self.name, self.grid = name, int(grid)
         self.on = self.every > 0
         self._next, self._written = 0, -1
-        self.frame: raster.Frame | None = None
 
     def on_fit_start(self, loop: Loop) -> None:
         if not self.on:
@@ -80,7 +56,7 @@ class ValueImage(Hook):
             log.info("no %s: %s", TAG, reason)
             self.on = False
             return
-        lacking = raster.missing()
+        lacking = drawing.missing()
         if lacking is not None:
             log.warning("%s needs %s", TAG, lacking)
             self.on = False
@@ -88,7 +64,6 @@ class ValueImage(Hook):
         if self.name is None:
             self.name = label(loop.rollout.agent.identity())
         self._next = self._after(loop.rollout.slowest)  # a resumed job: the next one to come
-        self.frame = raster.Frame(self.task)
 
     def _after(self, episodes: int) -> int:
         return (episodes // self.every + 1) * self.every
@@ -114,11 +89,11 @@ class ValueImage(Hook):
             log.info("no more %s: run 0 was dropped", TAG)
             self.on = False
             return
-        theta, features = navigation.one_run(run.agent.q.theta, run.features.centres,
-                                             run.features.covariances, 0)
+        theta, features = drawing.one_run(run.agent.q.theta, run.features.centres,
+                                          run.features.covariances, 0)
         try:
-            panel = navigation.value_panel(self.task, theta, features, self.grid)
-            image = self.frame.draw(panel, f"{self.name}, run 0, episode {step}")
+            panel = drawing.value_panel(self.task, theta, features, self.grid)
+            image = drawing.picture(self.task, panel, f"{self.name}, run 0, episode {step}")
         except Exception:
             log.warning("%s could not be drawn at episode %d; the job goes on without it",
                         TAG, step, exc_info=True)

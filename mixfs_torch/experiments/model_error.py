@@ -5,7 +5,7 @@
 weighted by the feature mass of the real steps) against the episodes, the x-axis of
 ``charts/episodic_return``, and the picture ``images/model_error``: run 0's per-unit error over
 the task's 2-D state (the maze's map, Mountain Car's position-velocity plane), drawn as the
-value pictures are (``experiments.raster``: NumPy and Pillow, a few milliseconds).
+value pictures are (``drawing.error_panel`` and ``drawing.picture``: NumPy and Pillow).
 
 ``ModelState`` keeps what inspecting the model afterwards needs (``model_state.pt``: the
 dynamics model's parameters, the feature mass and the basis), whatever ``keep_checkpoint``
@@ -16,66 +16,23 @@ from __future__ import annotations
 
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-import numpy as np
 import torch
 
-from mixfs_torch.analysis.panels import ValuePanel
+from mixfs_torch import drawing
 from mixfs_torch.analysis.style import label
-from mixfs_torch.experiments import raster
-from mixfs_torch.experiments.hooks import Checkpoint, Hook
-from mixfs_torch.experiments.images import GRID, cannot_draw
+from mixfs_torch.drawing import GRID, cannot_draw, error_panel, grid_features
+from mixfs_torch.experiments.hooks import Checkpoint, Hook, Loop
 from mixfs_torch.features import NGnet
 from mixfs_torch.logging import Writer, link_file, save_checkpoint
 from mixfs_torch.models.matrix_error import cannot_step_from, summaries
-
-if TYPE_CHECKING:
-    from mixfs_torch.experiments.control import Loop
 
 log = logging.getLogger(__name__)
 
 TAGS = ("model/matrix_error", "model/matrix_error_visited")
 IMAGE_TAG = "images/model_error"
 MODEL_STATE = "model_state.pt"
-#: the colour bar's name: the mean over actions of a unit's column error, mixed by phi(x)
-ERROR_LABEL = (("sum", False), ("i", True), (" phi", False), ("i", True), ("(x) mean", False),
-               ("a", True), (" |F", False), ("a", True), ("e", False), ("i", True),
-               (" - phi(T(c", False), ("i", True), (", a))|", False))
-
-
-def grid_features(task: dict[str, Any], features: NGnet, grid: int = GRID) -> torch.Tensor:
-    """One run's features (``features`` of that run alone) on a ``grid x grid`` map of the
-    task's 2-D state (the maze's area, a box task's box), ``[grid, grid, K]``, row ``i`` at the
-    ``i``-th ``x2``: what ``error_panel`` mixes the units' errors with (the basis never
-    changes during a job, so a job computes it once)."""
-    if task.get("env") == "maze2d":
-        b = float(task.get("bound", 1.0))
-        low, high = np.array([-b, -b]), np.array([b, b])
-    else:
-        low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
-    axes = [np.linspace(lo, hi, grid) for lo, hi in zip(low, high, strict=True)]
-    xx, yy = np.meshgrid(*axes, indexing="xy")  # row i is x2 = axes[1][i]
-    x = torch.as_tensor(np.stack([xx, yy], axis=-1), dtype=features.centres.dtype)
-    with torch.no_grad():
-        return features(x.unsqueeze(0))[0]
-
-
-def error_panel(task: dict[str, Any], errors: torch.Tensor, features: NGnet,
-                caption: str, grid: int = GRID, phi: torch.Tensor | None = None) -> ValuePanel:
-    """One run's error map (``errors [A, K]``, ``features`` of that run alone) on a
-    ``grid x grid`` map of the task's 2-D state: the error felt at ``x``, ``sum_i phi_i(x)
-    mean_a errors[a, i]`` (``phi``: ``grid_features``, computed here where not given). At a
-    unit's centre it is mostly that unit's error, between units the features' mixture of theirs,
-    as the planner mixes their columns for a state there. No path; ``caption`` below the
-    title."""
-    from mixfs_torch.analysis.navigation import is_mountain_car
-    from mixfs_torch.envs.mountain_car import GOAL_POSITION
-
-    phi = grid_features(task, features, grid) if phi is None else phi
-    value = (phi @ errors.mean(dim=0).to(phi.dtype)).numpy()
-    goal = GOAL_POSITION if task.get("env") != "maze2d" and is_mountain_car(task) else None
-    return ValuePanel(value, None, caption, None, goal)
 
 
 class MatrixError(Hook):
@@ -85,12 +42,12 @@ class MatrixError(Hook):
 
     The scalars are the means over the kept runs, with ``.../run_XX`` for each where the writer
     has ``per_run``, at the index of the last episode every kept run has finished (the step of
-    that episode's ``charts/episodic_return``). The picture shows run 0 as ``error_panel``
-    draws it. A job without a model, or on a task that cannot be stepped from any state
-    (``matrix_error.cannot_step_from``; the job says so once), writes neither; a task the picture
-    cannot draw (``images.cannot_draw``: not 2-D) gets the scalars without it. The error of a
-    (unit, action) costs one pass over the model's ``R A`` columns: about a millisecond for 25
-    runs of 64 units in the maze.
+    that episode's ``charts/episodic_return``). The picture shows run 0 as
+    ``drawing.error_panel`` computes it. A job without a model, or on a task that cannot be
+    stepped from any state (``matrix_error.cannot_step_from``; the job says so once), writes
+    neither; a task the picture cannot draw (``drawing.cannot_draw``: not 2-D) gets the
+    scalars without it. The error of a (unit, action) costs one pass over the model's ``R A``
+    columns: about a millisecond for 25 runs of 64 units in the maze.
     """
 
     def __init__(self, writer: Writer, every: int, image_every: int, task: dict[str, Any],
@@ -101,7 +58,6 @@ class MatrixError(Hook):
         self.pictures = self.image_every > 0
         self._next = self._next_image = 0
         self._scalars_at = self._picture_at = -1  # the episodes last written
-        self.frame: raster.Frame | None = None
         self._phi: torch.Tensor | None = None  # run 0's features on the picture's map
 
     def on_fit_start(self, loop: Loop) -> None:
@@ -112,12 +68,10 @@ class MatrixError(Hook):
             self.on = False  # nothing to measure (the job says why: control.train)
             return
         if self.pictures:
-            why = cannot_draw(self.task) or raster.missing()
+            why = cannot_draw(self.task) or drawing.missing()
             if why is not None:
                 log.info("no %s: %s", IMAGE_TAG, why)
                 self.pictures = False
-            else:
-                self.frame = raster.Frame(self.task, bar_label=ERROR_LABEL)
         if self.name is None:
             self.name = label(run.agent.identity())
         self._next = _after(run.slowest, self.every)
@@ -188,7 +142,8 @@ class MatrixError(Hook):
         try:
             panel = error_panel(self.task, errors[0].cpu().double(), None, caption,
                                 self.grid, self._phi)
-            image = self.frame.draw(panel, f"{self.name}, run 0, episode {step}")
+            image = drawing.picture(self.task, panel, f"{self.name}, run 0, episode {step}",
+                                    drawing.ERROR_NAME)
         except Exception:
             log.warning("%s could not be drawn at episode %d; the job goes on without it",
                         IMAGE_TAG, step, exc_info=True)

@@ -5,7 +5,7 @@ with the maze's walls and goal (Mountain Car's goal line) and one greedy path fr
 start, the panel of the README's value figures, on any task that figure draws: the maze
 (``maze2d``), Mountain Car (``mountain_car``) and a Gymnasium env with a 2-D state through the
 bridge (``gym``). The job computes the panel (``drawing.value_panel``) and draws it itself, with
-NumPy and Pillow (``drawing.picture``): about a millisecond a picture, and no matplotlib.
+NumPy and Pillow (``drawing.picture``): a few milliseconds a picture, and no matplotlib.
 """
 
 from __future__ import annotations

@@ -221,5 +221,5 @@ def test_planning_errors_structure_without_th2_is_one_line(tmp_path, capsys):
     code = planning_errors.main([str(tmp_path / "q0")])
     out, err = capsys.readouterr()
     assert code == 2 and out == "" and err == (
-        "python -m mixfs_torch.analysis.planning_errors: no finished job of an agent with a "
+        "python -m mixfs_torch.analysis.planning_errors: no complete job of an agent with a "
         "model and its matrix errors\n")

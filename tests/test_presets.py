@@ -26,6 +26,20 @@ AGENTS = {
     "dyna_mixfs": {"planner": "dyna_mg", "model": "mixfs", "update_rule": "two_step"},
     "dyna_mixfs_autograd": {"planner": "dyna_mg", "model": "mixfs", "update_rule": "autograd"},
 }
+# the classes that make each part, by their import paths (the package's own: no source digest
+# and no file in the record)
+MODEL_CLASSES = {"simple": "mixfs_torch.models.simple.SimpleDynamics",
+                 "mixfs": "mixfs_torch.models.mixfs.MixFS",
+                 "mixfs3": "mixfs_torch.models.mixfs.MixFS3"}
+PLANNER_CLASSES = {"dyna_mg": "mixfs_torch.agent.dyna_mg.DynaMG",
+                   "dyna_random": "mixfs_torch.agent.dyna_random.DynaRandom"}
+
+
+def classes(agent: dict) -> dict:
+    """The class fields of metrics.json's ``agent`` for ``agent`` (None where it has no part)."""
+    return {"model_class": MODEL_CLASSES.get(agent["model"]), "model_source": None,
+            "model_file": None, "planner_class": PLANNER_CLASSES.get(agent["planner"]),
+            "planner_source": None, "planner_file": None}
 
 
 @pytest.mark.quick
@@ -41,7 +55,8 @@ def test_metrics_say_what_the_agent_and_the_task_are(tmp_path, agent, sources):
     train(cfg, tmp_path)
     metrics = json.loads((tmp_path / "metrics.json").read_text())
     # Q(0) has no reward model for sources to set: it is the same agent either way
-    expected = {**AGENTS[agent], "reward_sources": sources and agent != "q0"}
+    expected = {**AGENTS[agent], "reward_sources": sources and agent != "q0",
+                **classes(AGENTS[agent])}
     assert {k: v for k, v in metrics["agent"].items() if k != "kernels"} == expected
     # which path each part ran: every part compiled where the kernels build, but the autograd
     # rule's model (its twin has the two-step rule only); the learn is one compiled call where

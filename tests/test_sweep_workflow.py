@@ -146,7 +146,7 @@ def test_a_signal_stops_the_whole_sweep_and_resume_auto_finishes_it(tmp_path, la
     found = jobs(stopped)
     assert found["job"].tolist() == [f"{setting.name}/seed={s}" for s in seeds]
     assert found["status"].iloc[-1] == "not started" and "stopped" in set(found["status"])
-    assert set(found["status"]) <= {"finished", "stopped", "not started"}
+    assert set(found["status"]) <= {"complete", "stopped", "not started"}
     reasons = found[found["status"] == "stopped"]["reason"]
     assert all(r.startswith(f"stopped by {sig.name} after ") for r in reasons)
 
@@ -157,7 +157,7 @@ def test_a_signal_stops_the_whole_sweep_and_resume_auto_finishes_it(tmp_path, la
     resumed, never = job_metrics(stopped), job_metrics(whole)
     assert sorted(resumed) == [f"seed={s}" for s in seeds]
     assert resumed == never
-    assert set(jobs(stopped)["status"]) == {"finished"}
+    assert set(jobs(stopped)["status"]) == {"complete"}
     assert not (stopped / ".stop").exists()
 
 

@@ -124,7 +124,7 @@ def test_the_sweep_reads_back_with_every_job_and_its_command(sweep, app, launche
     s.check_ok()
     found = jobs(s.dir)
     assert found["job"].tolist() == sorted(s.jobs())  # seed 0's job, then seed 1's
-    assert found["status"].tolist() == ["finished"] * len(SEEDS)
+    assert found["status"].tolist() == ["complete"] * len(SEEDS)
     assert found["number"].tolist() == list(range(len(SEEDS)))
     for command, seed in zip(found["provenance.command"], SEEDS, strict=True):
         # the command that started the job: the sweep's own, or where a launcher started the

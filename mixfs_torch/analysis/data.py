@@ -372,7 +372,10 @@ def _parsed(overrides: Sequence[str], where: Path | str) -> dict[str, tuple[str,
 
 
 def _without_resume(overrides: Iterable[str]) -> list[str]:
-    return [str(o) for o in overrides if not str(o).lstrip("+~").startswith("resume=")]
+    """The overrides without those that only say how to resume (``resume=``, ``resume_code=``),
+    which a resumed job's record holds but its plan does not."""
+    return [str(o) for o in overrides
+            if str(o).lstrip("+~").split("=", 1)[0] not in ("resume", "resume_code")]
 
 
 def _position(path: Path, root: Path) -> tuple:

@@ -70,12 +70,7 @@ def test_nothing_below_the_analysis_imports_it():
              if not (m + ".").startswith("mixfs_torch.analysis.")}
     assert {"mixfs_torch.experiments.control", "mixfs_torch.navigate", "mixfs_torch.drawing",
             "mixfs_torch.models.mixfs", "mixfs_torch.schema"} <= set(below)
-    found = to(below, "mixfs_torch.analysis")
-    if not (helpers.ROOT / "mixfs_torch" / "identity.py").is_file():
-        # the agents' labels still live in analysis.style where mixfs_torch.identity is not
-        # there to hold them
-        found = [f for f in found if not f.endswith("imports mixfs_torch.analysis.style")]
-    assert found == []
+    assert to(below, "mixfs_torch.analysis") == []
 
 
 @pytest.mark.quick

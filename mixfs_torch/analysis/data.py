@@ -75,7 +75,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mixfs_torch.app import FAILED_FILE
+from mixfs_torch.app import FAILED_FILE, without_resume
 from mixfs_torch.identity import FIELDS, PARTS, label, short
 
 if TYPE_CHECKING:
@@ -371,13 +371,6 @@ def _parsed(overrides: Sequence[str], where: Path | str) -> dict[str, tuple[str,
     return found
 
 
-def _without_resume(overrides: Iterable[str]) -> list[str]:
-    """The overrides without those that only say how to resume (``resume=``, ``resume_code=``),
-    which a resumed job's record holds but its plan does not."""
-    return [str(o) for o in overrides
-            if str(o).lstrip("+~").split("=", 1)[0] not in ("resume", "resume_code")]
-
-
 def _position(path: Path, root: Path) -> tuple:
     return tuple((not part.isdigit(), int(part) if part.isdigit() else 0, part)
                  for part in path.relative_to(root).parts)
@@ -439,7 +432,7 @@ def _recorded_overrides(path: Path, metrics: dict | None) -> list[str]:
     if not isinstance(raw, list) or not all(isinstance(o, str) for o in raw):
         raise SweepError(f"{where}: 'overrides' must be a list of strings (key=value), got "
                          f"{raw!r}")
-    return _without_resume(raw)
+    return without_resume(raw)
 
 
 def _stopped_reason(path: Path, metrics: dict) -> str:
@@ -533,7 +526,7 @@ def planned(record: Path) -> tuple[list[list[str]], Any]:
         batch = points(parsed)
     except Exception as e:  # noqa: BLE001  (a sweep the basic sweeper cannot expand)
         raise SweepError(f"{record}: its sweep cannot be expanded: {e}") from None
-    return [_without_resume(job) for job in batch], cfg
+    return [without_resume(job) for job in batch], cfg
 
 
 def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
@@ -575,7 +568,7 @@ def _failures(root: Path) -> dict[tuple[str, ...], dict]:
             log.warning("%s, line %d: not a JSON object; skipped", file, number)
             continue
         if isinstance(item, dict) and isinstance(item.get("overrides") or [], list):
-            found[tuple(sorted(_without_resume(item.get("overrides") or [])))] = item
+            found[tuple(sorted(without_resume(item.get("overrides") or [])))] = item
         else:
             log.warning("%s, line %d: not a job's line (no list of overrides); skipped", file,
                         number)

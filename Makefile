@@ -49,22 +49,22 @@ WALLS    := [[-0.5, 1, -0.5, -0.5], [0.3, -1, 0.3, 0.4]]
 .PHONY: docs
 docs: $(BIN)/.installed
 	$(BIN)/python -m mixfs_torch.accuracy -m experiment=fig2 hydra.sweep.dir=$(MULTIRUN)/fig2
-	$(BIN)/python -m mixfs_torch.analysis.fig2 $(MULTIRUN)/fig2 --out docs/fig2.png
+	$(BIN)/python -m mixfs_torch.analysis fig2 $(MULTIRUN)/fig2 --out docs/fig2.png
 	$(BIN)/python -m mixfs_torch.navigate -m experiment=fig4 hydra.sweep.dir=$(MULTIRUN)/fig4
 	$(BIN)/python -m mixfs_torch.navigate -m experiment=fig5 hydra.sweep.dir=$(MULTIRUN)/fig5
-	$(BIN)/python -m mixfs_torch.analysis.navigation $(MULTIRUN)/fig4 --out docs/fig4.png \
+	$(BIN)/python -m mixfs_torch.analysis navigation $(MULTIRUN)/fig4 --out docs/fig4.png \
 	    --maze docs/maze_fig4.png
-	$(BIN)/python -m mixfs_torch.analysis.navigation $(MULTIRUN)/fig5 --out docs/fig5.png \
+	$(BIN)/python -m mixfs_torch.analysis navigation $(MULTIRUN)/fig5 --out docs/fig5.png \
 	    --maze docs/maze_fig5.png
 	$(BIN)/python -m mixfs_torch.accuracy -m experiment=ablation_update_rule \
 	    hydra.sweep.dir=$(MULTIRUN)/abl_acc
 	$(BIN)/python -m mixfs_torch.navigate -m experiment=ablation_update_rule \
 	    reward_sources=false,true hydra.sweep.dir=$(MULTIRUN)/abl_nav
-	$(BIN)/python -m mixfs_torch.analysis.ablation $(MULTIRUN)/abl_acc $(MULTIRUN)/abl_nav \
+	$(BIN)/python -m mixfs_torch.analysis ablation $(MULTIRUN)/abl_acc $(MULTIRUN)/abl_nav \
 	    --out docs/ablation.png
 	$(BIN)/python -m mixfs_torch.control -m experiment=mountain_car \
 	    hydra.sweep.dir=$(MULTIRUN)/mountain_car
-	$(BIN)/python -m mixfs_torch.analysis.navigation $(MULTIRUN)/mountain_car --smooth 10 \
+	$(BIN)/python -m mixfs_torch.analysis navigation $(MULTIRUN)/mountain_car --smooth 10 \
 	    --out docs/mountain_car.png --values docs/mountain_car_values.png
 	$(BIN)/python -m mixfs_torch.control -m experiment=beyond_paper \
 	    hydra.sweep.dir=$(MULTIRUN)/beyond_paper
@@ -72,15 +72,15 @@ docs: $(BIN)/.installed
 	    hydra.sweep.dir=$(MULTIRUN)/beyond_paper_mc
 	$(BIN)/python -m mixfs_torch.accuracy -m experiment=beyond_paper_accuracy \
 	    hydra.sweep.dir=$(MULTIRUN)/beyond_paper_acc
-	$(BIN)/python -m mixfs_torch.analysis.navigation $(MULTIRUN)/beyond_paper --smooth 10 \
+	$(BIN)/python -m mixfs_torch.analysis navigation $(MULTIRUN)/beyond_paper --smooth 10 \
 	    --out docs/beyond_paper_maze.png
-	$(BIN)/python -m mixfs_torch.analysis.navigation $(MULTIRUN)/beyond_paper_mc --smooth 10 \
+	$(BIN)/python -m mixfs_torch.analysis navigation $(MULTIRUN)/beyond_paper_mc --smooth 10 \
 	    --out docs/beyond_paper_mountain_car.png
-	$(BIN)/python -m mixfs_torch.analysis.fig2 $(MULTIRUN)/beyond_paper_acc \
+	$(BIN)/python -m mixfs_torch.analysis fig2 $(MULTIRUN)/beyond_paper_acc \
 	    --out docs/beyond_paper_fig2.png
 	$(BIN)/python -m mixfs_torch.navigate -m alpha=0.05,0.1 seed=0,1 runs=5 episodes=50 \
 	    hydra.sweep.dir=$(MULTIRUN)/alpha
-	$(BIN)/python -m mixfs_torch.analysis.sweep $(MULTIRUN)/alpha --smooth 5 \
+	$(BIN)/python -m mixfs_torch.analysis sweep $(MULTIRUN)/alpha --smooth 5 \
 	    --plot docs/sweep_alpha.png
 	$(BIN)/python -c 'import gymnasium, matplotlib.pyplot as plt, mixfs_torch; \
 	    env = gymnasium.make("mixfs_torch/Maze2D-v0", walls=$(WALLS), render_mode="rgb_array"); \

@@ -174,7 +174,7 @@ def validate(cfg: DictConfig, schema: type | None = None, here: bool = True) -> 
 def _env_of_the_app(cfg: DictConfig, schema: type, found: list[str]) -> None:
     """An ``env`` whose schema the app does not take (``schema.ENVS``: the 1-D system in the
     control app, a control task in the accuracy app), however it was chosen."""
-    from mixfs_torch import cli
+    from mixfs_torch.options import CONF, option_schema
     from mixfs_torch.schema import ENVS
 
     envs = ENVS.get(schema)
@@ -182,8 +182,8 @@ def _env_of_the_app(cfg: DictConfig, schema: type, found: list[str]) -> None:
     kind = _schema_of(node) if isinstance(node, DictConfig) else None
     if kind is None or kind in envs:
         return
-    takes = sorted(n.stem for n in (cli.CONF / "env").glob("*.yaml")
-                   if cli.option_schema("env", n.stem) in envs)
+    takes = sorted(n.stem for n in (CONF / "env").glob("*.yaml")
+                   if option_schema("env", n.stem) in envs)
     found.append(f"config key 'env' is not allowed: this app takes env={'|'.join(takes)}, "
                  f"not a task of {kind.__name__}")
 

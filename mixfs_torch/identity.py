@@ -43,6 +43,10 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+#: the distributions whose versions a job records (``provenance``), by the name pip knows them
+#: by: their classes are named by those versions, not by a digest of their source
+PACKAGES = ("torch", "numpy", "hydra-core", "gymnasium", "tensorboard")
+
 log = logging.getLogger(__name__)
 
 PACKAGE = __name__.split(".")[0]  # mixfs_torch
@@ -155,7 +159,6 @@ def _recorded_modules() -> frozenset[str]:
     numpy, hydra, ...): their classes are named by those versions."""
     import importlib.metadata
 
-    from mixfs_torch.provenance import PACKAGES
 
     def norm(name: str) -> str:
         return re.sub(r"[-_.]+", "-", name).lower()

@@ -127,8 +127,8 @@ class Check:
         """The jobs (each a list of overrides) that would be refused, in order."""
         from hydra.core.override_parser.overrides_parser import OverridesParser
 
-        from mixfs_torch import cli
         from mixfs_torch.config import ConfigError
+        from mixfs_torch.refusals import type_refusals
 
         loader = GlobalHydra.instance().config_loader()
         parser = OverridesParser.create(config_loader=loader)
@@ -140,7 +140,7 @@ class Check:
         try:
             for number, job in enumerate(jobs):
                 parsed = parser.parse_overrides(list(job))
-                lines = cli.type_refusals(config_name, parsed)
+                lines = type_refusals(config_name, parsed)
                 if not lines:
                     try:
                         self.check(self._config(job, parsed, groups, composed), self.here,

@@ -33,10 +33,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from mixfs_torch.identity import PACKAGES
+
 KEY = "provenance"  # its key in metrics.json and in checkpoints
 CODE = "code"  # the record's entry of the code of the job's parts
-#: the distributions whose versions a job records, by the name pip knows them by
-PACKAGES = ("torch", "numpy", "hydra-core", "gymnasium", "tensorboard")
 PACKAGE_DIR = Path(__file__).resolve().parent
 
 

@@ -66,3 +66,13 @@ def compiled_kernels():
     if found is None:
         pytest.skip("no C compiler builds the kernels")
     return found
+
+
+@pytest.fixture(scope="session")
+def tiny_sweep(tmp_path_factory: pytest.TempPathFactory):
+    """``tiny_sweep(app, *overrides)``: ``helpers.tiny_sweep``'s folder, each sweep run once per
+    session, whichever xdist worker asks first (the workers share the folder above their own)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    return lambda app, *overrides: helpers.tiny_sweep(root, app, *overrides)

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import fcntl
+import hashlib
 import importlib
 import io
 import logging
 import os
+import shutil
 import subprocess
 import sys
 import traceback
@@ -169,3 +172,32 @@ def doc_block(page: Path, name: str) -> str:
     block = text.split(begin, 1)[1].split(end, 1)[0].strip()
     assert block.startswith("```python\n") and block.endswith("```"), block[:40]
     return block.removeprefix("```python\n").removesuffix("```").strip()
+
+
+#: the sizes a sweep runs at in the tests (``tiny_sweep``), by app
+TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"],
+        "control": ["runs=2", "episodes=2"]}
+#: a preset's own shrinking beside TINY: the suite's 6-D Acrobot at 3^6 units would take minutes
+SMALLER = {"experiment=classic_control": ["env.features.n_per_axis=2"]}
+
+
+def tiny_sweep(root: Path, app: str, *overrides: str) -> Path:
+    """The folder of the sweep ``python -m mixfs_torch.<app> -m <overrides>``, run at the tests'
+    sizes (``TINY``, ``SMALLER``) one job after another, under ``root``: made by the first caller,
+    then found by every other (processes included: the first holds a lock on it until it is
+    done). The sizes replace any the overrides give, and ``hydra.sweep.dir`` and the launcher
+    are the test's."""
+    own = [o for o in overrides if o.split("=", 1)[0] not in
+           {t.split("=", 1)[0] for t in TINY[app]} | {"hydra/launcher", "hydra.sweep.dir"}]
+    key = hashlib.sha256(repr((app, *own)).encode()).hexdigest()[:12]
+    sweep, done = root / f"sweep-{app}-{key}", root / f"sweep-{app}-{key}.done"
+    with open(root / f"sweep-{app}-{key}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not done.is_file():
+            shutil.rmtree(sweep, ignore_errors=True)
+            ran = run_main(app, "-m", *own, "hydra/launcher=basic", *TINY[app],
+                           *(s for o in own for s in SMALLER.get(o, ())),
+                           f"hydra.sweep.dir={sweep}", cwd=root)
+            assert ran.returncode == 0, f"{app} -m {' '.join(own)}: {ran.stderr[-3000:]}"
+            done.write_text(" ".join([app, *own]))
+    return sweep

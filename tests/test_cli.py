@@ -7,8 +7,8 @@ from __future__ import annotations
 import helpers
 import pytest
 
-from mixfs_torch import cli
 from mixfs_torch.config import ConfigError, validate
+from mixfs_torch.refusals import refusals
 
 # every test here is in the quick tier (make check)
 pytestmark = pytest.mark.quick
@@ -99,23 +99,23 @@ def test_help_lists_only_what_the_app_takes(results):
 
 
 def test_options_of_a_config_dir_of_ones_own_are_left_to_hydra():
-    assert cli.refusals("navigate", ["experiment=null", "agent=null"]) == []
-    assert cli.refusals("navigate", ["experiment=mine"]) == [
+    assert refusals("navigate", ["experiment=null", "agent=null"]) == []
+    assert refusals("navigate", ["experiment=mine"]) == [
         "experiment=mine is not an option of navigate: experiment takes ablation_autograd, "
         "ablation_update_rule, beyond_paper, beyond_paper_mountain_car, classic_control, fig4, "
         "fig5, "
         "mountain_car, mountain_car_bridge"]
-    assert cli.refusals("navigate", ["hydra.searchpath=[file://elsewhere]",
+    assert refusals("navigate", ["hydra.searchpath=[file://elsewhere]",
                                      "experiment=mine"]) == []
-    assert cli.refusals("navigate", ["experiment=mine"], elsewhere=True) == []
+    assert refusals("navigate", ["experiment=mine"], elsewhere=True) == []
     # another app's option is refused all the same
-    assert cli.refusals("navigate", ["experiment=fig2"], elsewhere=True) != []
+    assert refusals("navigate", ["experiment=fig2"], elsewhere=True) != []
     # a primary config of one's own is Hydra's to check
-    assert cli.refusals("my_own_app", ["alpah=0.05"]) == []
+    assert refusals("my_own_app", ["alpah=0.05"]) == []
 
 
 def test_keys_under_an_open_dictionary_stay_free():
-    assert cli.refusals("control", ["env=gym", "env.id=my_module:MyEnv-v0",
+    assert refusals("control", ["env=gym", "env.id=my_module:MyEnv-v0",
                                     "+env.kwargs.size=5", "+env.kwargs.shape.width=2"]) == []
     validate(helpers.compose("control", "env=gym", "+env.kwargs.size=5"))
 

@@ -5,14 +5,18 @@ value is allowed, down to the task and the features that a job builds first (``m
 line itself writes out (``alpha=0.05,0.1``; a preset's own sweep is run by
 ``test_presets.py``). Nothing is run: a job with one run is built and left. A line the pages
 show being refused is given to the app's own ``--check``, which must refuse it (status 2, the key
-named). The analysis commands' modules exist."""
+named). Every analysis command shown (``python -m mixfs_torch.analysis VERB ...``, or a verb's
+module) is parsed by the entry point, and run, exit status 0, on the sweeps the pages' own
+commands make (``hydra.sweep.dir=outputs/multirun/NAME``) run tiny, each figure it names
+written."""
 
 from __future__ import annotations
 
-import importlib.util
 import itertools
 import re
 import shlex
+import shutil
+from pathlib import Path
 
 import helpers
 import pytest
@@ -21,9 +25,11 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import open_dict
 
-from mixfs_torch import cli
+from mixfs_torch.analysis import cli as analysis
+from mixfs_torch.analysis import jobs as job_frame
 from mixfs_torch.config import validate
 from mixfs_torch.experiments import control
+from mixfs_torch.refusals import refusals
 
 APPS = ("navigate", "control", "accuracy")
 PAGES = [helpers.ROOT / "README.md", *sorted((helpers.ROOT / "docs").glob("*.md"))]
@@ -116,8 +122,7 @@ def test_a_shown_command_runs_as_written(where, line):
     module = words[2]
     app = module.removeprefix("mixfs_torch.")
     if app not in APPS:
-        assert importlib.util.find_spec(module) is not None, module
-        return
+        return  # an analysis command: test_a_shown_analysis_command_runs_on_its_sweep
     overrides = [w for w in words[3:] if w not in ("-m", "--multirun", "--check")]
     assert not [w for w in overrides if w.startswith("-")], "an option this test does not know"
     if not torch.cuda.is_available():  # a GPU's command, checked as if on the CPU here
@@ -128,7 +133,7 @@ def test_a_shown_command_runs_as_written(where, line):
         assert done.returncode == 2 and all(k in done.stderr for k in keys), done.stderr[-2000:]
         assert "Traceback" not in done.stderr and not done.stdout
         return
-    assert cli.refusals(app, overrides) == []
+    assert refusals(app, overrides) == []
     if any(own in line for own in USERS_OWN):
         return
     multirun = "-m" in words or "--multirun" in words
@@ -143,3 +148,90 @@ def test_a_shown_command_runs_as_written(where, line):
             with open_dict(cfg):
                 cfg.runs = 1
             control.build(cfg, helpers.CPU, helpers.F64)
+
+
+# --- the analysis commands ---------------------------------------------------------------------
+
+SWEEP_DIR = re.compile(r"^outputs/multirun/(\w+)$")
+
+
+def made_sweeps() -> dict[str, tuple[str, list[str]]]:
+    """The sweeps the pages' commands make, by name (``hydra.sweep.dir=outputs/multirun/NAME``):
+    the app and its overrides, of the line that shows it first."""
+    found = {}
+    for _, line in reversed(COMMANDS):
+        words = shlex.split(line, comments=True)
+        named = [m[1] for w in words if (m := SWEEP_DIR.match(w.removeprefix("hydra.sweep.dir=")))
+                 and w.startswith("hydra.sweep.dir=")]
+        if words[2].removeprefix("mixfs_torch.") in APPS and named:
+            found[named[0]] = (words[2].removeprefix("mixfs_torch."),
+                               [w for w in words[3:] if w not in ("-m", "--multirun")])
+    return found
+
+
+SWEEPS = made_sweeps()
+#: a placeholder the pages write for one job's folder: the shown sweep of such a job, and what
+#: the job is (values of its row in ``mixfs_torch.analysis.jobs``)
+JOBS = {"JOB_DIR": ("fig4", {"agent.model": "mixfs"}),
+        "CARTPOLE_JOB": ("classic_control", {"agent.model": "mixfs", "task.id": "CartPole-v1"})}
+MODULE_VERBS = {module: verb for verb, module in analysis.VERBS.items()}
+ANALYSIS = [(where, line) for where, line in COMMANDS
+            if line.split()[2].startswith("mixfs_torch.analysis")]
+
+
+def analysis_argv(line: str) -> list[str]:
+    """The entry point's arguments of a shown analysis line: ``VERB ...`` (a verb's module
+    names its verb), a shell redirection (``> alpha.csv``) left out."""
+    words = shlex.split(line, comments=True)
+    if ">" in words:
+        words = words[:words.index(">")]
+    module = words[2]
+    if module == "mixfs_torch.analysis":
+        return words[3:]
+    return [MODULE_VERBS[module.removeprefix("mixfs_torch.analysis.")], *words[3:]]
+
+
+@pytest.mark.quick
+def test_the_pages_show_every_verb_and_every_sweep_it_reads():
+    assert {analysis_argv(line)[0] for _, line in ANALYSIS} == set(analysis.VERBS)
+    read = {m[1] for _, line in ANALYSIS for w in shlex.split(line, comments=True)
+            if (m := SWEEP_DIR.match(w))}
+    assert read <= set(SWEEPS), f"read but never made by a shown command: {read - set(SWEEPS)}"
+
+
+@pytest.mark.quick
+@pytest.mark.parametrize("where, line", ANALYSIS, ids=[w for w, _ in ANALYSIS])
+def test_a_shown_analysis_command_is_parsed_by_the_entry_point(where, line):
+    argv = analysis_argv(line)
+    args = analysis.parser().parse_args(argv)  # a verb or an option it does not know: exit 2
+    assert args.run.__module__ == f"mixfs_torch.analysis.{analysis.VERBS[argv[0]]}"
+
+
+def job_folder(tiny_sweep, placeholder: str, into: Path) -> Path:
+    """A copy, in ``into``, of the job a placeholder stands for (``JOBS``)."""
+    name, values = JOBS[placeholder]
+    rows = job_frame(tiny_sweep(*SWEEPS[name]))
+    for key, value in values.items():
+        rows = rows[rows[key] == value]
+    assert len(rows), f"no job of {name} is {values}"
+    return Path(shutil.copytree(rows["path"].iloc[0], into / placeholder))
+
+
+@pytest.mark.parametrize("where, line", ANALYSIS, ids=[w for w, _ in ANALYSIS])
+def test_a_shown_analysis_command_runs_on_its_sweep(where, line, tiny_sweep, tmp_path,
+                                                    monkeypatch, capsys):
+    argv, written = [], []
+    for word in analysis_argv(line):
+        if (m := SWEEP_DIR.match(word)):
+            word = str(tiny_sweep(*SWEEPS[m[1]]))
+        elif word in JOBS:
+            word = str(job_folder(tiny_sweep, word, tmp_path))
+        elif word.endswith(".png"):
+            word = str(tmp_path / Path(word).name)
+            written.append(Path(word))
+        argv.append(word)
+    monkeypatch.chdir(tmp_path)
+    assert analysis.main(argv) == 0
+    out, err = capsys.readouterr()
+    assert out and "Traceback" not in err
+    assert [p for p in written if not p.is_file()] == []

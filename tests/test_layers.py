@@ -1,7 +1,7 @@
 """The package's layers, read from every import of its files (``tools/import_graph.py``): the
 jobs, the apps and everything below them never import the analysis, the drawing module imports
-neither the analysis nor the jobs, and what a config is never imports the tasks. Against a
-hand-made tree first, so that the reading itself is checked."""
+neither the analysis nor the jobs, what a config is never imports the tasks, and no module of the
+package is in a circle. Against a hand-made tree first, so that the reading itself is checked."""
 
 from __future__ import annotations
 
@@ -100,3 +100,10 @@ def test_the_hooks_never_import_the_loop_that_runs_them():
     assert to(hooks, "mixfs_torch.experiments.control") == []
     assert not [c for c in import_graph.circles(import_graph.graph())
                 if any(m.startswith("mixfs_torch.experiments") for m in c)]
+
+
+@pytest.mark.quick
+def test_no_circle_and_no_import_up_a_layer_anywhere_in_the_package():
+    graph = import_graph.graph()
+    assert import_graph.circles(graph) == []
+    assert import_graph.upward(graph) == []

@@ -109,10 +109,6 @@ PRESETS = {
                                            ("mixfs", "autograd"), ("mixfs3", "two_step"),
                                            ("mixfs3", "autograd")]},
 }
-TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"],
-        "control": ["runs=2", "episodes=2"]}
-#: a preset's own shrinking beside TINY: the suite's 6-D Acrobot at 3^6 units would take minutes
-SMALLER = {"classic_control": ["env.features.n_per_axis=2"]}
 TASKS = {"mountain_car": {"mountain_car"}, "mountain_car_bridge": {"gym"},
          "beyond_paper_mountain_car": {"mountain_car"},
          "classic_control": {"gym", "mountain_car"}}  # the rest: their app's
@@ -125,12 +121,8 @@ def test_every_experiment_preset_is_in_the_table():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("preset, app", [(p, a) for p, apps in PRESETS.items() for a in apps])
-def test_every_experiment_preset_runs_tiny(tmp_path, preset, app):
-    sweep = tmp_path / "sweep"
-    done = helpers.run_main(app, "-m", f"experiment={preset}", "hydra/launcher=basic",
-                            *TINY[app], *SMALLER.get(preset, []), f"hydra.sweep.dir={sweep}",
-                            cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-3000:]
+def test_every_experiment_preset_runs_tiny(tiny_sweep, preset, app):
+    sweep = tiny_sweep(app, f"experiment={preset}")  # exit status 0, or the fixture fails
     jobs = [json.loads(p.read_text()) for p in sorted(sweep.rglob("metrics.json"))]
     if app == "accuracy":
         found = sorted((m["model"], m["update_rule"]) for m in jobs)

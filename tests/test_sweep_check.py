@@ -21,6 +21,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 
 from mixfs_torch import cli, preflight
 from mixfs_torch.config import ConfigError
+from mixfs_torch.refusals import type_refusals
 
 SMALL = ["runs=1", "episodes=1", "tensorboard=false"]
 
@@ -268,11 +269,11 @@ def test_values_of_the_right_type_pass_the_type_check():
     parser = OverridesParser.create()
     given = ["runs=5", "episodes=10", "alpha=1", "tensorboard=true", "threads=null",
              "model.alpha=0.2", "env.goal=[0.5,0]", "seed=0,1,2"]
-    assert cli.type_refusals("navigate", parser.parse_overrides(given)) == []
+    assert type_refusals("navigate", parser.parse_overrides(given)) == []
     # a value that its type takes but its rule refuses is the rule's to refuse, later: in the
     # job, or in the command line's check before Hydra (``rules=True``)
-    assert cli.type_refusals("navigate", parser.parse_overrides(["runs=0"])) == []
-    assert cli.type_refusals("navigate", parser.parse_overrides(["runs=0"]), rules=True) == [
+    assert type_refusals("navigate", parser.parse_overrides(["runs=0"])) == []
+    assert type_refusals("navigate", parser.parse_overrides(["runs=0"]), rules=True) == [
         "config key 'runs' = 0 is not allowed: an integer >= 1"]
 
 

@@ -145,8 +145,8 @@ def elementary(edges: dict[str, dict[str, int]], limit: int = LIMIT) -> list[lis
 #: registers what importing it must) stands outside the layers.
 LAYERS = (
     ("config", ("mixfs_torch.identity", "mixfs_torch.choices", "mixfs_torch.rules",
-                "mixfs_torch.schema", "mixfs_torch.config", "mixfs_torch.cli",
-                "mixfs_torch.preflight")),
+                "mixfs_torch.schema", "mixfs_torch.options", "mixfs_torch.config",
+                "mixfs_torch.refusals", "mixfs_torch.preflight", "mixfs_torch.cli")),
     ("low", None),
     ("drawing", ("mixfs_torch.drawing",)),
     ("jobs", ("mixfs_torch.experiments", "mixfs_torch.accuracy", "mixfs_torch.control",

@@ -4,10 +4,11 @@
 # each app keeps its own defaults (env, runs, N_smp1, episodes). In the navigation app the default
 # planner is Dyna-MG, so the sweep is Dyna-MG(MixFS) against Dyna-MG(MixFS, autograd), and the
 # accuracy app has no `reward_sources` key, so Figs. 4 and 5 are swept on its command line:
-#   python -m mixfs_torch.accuracy -m experiment=ablation_update_rule             # Fig. 2: 2 jobs
-#   python -m mixfs_torch.navigate -m experiment=ablation_update_rule reward_sources=false,true
-#                                                                                 # Figs. 4, 5: 4 jobs
-#   python -m mixfs_torch.analysis.ablation ACCURACY_SWEEP_DIR NAVIGATION_SWEEP_DIR --out outputs/ablation.png
+#   python -m mixfs_torch.accuracy -m experiment=ablation_update_rule \
+#       hydra.sweep.dir=outputs/multirun/abl_acc                                 # Fig. 2: 2 jobs
+#   python -m mixfs_torch.navigate -m experiment=ablation_update_rule reward_sources=false,true \
+#       hydra.sweep.dir=outputs/multirun/abl_nav                                 # Figs. 4, 5: 4 jobs
+#   python -m mixfs_torch.analysis ablation outputs/multirun/abl_acc outputs/multirun/abl_nav --out outputs/ablation.png
 # Runs with the same seed and run index share their basis and random streams whatever the rule,
 # so the plot script also reports the per-run paired difference autograd - two-step.
 # The autograd rule amplifies a change in the last bit of its parameters about 1e10-fold in 90

@@ -5,7 +5,7 @@
 # twin, 8 x 8 units), 25 runs each, gamma 0.99 (each task's) and the paper's other values.
 # 12 jobs, two at a time; does the paper's ordering, MixFS over Simple over Q(0), hold?
 #   python -m mixfs_torch.control -m experiment=classic_control hydra.sweep.dir=outputs/multirun/classic_control
-#   python -m mixfs_torch.analysis.suite outputs/multirun/classic_control --out outputs/classic_control.png
+#   python -m mixfs_torch.analysis suite outputs/multirun/classic_control --out outputs/classic_control.png
 # A reduced form, to try it end to end (a few minutes):
 #   python -m mixfs_torch.control -m experiment=classic_control runs=3 episodes=3 hydra.sweep.dir=outputs/multirun/classic_control_small
 defaults:

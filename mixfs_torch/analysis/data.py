@@ -1,70 +1,33 @@
-"""A sweep's jobs read from disk, whatever state they are in, and their results as data.
+"""A sweep's jobs read from disk, whatever state they are in, and their results as frames.
 
-``mixfs_torch.analysis.load(path)`` (a sweep directory, a job directory, or a list of them)
-gives one row per (job, run, episode) of control jobs (``python -m
-mixfs_torch.navigate|control``): ``job``, ``status``, ``seed``, ``run`` (the global run index,
-``first_run`` + the run's place in its batch), ``episode`` (from 0), ``return``, ``length``,
-``terminated``; and one row per (job, run, ``N_smp1``) of accuracy jobs (``python -m
-mixfs_torch.accuracy``) with ``rms``. Beside them, in every row: every key that takes more than
-one value across the jobs that have it, under its dotted name (``alpha``, ``th1``,
-``model.lambda_x``, and the groups and presets of the overrides: ``agent``, ``experiment``;
-``differing_keys`` says which), the agent's ``label`` and the ``setting`` (the row of the tables
-that holds the job: ``mixfs_torch.analysis.sweeps``), the identity fields (``agent.planner``,
-``agent.model``, ``agent.update_rule``, ``agent.reward_sources``, and for each part built from a
-``_target_`` its code: ``agent.model_class``, ``agent.model_source``, ``agent.model_file``,
-``agent.planner_class``, ...; ``agent.kernels.*``), the task (``task.env``, ``task.map``, ...), a
-control job's model errors per run (``model_errors.feature_rms``, ``model_errors.state_error``,
-``model_errors.matrix_error``, ``model_errors.matrix_error_visited``: ``metrics.json``'s
-``model_errors``, the same number on each of a run's rows; missing where the job has none), the
-job's provenance (``provenance.git.commit``, ``provenance.versions.torch``, ``provenance.code.*``,
-...), and ``reason``, ``sweep``, ``path``, ``overrides``, ``number``. A list or a dict is a cell
-as its JSON text.
+``load``'s frame (``mixfs_torch.analysis.load``) has a row per (job, run, episode) of control
+jobs (``seed``, ``run``: ``first_run`` + its place in the batch, ``episode``, ``return``,
+``length``, ``terminated``) or per (job, run, ``N_smp1``) of accuracy jobs (``rms``); ``jobs``'
+a row per job. Beside them: ``job``, ``status``, every key that takes more than one value among
+the jobs that have it (``alpha``, ``model.lambda_x``, ``agent``; a dotted key that copies a
+top-level one, ``model.lr`` = ``${alpha}``, is left out; empty where a job lacks the key), the
+``label`` and ``setting``, the identity fields (``agent.model``, ..., ``agent.model_class``,
+``agent.model_source``, ``agent.model_file``, ``agent.kernels.*``), ``task.*``, a control job's
+``model_errors.*`` per run, ``provenance.*``, and ``reason``, ``sweep``, ``path``,
+``overrides``, ``number``; a list or a dict is a cell as its JSON text.
 
-**What a job is** (``Job.identity``): a control job's ``agent`` record, an accuracy job's
-``model`` and ``update_rule``, each with the class and source digest of every part built from a
-``_target_`` (``mixfs_torch.identity``); None for a ``metrics.json`` written before those were
-recorded, which is read as before. The folders of the code (``*_file``) say where it was, not
-what it is: they are columns, never part of what tells two agents apart. Two jobs whose classes
-or source digests differ are two agents, wherever their labels would agree; where two different
-agents get the same label, both are labelled with their classes' import paths
-(``identity.label(..., qualified=True)``), and where that is the same too (one class whose
-source changed), the fields they differ in follow (``labels``).
+What a job is (``Job.identity``): its agent (an accuracy job's model and update rule) with the
+class and source digest of each part built from a ``_target_``; two classes, or two sources of
+one, are two agents, labelled apart where their labels would agree (``labels``).
 
-**Nothing vanishes.** ``jobs`` gives one row per job with the same columns but the observations;
-every job a sweep launched or would launch is there, read from Hydra's record of the sweep
-(``multirun.yaml``: its overrides and the preset's sweeper parameters, expanded as Hydra's
-basic sweeper expands them), with its ``status`` (``STATUSES``), in the words the jobs write:
-
-- ``complete``: ``metrics.json``'s own status of a job that did all its episodes (an accuracy
-  job, which writes its ``metrics.json`` only at the end, writes none: it is complete);
-- ``stopped``: ``metrics.json``'s status begins with it (``stopped by SIGINT``, ``stopped:
-  non-finite``): the job stopped early and saved the episodes done, which ``load`` holds
-  (``reason`` has the job's own words and how many episodes); ``resume=`` continues it;
-- ``failed``: the status of its line in the sweep's ``failed.jsonl``: it was refused (a bad
-  config value) or raised; ``reason`` is that line's;
-- ``unreadable``: a file of it cannot be read (a truncated or non-JSON ``metrics.json``, one
-  without what the job ran, arrays of the wrong shape); ``reason`` names the file and what the
-  parser said. The other jobs are read as usual.
-
-and two words of the frame's own, for jobs that wrote nothing: ``unfinished`` (its folder has
-no ``metrics.json``: it is running, or ended without a word) and ``not started`` (the sweep
-never got to it). A run the job itself dropped (``on_nonfinite=drop``, ``metrics.json``'s
-``dropped_runs``) is one row with ``status`` ``dropped`` and no episode; a job without
-observations is one row with no run. The tables count complete jobs only
-(``df[df.status == "complete"]``).
-
-**The columns.** A key is a column where it takes more than one value among the jobs that have
-it: a key that one part has and another lacks (Simple has no ``model.lambda_x``) is no column
-unless it varies among the jobs that have it, and is empty where a job lacks it. A dotted key
-that copies a top-level one (``planner.th2`` is ``${th2}``, ``model.lr`` is ``${alpha}``: the
-same value in every job that has it) is left out beside it.
-
-Nothing here imports pandas at import time (the jobs import the analysis package for their
-value pictures): the frames import it when they are made.
+Every job a sweep launched or would launch is there (its ``multirun.yaml``, expanded as Hydra's
+basic sweeper does), with its ``status`` (``STATUSES``) and ``reason``: ``complete``;
+``stopped`` (``metrics.json`` says ``stopped ...``, or only a checkpoint is left: resumable);
+``failed`` (its line in the sweep's ``failed.jsonl``); ``unreadable`` (a file of it cannot be
+read: the reason names it, the other jobs are read as usual); ``unfinished`` (no
+``metrics.json``) and ``not started``. A run the job dropped (``on_nonfinite=drop``) is a row
+``dropped`` without episodes. Nothing here imports pandas at import time (the jobs import this
+package): the frames import it when they are made.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import re
@@ -75,7 +38,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mixfs_torch.app import FAILED_FILE, without_resume
+from mixfs_torch.app import FAILED_FILE, override, without_resume
 from mixfs_torch.identity import FIELDS, PARTS, label, short
 
 if TYPE_CHECKING:
@@ -90,32 +53,24 @@ AGENT_FIELDS = ("planner", "model", "update_rule", "reward_sources")
 CODE_PARTS = {NAVIGATION: PARTS, ACCURACY: ("model",)}
 #: the identity fields that say where a part's code was, not what it is
 CODE_FILES = frozenset(f"{part}_file" for part in PARTS)
-
-# keys in which the jobs of one setting may differ: they say which runs a job holds and how it
-# ran, not what the agent is; never a grouping key unless asked for (--group-by)
+# keys that say which runs a job holds and how it ran, not what the agent is: the jobs of one
+# setting may differ in them, and they group only when asked (--group-by)
 RUN_KEYS = {"seed", "first_run", "runs", "device", "dtype", "threads", "hydra", "tensorboard",
             "per_run_curves", "log_every", "checkpoint_every", "guard_every", "resume",
             "resume_code", "progress_every", "progress_seconds", "keep_checkpoint"}
-# the config keys the identity fields are read from: where two jobs' identities are equal these
-# say nothing more (Q(0) has no reward sources whatever ``reward_sources`` says)
+# the config keys the identity fields are read from: they say nothing more where two jobs'
+# identities are equal (Q(0) has no reward sources whatever ``reward_sources`` says)
 IDENTITY_KEYS = {NAVIGATION: ("planner._target_", "model._target_", "model.update_rule",
                               "reward_sources"),
                  ACCURACY: ("model._target_", "model.update_rule")}
 
-# the statuses, in the jobs' own words (this module's docstring)
 COMPLETE, STOPPED, FAILED, UNREADABLE = "complete", "stopped", "failed", "unreadable"
 UNFINISHED, NOT_STARTED, DROPPED = "unfinished", "not started", "dropped"
 STATUSES = (COMPLETE, STOPPED, FAILED, UNREADABLE, UNFINISHED, NOT_STARTED)
 SWEEP_RECORD = "multirun.yaml"
-
 OBSERVATIONS = {NAVIGATION: ["seed", "run", "episode", "return", "length", "terminated"],
                 ACCURACY: ["seed", "run", "N_smp1", "rms"]}
 INTEGERS = ("seed", "run", "episode", "length", "N_smp1")
-#: the prefix of the model's errors per run (``metrics.json``'s ``model_errors``): a column
-#: ``model_errors.feature_rms``, ``.state_error``, ``.matrix_error``, ``.matrix_error_visited``
-MODEL_ERRORS = "model_errors"
-#: the columns every job has, whatever it holds
-JOB_COLUMNS = ("job", "status", "label", "setting")
 WHERE_COLUMNS = ("reason", "sweep", "path", "overrides", "number")
 
 
@@ -147,19 +102,21 @@ def freeze(value: Any) -> str:
     return json.dumps(value, sort_keys=True, default=repr)
 
 
+def nonfinite(dropped: Mapping[str, Any]) -> str:
+    """Why a job dropped a run (an item of ``metrics.json``'s ``dropped_runs``)."""
+    return (f"non-finite {', '.join(dropped.get('tensors') or ['values'])} at step "
+            f"{dropped.get('step')}")
+
+
 # --- one job ----------------------------------------------------------------------------------
 
 @dataclass(eq=False)  # a job is itself: two folders with equal records are two jobs
 class Job:
-    """One job of a sweep, found on disk or only planned by the sweep's record.
-
-    ``id`` is its folder below the directory it was loaded from (``alpha=0.1/seed=0``), or for a
-    job that never made one, the folder it would have had; ``overrides`` Hydra's task overrides
-    of the job (``resume=`` left out); ``metrics`` its ``metrics.json`` (None where it has none,
-    or where a file of it cannot be read: ``unreadable``); ``kind`` ``NAVIGATION`` or
-    ``ACCURACY`` (None without metrics); ``arrays`` its observations, checked as it was read
-    (``OBSERVATIONS``' columns, and the model's errors per row).
-    """
+    """One job, found on disk or only planned: ``id`` its folder below the directory read (or
+    the one it would have had), ``overrides`` without ``resume=``, ``parsed`` them by key as
+    ``(op, value)``, ``metrics`` its ``metrics.json`` (None where it has none or is
+    ``unreadable``), ``kind`` ``NAVIGATION`` or ``ACCURACY``, ``arrays`` its checked
+    observations (``OBSERVATIONS``' columns, ``model_errors.*``)."""
 
     id: str
     sweep: Path
@@ -169,13 +126,17 @@ class Job:
     path: Path | None = None
     number: int | None = None
     metrics: dict | None = None
-    parsed: dict[str, tuple[str, Any]] = field(default_factory=dict)  # key -> (op, value)
+    parsed: dict[str, tuple[str, Any]] = field(default_factory=dict)
     kind: str | None = None
     arrays: dict[str, np.ndarray] | None = None
 
     @property
+    def folder(self) -> Path:
+        return self.path if self.path is not None else self.sweep / self.id
+
+    @property
     def file(self) -> Path:
-        return (self.path if self.path is not None else self.sweep / self.id) / "metrics.json"
+        return self.folder / "metrics.json"
 
     @property
     def config(self) -> dict:
@@ -183,10 +144,8 @@ class Job:
 
     @property
     def record(self) -> dict[str, Any]:
-        """The identity as ``metrics.json`` writes it (a control job's ``agent`` without
-        ``kernels``; an accuracy job's ``model``, ``update_rule`` and its model's code), every
-        part's ``<part>_class``, ``_source`` and ``_file`` None where the file predates them;
-        empty for a job without metrics."""
+        """The identity as ``metrics.json`` writes it, ``kernels`` aside, each part's
+        ``_class``, ``_source`` and ``_file`` None where the file predates them."""
         if self.metrics is None:
             return {}
         if self.kind == NAVIGATION:
@@ -201,8 +160,7 @@ class Job:
 
     @property
     def identity(self) -> dict[str, Any]:
-        """What the job ran: ``record`` without the code's files (``CODE_FILES``), which say
-        where the code was, not what it is."""
+        """What the job ran: ``record`` without where the code was (``CODE_FILES``)."""
         return {k: v for k, v in self.record.items() if k not in CODE_FILES}
 
     @property
@@ -213,15 +171,12 @@ class Job:
         return dict((where or {}).get("kernels") or {})
 
     def value(self, key: str) -> Any:
-        """The job's value of ``key``: an identity field (``agent.model``, ``agent.model_class``;
-        an accuracy job's ``model`` is ``agent.model`` too), else the config's value (``alpha``,
-        ``model.lambda_x``: what the job ran with, whichever way it was set), else its
-        override's value (a group or a preset: ``agent=q0``, ``experiment=fig4``; for a job
-        that never ran, every key it was given), else ``UNSET``."""
-        if key.startswith("agent."):
-            record = self.record
-            if key.removeprefix("agent.") in record:
-                return record[key.removeprefix("agent.")]
+        """The job's value of ``key``: an identity field (``agent.model_class``; an accuracy
+        job's ``model`` is ``agent.model``), else its config's (what it ran with, however it
+        was set), else its override's (a group or preset, or any key of a job that never ran),
+        else ``UNSET``."""
+        if key.startswith("agent.") and key.removeprefix("agent.") in self.record:
+            return self.record[key.removeprefix("agent.")]
         found = _lookup(self.config, key)
         if found is not UNSET and not isinstance(found, dict):
             return found
@@ -231,8 +186,8 @@ class Job:
         return UNSET
 
     def check(self) -> None:
-        """Fail, naming the file, where a job with metrics does not say what it ran or which
-        runs it holds."""
+        """Fail, naming the file, where the metrics do not say what the job ran or which runs
+        it holds."""
         if self.kind == NAVIGATION:
             agent = self.metrics.get("agent")
             if not isinstance(agent, dict) or any(f not in agent for f in AGENT_FIELDS):
@@ -250,22 +205,12 @@ class Job:
                                  "job holds")
 
     def fingerprint(self, keep: Iterable[str] = ()) -> str:
-        """The config but the run keys (``RUN_KEYS``, less ``keep``) and the keys the identity
-        already says, with the identity: equal for two jobs that ran the same agent on the same
-        task, whichever runs they hold."""
+        """The identity and the config, less the run keys (but ``keep``) and the keys the
+        identity says: equal for two jobs that ran the same agent on the same task."""
         flat = _flatten(self.config, RUN_KEYS - {top(k) for k in keep})
         for key in IDENTITY_KEYS[self.kind]:
             flat.pop(key, None)
         return freeze({"identity": self.identity, "config": flat})
-
-
-def _kind(metrics: dict, file: Path) -> str:
-    if "rms_runs" in metrics:
-        return ACCURACY
-    if "returns" in metrics:
-        return NAVIGATION
-    raise SweepError(f"{file}: neither 'rms_runs' (an accuracy job) nor 'returns' (a control "
-                     "job) is in it")
 
 
 # --- a job's observations, checked as it is read ------------------------------------------------
@@ -277,31 +222,17 @@ def _numbers(value: Any, dtype: Any, what: str, file: Path) -> np.ndarray:
         raise SweepError(f"{file}: {what} cannot be read as numbers ({e})") from None
 
 
-def _rows(rows: Any, dtype: Any, what: str, file: Path) -> list[np.ndarray]:
-    """``metrics[what]``, a list of runs, each a list of numbers (a stopped job's are ragged)."""
+def _rows(rows: Any, dtype: Any, what: str, file: Path) -> tuple[np.ndarray, list[int]]:
+    """``metrics[what]``, a list of runs each a list of numbers (ragged where a job stopped),
+    one run after another, and each run's length."""
     if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
         raise SweepError(f"{file}: {what} must be a list of runs, each a list of numbers")
-    return [_numbers(r, dtype, what, file).reshape(-1) for r in rows]
-
-
-def _concatenate(rows: Sequence[np.ndarray], dtype: Any) -> np.ndarray:
-    """Ragged rows, one after another."""
-    return np.concatenate(rows) if rows else np.zeros(0, dtype=dtype)
-
-
-def _kept(job: Job, rows: int) -> np.ndarray:
-    kept = job.metrics.get("runs_kept")
-    if kept is None:
-        return np.arange(rows)
-    kept = _numbers(kept, np.int64, "runs_kept", job.file).reshape(-1)
-    if len(kept) != rows:
-        raise SweepError(f"{job.file}: runs_kept names {len(kept)} runs but the job holds {rows}")
-    return kept
+    rows = [_numbers(r, dtype, what, file).reshape(-1) for r in rows]
+    return (np.concatenate(rows) if rows else np.zeros(0, dtype=dtype)), [len(r) for r in rows]
 
 
 def _arrays(job: Job) -> dict[str, np.ndarray]:
-    """The job's observations as columns (``OBSERVATIONS``, and ``model_errors.*`` per row);
-    fails, naming the file, where its arrays do not fit together."""
+    """The job's observations as columns; fails, naming the file, where they do not fit."""
     metrics, file = job.metrics, job.file
     seed, first = job.config["seed"], job.config["first_run"]
     if job.kind == ACCURACY:
@@ -310,96 +241,101 @@ def _arrays(job: Job) -> dict[str, np.ndarray]:
         if rms.ndim != 2 or rms.shape[1] != n.size:
             raise SweepError(f"{file}: rms_runs must be a list of runs, each with one RMS per "
                              f"n_samples ({n.size})")
-        runs = first + _kept(job, len(rms))
-        return {"seed": np.full(rms.size, seed, dtype=np.int64), "run": np.repeat(runs, n.size),
-                "N_smp1": np.tile(n, len(rms)), "rms": rms.reshape(-1)}
-    returns = _rows(metrics["returns"], np.float64, "returns", file)
-    counts = np.array([len(r) for r in returns], dtype=np.int64)
-    if job.status == COMPLETE and len(set(counts.tolist())) > 1:
-        raise SweepError(f"{file}: its runs' returns are ragged ({counts.min()} to "
-                         f"{counts.max()} episodes) though the job is complete")
-    runs = first + _kept(job, len(returns))
+        counts = np.full(len(rms), n.size)
+    else:
+        returns, counts = _rows(metrics["returns"], np.float64, "returns", file)
+        counts = np.array(counts, dtype=np.int64)
+        if job.status == COMPLETE and len(set(counts.tolist())) > 1:
+            raise SweepError(f"{file}: its runs' returns are ragged ({counts.min()} to "
+                             f"{counts.max()} episodes) though the job is complete")
+    kept = metrics.get("runs_kept")
+    kept = (np.arange(len(counts)) if kept is None
+            else _numbers(kept, np.int64, "runs_kept", file).reshape(-1))
+    if len(kept) != len(counts):
+        raise SweepError(f"{file}: runs_kept names {len(kept)} runs but the job holds "
+                         f"{len(counts)}")
     found = {"seed": np.full(int(counts.sum()), seed, dtype=np.int64),
-             "run": np.repeat(runs, counts),
-             "episode": _concatenate([np.arange(c) for c in counts], np.int64),
-             "return": _concatenate(returns, np.float64)}
+             "run": np.repeat(first + kept, counts)}
+    if job.kind == ACCURACY:
+        return {**found, "N_smp1": np.tile(n, len(rms)), "rms": rms.reshape(-1)}
+    found["episode"] = np.concatenate([np.arange(c) for c in counts] or [np.zeros(0, np.int64)])
+    found["return"] = returns
     for key, column, dtype in (("lengths", "length", np.int64),
                                ("terminated", "terminated", bool)):
         rows = metrics.get(key)
         if isinstance(rows, list) and [len(r) if isinstance(r, list) else -1
                                        for r in rows] == counts.tolist():
-            found[column] = _concatenate(_rows(rows, dtype, key, file), dtype)
-    # the model's errors, one number per run (metrics.json's model_errors), on each of its rows
-    errors = metrics.get("model_errors") or {}
+            found[column] = _rows(rows, dtype, key, file)[0]
+    errors = metrics.get("model_errors") or {}  # one number per run, on each of its rows
     for key, values in (errors.items() if isinstance(errors, dict) else ()):
-        if isinstance(values, list) and len(values) == len(returns):
+        if isinstance(values, list) and len(values) == len(counts):
             per_run = _numbers([np.nan if v is None else v for v in values], np.float64,
                                f"model_errors.{key}", file)
-            found[f"{MODEL_ERRORS}.{key}"] = np.repeat(per_run, counts)
+            found[f"model_errors.{key}"] = np.repeat(per_run, counts)
     return found
 
 
 # --- reading a sweep --------------------------------------------------------------------------
 
-class _Overrides:
+@functools.cache
+def _override_parser() -> Any:
     """Hydra's parser of overrides, made once (it is slow to make)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    parser = None
-
-    @classmethod
-    def parse(cls, texts: Sequence[str], where: Path | str) -> list:
-        from hydra.core.override_parser.overrides_parser import OverridesParser
-        from hydra.errors import HydraException
-
-        if cls.parser is None:
-            cls.parser = OverridesParser.create()
-        try:
-            return cls.parser.parse_overrides(list(texts))
-        except HydraException as e:
-            raise SweepError(f"{where}: its overrides cannot be read: {e}") from None
+    return OverridesParser.create()
 
 
-def _op(override) -> str:
-    return ("~" if override.is_delete() else "++" if override.is_force_add()
-            else "+" if override.is_add() else "")
+def _parse(texts: Sequence[str], where: Path | str) -> list:
+    from hydra.errors import HydraException
+
+    try:
+        return _override_parser().parse_overrides(list(texts))
+    except HydraException as e:
+        raise SweepError(f"{where}: its overrides cannot be read: {e}") from None
 
 
 def _parsed(overrides: Sequence[str], where: Path | str) -> dict[str, tuple[str, Any]]:
     found = {}
-    for o in _Overrides.parse(overrides, where):
-        found[o.key_or_group] = (_op(o), None if o.is_delete() else o.value())
+    for o in _parse(overrides, where):
+        op = "~" if o.is_delete() else "++" if o.is_force_add() else "+" if o.is_add() else ""
+        found[o.key_or_group] = (op, None if o.is_delete() else o.value())
     return found
 
 
-def _position(path: Path, root: Path) -> tuple:
-    return tuple((not part.isdigit(), int(part) if part.isdigit() else 0, part)
-                 for part in path.relative_to(root).parts)
-
-
 def _is_job(path: Path) -> bool:
-    """Whether ``path`` is a job's folder by what it holds: a ``metrics.json`` or Hydra's
-    ``.hydra/`` record."""
     return (path / "metrics.json").is_file() or (path / ".hydra").is_dir()
 
 
 def _folders(root: Path) -> list[Path]:
-    """The job folders under ``root``: every folder that holds a ``metrics.json`` or Hydra's
-    ``.hydra/`` record, and every leaf folder (a job that left nothing else), at any depth."""
+    """The job folders under ``root``, at any depth: every folder with a ``metrics.json`` or
+    Hydra's ``.hydra/``, and every leaf folder (a job that left nothing else)."""
     if _is_job(root):
         return [root]
+
+    def position(path: Path) -> tuple:
+        return tuple((not part.isdigit(), int(part) if part.isdigit() else 0, part)
+                     for part in path.relative_to(root).parts)
+
     found = []
-    for sub in sorted((p for p in root.rglob("*") if p.is_dir()), key=lambda p: _position(p, root)):
+    for sub in sorted((p for p in root.rglob("*") if p.is_dir()), key=position):
         if any(part.startswith(".") for part in sub.relative_to(root).parts):
             continue
         inner = [c for c in sub.iterdir() if c.is_dir() and not c.name.startswith(".")]
-        if _is_job(sub) or not inner:
-            if not any(sub.is_relative_to(f) for f in found):
-                found.append(sub)
+        if (_is_job(sub) or not inner) and not any(sub.is_relative_to(f) for f in found):
+            found.append(sub)
     return found
 
 
-def _read_metrics(path: Path) -> dict | None:
-    file = path / "metrics.json"
+def _yaml(file: Path) -> Any:
+    from omegaconf import OmegaConf
+
+    try:
+        return OmegaConf.load(file)
+    except Exception as e:  # noqa: BLE001  (any parser's error: the file is named)
+        raise SweepError(f"{file}: cannot be read ({e})") from None
+
+
+def _read_metrics(file: Path) -> dict | None:
     if not file.is_file():
         return None
     try:
@@ -415,18 +351,12 @@ def _read_metrics(path: Path) -> dict | None:
 
 def _recorded_overrides(path: Path, metrics: dict | None) -> list[str]:
     """A job folder's overrides: its ``metrics.json``'s, else Hydra's ``.hydra/overrides.yaml``."""
-    raw = (metrics or {}).get("overrides")
-    record = path / ".hydra" / "overrides.yaml"
-    if raw is None and record.is_file():
+    raw, where = (metrics or {}).get("overrides"), path / "metrics.json"
+    if raw is None and (path / ".hydra" / "overrides.yaml").is_file():
         from omegaconf import OmegaConf
 
-        try:
-            raw = OmegaConf.to_container(OmegaConf.load(record))
-        except Exception as e:  # noqa: BLE001  (any parser's error: the file is named)
-            raise SweepError(f"{record}: cannot be read ({e})") from None
-        where = record
-    else:
-        where = path / "metrics.json"
+        where = path / ".hydra" / "overrides.yaml"
+        raw = OmegaConf.to_container(_yaml(where))
     if raw is None:
         return []
     if not isinstance(raw, list) or not all(isinstance(o, str) for o in raw):
@@ -443,23 +373,21 @@ def _stopped_reason(path: Path, metrics: dict) -> str:
     else:
         what = "after " + (f"{done[0]}" if len(done) == 1 else f"{done[0]} to {done[-1]}")
         what += f" of {episodes} episodes" if isinstance(episodes, int) else " episodes"
-    from mixfs_torch.app import override
-
     return (f"{metrics.get('status')} {what}; {override('resume', path)} continues it (or "
             "resume=auto with the sweep's command)")
 
 
 def _found(path: Path, root: Path, name: str) -> Job:
-    """The job in the folder ``path``, with its status; ``unreadable`` (and no metrics) where a
-    file of it cannot be read."""
+    """The job in the folder ``path`` with its status (``unreadable``, without metrics, where a
+    file of it cannot be read)."""
     job = Job(id=name, sweep=root, overrides=[], status=COMPLETE, path=path)
     try:
-        metrics = _read_metrics(path)
+        metrics = _read_metrics(job.file)
     except SweepError as e:
         job.status, job.reason, metrics = UNREADABLE, str(e), None
     try:
         job.overrides = _recorded_overrides(path, metrics)
-        job.parsed = _parsed(job.overrides, path / "metrics.json")
+        job.parsed = _parsed(job.overrides, job.file)
     except SweepError as e:
         job.overrides, job.parsed = [], {}
         if job.status != UNREADABLE:
@@ -467,20 +395,21 @@ def _found(path: Path, root: Path, name: str) -> Job:
     if job.status == UNREADABLE:
         return job
     if metrics is not None:
-        status = metrics.get("status", COMPLETE)
-        if status != COMPLETE:
+        if metrics.get("status", COMPLETE) != COMPLETE:
             job.status, job.reason = STOPPED, _stopped_reason(path, metrics)
-        job.metrics = metrics
         try:
-            job.kind = _kind(metrics, job.file)
+            job.metrics = metrics
+            job.kind = (ACCURACY if "rms_runs" in metrics else NAVIGATION if "returns" in metrics
+                        else None)
+            if job.kind is None:
+                raise SweepError(f"{job.file}: neither 'rms_runs' (an accuracy job) nor "
+                                 "'returns' (a control job) is in it")
             job.check()
             job.arrays = _arrays(job)
         except SweepError as e:
             job.metrics, job.kind, job.arrays = None, None, None
             job.status, job.reason = UNREADABLE, str(e)
     elif (path / "checkpoint.pt").is_file():
-        from mixfs_torch.app import override
-
         job.status = STOPPED
         job.reason = (f"no metrics.json but a checkpoint.pt: stopped without a word (killed?); "
                       f"{override('resume', path)} continues it")
@@ -491,37 +420,32 @@ def _found(path: Path, root: Path, name: str) -> Job:
 
 
 def _job_number(path: Path) -> int | None:
-    """The job's number in its sweep, from Hydra's record in its folder."""
+    """The job's number in its sweep, from Hydra's record in its folder (None without one)."""
     from omegaconf import OmegaConf
 
-    if not (path / ".hydra" / "hydra.yaml").is_file():
-        return None
     try:
         num = OmegaConf.select(OmegaConf.load(path / ".hydra" / "hydra.yaml"), "hydra.job.num")
-    except Exception:  # noqa: BLE001  (a record that cannot be read names no number)
+    except Exception:  # noqa: BLE001  (no record, or one that cannot be read, names no number)
         return None
     return num if isinstance(num, int) else None
 
 
 def planned(record: Path) -> tuple[list[list[str]], Any]:
     """Every job the sweep of ``record`` (its ``multirun.yaml``) launched or would launch, as
-    Hydra's basic sweeper makes them: the preset's sweeper parameters, then the sweep's own
-    overrides, each sweep expanded, in their product's order (the jobs' numbers); and the
-    record's config. ``resume=`` is left out."""
+    Hydra's basic sweeper makes them (the preset's sweeper parameters, then the sweep's own
+    overrides, in their product's order: the jobs' numbers), without ``resume=``; and the
+    record's config."""
     from omegaconf import OmegaConf
 
     from mixfs_torch.preflight import BASIC_SWEEPER, points, sweep_overrides
 
-    try:
-        cfg = OmegaConf.load(record)
-    except Exception as e:  # noqa: BLE001  (any parser's error: the file is named)
-        raise SweepError(f"{record}: cannot be read ({e})") from None
+    cfg = _yaml(record)
     sweeper = OmegaConf.select(cfg, "hydra.sweeper._target_") or ""
     if not sweeper.endswith(BASIC_SWEEPER):
         log.warning("%s: the sweeper is %s, not Hydra's basic sweeper: its jobs are the folders "
                     "found, and jobs it did not start are not known", record, sweeper)
         return [], cfg
-    parsed = _Overrides.parse(sweep_overrides(cfg), record)
+    parsed = _parse(sweep_overrides(cfg), record)
     try:
         batch = points(parsed)
     except Exception as e:  # noqa: BLE001  (a sweep the basic sweeper cannot expand)
@@ -530,8 +454,8 @@ def planned(record: Path) -> tuple[list[list[str]], Any]:
 
 
 def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
-    """The folder, below the sweep's, that Hydra gives the job of ``overrides``: the record's
-    ``hydra.sweep.subdir`` with the job's override_dirname, number and top-level values."""
+    """The folder below the sweep's that Hydra gives the job of ``overrides`` (the record's
+    ``hydra.sweep.subdir``), None where it cannot be resolved here."""
     from omegaconf import OmegaConf
 
     from mixfs_torch.preflight import override_dirname
@@ -539,7 +463,7 @@ def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
     try:
         job_cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
         dirname = job_cfg.hydra.job.config.override_dirname
-        parsed = _Overrides.parse(overrides, "the sweep's record")
+        parsed = _parse(overrides, "the sweep's record")
         job_cfg.hydra.job.override_dirname = override_dirname(
             parsed, list(dirname.exclude_keys), dirname.item_sep, dirname.kv_sep)
         job_cfg.hydra.job.num = number
@@ -554,12 +478,9 @@ def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
 
 
 def _failures(root: Path) -> dict[tuple[str, ...], dict]:
-    """The last line ``failed.jsonl`` holds for each job (by its sorted overrides)."""
-    file = root / FAILED_FILE
-    found: dict[tuple[str, ...], dict] = {}
-    if not file.is_file():
-        return found
-    for number, line in enumerate(file.read_text().splitlines(), start=1):
+    """The last line ``failed.jsonl`` holds for each job, by its sorted overrides."""
+    file, found = root / FAILED_FILE, {}
+    for number, line in enumerate(file.read_text().splitlines() if file.is_file() else [], 1):
         if not line.strip():
             continue
         try:
@@ -576,11 +497,10 @@ def _failures(root: Path) -> dict[tuple[str, ...], dict]:
 
 
 def read_root(root: Path) -> list[Job]:
-    """Every job of the sweep (or job) directory ``root``, in the sweep's order: the jobs its
-    record plans (each matched with its folder by its overrides, or with the line its failure
-    left, or not started), then any other job folder below it. A directory that holds no job
-    (no ``metrics.json``, ``.hydra/``, sweep record or ``failed.jsonl`` in it or below it)
-    has none, whatever folders it holds."""
+    """Every job of the sweep (or job) directory ``root`` in the sweep's order: the jobs its
+    record plans (each matched with its folder by its overrides, else ``failed`` by its line
+    in ``failed.jsonl``, else ``not started``), then every other job folder below it; none
+    where no ``metrics.json``, ``.hydra/``, sweep record or ``failed.jsonl`` is there."""
     if not root.is_dir():
         raise SweepError(f"{root}: not a directory")
     folders = _folders(root)
@@ -588,7 +508,7 @@ def read_root(root: Path) -> list[Job]:
     record = root / SWEEP_RECORD
     if not single and not record.is_file() and not (root / FAILED_FILE).is_file() and \
             not any(_is_job(f) for f in folders):
-        return []  # folders, but none of them a job's
+        return []
     jobs = [_found(path, root, path.name if single else path.relative_to(root).as_posix())
             for path in folders]
     failures = {} if single else _failures(root)
@@ -596,66 +516,50 @@ def read_root(root: Path) -> list[Job]:
     for job in jobs:
         by_overrides.setdefault(tuple(sorted(job.overrides)), []).append(job)
     ordered: list[Job] = []
-    if not single and record.is_file():
-        plan, cfg = planned(record)
-        for number, overrides in enumerate(plan):
-            key = tuple(sorted(overrides))
-            here = [j for j in by_overrides.get(key, []) if j not in ordered]
-            if here:
-                for job in here:
-                    job.number = number
-                ordered += here
-                continue
+    plan, cfg = planned(record) if not single and record.is_file() else ([], None)
+    for number, overrides in enumerate(plan):
+        here = [j for j in by_overrides.get(tuple(sorted(overrides)), []) if j not in ordered]
+        if not here:  # a job that left no folder
             folder = _planned_folder(cfg, overrides, number) or " ".join(overrides)
-            job = Job(id=folder, sweep=root, overrides=overrides, status=NOT_STARTED,
-                      number=number, parsed=_parsed(overrides, record))
-            if key in failures:
-                job.status = FAILED
-                job.reason = str(failures[key].get("reason") or "failed, without a reason")
-            ordered.append(job)
+            here = [Job(id=folder, sweep=root, overrides=overrides, status=NOT_STARTED,
+                        parsed=_parsed(overrides, record))]
+        for job in here:
+            job.number = number
+        ordered += here
     for job in jobs:
         if job not in ordered:  # a folder the record does not plan (or there is no record)
-            job.number = None if single or job.path is None else _job_number(job.path)
+            job.number = None if single else _job_number(job.path)
             ordered.append(job)
     for job in ordered:
-        key = tuple(sorted(job.overrides))
-        if job.status == UNFINISHED and key in failures:
+        failure = failures.get(tuple(sorted(job.overrides)))
+        if job.status in (UNFINISHED, NOT_STARTED) and failure is not None:
             job.status = FAILED
-            job.reason = str(failures[key].get("reason") or "failed, without a reason")
+            job.reason = str(failure.get("reason") or "failed, without a reason")
     return ordered
 
 
 @dataclass
 class Sweep:
-    """The jobs of one or more sweep (or job) directories, and the keys their sweep varies.
-
-    ``swept``: the keys of the jobs' overrides (a sweep's record included) whose value is not
-    the same in every job, the run keys (``RUN_KEYS``: seed, first_run, runs, device, ...)
-    excepted: the default grouping of the tables. ``kind``: the kind of the jobs that have
-    metrics (``NAVIGATION``: control jobs, or ``ACCURACY``), None where none has.
-    """
+    """The jobs of one or more sweep (or job) directories; ``frame`` their observations
+    (``observation_frame``, made once), ``kind`` that of the jobs with metrics."""
 
     jobs: list[Job]
     roots: list[Path]
-    _frame: Any = field(default=None, repr=False)
-    _labels: Any = field(default=None, repr=False)
 
-    @property
+    @functools.cached_property
     def frame(self) -> pd.DataFrame:
-        """``observation_frame`` of these jobs (made once), without their settings: what the
-        settings' rows are taken from."""
-        if self._frame is None:
-            self._frame = observation_frame(self)
-        return self._frame
+        return observation_frame(self)
+
+    @functools.cached_property
+    def _labels(self) -> dict[str, str]:
+        return labels(j.identity for j in self.jobs if j.metrics is not None)
 
     @property
     def kind(self) -> str | None:
         kinds = {j.kind for j in self.jobs if j.metrics is not None}
         if len(kinds) > 1:
-            per_kind = {k: [j.id for j in self.jobs if j.kind == k] for k in sorted(kinds)}
             raise SweepError("accuracy and control jobs are mixed: " + "; ".join(
-                f"{'navigation' if k == NAVIGATION else k}: {', '.join(p)}"
-                for k, p in per_kind.items()))
+                f"{k}: {', '.join(j.id for j in self.jobs if j.kind == k)}" for k in sorted(kinds)))
         return next(iter(kinds), None)
 
     def complete(self) -> list[Job]:
@@ -663,24 +567,19 @@ class Sweep:
         return [j for j in self.jobs if j.status == COMPLETE]
 
     def label(self, identity: Mapping[str, Any]) -> str:
-        """An identity's label among the identities of every job here (``labels``)."""
-        if self._labels is None:
-            self._labels = labels(j.identity for j in self.jobs if j.metrics is not None)
+        """An identity's label among those of every job here (``labels``)."""
         return self._labels.get(freeze(dict(identity))) or label(identity)
 
     @property
     def swept(self) -> list[str]:
-        keys: dict[str, None] = {}
-        for job in self.jobs:
-            for key in job.parsed:
-                if top(key) not in RUN_KEYS:
-                    keys.setdefault(key)
+        """The keys of the jobs' overrides whose value is not the same in every job, the run
+        keys (``RUN_KEYS``) excepted: the tables' default grouping."""
+        keys = dict.fromkeys(k for j in self.jobs for k in j.parsed if top(k) not in RUN_KEYS)
         return [k for k in keys if len({freeze(j.value(k)) for j in self.jobs}) > 1]
 
     def differing(self) -> list[str]:
-        """The dotted config keys that take more than one value among the jobs that have them,
-        ``seed`` aside (it has a column of its own), less the copies of a top-level key (the
-        module's docstring)."""
+        """The dotted config keys but ``seed`` that take more than one value among the jobs
+        that have them, less those that copy a top-level key in every job that has both."""
         flat = [_flatten(j.config, ()) for j in self.jobs if j.metrics is not None]
         keys = list(dict.fromkeys(k for f in flat for k in f))
         values = {k: [freeze(f[k]) if k in f else None for f in flat] for k in keys}
@@ -694,9 +593,8 @@ class Sweep:
 
 
 def read(paths: str | Path | Iterable[str | Path]) -> Sweep:
-    """The jobs of the sweep (or job) directories ``paths``, each read once, their ids made
-    unique by the directory's name where several are given. A job whose files cannot be read is
-    ``unreadable``, the others read as usual; a directory without any job gives none."""
+    """The jobs of the sweep (or job) directories ``paths``, each read once, their ids
+    prefixed by the directory's name where several are given."""
     roots = [Path(paths)] if isinstance(paths, str | Path) else [Path(p) for p in paths]
     if not roots:
         raise SweepError("no directory given")
@@ -708,29 +606,19 @@ def read(paths: str | Path | Iterable[str | Path]) -> Sweep:
                     log.warning("%s: given twice, read once", job.path)
                     continue
                 seen.add(job.path.resolve())
-            if len(roots) > 1:
-                job.id = f"{root.name}/{job.id}" if job.path != root else job.id
+            if len(roots) > 1 and job.path != root:
+                job.id = f"{root.name}/{job.id}"
             found.append(job)
     sweep = Sweep(found, roots)
     sweep.kind  # noqa: B018  (fails here where the kinds are mixed)
     return sweep
 
 
-# --- labels -------------------------------------------------------------------------------------
-
-def _field_text(name: str, value: Any) -> str:
-    if name.endswith("_source") and isinstance(value, str):
-        return short(value)
-    return value if isinstance(value, str) else json.dumps(value)
-
-
 def labels(identities: Iterable[Mapping[str, Any]]) -> dict[str, str]:
-    """Each distinct identity's label among ``identities``, by ``freeze(identity)``:
-    ``identity.label``; where two different identities get the same label, each its qualified
-    label (``Dyna-MG(my_models.ClipMixFS)``); where those are the same too (one class whose
-    source changed; a class unknown to an older ``metrics.json``), each followed by the fields
-    they differ in (``Dyna-MG(my_models.ClipMixFS), agent.model_source=1f0c2a9d4e3b``: a
-    source digest by its first 12 hex digits)."""
+    """Each distinct identity's label, by ``freeze(identity)``: ``identity.label``; where two
+    identities share it, their qualified labels (``Dyna-MG(my_models.ClipMixFS)``); where those
+    agree too (a class whose source changed), each followed by the fields they differ in
+    (``, agent.model_source=1f0c2a9d4e3b``: a digest by its first 12 hex digits)."""
     distinct = {freeze(dict(i)): dict(i) for i in identities}
     plain = {key: label(i) for key, i in distinct.items()}
     found = {}
@@ -742,9 +630,12 @@ def labels(identities: Iterable[Mapping[str, Any]]) -> dict[str, str]:
         name = label(identity, qualified=True)
         twins = [k for k in same if label(distinct[k], qualified=True) == name]
         if len(twins) > 1:
-            apart = [f for f in identity
-                     if len({freeze(distinct[k].get(f)) for k in twins}) > 1]
-            name += "".join(f", agent.{f}={_field_text(f, identity.get(f))}" for f in apart)
+            for f in identity:
+                if len({freeze(distinct[k].get(f)) for k in twins}) > 1:
+                    value = identity.get(f)
+                    name += f", agent.{f}=" + (short(value) if f.endswith("_source") and
+                                               isinstance(value, str) else value
+                                               if isinstance(value, str) else json.dumps(value))
         found[key] = name
     return found
 
@@ -752,110 +643,74 @@ def labels(identities: Iterable[Mapping[str, Any]]) -> dict[str, str]:
 # --- the frames -------------------------------------------------------------------------------
 
 def _cell(value: Any) -> Any:
-    """A value as a frame's cell: a scalar as it is, a list or a dict as its JSON, no value as
-    missing."""
+    """A value as a frame's cell: a list or a dict as its JSON text, ``UNSET`` as missing."""
     if value is UNSET:
         return None
     if value is DELETED:
         return "(deleted)"
-    if isinstance(value, list | dict | tuple):
-        return json.dumps(value)
-    return value
+    return json.dumps(value) if isinstance(value, list | dict | tuple) else value
 
 
 def _flat_dict(prefix: str, value: Any) -> dict[str, Any]:
     if not isinstance(value, dict):
         return {prefix: _cell(value)}
-    found = {}
-    for k, v in value.items():
-        found.update(_flat_dict(f"{prefix}.{k}", v))
-    return found
-
-
-def differing_keys(sweep: Sweep) -> list[str]:
-    """The keys that are the frame's columns of values: the keys the sweep varies
-    (``Sweep.swept``), then the config keys that take more than one value
-    (``Sweep.differing``)."""
-    return list(dict.fromkeys([*sweep.swept, *sweep.differing()]))
+    return {k: v for key, inner in value.items() for k, v in
+            _flat_dict(f"{prefix}.{key}", inner).items()}
 
 
 def job_frame(sweep: Sweep, settings: Mapping[str, str] | None = None) -> pd.DataFrame:
-    """One row per job: ``job``, ``status``, the keys that vary (``differing_keys``), its
-    ``label`` (``Sweep.label``) and ``setting`` (``settings``: the label of the tables' row
-    that holds it, by job id; None for a job in none), the identity fields, the task, the
-    provenance, and ``reason``, ``sweep``, ``path``, ``overrides``, ``number`` (its place in its
-    sweep)."""
+    """One row per job (``jobs``' frame): its setting from ``settings`` (the label of the row
+    that holds it, by job id; None for a job in none), the columns of the module's docstring
+    but the observations."""
     import pandas as pd
 
-    keys = differing_keys(sweep)
-    settings = settings or {}
+    keys = list(dict.fromkeys([*sweep.swept, *sweep.differing()]))
     rows = []
     for job in sweep.jobs:
-        row: dict[str, Any] = {"job": job.id, "status": job.status}
-        row.update({k: _cell(job.value(k)) for k in keys})
-        row.update(label=sweep.label(job.identity) if job.metrics is not None else None,
-                   setting=settings.get(job.id))
-        row.update({f"agent.{k}": _cell(v) for k, v in job.record.items()})
-        row.update({f"agent.kernels.{k}": _cell(v) for k, v in job.kernels.items()})
-        task = (job.metrics or {}).get("task")
-        if isinstance(task, dict):
-            row.update({f"task.{k}": _cell(v) for k, v in task.items()})
-        provenance = (job.metrics or {}).get("provenance")
-        if isinstance(provenance, dict):
-            row.update(_flat_dict("provenance", provenance))
+        metrics = job.metrics or {}
+        row = {"job": job.id, "status": job.status, **{k: _cell(job.value(k)) for k in keys},
+               "label": sweep.label(job.identity) if job.metrics is not None else None,
+               "setting": (settings or {}).get(job.id),
+               **{f"agent.{k}": _cell(v) for k, v in job.record.items()},
+               **{f"agent.kernels.{k}": _cell(v) for k, v in job.kernels.items()}}
+        if isinstance(metrics.get("task"), dict):
+            row.update({f"task.{k}": _cell(v) for k, v in metrics["task"].items()})
+        if isinstance(metrics.get("provenance"), dict):
+            row.update(_flat_dict("provenance", metrics["provenance"]))
         row.update({"reason": job.reason, "sweep": str(job.sweep),
                     "path": None if job.path is None else str(job.path),
                     "overrides": " ".join(job.overrides), "number": job.number})
         rows.append(row)
-    frame = pd.DataFrame(rows, columns=None if rows else [*JOB_COLUMNS, *WHERE_COLUMNS])
+    frame = pd.DataFrame(rows, columns=None if rows else ["job", "status", "label", "setting",
+                                                          *WHERE_COLUMNS])
     frame["number"] = frame["number"].astype("Int64")
     return frame
 
 
-def _observations(job: Job) -> pd.DataFrame | None:
-    """The job's rows of observations (``Job.arrays``), None where it has none."""
-    import pandas as pd
-
-    return None if job.arrays is None else pd.DataFrame(job.arrays)
-
-
-def _dropped(job: Job) -> pd.DataFrame | None:
-    """One row per run the job dropped itself (``on_nonfinite=drop``)."""
-    import pandas as pd
-
-    dropped = (job.metrics or {}).get("dropped_runs") or []
-    dropped = [d for d in dropped if isinstance(d, dict) and isinstance(d.get("run"), int)]
-    if not dropped:
-        return None
-    reasons = [f"non-finite {', '.join(d.get('tensors') or ['values'])} at step {d.get('step')}"
-               for d in dropped]
-    return pd.DataFrame({"seed": job.config["seed"],
-                         "run": [job.config["first_run"] + d["run"] for d in dropped],
-                         "status": DROPPED, "reason": reasons})
-
-
 def observation_frame(sweep: Sweep, jobs: pd.DataFrame | None = None) -> pd.DataFrame:
-    """The frame of ``sweep``'s observations: each job's (or one row without any) with the job's
-    columns (``job_frame``, or ``jobs``); ``mixfs_torch.analysis.load``'s but the ``setting``,
-    which the grouping adds (``sweeps.observations``)."""
+    """``load``'s frame but the ``setting`` (``sweeps.observations``): each job's observations
+    (or one row without any), and a row per run it dropped, beside its columns (``job_frame``,
+    or ``jobs``)."""
     import pandas as pd
 
     jobs = job_frame(sweep) if jobs is None else jobs
-    kind = sweep.kind or NAVIGATION
+    columns = OBSERVATIONS[sweep.kind or NAVIGATION]
     parts, dropped = [], []
     for job in sweep.jobs:
-        part = _observations(job)
-        if part is not None and len(part):
+        if job.arrays is not None and len(part := pd.DataFrame(job.arrays)):
             parts.append(part.assign(job=job.id))
-        extra = _dropped(job)
-        if extra is not None:
-            dropped.append(extra.assign(job=job.id))
-    columns = OBSERVATIONS[kind]
+        runs = [d for d in (job.metrics or {}).get("dropped_runs") or []
+                if isinstance(d, dict) and isinstance(d.get("run"), int)]
+        if runs:
+            dropped.append(pd.DataFrame({
+                "seed": job.config["seed"], "run": [job.config["first_run"] + d["run"]
+                                                    for d in runs],
+                "status": DROPPED, "reason": [nonfinite(d) for d in runs], "job": job.id}))
     obs = pd.concat(parts, ignore_index=True) if parts else pd.DataFrame(columns=["job", *columns])
     frame = jobs.merge(obs, on="job", how="left")
     if dropped:
-        extra = pd.concat(dropped, ignore_index=True)
-        extra = jobs.drop(columns=["status", "reason"]).merge(extra, on="job", how="right")
+        extra = jobs.drop(columns=["status", "reason"]).merge(
+            pd.concat(dropped, ignore_index=True), on="job", how="right")
         frame = pd.concat([frame, extra], ignore_index=True)
     for column in columns:
         if column not in frame:
@@ -866,12 +721,8 @@ def observation_frame(sweep: Sweep, jobs: pd.DataFrame | None = None) -> pd.Data
     frame = (frame.assign(_order=order).sort_values(sort, kind="stable", na_position="last")
              .drop(columns="_order").reset_index(drop=True))
     for column in columns:
-        if column in INTEGERS:
-            frame[column] = frame[column].astype("Int64")
-        elif column == "terminated":
-            frame[column] = frame[column].astype("boolean")
-        else:
-            frame[column] = frame[column].astype("float64")
+        frame[column] = frame[column].astype("Int64" if column in INTEGERS else "boolean"
+                                             if column == "terminated" else "float64")
     front = ["job", "status", *columns]
     return frame[[*front, *(c for c in frame.columns if c not in front)]]
 
@@ -889,8 +740,7 @@ def _lookup(config: dict, key: str) -> Any:
 
 
 def _flatten(config: dict, skip: Iterable[str] = RUN_KEYS, prefix: str = "") -> dict:
-    flat = {}
-    skip = set(skip)
+    flat, skip = {}, set(skip)
     for key, value in config.items():
         if key in skip:
             continue
@@ -905,6 +755,5 @@ def config_differences(jobs: Sequence[Job]) -> list[str]:
     """The dotted config keys whose values are not the same in all ``jobs``, the run keys
     (``RUN_KEYS``) excepted."""
     flat = [_flatten(j.config) for j in jobs]
-    keys = sorted(set().union(*flat))
-    return [k for k in keys
+    return [k for k in sorted(set().union(*flat))
             if len({freeze(f.get(k, "<unset>")) for f in flat}) > 1]

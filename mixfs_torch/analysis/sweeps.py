@@ -1,30 +1,13 @@
 """A sweep's jobs grouped into settings, the rows of every table, and two settings' runs paired.
 
-The jobs and their observations are read by ``mixfs_torch.analysis.data``; this module groups
-them, and gives ``mixfs_torch.analysis.load``'s frame with each job's setting
-(``observations``). A *setting* is what one row of a table and one curve of a figure stand
-for: an agent (its identity) with one value of every grouping key, by default the keys the
-sweep varies (``data.Sweep.swept``; seed excepted). Jobs that ran the same agent on the same
-config are one setting whatever key tells them apart (Fig. 5's Q(0) is Fig. 4's).
-
-**A run counts once.** The runs of a setting are its distinct (seed, run) pairs: jobs whose runs
-have the same pair share their bases and random streams (``mixfs_torch.seeding``), so a pair
-held by several of the setting's jobs (pooled by ``--group-by`` over a key that changed them,
-or the same job twice) is first averaged over those jobs, episode by episode, and counted once;
-pairs that differ are pooled as independent runs. Every table says beneath it where it averaged.
-
-Two jobs whose identities differ are never one setting: their classes and the digests of their
-source are part of it (``data.Job.identity``), and where two such agents' labels would agree,
-the labels name the classes' import paths (``data.labels``).
-
-Only complete jobs make rows; every other job of the sweep (stopped, failed, unreadable,
-unfinished, not started), and every run a job dropped itself, is named after the table, with
-why (``left_out``, ``print_left_out``): the table commands print them. A job that cannot be read
-is one such line; the commands refuse, in one line with status 2 (``refuse``), only where
-nothing can be read, no job is complete, or the directories hold no job at all.
-
-Nothing here imports pandas at import time: the jobs' processes import this module's package
-for the value pictures and must start fast.
+A *setting* is one row of a table and one curve of a figure: an agent (its identity, classes
+and source digests included: two never pool) with one value of every grouping key, by default
+the keys the sweep varies (``data.Sweep.swept``). Jobs that ran the same agent on the same
+config are one setting whatever key tells them apart (Fig. 5's Q(0) is Fig. 4's). Its runs are
+its distinct (seed, run) pairs: a pair that several of its jobs hold has the same bases and
+random streams (``mixfs_torch.seeding``), so it is their mean, counted once, and every table
+says so beneath it (``averaged_lines``). Only complete jobs make rows; every other job, and
+every run a job dropped, is named under the table with why (``print_left_out``).
 """
 
 from __future__ import annotations
@@ -34,16 +17,16 @@ import logging
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NoReturn
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from mixfs_torch.analysis import data, style
-from mixfs_torch.analysis.data import (
+from mixfs_torch.analysis.data import (  # noqa: F401  (the verbs name them as sweeps.*)
     ACCURACY,
     AGENT_FIELDS,
     COMPLETE,
-    DELETED,  # noqa: F401  (the tables' modules name the markers as sweeps.UNSET, sweeps.DELETED)
+    DELETED,
     NAVIGATION,
     NOT_STARTED,
     UNSET,
@@ -60,9 +43,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-_COMMAND = {ACCURACY: "python -m mixfs_torch.analysis.fig2",
-            NAVIGATION: "python -m mixfs_torch.analysis.navigation"}
-
 
 @dataclass(frozen=True)
 class LeftOut:
@@ -77,8 +57,8 @@ class LeftOut:
 
 
 def left_out_lines(left_out: Sequence[LeftOut], jobs: int | None = None) -> str:
-    """The lines printed after a table: each job, or runs of a job, that no row holds (each
-    once); with ``jobs``, how many of them there are and their statuses."""
+    """The lines under a table: each job, or runs of a job, that no row holds (each once); with
+    ``jobs``, how many of them there are and their statuses."""
     left_out = list({str(item): item for item in left_out}.values())
     head = "Not in the table"
     counted = [item.status for item in left_out if item.status]
@@ -89,20 +69,11 @@ def left_out_lines(left_out: Sequence[LeftOut], jobs: int | None = None) -> str:
 
 
 def print_left_out(left_out: Sequence[LeftOut], jobs: int | None = None) -> None:
-    """``left_out_lines`` after a blank line, where there are any: every command prints them
-    under its table."""
+    """``left_out_lines`` after a blank line, where there are any."""
     if left_out:
         print()
         print(left_out_lines(left_out, jobs))
 
-
-def refuse(parser, error: Exception | str) -> NoReturn:
-    """Exit with status 2 and one line, ``PROG: error: ...``: what the commands do with jobs
-    they cannot use (a bad option is argparse's ``parser.error``, with the usage)."""
-    parser.exit(2, f"{parser.prog}: error: {error}\n")
-
-
-# --- values -------------------------------------------------------------------------------------
 
 def format_values(values: Sequence[Any]) -> str:
     """A setting's values of one key as a table cell: ``0.1``, ``true``, ``fig4 / fig5``."""
@@ -117,44 +88,52 @@ def sort_key(values: Sequence[Any]) -> tuple:
 
 
 def runs_text(ids: Iterable[tuple[int, int]]) -> str:
-    """``seed 0: runs 0, 2 to 24; seed 1: run 3``: (seed, run) pairs, consecutive runs as a
-    span."""
-    ids = list(ids)
-    parts = []
+    """(seed, run) pairs as ``seed 0: runs 0, 2 to 24; seed 1: run 3``."""
+    ids, parts = list(ids), []
     for seed in sorted({s for s, _ in ids}):
         runs = sorted(r for s, r in ids if s == seed)
-        spans, start, prev = [], runs[0], runs[0]
+        spans = [[runs[0], runs[0]]]
         for run in runs[1:]:
-            if run != prev + 1:
-                spans.append((start, prev))
-                start = run
-            prev = run
-        spans.append((start, prev))
+            if run == spans[-1][1] + 1:
+                spans[-1][1] = run
+            else:
+                spans.append([run, run])
         text = ", ".join(f"{a}" if a == b else f"{a} to {b}" for a, b in spans)
         parts.append(f"seed {seed}: run{'s' if len(runs) > 1 else ''} {text}")
     return "; ".join(parts)
 
 
-# --- loading ------------------------------------------------------------------------------------
-
 def load(dirs: Iterable[str | Path], kind: str | None = None,
          left_out: list[LeftOut] | None = None) -> Sweep:
-    """The jobs of the sweep (or job) directories ``dirs`` (``data.read``); all with metrics
-    must be of ``kind`` (if given: ``ACCURACY`` or ``NAVIGATION``), and one at least complete.
-
-    Every job that is not complete (``unreadable`` ones included, with the file and why), and
-    every run a job dropped itself, goes into ``left_out`` (or is logged as a warning where it
-    is None), with why. Fails, in one line, where the directories hold no job, where nothing in
-    them can be read, or where no job is complete.
-    """
+    """The jobs of the sweep (or job) directories ``dirs`` (``data.read``), those with metrics
+    of ``kind`` where given. Every job not complete, and every run a job dropped, goes into
+    ``left_out`` with why (or is logged, where it is None). Fails where the directories hold no
+    job, nothing can be read, or no job is complete."""
     sweep = data.read(list(dirs))
     found = sweep.kind
     if kind is not None and found is not None and found != kind:
-        name = "navigation" if found == NAVIGATION else found
         first = next(j for j in sweep.jobs if j.kind == found)
-        raise SweepError(f"these are {name} jobs ({first.path}, ...); read them with "
-                         f"{_COMMAND[found]}")
-    notes = [*not_complete(sweep), *dropped_runs(sweep)]
+        raise SweepError(f"these are {found} jobs ({first.path}, ...); read them with python -m "
+                         f"mixfs_torch.analysis {'fig2' if found == ACCURACY else 'navigation'}")
+    notes = []
+    for job in sweep.jobs:
+        if job.status == NOT_STARTED:
+            why = f"not started ({' '.join(job.overrides) or 'no overrides'})"
+        elif job.reason.startswith(job.status):
+            why = job.reason
+        else:
+            why = f"{job.status}: {job.reason}" if job.reason else job.status
+        if job.status != COMPLETE:
+            notes.append(LeftOut(job.folder, why, job.status))
+    for job in sweep.complete():
+        dropped = (job.metrics or {}).get("dropped_runs") or []
+        if dropped:
+            runs = job.config.get("runs")
+            what = "; ".join(f"run {d.get('run')}: {data.nonfinite(d)}" if isinstance(d, dict)
+                             else str(d) for d in dropped)
+            of = f" of its {runs}" if isinstance(runs, int) else ""
+            notes.append(LeftOut(job.path, f"{len(dropped)}{of} runs dropped by the job itself "
+                                           f"(on_nonfinite=drop; {what}); the others are kept"))
     if not sweep.complete():
         if not sweep.jobs:
             raise SweepError(f"{', '.join(map(str, sweep.roots))}: no job or sweep in it: no "
@@ -164,63 +143,22 @@ def load(dirs: Iterable[str | Path], kind: str | None = None,
             raise SweepError("nothing here can be read: " + "; ".join(j.reason
                                                                      for j in sweep.jobs))
         raise SweepError("no complete job: " + "; ".join(map(str, notes)))
-    if left_out is not None:
-        left_out.extend(notes)
-    else:
+    if left_out is None:
         for item in notes:
             log.warning("%s", item)
+    else:
+        left_out.extend(notes)
     return sweep
-
-
-def not_complete(sweep: Sweep) -> list[LeftOut]:
-    """A line for every job of ``sweep`` that is not complete: its folder (or the one it would
-    have had) and its status with why."""
-    found = []
-    for job in sweep.jobs:
-        if job.status == COMPLETE:
-            continue
-        where = job.path if job.path is not None else job.sweep / job.id
-        if job.status == NOT_STARTED:
-            why = f"not started ({' '.join(job.overrides) or 'no overrides'})"
-        elif job.reason.startswith(job.status):
-            why = job.reason
-        else:
-            why = f"{job.status}: {job.reason}" if job.reason else job.status
-        found.append(LeftOut(where, why, job.status))
-    return found
-
-
-def dropped_runs(sweep: Sweep) -> list[LeftOut]:
-    """A line for every complete job that dropped runs itself (``on_nonfinite=drop``)."""
-    found = []
-    for job in sweep.complete():
-        dropped = (job.metrics or {}).get("dropped_runs") or []
-        if not dropped:
-            continue
-        runs = job.config.get("runs")
-        of = f" of its {runs}" if isinstance(runs, int) else ""
-        what = "; ".join(
-            f"run {d.get('run')}: non-finite {', '.join(d.get('tensors') or ['values'])} at "
-            f"step {d.get('step')}" if isinstance(d, dict) else str(d) for d in dropped)
-        found.append(LeftOut(job.path, f"{len(dropped)}{of} runs dropped by the job itself "
-                                       f"(on_nonfinite=drop; {what}); the others are kept"))
-    return found
 
 
 # --- grouping -----------------------------------------------------------------------------------
 
 @dataclass
 class Setting:
-    """The complete jobs of one setting: an agent (its identity) and one value of every grouping
-    key; ``frame`` holds their rows of ``load``'s frame.
-
-    ``name`` is the identity's label among the agents of its sweep (``data.labels``: with the
-    classes' import paths where two agents' labels would agree); ``values`` holds each grouping
-    key's values over the setting's jobs (one, unless jobs that ran the same were told apart by
-    a key that changed nothing for this agent); ``shown`` the keys its label names besides the
-    identity; ``shade`` its place among the settings of the same identity, which tells them
-    apart by colour (``style.agent_style``).
-    """
+    """The complete jobs of one setting and their rows of ``load``'s frame: ``name`` the
+    identity's label in its sweep (``data.labels``), ``values`` each grouping key's values over
+    the jobs, ``shown`` the keys its label names, ``shade`` its place among the settings of its
+    identity (``style.agent_style``)."""
 
     identity: dict[str, Any]
     jobs: list[Job] = field(default_factory=list)
@@ -232,8 +170,7 @@ class Setting:
 
     @property
     def label(self) -> str:
-        """The identity's ``name``, then ``key=value`` of the grouping keys it does not say
-        (``Dyna-MG(MixFS), alpha=0.1``): a label no other setting of its sweep has."""
+        """``name``, then ``key=value`` of the keys ``shown``: ``Dyna-MG(MixFS), alpha=0.1``."""
         return ", ".join([self.name or label(self.identity),
                           *(f"{k}={format_values(self.values[k])}" for k in self.shown)])
 
@@ -243,10 +180,8 @@ class Setting:
         return style.agent_style(self.identity, *self.shade)
 
     def table(self, value: str) -> pd.DataFrame:
-        """Per (seed, run) pair, the mean over the setting's jobs that hold it of ``value``
-        (``return`` at each ``episode``, ``rms`` at each ``N_smp1``): ``[R, T]``, the pairs in
-        order. Fails where the setting's jobs have different lengths (a complete job's runs
-        have the same: ``data`` reads one whose runs are ragged as ``unreadable``)."""
+        """``value`` (``return`` by ``episode``, ``rms`` by ``N_smp1``) per (seed, run) pair,
+        the mean over the jobs that hold it; fails where the jobs' lengths differ."""
         x = "episode" if value == "return" else "N_smp1"
         rows = self.frame.dropna(subset=[x])
         lengths = rows.groupby(["job", "seed", "run"], sort=False).size()
@@ -258,8 +193,7 @@ class Setting:
         return rows.pivot_table(index=["seed", "run"], columns=x, values=value, aggfunc="mean")
 
     def stack(self, key: str) -> np.ndarray:
-        """``metrics[key]`` of the setting's runs as one array: ``returns`` ``[R, E]``,
-        ``rms_runs`` ``[R, N]``, a row per distinct (seed, run) (``table``)."""
+        """``metrics[key]`` (``returns`` ``[R, E]``, ``rms_runs`` ``[R, N]``) as ``table``'s."""
         return self.table("return" if key == "returns" else "rms").to_numpy(dtype=np.float64)
 
     def run_ids(self, key: str = "returns") -> list[tuple[int, int]]:
@@ -269,7 +203,6 @@ class Setting:
 
     @property
     def n_samples(self) -> np.ndarray:
-        """The N_smp1 an accuracy setting was evaluated at."""
         return self.table("rms").columns.to_numpy(dtype=np.float64)
 
     def shared(self) -> dict[tuple[int, int], list[str]]:
@@ -279,21 +212,18 @@ class Setting:
         return {(int(s), int(r)): jobs for (s, r), jobs in held.items() if len(jobs) > 1}
 
 
-AVERAGED = ("Runs that several jobs of a row hold (the same seed and run index: the same "
-            "basis and random streams) are each their mean, counted once")
-
-
 def averaged_text(lines: Sequence[str]) -> str:
-    """``averaged_lines`` under their heading, as printed after a table."""
-    return "\n".join([f"{AVERAGED}:", *(f"- {line}" for line in lines)])
+    """``averaged_lines`` under their heading."""
+    return "\n".join(["Runs that several jobs of a row hold (the same seed and run index: the "
+                      "same basis and random streams) are each their mean, counted once:",
+                      *(f"- {line}" for line in lines)])
 
 
 def averaged_lines(settings: Sequence[Setting], sweep: Sweep) -> list[str]:
     """A line for every setting whose jobs share runs: which jobs, and which runs."""
     lines = []
     for s in settings:
-        shared = s.shared()
-        if not shared:
+        if not (shared := s.shared()):
             continue
         ids = list(dict.fromkeys(j for jobs in shared.values() for j in jobs))
         jobs = [j for j in s.jobs if j.id in ids]
@@ -305,19 +235,6 @@ def averaged_lines(settings: Sequence[Setting], sweep: Sweep) -> list[str]:
     return lines
 
 
-GROUP_BY_HELP = (
-    "comma-separated keys whose values make the rows and curves: keys of the jobs' overrides "
-    "as Hydra lists them (alpha, agent, experiment, model), dotted config keys "
-    "(model.lambda_x, env.map), or the identity fields agent.planner, agent.model, "
-    "agent.update_rule, agent.reward_sources and the parts' code, agent.model_class, "
-    "agent.model_source, agent.planner_class, agent.planner_source (an accuracy job's model "
-    "and update_rule are agent.model and agent.update_rule); rows always keep agents apart, "
-    "two classes, or two sources of one class, included, and jobs that ran the "
-    "same agent on the same config are one row whichever key tells them apart. Runs of the "
-    "pooled jobs with the same seed and run index are one run (their mean). Default: the keys "
-    "the sweep varies, the run keys (seed, first_run, runs, device, ...) excepted")
-
-
 def identity_fields(kind: str | None) -> list[str]:
     """The identity fields of a kind of job, as ``--group-by`` and ``--pair`` take them after
     ``agent.``: ``planner``, ``model``, ..., ``model_class``, ``model_source``."""
@@ -326,27 +243,9 @@ def identity_fields(kind: str | None) -> list[str]:
     return [*own, *(f"{part}_{name}" for part in parts for name in ("class", "source"))]
 
 
-def add_group_by_option(parser) -> None:
-    """``--group-by KEY[,KEY]``, which every tool that makes a row per setting takes."""
-    parser.add_argument("--group-by", metavar="KEY[,KEY]", help=GROUP_BY_HELP)
-
-
-def grouping_keys(sweep: Sweep, group_by: str | None = None) -> list[str]:
-    """The keys of ``--group-by`` (``"alpha,model.lambda_x"``), each known to some complete
-    job, or by default the keys the sweep varies (``Sweep.swept``)."""
-    if group_by is None:
-        return sweep.swept
-    keys = [k.strip() for k in group_by.split(",")]
-    if any(not k for k in keys) or len(set(keys)) < len(keys):
-        raise SweepError(f"--group-by {group_by!r}: give distinct keys separated by commas "
-                         "(alpha,model.lambda_x)")
-    check_keys(sweep, sweep.complete(), keys, "--group-by")
-    return keys
-
-
 def check_keys(sweep: Sweep, jobs: Sequence[Job], keys: Iterable[str], option: str) -> None:
-    """Fail where no job of ``jobs`` has a value for one of ``keys`` (of the command-line
-    ``option``), naming the keys that can be given."""
+    """Fail where no job of ``jobs`` has a value for one of ``keys`` (of ``option``), naming
+    the keys that can be given."""
     for key in keys:
         if all(j.value(key) is UNSET for j in jobs):
             raise SweepError(
@@ -358,8 +257,7 @@ def check_keys(sweep: Sweep, jobs: Sequence[Job], keys: Iterable[str], option: s
 
 
 def split_by(jobs: Sequence[Job], key: str) -> list[tuple[Any, list[Job]]]:
-    """The jobs split by their value of ``key`` (``Job.value``): ``(value, jobs)`` per value,
-    numbers by value, then everything else by its text."""
+    """``(value, jobs)`` per value of ``key`` (``Job.value``), in ``sort_key``'s order."""
     parts: dict[str, tuple[Any, list[Job]]] = {}
     for job in jobs:
         value = job.value(key)
@@ -369,11 +267,9 @@ def split_by(jobs: Sequence[Job], key: str) -> list[tuple[Any, list[Job]]]:
 
 def group_settings(sweep: Sweep, keys: Sequence[str] = (),
                    jobs: Sequence[Job] | None = None) -> list[Setting]:
-    """The complete jobs (or ``jobs``) grouped into settings: by identity and by their values
-    of ``keys``; in the tables' order (``style.order``, then the values). Jobs that ran the same
-    agent on the same config (``Job.fingerprint``) are one setting, whatever key tells them
-    apart; two jobs whose identities differ (their classes or the digests of their source
-    included) never are."""
+    """The complete jobs (or ``jobs``) grouped by identity and values of ``keys``, two groups
+    of one agent that ran the same configs (``Job.fingerprint``) one; in the tables' order
+    (``style.order``, then the values)."""
     import pandas as pd
 
     jobs = list(sweep.complete() if jobs is None else jobs)
@@ -381,12 +277,9 @@ def group_settings(sweep: Sweep, keys: Sequence[str] = (),
                          "identity": [freeze(j.identity) for j in jobs],
                          "point": [freeze([j.value(k) for k in keys]) for j in jobs],
                          "ran": [j.fingerprint(keys) for j in jobs]})
-    # the configs each setting ran; two settings of one agent that ran the same are one
     ran = info.groupby(["identity", "point"], sort=False)["ran"].agg(frozenset)
     info["alike"] = [ran[i, p] for i, p in zip(info["identity"], info["point"], strict=True)]
-    by_id = {j.id: j for j in jobs}
-    frame = sweep.frame
-    settings = []
+    by_id, frame, settings = {j.id: j for j in jobs}, sweep.frame, []
     for members in info.groupby(["identity", "alike"], sort=False)["job"].agg(list):
         part = [by_id[j] for j in members]
         values = {k: tuple({freeze(v): v for v in (j.value(k) for j in part)}.values())
@@ -406,50 +299,50 @@ def group_settings(sweep: Sweep, keys: Sequence[str] = (),
         if len(s.jobs) > 1:
             log.info("%s: runs of %d jobs pooled (%s)", s.label, len(s.jobs),
                      ", ".join(str(j.path) for j in s.jobs))
-            differ = data.config_differences(s.jobs)
-            if differ:
+            if differ := data.config_differences(s.jobs):
                 log.warning("%s: the pooled jobs' configs differ in %s, though their metrics "
                             "say they are the same agent", s.label, ", ".join(differ))
     return settings
 
 
 def group_agents(sweep: Sweep, jobs: Sequence[Job] | None = None) -> list[Setting]:
-    """The complete jobs grouped by identity alone (``group_settings`` with no key)."""
+    """The complete jobs (or ``jobs``) grouped by identity alone."""
     return group_settings(sweep, (), jobs)
 
 
 def settings(sweep: Sweep, group_by: str | None = None) -> tuple[list[str], list[Setting]]:
-    """The grouping keys (``--group-by``, or the keys the sweep varies) and the settings they
-    make of the complete jobs."""
-    keys = grouping_keys(sweep, group_by)
+    """The grouping keys (``--group-by``'s, each known to some complete job, else the keys the
+    sweep varies) and the settings they make of the complete jobs."""
+    keys = sweep.swept
+    if group_by is not None:
+        keys = [k.strip() for k in group_by.split(",")]
+        if any(not k for k in keys) or len(set(keys)) < len(keys):
+            raise SweepError(f"--group-by {group_by!r}: give distinct keys separated by commas "
+                             "(alpha,model.lambda_x)")
+        check_keys(sweep, sweep.complete(), keys, "--group-by")
     return keys, group_settings(sweep, keys)
 
 
-# --- the frames with their settings ---------------------------------------------------------------
-
-def setting_labels(sweep: Sweep) -> dict[str, str]:
-    """Each complete job's setting by the keys the sweep varies, the tables' default rows: the
-    setting's label by job id."""
+def _setting_labels(sweep: Sweep) -> dict[str, str]:
+    """Each complete job's default setting (by the keys the sweep varies), by job id."""
     return {j.id: s.label for s in group_settings(sweep, sweep.swept) for j in s.jobs}
 
 
 def observations(sweep: Sweep) -> pd.DataFrame:
-    """``mixfs_torch.analysis.load``'s frame (``data.observation_frame``) with every job's
-    ``setting`` (``setting_labels``; None for a job that no row holds)."""
+    """``load``'s frame: ``data.observation_frame`` with every job's ``setting``."""
     frame = sweep.frame.copy()
-    frame["setting"] = frame["job"].map(setting_labels(sweep)).astype(object)
+    frame["setting"] = frame["job"].map(_setting_labels(sweep)).astype(object)
     return frame
 
 
 def job_rows(sweep: Sweep) -> pd.DataFrame:
-    """``mixfs_torch.analysis.jobs``' frame: a row per job (``data.job_frame``) with its
-    ``setting``."""
-    return data.job_frame(sweep, setting_labels(sweep))
+    """``jobs``' frame: ``data.job_frame`` with every job's ``setting``."""
+    return data.job_frame(sweep, _setting_labels(sweep))
 
 
 def last_episodes(jobs: Iterable[Job], override: int | None = None) -> int:
-    """The window of the "last episodes" summaries: ``override`` if given, else the jobs'
-    ``config.last_episodes``, which must then be the same in all of them."""
+    """The "last episodes" window: ``override``, else the jobs' ``config.last_episodes``, which
+    must then be the same in all of them."""
     if override is not None:
         return override
     found: dict[Any, list[Job]] = {}
@@ -467,18 +360,11 @@ def last_episodes(jobs: Iterable[Job], override: int | None = None) -> int:
     return int(window)
 
 
-# --- pairing ------------------------------------------------------------------------------------
-
 def pair_runs(first: Setting, second: Setting, key: str,
               where: str) -> tuple[np.ndarray, np.ndarray] | None:
-    """Rows ``(i, j)`` of ``first.stack(key)`` and ``second.stack(key)`` such that run ``i[p]``
-    and run ``j[p]`` have the same (seed, run index), in the order of ``first``'s rows; None
-    where they share none.
-
-    Two such runs share their basis and their random streams (``mixfs_torch.seeding``), so their
-    difference removes what the runs share. Dropped runs (``runs_kept``) pair by their run index,
-    not by their row.
-    """
+    """Rows ``(i, j)`` of ``first.stack(key)`` and ``second.stack(key)`` whose runs have the
+    same (seed, run index), and so the same basis and random streams, in ``first``'s order;
+    None where they share none."""
     import pandas as pd
 
     a, b = first.run_ids(key), second.run_ids(key)
@@ -492,8 +378,3 @@ def pair_runs(first: Setting, second: Setting, key: str,
         log.warning("%s: only %d runs pair up (same seed and run index); the paired difference "
                     "uses those", where, i.size)
     return i, j[i]
-
-
-def setup_logging() -> None:
-    """Messages of the command-line tools as ``LEVEL: text`` on stderr."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")

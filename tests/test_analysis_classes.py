@@ -94,9 +94,9 @@ def truncated(folder: Path, overrides: list[str]) -> Path:
     return folder
 
 
-def run(command: str, *argv) -> tuple[int, str, str]:
-    """``python -m mixfs_torch.analysis.<command> ARGV`` in this process: status, out, err."""
-    done = helpers.run_main(f"analysis.{command}", *map(str, argv))
+def run(verb: str, *argv) -> tuple[int, str, str]:
+    """``python -m mixfs_torch.analysis VERB ARGV`` in this process: status, out, err."""
+    done = helpers.run_main("analysis.cli", verb, *map(str, argv))
     return done.returncode, done.stdout, done.stderr
 
 
@@ -408,7 +408,7 @@ def test_nothing_readable_is_one_line_and_status_2(tmp_path):
     status, out, err = run("sweep", root)
     assert (status, out) == (2, "")
     (line,) = err.splitlines()
-    assert line.startswith("python -m mixfs_torch.analysis.sweep: error: nothing here can be "
+    assert line.startswith("python -m mixfs_torch.analysis sweep: error: nothing here can be "
                            f"read: {root / 'alpha=0.1' / 'seed=0' / 'metrics.json'}: not valid")
     assert str(root / "alpha=0.2" / "seed=0" / "metrics.json") in line
 

@@ -31,17 +31,15 @@ __all__ = ["jobs", "load"]
 
 
 def load(paths: str | Path | Iterable[str | Path]) -> pd.DataFrame:
-    """The results of the sweep (or job) directories ``paths``: a row per (job, run, episode)
-    of control jobs or per (job, run, N_smp1) of accuracy jobs, beside each job's status,
-    setting and what it is (``data``); a directory without jobs gives a frame without rows."""
+    """The results of the sweep (or job) directories ``paths`` as one tidy frame (``data``): a
+    row per job, run and episode (or N_smp1); a directory without jobs gives no rows."""
     from mixfs_torch.analysis import data, sweeps  # pandas on first use: jobs import this
 
     return sweeps.observations(data.read(paths))
 
 
 def jobs(paths: str | Path | Iterable[str | Path]) -> pd.DataFrame:
-    """One row per job the sweeps of ``paths`` launched or would launch, with its status and
-    why, its setting and what it is."""
+    """One row per job the sweeps of ``paths`` launched or would launch, with its status."""
     from mixfs_torch.analysis import data, sweeps
 
     return sweeps.job_rows(data.read(paths))

@@ -1,28 +1,20 @@
 """A sweep's jobs read from disk, whatever state they are in, and their results as frames.
 
-``load``'s frame (``mixfs_torch.analysis.load``) has a row per (job, run, episode) of control
-jobs (``seed``, ``run``: ``first_run`` + its place in the batch, ``episode``, ``return``,
-``length``, ``terminated``) or per (job, run, ``N_smp1``) of accuracy jobs (``rms``); ``jobs``'
-a row per job. Beside them: ``job``, ``status``, every key that takes more than one value among
-the jobs that have it (``alpha``, ``model.lambda_x``, ``agent``; a dotted key that copies a
-top-level one, ``model.lr`` = ``${alpha}``, is left out; empty where a job lacks the key), the
-``label`` and ``setting``, the identity fields (``agent.model``, ..., ``agent.model_class``,
-``agent.model_source``, ``agent.model_file``, ``agent.kernels.*``), ``task.*``, a control job's
-``model_errors.*`` per run, ``provenance.*``, and ``reason``, ``sweep``, ``path``,
-``overrides``, ``number``; a list or a dict is a cell as its JSON text.
+``load``'s frame has a row per (job, run, episode) of control jobs (``seed``, ``run``:
+``first_run`` + its place in the batch, ``episode``, ``return``, ``length``, ``terminated``) or
+per (job, run, ``N_smp1``) of accuracy jobs (``rms``), ``jobs``' a row per job, beside: every key
+that takes more than one value among the jobs that have it (empty where a job lacks it; a
+dotted key that copies a top-level one, ``model.lr`` = ``${alpha}``, left out), ``label``,
+``setting``, the identity fields (``agent.model_class``, ``agent.model_source``, ...), ``task.*``,
+``model_errors.*`` per run, ``provenance.*``, ``reason``, ``sweep``, ``path``, ``overrides`` and
+``number``; a list or a dict as its JSON text. Two classes, or two sources of one, are two
+agents (``Job.identity``), labelled apart where their labels would agree (``labels``).
 
-What a job is (``Job.identity``): its agent (an accuracy job's model and update rule) with the
-class and source digest of each part built from a ``_target_``; two classes, or two sources of
-one, are two agents, labelled apart where their labels would agree (``labels``).
-
-Every job a sweep launched or would launch is there (its ``multirun.yaml``, expanded as Hydra's
-basic sweeper does), with its ``status`` (``STATUSES``) and ``reason``: ``complete``;
-``stopped`` (``metrics.json`` says ``stopped ...``, or only a checkpoint is left: resumable);
-``failed`` (its line in the sweep's ``failed.jsonl``); ``unreadable`` (a file of it cannot be
-read: the reason names it, the other jobs are read as usual); ``unfinished`` (no
-``metrics.json``) and ``not started``. A run the job dropped (``on_nonfinite=drop``) is a row
-``dropped`` without episodes. Nothing here imports pandas at import time (the jobs import this
-package): the frames import it when they are made.
+Every job a sweep's ``multirun.yaml`` plans is there with its ``status`` (``STATUSES``) and
+``reason``: ``complete``, ``stopped`` (resumable), ``failed`` (its line in ``failed.jsonl``),
+``unreadable`` (the reason names the file; the others are read as usual), ``unfinished`` (no
+``metrics.json``) or ``not started``; a run the job dropped is a row ``dropped``. pandas is
+imported when a frame is made, never at import (the jobs import this package).
 """
 
 from __future__ import annotations
@@ -53,13 +45,12 @@ AGENT_FIELDS = ("planner", "model", "update_rule", "reward_sources")
 CODE_PARTS = {NAVIGATION: PARTS, ACCURACY: ("model",)}
 #: the identity fields that say where a part's code was, not what it is
 CODE_FILES = frozenset(f"{part}_file" for part in PARTS)
-# keys that say which runs a job holds and how it ran, not what the agent is: the jobs of one
-# setting may differ in them, and they group only when asked (--group-by)
+# what says which runs a job holds and how it ran, not what the agent is: jobs of one setting
+# may differ in these, and they group only when asked (--group-by)
 RUN_KEYS = {"seed", "first_run", "runs", "device", "dtype", "threads", "hydra", "tensorboard",
             "per_run_curves", "log_every", "checkpoint_every", "guard_every", "resume",
             "resume_code", "progress_every", "progress_seconds", "keep_checkpoint"}
-# the config keys the identity fields are read from: they say nothing more where two jobs'
-# identities are equal (Q(0) has no reward sources whatever ``reward_sources`` says)
+# the config keys the identity is read from: nothing more where two identities are equal
 IDENTITY_KEYS = {NAVIGATION: ("planner._target_", "model._target_", "model.update_rule",
                               "reward_sources"),
                  ACCURACY: ("model._target_", "model.update_rule")}
@@ -67,11 +58,8 @@ IDENTITY_KEYS = {NAVIGATION: ("planner._target_", "model._target_", "model.updat
 COMPLETE, STOPPED, FAILED, UNREADABLE = "complete", "stopped", "failed", "unreadable"
 UNFINISHED, NOT_STARTED, DROPPED = "unfinished", "not started", "dropped"
 STATUSES = (COMPLETE, STOPPED, FAILED, UNREADABLE, UNFINISHED, NOT_STARTED)
-SWEEP_RECORD = "multirun.yaml"
 OBSERVATIONS = {NAVIGATION: ["seed", "run", "episode", "return", "length", "terminated"],
                 ACCURACY: ["seed", "run", "N_smp1", "rms"]}
-INTEGERS = ("seed", "run", "episode", "length", "N_smp1")
-WHERE_COLUMNS = ("reason", "sweep", "path", "overrides", "number")
 
 
 class SweepError(ValueError):
@@ -103,7 +91,7 @@ def freeze(value: Any) -> str:
 
 
 def nonfinite(dropped: Mapping[str, Any]) -> str:
-    """Why a job dropped a run (an item of ``metrics.json``'s ``dropped_runs``)."""
+    """Why a job dropped a run (an item of its ``dropped_runs``)."""
     return (f"non-finite {', '.join(dropped.get('tensors') or ['values'])} at step "
             f"{dropped.get('step')}")
 
@@ -112,11 +100,10 @@ def nonfinite(dropped: Mapping[str, Any]) -> str:
 
 @dataclass(eq=False)  # a job is itself: two folders with equal records are two jobs
 class Job:
-    """One job, found on disk or only planned: ``id`` its folder below the directory read (or
-    the one it would have had), ``overrides`` without ``resume=``, ``parsed`` them by key as
-    ``(op, value)``, ``metrics`` its ``metrics.json`` (None where it has none or is
-    ``unreadable``), ``kind`` ``NAVIGATION`` or ``ACCURACY``, ``arrays`` its checked
-    observations (``OBSERVATIONS``' columns, ``model_errors.*``)."""
+    """A job found on disk, or only planned: ``id`` its folder below the directory read (or the
+    one it would have had), ``overrides`` without ``resume=``, ``parsed`` their values by key
+    (``DELETED`` for ``~key``), ``metrics`` None where it has none or is unreadable, ``arrays``
+    its observations as columns."""
 
     id: str
     sweep: Path
@@ -126,8 +113,8 @@ class Job:
     path: Path | None = None
     number: int | None = None
     metrics: dict | None = None
-    parsed: dict[str, tuple[str, Any]] = field(default_factory=dict)
-    kind: str | None = None
+    parsed: dict[str, Any] = field(default_factory=dict)
+    kind: str | None = None  # NAVIGATION or ACCURACY, None without metrics
     arrays: dict[str, np.ndarray] | None = None
 
     @property
@@ -144,8 +131,8 @@ class Job:
 
     @property
     def record(self) -> dict[str, Any]:
-        """The identity as ``metrics.json`` writes it, ``kernels`` aside, each part's
-        ``_class``, ``_source`` and ``_file`` None where the file predates them."""
+        """The identity as ``metrics.json`` writes it but ``kernels``, a part's ``_class``,
+        ``_source`` and ``_file`` None where the file predates them."""
         if self.metrics is None:
             return {}
         if self.kind == NAVIGATION:
@@ -153,10 +140,8 @@ class Job:
         else:
             found = {"model": self.metrics["model"], "update_rule": self.metrics.get("update_rule")}
             found.update({f"model_{name}": self.metrics.get(f"model_{name}") for name in FIELDS})
-        for part in CODE_PARTS[self.kind]:
-            for name in FIELDS:
-                found.setdefault(f"{part}_{name}", None)
-        return found
+        return found | {f"{p}_{name}": None for p in CODE_PARTS[self.kind] for name in FIELDS
+                        if f"{p}_{name}" not in found}
 
     @property
     def identity(self) -> dict[str, Any]:
@@ -165,25 +150,19 @@ class Job:
 
     @property
     def kernels(self) -> dict[str, Any]:
-        if self.metrics is None:
-            return {}
-        where = self.metrics.get("agent") if self.kind == NAVIGATION else self.metrics
+        where = (self.metrics or {}).get("agent") if self.kind == NAVIGATION else self.metrics
         return dict((where or {}).get("kernels") or {})
 
     def value(self, key: str) -> Any:
-        """The job's value of ``key``: an identity field (``agent.model_class``; an accuracy
-        job's ``model`` is ``agent.model``), else its config's (what it ran with, however it
-        was set), else its override's (a group or preset, or any key of a job that never ran),
-        else ``UNSET``."""
-        if key.startswith("agent.") and key.removeprefix("agent.") in self.record:
-            return self.record[key.removeprefix("agent.")]
+        """The job's value of ``key``: an identity field (``agent.model``: an accuracy job's
+        ``model`` too), else what its config ran with, else its override's (a group, or any key
+        of a job that never ran), else ``UNSET``."""
+        if key.startswith("agent.") and (name := key[6:]) in (record := self.record):
+            return record[name]
         found = _lookup(self.config, key)
         if found is not UNSET and not isinstance(found, dict):
             return found
-        if key in self.parsed:
-            op, value = self.parsed[key]
-            return DELETED if op == "~" else value
-        return UNSET
+        return self.parsed.get(key, UNSET)
 
     def check(self) -> None:
         """Fail, naming the file, where the metrics do not say what the job ran or which runs
@@ -205,15 +184,13 @@ class Job:
                                  "job holds")
 
     def fingerprint(self, keep: Iterable[str] = ()) -> str:
-        """The identity and the config, less the run keys (but ``keep``) and the keys the
-        identity says: equal for two jobs that ran the same agent on the same task."""
+        """The identity and the config but the run keys (less ``keep``) and the identity's
+        keys: equal for two jobs that ran the same agent on the same task."""
         flat = _flatten(self.config, RUN_KEYS - {top(k) for k in keep})
         for key in IDENTITY_KEYS[self.kind]:
             flat.pop(key, None)
         return freeze({"identity": self.identity, "config": flat})
 
-
-# --- a job's observations, checked as it is read ------------------------------------------------
 
 def _numbers(value: Any, dtype: Any, what: str, file: Path) -> np.ndarray:
     try:
@@ -223,8 +200,8 @@ def _numbers(value: Any, dtype: Any, what: str, file: Path) -> np.ndarray:
 
 
 def _rows(rows: Any, dtype: Any, what: str, file: Path) -> tuple[np.ndarray, list[int]]:
-    """``metrics[what]``, a list of runs each a list of numbers (ragged where a job stopped),
-    one run after another, and each run's length."""
+    """``metrics[what]``, runs of numbers (ragged where a job stopped), one after another, and
+    each run's length."""
     if not isinstance(rows, list) or not all(isinstance(r, list) for r in rows):
         raise SweepError(f"{file}: {what} must be a list of runs, each a list of numbers")
     rows = [_numbers(r, dtype, what, file).reshape(-1) for r in rows]
@@ -234,7 +211,6 @@ def _rows(rows: Any, dtype: Any, what: str, file: Path) -> tuple[np.ndarray, lis
 def _arrays(job: Job) -> dict[str, np.ndarray]:
     """The job's observations as columns; fails, naming the file, where they do not fit."""
     metrics, file = job.metrics, job.file
-    seed, first = job.config["seed"], job.config["first_run"]
     if job.kind == ACCURACY:
         rms = _numbers(metrics["rms_runs"], np.float64, "rms_runs", file)  # [R, N]
         n = _numbers(metrics.get("n_samples"), np.int64, "n_samples", file).reshape(-1)
@@ -254,8 +230,8 @@ def _arrays(job: Job) -> dict[str, np.ndarray]:
     if len(kept) != len(counts):
         raise SweepError(f"{file}: runs_kept names {len(kept)} runs but the job holds "
                          f"{len(counts)}")
-    found = {"seed": np.full(int(counts.sum()), seed, dtype=np.int64),
-             "run": np.repeat(first + kept, counts)}
+    found = {"seed": np.full(int(counts.sum()), job.config["seed"], dtype=np.int64),
+             "run": np.repeat(job.config["first_run"] + kept, counts)}
     if job.kind == ACCURACY:
         return {**found, "N_smp1": np.tile(n, len(rms)), "rms": rms.reshape(-1)}
     found["episode"] = np.concatenate([np.arange(c) for c in counts] or [np.zeros(0, np.int64)])
@@ -266,7 +242,7 @@ def _arrays(job: Job) -> dict[str, np.ndarray]:
         if isinstance(rows, list) and [len(r) if isinstance(r, list) else -1
                                        for r in rows] == counts.tolist():
             found[column] = _rows(rows, dtype, key, file)[0]
-    errors = metrics.get("model_errors") or {}  # one number per run, on each of its rows
+    errors = metrics.get("model_errors") or {}  # a number per run, on each of its rows
     for key, values in (errors.items() if isinstance(errors, dict) else ()):
         if isinstance(values, list) and len(values) == len(counts):
             per_run = _numbers([np.nan if v is None else v for v in values], np.float64,
@@ -279,10 +255,9 @@ def _arrays(job: Job) -> dict[str, np.ndarray]:
 
 @functools.cache
 def _override_parser() -> Any:
-    """Hydra's parser of overrides, made once (it is slow to make)."""
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    return OverridesParser.create()
+    return OverridesParser.create()  # once: it is slow to make
 
 
 def _parse(texts: Sequence[str], where: Path | str) -> list:
@@ -294,12 +269,17 @@ def _parse(texts: Sequence[str], where: Path | str) -> list:
         raise SweepError(f"{where}: its overrides cannot be read: {e}") from None
 
 
-def _parsed(overrides: Sequence[str], where: Path | str) -> dict[str, tuple[str, Any]]:
-    found = {}
-    for o in _parse(overrides, where):
-        op = "~" if o.is_delete() else "++" if o.is_force_add() else "+" if o.is_add() else ""
-        found[o.key_or_group] = (op, None if o.is_delete() else o.value())
-    return found
+def _values(overrides: Sequence[Any]) -> dict[str, Any]:
+    return {o.key_or_group: DELETED if o.is_delete() else o.value() for o in overrides}
+
+
+def _yaml(file: Path) -> Any:
+    from omegaconf import OmegaConf
+
+    try:
+        return OmegaConf.load(file)
+    except Exception as e:  # noqa: BLE001  (any parser's error: the file is named)
+        raise SweepError(f"{file}: cannot be read ({e})") from None
 
 
 def _is_job(path: Path) -> bool:
@@ -307,8 +287,8 @@ def _is_job(path: Path) -> bool:
 
 
 def _folders(root: Path) -> list[Path]:
-    """The job folders under ``root``, at any depth: every folder with a ``metrics.json`` or
-    Hydra's ``.hydra/``, and every leaf folder (a job that left nothing else)."""
+    """The job folders under ``root``, at any depth: every folder with a ``metrics.json`` or a
+    ``.hydra/``, and every leaf folder (a job that left nothing else)."""
     if _is_job(root):
         return [root]
 
@@ -326,15 +306,6 @@ def _folders(root: Path) -> list[Path]:
     return found
 
 
-def _yaml(file: Path) -> Any:
-    from omegaconf import OmegaConf
-
-    try:
-        return OmegaConf.load(file)
-    except Exception as e:  # noqa: BLE001  (any parser's error: the file is named)
-        raise SweepError(f"{file}: cannot be read ({e})") from None
-
-
 def _read_metrics(file: Path) -> dict | None:
     if not file.is_file():
         return None
@@ -349,91 +320,69 @@ def _read_metrics(file: Path) -> dict | None:
     return metrics
 
 
-def _recorded_overrides(path: Path, metrics: dict | None) -> list[str]:
-    """A job folder's overrides: its ``metrics.json``'s, else Hydra's ``.hydra/overrides.yaml``."""
-    raw, where = (metrics or {}).get("overrides"), path / "metrics.json"
-    if raw is None and (path / ".hydra" / "overrides.yaml").is_file():
-        from omegaconf import OmegaConf
-
-        where = path / ".hydra" / "overrides.yaml"
-        raw = OmegaConf.to_container(_yaml(where))
-    if raw is None:
-        return []
-    if not isinstance(raw, list) or not all(isinstance(o, str) for o in raw):
-        raise SweepError(f"{where}: 'overrides' must be a list of strings (key=value), got "
-                         f"{raw!r}")
-    return without_resume(raw)
-
-
-def _stopped_reason(path: Path, metrics: dict) -> str:
-    done = sorted({len(r) for r in metrics.get("returns") or [] if isinstance(r, list)})
-    episodes = (metrics.get("config") or {}).get("episodes")
-    if not done:
-        what = "with no run"
-    else:
-        what = "after " + (f"{done[0]}" if len(done) == 1 else f"{done[0]} to {done[-1]}")
-        what += f" of {episodes} episodes" if isinstance(episodes, int) else " episodes"
-    return (f"{metrics.get('status')} {what}; {override('resume', path)} continues it (or "
-            "resume=auto with the sweep's command)")
-
-
 def _found(path: Path, root: Path, name: str) -> Job:
-    """The job in the folder ``path`` with its status (``unreadable``, without metrics, where a
-    file of it cannot be read)."""
+    """The job in the folder ``path`` with its status, and its overrides from its
+    ``metrics.json`` or else Hydra's ``.hydra/overrides.yaml``."""
+    from omegaconf import OmegaConf
+
     job = Job(id=name, sweep=root, overrides=[], status=COMPLETE, path=path)
     try:
         metrics = _read_metrics(job.file)
     except SweepError as e:
         job.status, job.reason, metrics = UNREADABLE, str(e), None
     try:
-        job.overrides = _recorded_overrides(path, metrics)
-        job.parsed = _parsed(job.overrides, job.file)
+        raw, where = (metrics or {}).get("overrides"), job.file
+        if raw is None and (path / ".hydra" / "overrides.yaml").is_file():
+            where = path / ".hydra" / "overrides.yaml"
+            raw = OmegaConf.to_container(_yaml(where))
+        if raw is not None and (not isinstance(raw, list)
+                                or not all(isinstance(o, str) for o in raw)):
+            raise SweepError(f"{where}: 'overrides' must be a list of strings (key=value), "
+                             f"got {raw!r}")
+        job.overrides = without_resume(raw or [])
+        job.parsed = _values(_parse(job.overrides, job.file))
     except SweepError as e:
         job.overrides, job.parsed = [], {}
         if job.status != UNREADABLE:
             job.status, job.reason = UNREADABLE, str(e)
     if job.status == UNREADABLE:
         return job
-    if metrics is not None:
-        if metrics.get("status", COMPLETE) != COMPLETE:
-            job.status, job.reason = STOPPED, _stopped_reason(path, metrics)
-        try:
-            job.metrics = metrics
-            job.kind = (ACCURACY if "rms_runs" in metrics else NAVIGATION if "returns" in metrics
-                        else None)
-            if job.kind is None:
-                raise SweepError(f"{job.file}: neither 'rms_runs' (an accuracy job) nor "
-                                 "'returns' (a control job) is in it")
-            job.check()
-            job.arrays = _arrays(job)
-        except SweepError as e:
-            job.metrics, job.kind, job.arrays = None, None, None
-            job.status, job.reason = UNREADABLE, str(e)
-    elif (path / "checkpoint.pt").is_file():
+    if metrics is None:
+        if (path / "checkpoint.pt").is_file():
+            job.status = STOPPED
+            job.reason = (f"no metrics.json but a checkpoint.pt: stopped without a word "
+                          f"(killed?); {override('resume', path)} continues it")
+        else:
+            job.status = UNFINISHED
+            job.reason = "no metrics.json: the job failed or has not finished (see its log)"
+        return job
+    if metrics.get("status", COMPLETE) != COMPLETE:
+        done = sorted({len(r) for r in metrics.get("returns") or [] if isinstance(r, list)})
+        episodes = (metrics.get("config") or {}).get("episodes")
+        what = "with no run"
+        if done:
+            what = f"after {done[0]}" + (f" to {done[-1]}" if len(done) > 1 else "") + (
+                f" of {episodes} episodes" if isinstance(episodes, int) else " episodes")
         job.status = STOPPED
-        job.reason = (f"no metrics.json but a checkpoint.pt: stopped without a word (killed?); "
-                      f"{override('resume', path)} continues it")
-    else:
-        job.status = UNFINISHED
-        job.reason = "no metrics.json: the job failed or has not finished (see its log)"
-    return job
-
-
-def _job_number(path: Path) -> int | None:
-    """The job's number in its sweep, from Hydra's record in its folder (None without one)."""
-    from omegaconf import OmegaConf
-
+        job.reason = (f"{metrics.get('status')} {what}; "
+                      f"{override('resume', path)} continues it (or resume=auto with the "
+                      "sweep's command)")
     try:
-        num = OmegaConf.select(OmegaConf.load(path / ".hydra" / "hydra.yaml"), "hydra.job.num")
-    except Exception:  # noqa: BLE001  (no record, or one that cannot be read, names no number)
-        return None
-    return num if isinstance(num, int) else None
+        job.metrics, job.kind = metrics, ACCURACY if "rms_runs" in metrics else NAVIGATION
+        if "rms_runs" not in metrics and "returns" not in metrics:
+            raise SweepError(f"{job.file}: neither 'rms_runs' (an accuracy job) nor 'returns' "
+                             "(a control job) is in it")
+        job.check()
+        job.arrays = _arrays(job)
+    except SweepError as e:
+        job.metrics, job.kind, job.arrays = None, None, None
+        job.status, job.reason = UNREADABLE, str(e)
+    return job
 
 
 def planned(record: Path) -> tuple[list[list[str]], Any]:
     """Every job the sweep of ``record`` (its ``multirun.yaml``) launched or would launch, as
-    Hydra's basic sweeper makes them (the preset's sweeper parameters, then the sweep's own
-    overrides, in their product's order: the jobs' numbers), without ``resume=``; and the
+    Hydra's basic sweeper makes them, in their numbers' order, without ``resume=``; and the
     record's config."""
     from omegaconf import OmegaConf
 
@@ -453,9 +402,9 @@ def planned(record: Path) -> tuple[list[list[str]], Any]:
     return [without_resume(job) for job in batch], cfg
 
 
-def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
-    """The folder below the sweep's that Hydra gives the job of ``overrides`` (the record's
-    ``hydra.sweep.subdir``), None where it cannot be resolved here."""
+def _planned_folder(cfg: Any, parsed: list, number: int) -> str | None:
+    """The folder below the sweep's that Hydra gives the job of the ``parsed`` overrides (the
+    record's ``hydra.sweep.subdir``), None where it cannot be resolved here."""
     from omegaconf import OmegaConf
 
     from mixfs_torch.preflight import override_dirname
@@ -463,7 +412,6 @@ def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
     try:
         job_cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=False))
         dirname = job_cfg.hydra.job.config.override_dirname
-        parsed = _parse(overrides, "the sweep's record")
         job_cfg.hydra.job.override_dirname = override_dirname(
             parsed, list(dirname.exclude_keys), dirname.item_sep, dirname.kv_sep)
         job_cfg.hydra.job.num = number
@@ -478,7 +426,7 @@ def _planned_folder(cfg: Any, overrides: list[str], number: int) -> str | None:
 
 
 def _failures(root: Path) -> dict[tuple[str, ...], dict]:
-    """The last line ``failed.jsonl`` holds for each job, by its sorted overrides."""
+    """The last line of ``failed.jsonl`` for each job, by its sorted overrides."""
     file, found = root / FAILED_FILE, {}
     for number, line in enumerate(file.read_text().splitlines() if file.is_file() else [], 1):
         if not line.strip():
@@ -496,16 +444,25 @@ def _failures(root: Path) -> dict[tuple[str, ...], dict]:
     return found
 
 
+def _number(path: Path) -> int | None:
+    """The job's number in its sweep, from Hydra's record in its folder."""
+    from omegaconf import OmegaConf
+
+    try:
+        num = OmegaConf.select(OmegaConf.load(path / ".hydra" / "hydra.yaml"), "hydra.job.num")
+    except Exception:  # noqa: BLE001  (no record, or one that cannot be read, names no number)
+        return None
+    return num if isinstance(num, int) else None
+
+
 def read_root(root: Path) -> list[Job]:
     """Every job of the sweep (or job) directory ``root`` in the sweep's order: the jobs its
-    record plans (each matched with its folder by its overrides, else ``failed`` by its line
-    in ``failed.jsonl``, else ``not started``), then every other job folder below it; none
-    where no ``metrics.json``, ``.hydra/``, sweep record or ``failed.jsonl`` is there."""
+    record plans (matched with their folders by their overrides), then the other folders;
+    none where no ``metrics.json``, ``.hydra/``, sweep record or ``failed.jsonl`` is there."""
     if not root.is_dir():
         raise SweepError(f"{root}: not a directory")
     folders = _folders(root)
-    single = folders == [root]
-    record = root / SWEEP_RECORD
+    single, record = folders == [root], root / "multirun.yaml"
     if not single and not record.is_file() and not (root / FAILED_FILE).is_file() and \
             not any(_is_job(f) for f in folders):
         return []
@@ -520,17 +477,17 @@ def read_root(root: Path) -> list[Job]:
     for number, overrides in enumerate(plan):
         here = [j for j in by_overrides.get(tuple(sorted(overrides)), []) if j not in ordered]
         if not here:  # a job that left no folder
-            folder = _planned_folder(cfg, overrides, number) or " ".join(overrides)
-            here = [Job(id=folder, sweep=root, overrides=overrides, status=NOT_STARTED,
-                        parsed=_parsed(overrides, record))]
+            parsed = _parse(overrides, record)
+            here = [Job(id=_planned_folder(cfg, parsed, number) or " ".join(overrides),
+                        sweep=root, overrides=overrides, status=NOT_STARTED,
+                        parsed=_values(parsed))]
         for job in here:
             job.number = number
         ordered += here
-    for job in jobs:
-        if job not in ordered:  # a folder the record does not plan (or there is no record)
-            job.number = None if single else _job_number(job.path)
-            ordered.append(job)
-    for job in ordered:
+    for job in (j for j in jobs if j not in ordered):  # folders the record does not plan
+        job.number = None if single else _number(job.path)
+        ordered.append(job)
+    for job in ordered:  # a job that wrote nothing, and the sweep's failed.jsonl says why
         failure = failures.get(tuple(sorted(job.overrides)))
         if job.status in (UNFINISHED, NOT_STARTED) and failure is not None:
             job.status = FAILED
@@ -573,13 +530,13 @@ class Sweep:
     @property
     def swept(self) -> list[str]:
         """The keys of the jobs' overrides whose value is not the same in every job, the run
-        keys (``RUN_KEYS``) excepted: the tables' default grouping."""
+        keys excepted: the tables' default grouping."""
         keys = dict.fromkeys(k for j in self.jobs for k in j.parsed if top(k) not in RUN_KEYS)
         return [k for k in keys if len({freeze(j.value(k)) for j in self.jobs}) > 1]
 
     def differing(self) -> list[str]:
         """The dotted config keys but ``seed`` that take more than one value among the jobs
-        that have them, less those that copy a top-level key in every job that has both."""
+        that have them, less those that copy a top-level key wherever both are."""
         flat = [_flatten(j.config, ()) for j in self.jobs if j.metrics is not None]
         keys = list(dict.fromkeys(k for f in flat for k in f))
         values = {k: [freeze(f[k]) if k in f else None for f in flat] for k in keys}
@@ -601,10 +558,10 @@ def read(paths: str | Path | Iterable[str | Path]) -> Sweep:
     found, seen = [], set()
     for root in roots:
         for job in read_root(root):
+            if job.path is not None and job.path.resolve() in seen:
+                log.warning("%s: given twice, read once", job.path)
+                continue
             if job.path is not None:
-                if job.path.resolve() in seen:
-                    log.warning("%s: given twice, read once", job.path)
-                    continue
                 seen.add(job.path.resolve())
             if len(roots) > 1 and job.path != root:
                 job.id = f"{root.name}/{job.id}"
@@ -616,8 +573,8 @@ def read(paths: str | Path | Iterable[str | Path]) -> Sweep:
 
 def labels(identities: Iterable[Mapping[str, Any]]) -> dict[str, str]:
     """Each distinct identity's label, by ``freeze(identity)``: ``identity.label``; where two
-    identities share it, their qualified labels (``Dyna-MG(my_models.ClipMixFS)``); where those
-    agree too (a class whose source changed), each followed by the fields they differ in
+    share it, their qualified labels (``Dyna-MG(my_models.ClipMixFS)``); where those agree too
+    (a class whose source changed), each followed by the fields they differ in
     (``, agent.model_source=1f0c2a9d4e3b``: a digest by its first 12 hex digits)."""
     distinct = {freeze(dict(i)): dict(i) for i in identities}
     plain = {key: label(i) for key, i in distinct.items()}
@@ -629,39 +586,37 @@ def labels(identities: Iterable[Mapping[str, Any]]) -> dict[str, str]:
             continue
         name = label(identity, qualified=True)
         twins = [k for k in same if label(distinct[k], qualified=True) == name]
-        if len(twins) > 1:
-            for f in identity:
-                if len({freeze(distinct[k].get(f)) for k in twins}) > 1:
-                    value = identity.get(f)
-                    name += f", agent.{f}=" + (short(value) if f.endswith("_source") and
-                                               isinstance(value, str) else value
-                                               if isinstance(value, str) else json.dumps(value))
-        found[key] = name
+        apart = [f for f in identity if len(twins) > 1
+                 and len({freeze(distinct[k].get(f)) for k in twins}) > 1]
+        found[key] = name + "".join(f", agent.{f}={_text(f, identity.get(f))}" for f in apart)
     return found
+
+
+def _text(name: str, value: Any) -> str:
+    if name.endswith("_source") and isinstance(value, str):
+        return short(value)
+    return value if isinstance(value, str) else json.dumps(value)
 
 
 # --- the frames -------------------------------------------------------------------------------
 
 def _cell(value: Any) -> Any:
     """A value as a frame's cell: a list or a dict as its JSON text, ``UNSET`` as missing."""
-    if value is UNSET:
-        return None
-    if value is DELETED:
-        return "(deleted)"
+    if isinstance(value, _Marker):
+        return None if value is UNSET else value.text
     return json.dumps(value) if isinstance(value, list | dict | tuple) else value
 
 
 def _flat_dict(prefix: str, value: Any) -> dict[str, Any]:
     if not isinstance(value, dict):
         return {prefix: _cell(value)}
-    return {k: v for key, inner in value.items() for k, v in
-            _flat_dict(f"{prefix}.{key}", inner).items()}
+    return {k: v for key, inner in value.items()
+            for k, v in _flat_dict(f"{prefix}.{key}", inner).items()}
 
 
 def job_frame(sweep: Sweep, settings: Mapping[str, str] | None = None) -> pd.DataFrame:
-    """One row per job (``jobs``' frame): its setting from ``settings`` (the label of the row
-    that holds it, by job id; None for a job in none), the columns of the module's docstring
-    but the observations."""
+    """``jobs``' frame, a row per job, its ``setting`` from ``settings`` (by job id; None for a
+    job that no row holds)."""
     import pandas as pd
 
     keys = list(dict.fromkeys([*sweep.swept, *sweep.differing()]))
@@ -677,23 +632,21 @@ def job_frame(sweep: Sweep, settings: Mapping[str, str] | None = None) -> pd.Dat
             row.update({f"task.{k}": _cell(v) for k, v in metrics["task"].items()})
         if isinstance(metrics.get("provenance"), dict):
             row.update(_flat_dict("provenance", metrics["provenance"]))
-        row.update({"reason": job.reason, "sweep": str(job.sweep),
-                    "path": None if job.path is None else str(job.path),
-                    "overrides": " ".join(job.overrides), "number": job.number})
-        rows.append(row)
-    frame = pd.DataFrame(rows, columns=None if rows else ["job", "status", "label", "setting",
-                                                          *WHERE_COLUMNS])
+        rows.append({**row, "reason": job.reason, "sweep": str(job.sweep),
+                     "path": None if job.path is None else str(job.path),
+                     "overrides": " ".join(job.overrides), "number": job.number})
+    frame = pd.DataFrame(rows, columns=None if rows else [
+        "job", "status", "label", "setting", "reason", "sweep", "path", "overrides", "number"])
     frame["number"] = frame["number"].astype("Int64")
     return frame
 
 
-def observation_frame(sweep: Sweep, jobs: pd.DataFrame | None = None) -> pd.DataFrame:
+def observation_frame(sweep: Sweep) -> pd.DataFrame:
     """``load``'s frame but the ``setting`` (``sweeps.observations``): each job's observations
-    (or one row without any), and a row per run it dropped, beside its columns (``job_frame``,
-    or ``jobs``)."""
+    (or one row without any), and a row per run it dropped, beside its ``job_frame`` row."""
     import pandas as pd
 
-    jobs = job_frame(sweep) if jobs is None else jobs
+    jobs = job_frame(sweep)
     columns = OBSERVATIONS[sweep.kind or NAVIGATION]
     parts, dropped = [], []
     for job in sweep.jobs:
@@ -712,17 +665,16 @@ def observation_frame(sweep: Sweep, jobs: pd.DataFrame | None = None) -> pd.Data
         extra = jobs.drop(columns=["status", "reason"]).merge(
             pd.concat(dropped, ignore_index=True), on="job", how="right")
         frame = pd.concat([frame, extra], ignore_index=True)
-    for column in columns:
-        if column not in frame:
-            frame[column] = None
+    frame = frame.assign(**{c: None for c in columns if c not in frame})
     order = pd.Categorical(frame["job"], categories=list(dict.fromkeys(jobs["job"])),
                            ordered=True)
     sort = ["_order", *(c for c in ("seed", "run", "episode", "N_smp1") if c in columns)]
     frame = (frame.assign(_order=order).sort_values(sort, kind="stable", na_position="last")
              .drop(columns="_order").reset_index(drop=True))
     for column in columns:
-        frame[column] = frame[column].astype("Int64" if column in INTEGERS else "boolean"
-                                             if column == "terminated" else "float64")
+        frame[column] = frame[column].astype(
+            "boolean" if column == "terminated" else "float64" if column in ("return", "rms")
+            else "Int64")
     front = ["job", "status", *columns]
     return frame[[*front, *(c for c in frame.columns if c not in front)]]
 
@@ -753,7 +705,7 @@ def _flatten(config: dict, skip: Iterable[str] = RUN_KEYS, prefix: str = "") -> 
 
 def config_differences(jobs: Sequence[Job]) -> list[str]:
     """The dotted config keys whose values are not the same in all ``jobs``, the run keys
-    (``RUN_KEYS``) excepted."""
+    excepted."""
     flat = [_flatten(j.config) for j in jobs]
     return [k for k in sorted(set().union(*flat))
             if len({freeze(f.get(k, "<unset>")) for f in flat}) > 1]

@@ -24,11 +24,9 @@ import numpy as np
 from mixfs_torch.analysis import data, style
 from mixfs_torch.analysis.data import (  # noqa: F401  (the verbs name them as sweeps.*)
     ACCURACY,
-    AGENT_FIELDS,
     COMPLETE,
     DELETED,
     NAVIGATION,
-    NOT_STARTED,
     UNSET,
     Job,
     Sweep,
@@ -116,18 +114,15 @@ def load(dirs: Iterable[str | Path], kind: str | None = None,
         raise SweepError(f"these are {found} jobs ({first.path}, ...); read them with python -m "
                          f"mixfs_torch.analysis {'fig2' if found == ACCURACY else 'navigation'}")
     notes = []
-    for job in sweep.jobs:
-        if job.status == NOT_STARTED:
+    for job in (j for j in sweep.jobs if j.status != COMPLETE):
+        why = f"{job.status}: {job.reason}" if job.reason else job.status
+        if job.status == data.NOT_STARTED:
             why = f"not started ({' '.join(job.overrides) or 'no overrides'})"
         elif job.reason.startswith(job.status):
             why = job.reason
-        else:
-            why = f"{job.status}: {job.reason}" if job.reason else job.status
-        if job.status != COMPLETE:
-            notes.append(LeftOut(job.folder, why, job.status))
+        notes.append(LeftOut(job.folder, why, job.status))
     for job in sweep.complete():
-        dropped = (job.metrics or {}).get("dropped_runs") or []
-        if dropped:
+        if dropped := (job.metrics or {}).get("dropped_runs") or []:
             runs = job.config.get("runs")
             what = "; ".join(f"run {d.get('run')}: {data.nonfinite(d)}" if isinstance(d, dict)
                              else str(d) for d in dropped)
@@ -238,7 +233,7 @@ def averaged_lines(settings: Sequence[Setting], sweep: Sweep) -> list[str]:
 def identity_fields(kind: str | None) -> list[str]:
     """The identity fields of a kind of job, as ``--group-by`` and ``--pair`` take them after
     ``agent.``: ``planner``, ``model``, ..., ``model_class``, ``model_source``."""
-    own = AGENT_FIELDS if kind == NAVIGATION else ("model", "update_rule")
+    own = data.AGENT_FIELDS if kind == NAVIGATION else ("model", "update_rule")
     parts = data.CODE_PARTS[kind or NAVIGATION]
     return [*own, *(f"{part}_{name}" for part in parts for name in ("class", "source"))]
 

@@ -159,7 +159,9 @@ class Job:
         of a job that never ran), else ``UNSET``."""
         if key.startswith("agent.") and (name := key[6:]) in (record := self.record):
             return record[name]
-        found = _lookup(self.config, key)
+        found: Any = self.config
+        for part in key.split("."):  # the config's value at the dotted key
+            found = found.get(part, UNSET) if isinstance(found, dict) else UNSET
         if found is not UNSET and not isinstance(found, dict):
             return found
         return self.parsed.get(key, UNSET)
@@ -291,13 +293,10 @@ def _folders(root: Path) -> list[Path]:
     ``.hydra/``, and every leaf folder (a job that left nothing else)."""
     if _is_job(root):
         return [root]
-
-    def position(path: Path) -> tuple:
-        return tuple((not part.isdigit(), int(part) if part.isdigit() else 0, part)
-                     for part in path.relative_to(root).parts)
-
     found = []
-    for sub in sorted((p for p in root.rglob("*") if p.is_dir()), key=position):
+    for sub in sorted((p for p in root.rglob("*") if p.is_dir()), key=lambda p: tuple(
+            (not part.isdigit(), int(part) if part.isdigit() else 0, part)
+            for part in p.relative_to(root).parts)):
         if any(part.startswith(".") for part in sub.relative_to(root).parts):
             continue
         inner = [c for c in sub.iterdir() if c.is_dir() and not c.name.startswith(".")]
@@ -542,11 +541,9 @@ class Sweep:
         values = {k: [freeze(f[k]) if k in f else None for f in flat] for k in keys}
         varying = [k for k in keys if k != "seed" and len(set(values[k]) - {None}) > 1]
         tops = [k for k in varying if "." not in k]
-
-        def copies(key: str, of: str) -> bool:
-            return all(v is None or v == w for v, w in zip(values[key], values[of], strict=True))
-
-        return [k for k in varying if "." not in k or not any(copies(k, t) for t in tops)]
+        return [k for k in varying if "." not in k or not any(
+            all(v is None or v == w for v, w in zip(values[k], values[t], strict=True))
+            for t in tops)]
 
 
 def read(paths: str | Path | Iterable[str | Path]) -> Sweep:
@@ -588,14 +585,12 @@ def labels(identities: Iterable[Mapping[str, Any]]) -> dict[str, str]:
         twins = [k for k in same if label(distinct[k], qualified=True) == name]
         apart = [f for f in identity if len(twins) > 1
                  and len({freeze(distinct[k].get(f)) for k in twins}) > 1]
-        found[key] = name + "".join(f", agent.{f}={_text(f, identity.get(f))}" for f in apart)
+        for f in apart:
+            v = identity.get(f)
+            name += f", agent.{f}=" + (json.dumps(v) if not isinstance(v, str)
+                                       else short(v) if f.endswith("_source") else v)
+        found[key] = name
     return found
-
-
-def _text(name: str, value: Any) -> str:
-    if name.endswith("_source") and isinstance(value, str):
-        return short(value)
-    return value if isinstance(value, str) else json.dumps(value)
 
 
 # --- the frames -------------------------------------------------------------------------------
@@ -680,16 +675,6 @@ def observation_frame(sweep: Sweep) -> pd.DataFrame:
 
 
 # --- helpers shared with the tables -----------------------------------------------------------
-
-def _lookup(config: dict, key: str) -> Any:
-    """``config``'s value at the dotted ``key``, or ``UNSET``."""
-    node: Any = config
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return UNSET
-        node = node[part]
-    return node
-
 
 def _flatten(config: dict, skip: Iterable[str] = RUN_KEYS, prefix: str = "") -> dict:
     flat, skip = {}, set(skip)

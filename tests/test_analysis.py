@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import shutil
 from pathlib import Path
 
@@ -18,7 +19,18 @@ import pytest
 import torch
 
 from mixfs_torch import drawing
-from mixfs_torch.analysis import ablation, compare, data, fig2, navigation, paired, style, sweeps
+from mixfs_torch.analysis import (
+    ablation,
+    cli,
+    compare,
+    data,
+    fig2,
+    navigation,
+    paired,
+    style,
+    summaries,
+    sweeps,
+)
 from mixfs_torch.identity import label
 
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
@@ -255,9 +267,9 @@ def test_a_window_shorter_than_the_runs_is_marked(tmp_path, capsys):
 
 def test_moving_average():
     x = np.array([[1.0, 2.0, 3.0, 4.0, 5.0], [2.0, 2.0, 2.0, 2.0, 2.0]])
-    smooth = navigation.moving_average(x, 2)
+    smooth = summaries.moving_average(x, 2)
     assert smooth == pytest.approx(np.array([[1.0, 1.5, 2.5, 3.5, 4.5], [2.0] * 5]))
-    assert navigation.moving_average(x, 0) is x
+    assert summaries.moving_average(x, 0) is x
 
 
 def test_reward_sources_are_their_own_agent(tmp_path):
@@ -380,7 +392,8 @@ def test_maze_figure_with_a_stand_in_environment(tmp_path):
     curves = navigation.learning_curves(
         sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.NAVIGATION)), last=20)
     out_png = tmp_path / "maze.png"
-    navigation.plot_maze(curves, out_png, "synthetic", grid=41, env_factory=StandInMaze)
+    navigation.plot_values(navigation.value_panels(curves), out_png, "synthetic", grid=41,
+                           env_factory=StandInMaze)
     assert out_png.stat().st_size > 10_000
 
     job = curves[0]["agent"].jobs[0]
@@ -388,7 +401,7 @@ def test_maze_figure_with_a_stand_in_environment(tmp_path):
     # theta = 1 for "right" only: the greedy path goes right from the start into the goal
     theta = torch.zeros_like(theta)
     theta[3] = 1.0
-    path, how = drawing.greedy_path(theta, features, navigation.maze_task(job), StandInMaze)
+    path, how = drawing.greedy_path(theta, features, job.metrics["task"], StandInMaze)
     assert path[0] == pytest.approx(TASK["start"])
     # x1: -0.8 + 0.3 k reaches 0.7, within 0.15 of the goal at 0.75, after k = 5 actions
     assert path[-1][0] == pytest.approx(0.7, abs=1e-6) and how == "reached the goal in 5 actions"
@@ -446,7 +459,8 @@ def test_mixed_or_wrong_kind_of_jobs_is_an_error(tmp_path, capsys):
     navigation_job(tmp_path / "nav" / "0", Q0, np.zeros((2, 3)))
     with pytest.raises(SystemExit):
         fig2.main([str(tmp_path / "nav")])
-    assert "python -m mixfs_torch.analysis.navigation" in capsys.readouterr().err
+    # names the verb that reads them (the entry point's, or its module's alias)
+    assert re.search(r"python -m mixfs_torch\.analysis[ .]navigation", capsys.readouterr().err)
 
 
 @pytest.mark.parametrize("kind", ["navigation", "accuracy"])
@@ -488,7 +502,8 @@ def test_help(tool, capsys):
         tool.main(["--help"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
-    assert "MULTIRUN_DIR" in out and f"python -m {tool.__name__}" in out
+    verb = {v: k for k, v in cli.VERBS.items()}[tool.__name__.rsplit(".", 1)[-1]]
+    assert "MULTIRUN_DIR" in out and f"python -m mixfs_torch.analysis {verb}" in out
 
 
 def test_pooling_jobs_with_different_configs_warns(tmp_path, caplog):

@@ -1,4 +1,4 @@
-"""python -m mixfs_torch.analysis.sweep and ``--group-by`` on synthetic sweeps.
+"""python -m mixfs_torch.analysis sweep and ``--group-by`` on synthetic sweeps.
 
 The jobs are written here as the apps write them now, each with ``overrides`` (Hydra's task
 overrides of the job). Every expected mean is worked out here with numpy from the returns (or
@@ -87,7 +87,7 @@ def accuracy_job(job: Path, model: str, rms_runs, overrides: list[str] | None,
 
 
 def run(capsys, *args: str) -> tuple[list[list[str]], list[str], list[str]]:
-    """``python -m mixfs_torch.analysis.sweep ARGS``: the table's header, its body rows (cells)
+    """``python -m mixfs_torch.analysis sweep ARGS``: the table's header, its body rows (cells)
     and the lines after it."""
     sweep.main([str(a) for a in args])
     out = capsys.readouterr().out.splitlines()
@@ -437,7 +437,7 @@ def test_help(capsys):
         sweep.main(["--help"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
-    assert "python -m mixfs_torch.analysis.sweep" in out and "--group-by" in out
+    assert "python -m mixfs_torch.analysis sweep" in out and "--group-by" in out
     assert "agent.model" in out
 
 

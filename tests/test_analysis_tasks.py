@@ -1,4 +1,4 @@
-"""python -m mixfs_torch.analysis.navigation on tasks beyond the maze: Mountain Car and
+"""python -m mixfs_torch.analysis navigation on tasks beyond the maze: Mountain Car and
 Gymnasium envs.
 
 The jobs are written here as the control app writes them (``task``, ``returns``, ``terminated``,
@@ -108,7 +108,7 @@ def control_job(job: Path, task: dict, theta: torch.Tensor, basis, agent: dict =
 def trajectory_of(job: Path, env_factory=None) -> drawing.Trajectory:
     (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).complete()
     theta, features = navigation.load_final_state(loaded)
-    return drawing.greedy_trajectory(theta, features, navigation.box_task(loaded), env_factory)
+    return drawing.greedy_trajectory(theta, features, loaded.metrics["task"], env_factory)
 
 
 @pytest.fixture

@@ -1,27 +1,23 @@
-"""Fig. 2: RMS of the predicted next feature vector against N_smp1 (1-D task, paper section 4).
-
-    python -m mixfs_torch.analysis.fig2 outputs/multirun/fig2 --out outputs/fig2.png
-
-Plots the mean RMS over runs per model with its 95% percentile-bootstrap band, and prints a
-Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval. A curve and a
-row stand for a setting: a model with one value of each key the sweep varies (``--group-by``
-names the keys; ``sweeps.settings``), its runs the distinct seeds and run indices of its jobs.
-Every job that no row holds (stopped, failed, unreadable, ...) is named under the table.
+"""The models' accuracy on the 1-D system: Figure 2 (paper section 4). Plots the mean RMS of the
+predicted next feature vector per model against N_smp1 with 95% bootstrap bands over runs, and
+prints a Markdown table of the mean RMS at N_smp1 = 10, 100, 500, 2000 with its interval. A row
+and a curve stand for a model with one value of each key the sweep varies (--group-by names the
+keys); every job that no row holds is named under the table, with its status and why.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
+import sys
 from pathlib import Path
 
 import numpy as np
 
-from mixfs_torch.analysis import style, sweeps
+from mixfs_torch.analysis import cli, navigation, style, summaries, sweeps
 
-log = logging.getLogger(__name__)
-
+DESCRIPTION = __doc__
 TABLE_N = (10, 100, 500, 2000)
+log = logging.getLogger(__name__)
 
 
 def accuracy_curves(settings: list[sweeps.Setting]) -> list[dict]:
@@ -35,42 +31,34 @@ def accuracy_curves(settings: list[sweeps.Setting]) -> list[dict]:
         if np.isnan(rms).any():
             raise sweeps.SweepError(f"{setting.label}: the jobs were evaluated at different "
                                     "n_samples")
-        mean, lo, hi = style.mean_ci(rms)
-        curves.append({"agent": setting, "label": setting.label,
-                       "n": table.columns.to_numpy(dtype=np.float64), "rms": rms,
-                       "mean": mean, "lo": lo, "hi": hi})
+        mean, lo, hi = summaries.mean_ci(rms)
+        curves.append({"agent": setting, "label": setting.label, "rms": rms, "mean": mean,
+                       "n": table.columns.to_numpy(dtype=np.float64), "lo": lo, "hi": hi})
     return curves
 
 
-def number_format(curves: list[dict]) -> str:
-    """Four decimals, or scientific notation where an interval reaches below 1e-3."""
-    smallest = min(float(np.abs(c["lo"]).min()) for c in curves)
-    return "{:.4f}" if smallest >= 1e-3 else "{:.3e}"
-
-
-def nearest(curve: dict, n: int) -> int:
-    """The index of the N closest to ``n`` at which ``curve`` was evaluated."""
-    return int(np.argmin(np.abs(curve["n"] - n)))
-
-
 def rms_cells(curve: dict, at: tuple[int, ...], fmt: str) -> list[str]:
-    """Mean RMS ``mean [lo, hi]`` at each N of ``at``, or at the nearest N it has."""
+    """Mean RMS ``mean [lo, hi]`` at each N of ``at``, or at the nearest N it has, marked."""
     cells = []
     for n in at:
-        i = nearest(curve, n)
-        cell = style.mean_interval(curve["mean"][i], curve["lo"][i], curve["hi"][i], fmt)
-        if curve["n"][i] != n:  # not evaluated there: say which N the cell is from
-            cell += f" (N={curve['n'][i]:g})"
-        cells.append(cell)
+        i = summaries.nearest(curve["n"], n)
+        cells.append(summaries.interval(curve["mean"][i], curve["lo"][i], curve["hi"][i], fmt)
+                     + ("" if curve["n"][i] == n else f" (N={curve['n'][i]:g})"))
     return cells
 
 
-def table(curves: list[dict], at: tuple[int, ...] = TABLE_N) -> str:
-    """Mean RMS ``mean [lo, hi]`` per model at each N of ``at``, or at the nearest N it has."""
-    header = ["model", "runs", *(f"N_smp1 = {n}" for n in at)]
-    fmt = number_format(curves)
-    rows = [[c["label"], str(c["rms"].shape[0]), *rms_cells(c, at, fmt)] for c in curves]
-    return style.markdown_table(header, rows, right={1})
+def table(curves: list[dict], at: tuple[int, ...] = TABLE_N,
+          keys: list[str] | None = None) -> str:
+    """The Markdown table of ``accuracy_curves``: per model its runs and ``rms_cells``; with
+    ``keys`` (the ``sweep`` verb's table) the keys' values first. Scientific notation where an
+    interval reaches below 1e-3 (``summaries.number_format`` of the intervals' low ends)."""
+    fmt = summaries.number_format(np.concatenate([c["lo"] for c in curves]))
+    rows = [[*(sweeps.format_values(c["agent"].values[k]) for k in keys or ()),
+             c["label"] if keys is None else c["agent"].name, str(c["rms"].shape[0]),
+             *rms_cells(c, at, fmt)] for c in curves]
+    header = [*(keys or ()), "label" if "model" in (keys or ()) else "model", "runs",
+              *(f"N_smp1 = {n}" for n in at)]
+    return style.markdown_table(header, rows, right={len(keys or ()) + 1})
 
 
 def draw_accuracy(ax, curves: list[dict], names: list[str] | None = None,
@@ -106,46 +94,33 @@ def plot(curves: list[dict], out: Path, title: str, log_x: bool = True,
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m mixfs_torch.analysis.fig2",
-        description="Fig. 2 (paper section 4): mean RMS of the predicted next feature vector "
-                    "per model against N_smp1, with 95% bootstrap bands over runs; prints a "
-                    "Markdown table of the mean RMS at N_smp1 = "
-                    + ", ".join(map(str, TABLE_N)) + ".")
-    parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
-                        help="Hydra multirun directories of accuracy jobs (or job directories)")
-    parser.add_argument("--out", type=Path, default=Path("fig2.png"),
-                        help="PNG to write (default: %(default)s)")
-    parser.add_argument("--title", default="Fig. 2: accuracy of the dynamics models (1-D task)",
-                        help="figure title (default: %(default)s)")
+def add_arguments(parser) -> None:
+    cli.add_dirs(parser, "accuracy jobs")
+    cli.add_figure(parser, "fig2.png", title="figure title (default: %(default)s)")
+    parser.set_defaults(title="Fig. 2: accuracy of the dynamics models (1-D task)")
     parser.add_argument("--linear-x", action="store_true",
                         help="linear N_smp1 axis instead of the default logarithmic one, which "
                              "gives the few-sample end its share of the width")
     parser.add_argument("--linear-y", action="store_true",
                         help="linear RMS axis instead of the default logarithmic one")
-    sweeps.add_group_by_option(parser)
+    cli.add_group_by(parser)
     parser.add_argument("--table-only", action="store_true", help="print the table, no figure")
-    args = parser.parse_args(argv)
-    sweeps.setup_logging()
+
+
+def run(args) -> None:
     left_out: list[sweeps.LeftOut] = []
-    try:
-        sweep = sweeps.load(args.dirs, sweeps.ACCURACY, left_out=left_out)
-        settings = sweeps.settings(sweep, args.group_by)[1]
-        curves = accuracy_curves(settings)
-    except sweeps.SweepError as e:
-        sweeps.refuse(parser, e)
+    sweep = sweeps.load(args.dirs, sweeps.ACCURACY, left_out=left_out)
+    settings = sweeps.settings(sweep, args.group_by)[1]
+    curves = accuracy_curves(settings)
     print(table(curves))
-    averaged = sweeps.averaged_lines(settings, sweep)
-    if averaged:
-        print()
-        print(sweeps.averaged_text(averaged))
-    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
+    navigation.print_notes(settings, sweep, left_out)
     if not args.table_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         plot(curves, args.out, args.title, log_x=not args.linear_x, log_y=not args.linear_y)
         log.info("wrote %s", args.out)
 
 
+main = cli.alias("fig2")
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

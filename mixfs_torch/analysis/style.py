@@ -1,82 +1,77 @@
 """How agents are drawn, and what every figure and table shares.
 
-An agent's label (``mixfs_torch.identity.label``) is for people only: it is made from
-``metrics.json``'s identity fields (``agent`` of a navigation job, ``model`` and
-``update_rule`` of an accuracy job) and never read back. Colours, line styles and the order of
-the tables' rows come from the same fields: the model (with its update rule) fixes an agent's
-colour in every figure, the planner and reward sources its line (Dyna-MG solid, Dyna-Random
-dotted; reward sources dashed, dash-dotted with Dyna-Random).
+Colours, line styles and the tables' row order come from an agent's identity fields, never from
+its label (``mixfs_torch.identity.label``, for people only): the model with its update rule fixes
+the colour, the planner and reward sources the line (Dyna-MG solid, Dyna-Random dotted; reward
+sources dashed, dash-dotted with Dyna-Random).
 """
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from mixfs_torch.identity import PARTS, of_package
 from mixfs_torch.identity import label as _label
 
 DPI = 150  # of every PNG the package writes
+BAND_TITLE = "mean over runs, 95% bootstrap band"  # the legend title of every band
+SHADE = 0.5  # how far the darkest and the lightest setting of one agent move from its colour
 
+# the package's models in the tables' order, each with its colour; a rule other than two-step
+# right after its two-step twin
+_KNOWN = {(None, None): "0.45", ("simple", None): "tab:blue", ("mixfs", None): "tab:red",
+          ("mixfs", "autograd"): "tab:purple", ("mixfs3", None): "tab:green",
+          ("mixfs3", "autograd"): "tab:olive"}
+_ORDER = list(_KNOWN)
+# the colours of a model the package does not know, or of a class of one's own: none is a known
+# model's colour
+_OTHER_COLOURS = ["tab:orange", "tab:brown", "tab:pink", "tab:cyan", "navy", "magenta",
+                  "goldenrod", "teal"]
+_PLANNER_LINES = {"none": "-", "dyna_mg": "-", "dyna_random": ":"}  # in the tables' order
+_WITH_SOURCES = {"-": "--", ":": "-."}  # an agent with reward sources, by its plain twin's line
 
-# --- colours, line styles and row order, from the identity fields ------------------------------
 
 def model_key(identity: Mapping[str, Any]) -> tuple[str | None, str | None]:
-    """``(model, update_rule)`` of an agent or a model, ``(None, None)`` for Q(0), which learns
-    none. A rule that the label leaves unnamed (``two_step``, Alg. 2, or none) is ``None``."""
+    """``(model, update_rule)`` of an agent or a model, ``(None, None)`` for Q(0); the rule
+    the label leaves unnamed (``two_step``, Alg. 2, or none) is ``None``."""
     if identity.get("planner") == "none":
         return None, None
     rule = identity.get("update_rule")
     return identity.get("model"), None if rule in (None, "two_step") else str(rule)
 
 
-# the known models in the tables' order, each with its colour; a rule other than two-step right
-# after its two-step twin
-_KNOWN = {
-    (None, None): "0.45",  # Q(0)
-    ("simple", None): "tab:blue",
-    ("mixfs", None): "tab:red",
-    ("mixfs", "autograd"): "tab:purple",
-    ("mixfs3", None): "tab:green",
-    ("mixfs3", "autograd"): "tab:olive",
-}
-_ORDER = list(_KNOWN)
-# the colours of models the project does not know: none of the known models' colours
-_OTHER_COLOURS = ["tab:orange", "tab:brown", "tab:pink", "tab:cyan"]
-# the known planners in the tables' order, each with its line (Q(0)'s "none" plans nothing)
-_PLANNER_LINES = {"none": "-", "dyna_mg": "-", "dyna_random": ":"}
-_PLANNER_ORDER = list(_PLANNER_LINES)
-# the line of an agent with reward sources, by its plain twin's line
-_WITH_SOURCES = {"-": "--", ":": "-."}
-
-
-def linestyle(identity: Mapping[str, Any]) -> str:
-    """The line of an agent: Q(0) and Dyna-MG solid, Dyna-Random dotted (a planner the project
-    does not know solid); reward sources dash it (``--``; ``-.`` on Dyna-Random's dots)."""
-    line = _PLANNER_LINES.get(str(identity.get("planner")), "-")
-    return _WITH_SOURCES[line] if identity.get("reward_sources") else line
+def own_code(identity: Mapping[str, Any]) -> str:
+    """The import paths and source digests of the agent's classes from outside the package
+    (``my_models.ClipMixFS@<sha256>``), ``""`` where every class is the package's."""
+    return ";".join(f"{identity[f'{p}_class']}@{identity.get(f'{p}_source')}" for p in PARTS
+                    if not of_package(identity.get(f"{p}_class")))
 
 
 def agent_style(identity: Mapping[str, Any], shade: int = 0, of: int = 1) -> dict[str, str]:
-    """``{"color", "linestyle"}`` of an agent: the model and its update rule fix the colour,
-    the planner and reward sources the line (``linestyle``). Where a figure holds ``of``
-    settings of the same agent (a sweep over alpha), setting ``shade`` of them gets that colour
+    """``{"color", "linestyle"}`` of an agent. The package's models keep their colours; a model
+    it does not know, and an agent with a class of one's own (a subclass of MixFS too), gets a
+    colour of ``_OTHER_COLOURS`` from its name or its classes' paths and sources, the same every
+    time, so that it never looks like the package's agent it derives from. Where a figure holds
+    ``of`` settings of one agent (a sweep over alpha), setting ``shade`` of them gets that colour
     from darker (0) to lighter."""
-    key = model_key(identity)
-    colour = _KNOWN.get(key)
-    if colour is None:  # a model the project does not know: a stable colour from its name
-        colour = _OTHER_COLOURS[sum(map(ord, f"{key[0]}/{key[1]}")) % len(_OTHER_COLOURS)]
+    key, own = model_key(identity), own_code(identity)
+    colour = None if own else _KNOWN.get(key)
+    if colour is None:
+        name = own or f"{key[0]}/{key[1]}"
+        colour = _OTHER_COLOURS[zlib.crc32(name.encode()) % len(_OTHER_COLOURS)]
     if of > 1:
         from matplotlib.colors import to_hex, to_rgb
 
         base = np.array(to_rgb(colour))
         t = np.linspace(-SHADE, SHADE, of)[shade]  # < 0: towards black, > 0: towards white
         colour = to_hex(base * (1 + t) if t < 0 else base + (1 - base) * t)
-    return {"color": colour, "linestyle": linestyle(identity)}
-
-
-SHADE = 0.5  # how far the darkest and the lightest setting of one agent move from its colour
+    line = _PLANNER_LINES.get(str(identity.get("planner")), "-")  # an unknown planner: solid
+    return {"color": colour,
+            "linestyle": _WITH_SOURCES[line] if identity.get("reward_sources") else line}
 
 
 def order(identity: Mapping[str, Any]) -> tuple:
@@ -85,35 +80,12 @@ def order(identity: Mapping[str, Any]) -> tuple:
     then any other by name); an agent with reward sources right after its plain twin. An
     accuracy job's model has no planner: by model alone."""
     planner = identity.get("planner", "none")
-    planner_rank = (_PLANNER_ORDER.index(planner) if planner in _PLANNER_ORDER
-                    else len(_PLANNER_ORDER))
+    planners = list(_PLANNER_LINES)
+    known = planner in planners
     key = model_key(identity)
-    rank = _ORDER.index(key) if key in _ORDER else len(_ORDER)
-    return (planner_rank, "" if planner in _PLANNER_ORDER else str(planner), rank,
+    return (planners.index(planner) if known else len(planners), "" if known else str(planner),
+            _ORDER.index(key) if key in _ORDER else len(_ORDER),
             bool(identity.get("reward_sources")), _label(identity))
-
-
-# --- numbers ------------------------------------------------------------------------------------
-
-def mean_ci(values, level: float = 0.95) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean over runs and its percentile-bootstrap interval: ``[R, ...] -> 3 x [...]``."""
-    from mixfs_torch.stats import bootstrap_ci
-
-    values = np.asarray(values, dtype=np.float64)
-    lo, hi = bootstrap_ci(values, level=level)
-    return values.mean(axis=0), np.asarray(lo), np.asarray(hi)
-
-
-def mean_interval(mean: float, lo: float, hi: float, fmt: str = "{:.4f}") -> str:
-    """``mean [lo, hi]``, the way the tables write a mean and its interval."""
-    return f"{fmt.format(mean)} [{fmt.format(lo)}, {fmt.format(hi)}]"
-
-
-def value_format(values) -> str:
-    """Four decimals, or scientific notation where a nonzero number is below 1e-3 in size."""
-    nonzero = np.abs(np.asarray(values, dtype=np.float64))
-    nonzero = nonzero[nonzero > 0]
-    return "{:.4f}" if nonzero.size == 0 or nonzero.min() >= 1e-3 else "{:.3e}"
 
 
 def markdown_table(header: list[str], rows: list[list[str]], right: set[int] = frozenset()) -> str:
@@ -130,9 +102,6 @@ def markdown_table(header: list[str], rows: list[list[str]], right: set[int] = f
 
 # --- drawing ------------------------------------------------------------------------------------
 
-BAND_TITLE = "mean over runs, 95% bootstrap band"  # the legend title of every band
-
-
 def use_agg() -> None:
     """Render to files only, whatever backend the environment asks for."""
     import matplotlib
@@ -142,7 +111,9 @@ def use_agg() -> None:
 
 def band(ax, x, values, style: Mapping[str, Any], label: str, lw: float = 1.5):
     """Draw the mean over runs of ``values [R, T]`` against ``x [T]`` and its 95%
-    percentile-bootstrap band (``mixfs_torch.stats.bootstrap_ci``); returns the mean's line."""
+    percentile-bootstrap band (``summaries.mean_ci``); returns the mean's line."""
+    from mixfs_torch.analysis.summaries import mean_ci
+
     mean, lo, hi = mean_ci(values)
     (line,) = ax.plot(x, mean, lw=lw, label=label, **style)
     ax.fill_between(x, lo, hi, color=style["color"], alpha=0.2, lw=0)

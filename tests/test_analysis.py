@@ -373,6 +373,30 @@ def test_the_models_colour_and_the_planners_line_tell_every_agent_apart():
     assert style.agent_style({**SIMPLE, "model": "linear"})["color"] not in colours
 
 
+def test_a_class_of_ones_own_never_looks_like_the_package_agent_it_derives_from(tmp_path):
+    """A subclass of MixFS outside the package (``my_models.ClipMixFS``) is another agent: a
+    colour of its own, none of the package's models', the same every time; the package's
+    MixFS keeps its red."""
+    code = {"planner_class": "mixfs_torch.agent.dyna_mg.DynaMG", "planner_source": None,
+            "planner_file": None}
+    package = {**MIXFS, **code, "model_class": "mixfs_torch.models.mixfs.MixFS",
+               "model_source": None, "model_file": None}
+    clip = {**package, "model_class": "my_models.ClipMixFS", "model_source": "d5da3110",
+            "model_file": "/elsewhere/my_models.py"}
+    navigation_job(tmp_path / "m" / "0", package, np.zeros((2, 5)))
+    navigation_job(tmp_path / "m" / "1", clip, np.zeros((2, 5)))
+    looks = {a.label: a.look for a in sweeps.group_agents(sweeps.load([tmp_path / "m"]))}
+    assert looks["Dyna-MG(MixFS)"] == {"color": "tab:red", "linestyle": "-"}
+    assert looks["Dyna-MG(ClipMixFS)"] != looks["Dyna-MG(MixFS)"]
+    known = {style.agent_style(i)["color"] for i in (Q0, SIMPLE, MIXFS, AUTOGRAD, MIXFS3,
+                                                      MIXFS3_AUTOGRAD)}
+    assert looks["Dyna-MG(ClipMixFS)"]["color"] not in known
+    assert style.agent_style(dict(clip)) == looks["Dyna-MG(ClipMixFS)"]  # stable
+    # a planner of one's own too: the model's colour would hide that it is another agent
+    planner = {**package, "planner_class": "my_planners.MyDynaMG", "planner_source": "0b1c"}
+    assert style.agent_style(planner)["color"] not in known
+
+
 def test_the_rows_order_planner_then_model_then_reward_sources():
     expected = [Q0, SIMPLE, sources(SIMPLE), MIXFS, sources(MIXFS), AUTOGRAD, MIXFS3,
                 sources(MIXFS3), MIXFS3_AUTOGRAD, RANDOM_SIMPLE, sources(RANDOM_SIMPLE),

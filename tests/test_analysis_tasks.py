@@ -215,6 +215,33 @@ def test_mountain_car_figures_and_table(tmp_path, capsys, saved_figures, option)
     assert "goal: position 0.5" in panels[0].get_legend_handles_labels()[1]
 
 
+def test_an_agent_without_a_final_state_is_named_and_the_others_drawn(tmp_path, capsys,
+                                                                      saved_figures):
+    for i, agent in enumerate((Q0, MIXFS)):
+        control_job(tmp_path / "m" / str(i), MOUNTAIN_CAR, always(RIGHT, 9),
+                    grid_basis(LOW, HIGH), agent=agent)
+    (tmp_path / "m" / "0" / "final_state.pt").unlink()
+    values_png = tmp_path / "values.png"
+    args = [str(tmp_path / "m"), "--out", str(tmp_path / "curves.png"), "--values",
+            str(values_png)]
+    assert navigation.main(args) == 0
+    out = capsys.readouterr().out
+    assert [line.split("|")[1].strip() for line in out.splitlines()[2:4]] == [
+        "Q(0)", "Dyna-MG(MixFS)"]  # both in the table
+    assert (f"- Q(0): {tmp_path / 'm' / '0' / 'final_state.pt'}: missing; the value figure "
+            "needs the agents' final state") in out.splitlines()
+    assert values_png.read_bytes()[:8] == PNG
+    panels = [ax for ax in saved_figures[1].axes if ax.get_xlabel()]  # not the colour bars
+    assert [ax.get_title().split("\n")[0] for ax in panels] == ["Dyna-MG(MixFS)"]
+    # with no final state at all there is no value figure to draw: one line, status 2
+    (tmp_path / "m" / "1" / "final_state.pt").unlink()
+    with pytest.raises(SystemExit) as exit_info:
+        navigation.main(args)
+    assert exit_info.value.code == 2
+    (line,) = capsys.readouterr().err.splitlines()
+    assert "no agent has a final state to draw" in line
+
+
 # --- Gymnasium envs -----------------------------------------------------------------------------
 
 def test_a_gym_mountain_car_job(tmp_path, saved_figures):

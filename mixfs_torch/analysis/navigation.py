@@ -36,8 +36,8 @@ def tasks(curves: list[dict]) -> list[dict]:
 
 
 def step_limit(task: dict) -> int | None:
-    """The Gymnasium steps after which a Mountain Car episode is truncated, None for other
-    tasks (a return of ``-step_limit`` is an episode that never reached the goal)."""
+    """The Gymnasium steps after which a Mountain Car episode is truncated (a return of
+    ``-step_limit``: no goal), None for other tasks."""
     if not is_mountain_car(task):
         return None
     if task.get("env") == "mountain_car":
@@ -56,13 +56,9 @@ def curves_title(curves: list[dict]) -> str:
     return f"Learning curves on {task_name(found[0])}" if len(found) == 1 else "Learning curves"
 
 
-# --- the learning curves and their table -----------------------------------------------------
-
 def learning_curves(settings: list[sweeps.Setting], last: int) -> list[dict]:
-    """Per setting: the setting (``agent``), ``returns [R, E]`` (a row per distinct seed and run
-    index: ``Setting.table``) and the table's summaries, each ``(mean, lo, hi)`` over runs:
-    ``auc`` and ``last`` (the mean return over a run's last ``last_n`` episodes, ``last`` or all
-    of them where it has fewer)."""
+    """Per setting (``agent``): ``returns [R, E]`` (``Setting.stack``), and ``auc`` and ``last``
+    (over a run's last ``last_n`` episodes, ``last`` or fewer), each ``(mean, lo, hi)``."""
     curves = []
     for agent in settings:
         returns = agent.stack("returns")
@@ -74,10 +70,8 @@ def learning_curves(settings: list[sweeps.Setting], last: int) -> list[dict]:
 
 
 def table(curves: list[dict], last: int, keys: list[str] | None = None) -> str:
-    """The Markdown table of ``learning_curves``: per curve its runs and episodes, the AUC and
-    the mean return over the last ``last`` episodes with their intervals. With ``keys`` (the
-    ``sweep`` verb's table) the keys' values come first and each interval shares the mean's
-    cell. Two decimals where returns reach 100 in size (``summaries.number_format``)."""
+    """The Markdown table of ``learning_curves``; with ``keys`` (the ``sweep`` verb's) the keys'
+    values first and each interval in its mean's cell. Two decimals where returns reach 100."""
     fmt = summaries.number_format(np.concatenate([c["returns"].ravel() for c in curves]),
                                   large=100)
     rows = []
@@ -101,8 +95,7 @@ def table(curves: list[dict], last: int, keys: list[str] | None = None) -> str:
 
 def print_notes(settings: list[sweeps.Setting], sweep: sweeps.Sweep,
                 left_out: list[sweeps.LeftOut]) -> None:
-    """What every table command prints under its table: the runs that several jobs of a row
-    hold (``sweeps.averaged_lines``), and every job, or run, that no row holds."""
+    """Under a table: the runs that several jobs of a row hold, and every job no row holds."""
     averaged = sweeps.averaged_lines(settings, sweep)
     if averaged:
         print(f"\n{sweeps.averaged_text(averaged)}")
@@ -112,7 +105,7 @@ def print_notes(settings: list[sweeps.Setting], sweep: sweeps.Sweep,
 def draw_returns(ax, curves: list[dict], smooth: int, names: list[str] | None = None,
                  lw: float = 1.5) -> None:
     """The learning curves on ``ax``, each run smoothed over ``smooth`` episodes before the mean
-    over runs, with their legend entries ``names`` (default: label and runs)."""
+    over runs; legend entries ``names`` (default: label and runs)."""
     names = names or [f"{c['label']} ({len(c['returns'])} runs)" for c in curves]
     for c, name in zip(curves, names, strict=True):
         x = np.arange(1, c["returns"].shape[1] + 1)
@@ -124,8 +117,7 @@ def draw_returns(ax, curves: list[dict], smooth: int, names: list[str] | None = 
 
 
 def plot_curves(curves: list[dict], out: Path, title: str, smooth: int) -> None:
-    """The learning curves' figure; on Mountain Car with the line where a run that never
-    reached the goal sits, the legend below the axes."""
+    """The learning curves' figure, the legend below; Mountain Car's line of no goal."""
     style.use_agg()
     import matplotlib.pyplot as plt
 
@@ -183,9 +175,9 @@ def load_final_state(job: data.Job, run: int = 0):
 
 
 def value_panels(curves: list[dict]) -> tuple[str, list[tuple], list[str]]:
-    """What the value figure draws, checked before anything is drawn: its kind (``"maze"`` or
-    ``"box"``), ``(curve, task, theta, features)`` of each agent's first job's run 0, and a line
-    for each agent whose final state is missing or unreadable (the others are drawn)."""
+    """The value figure's kind (``"maze"`` or ``"box"``), ``(curve, task, theta, features)`` of
+    each agent's first job's run 0, and a line per agent without a readable final state (the
+    others are drawn); checked before anything is drawn."""
     kinds, found, missing = {}, [], []
     for c in curves:
         job = c["agent"].jobs[0]
@@ -218,10 +210,9 @@ def value_panels(curves: list[dict]) -> tuple[str, list[tuple], list[str]]:
 
 
 def paint_panel(ax, task: dict, panel: drawing.ValuePanel, title: str, color=None) -> None:
-    """One agent's value panel (``drawing.value_panel``) on ``ax``: ``max_a Q`` over the task's
-    2-D state box, the maze's walls and goal or Mountain Car's goal line and pushes, the greedy
-    path from its start, titled ``title`` (in ``color``) and how the path ended. A job's
-    TensorBoard picture shows the same panel, drawn with Pillow (``drawing.picture``)."""
+    """One agent's value panel (``drawing.value_panel``) on ``ax``: ``max_a Q``, the maze's
+    walls and goal or Mountain Car's goal line and pushes, the greedy path, titled ``title``
+    and how the path ended (a job's TensorBoard picture: ``drawing.picture``)."""
     import matplotlib.patheffects as pe
     from matplotlib.patches import Circle, Rectangle
 
@@ -266,8 +257,7 @@ def paint_panel(ax, task: dict, panel: drawing.ValuePanel, title: str, color=Non
 
 
 def fit_title(title: str, chars: int) -> str:
-    """``title`` in lines of at most ``chars`` characters, broken after its first colon where
-    that is enough."""
+    """``title`` in lines of at most ``chars``, broken after its first colon if that is enough."""
     if len(title) <= chars:
         return title
     head, sep, tail = title.partition(": ")
@@ -278,9 +268,8 @@ def fit_title(title: str, chars: int) -> str:
 
 def plot_values(values: tuple[str, list[tuple], list[str]], out: Path, title: str,
                 grid: int = drawing.GRID, env_factory=None) -> None:
-    """The value figure of ``value_panels``: one panel per agent (``paint_panel``), run 0's
-    ``max_a Q`` on a ``grid x grid`` map with its greedy path; the maze's legend on its first
-    panel, a box task's below the panels, where it hides no part of a value map."""
+    """The figure of ``value_panels``, a ``paint_panel`` per agent on a ``grid x grid`` map; a
+    box task's legend below the panels, where it hides no part of a value map."""
     style.use_agg()
     import matplotlib.pyplot as plt
 
@@ -342,9 +331,8 @@ def run(args) -> None:
               sep="\n")
     if args.table_only:
         return
-    for out in (args.out, args.values):
-        if out is not None:
-            out.parent.mkdir(parents=True, exist_ok=True)
+    for out in filter(None, (args.out, args.values)):
+        out.parent.mkdir(parents=True, exist_ok=True)
     title = args.title or curves_title(curves)
     plot_curves(curves, args.out, title, args.smooth)
     log.info("wrote %s", args.out)

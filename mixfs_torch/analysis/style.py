@@ -1,9 +1,5 @@
-"""How agents are drawn, and what every figure and table shares.
-
-Colours, line styles and the tables' row order come from an agent's identity fields, never from
-its label (``mixfs_torch.identity.label``, for people only): the model with its update rule fixes
-the colour, the planner and reward sources the line (Dyna-MG solid, Dyna-Random dotted; reward
-sources dashed, dash-dotted with Dyna-Random).
+"""How agents are drawn, and what every figure and table shares: colours, line styles and the
+tables' row order come from an agent's identity fields, never from its label (for people only).
 """
 
 from __future__ import annotations
@@ -36,8 +32,8 @@ _WITH_SOURCES = {"-": "--", ":": "-."}  # an agent with reward sources, by its p
 
 
 def model_key(identity: Mapping[str, Any]) -> tuple[str | None, str | None]:
-    """``(model, update_rule)`` of an agent or a model, ``(None, None)`` for Q(0); the rule
-    the label leaves unnamed (``two_step``, Alg. 2, or none) is ``None``."""
+    """``(model, update_rule)`` of an agent or a model, ``(None, None)`` for Q(0); two-step
+    (Alg. 2), the rule the label leaves unnamed, is ``None``."""
     if identity.get("planner") == "none":
         return None, None
     rule = identity.get("update_rule")
@@ -52,12 +48,11 @@ def own_code(identity: Mapping[str, Any]) -> str:
 
 
 def agent_style(identity: Mapping[str, Any], shade: int = 0, of: int = 1) -> dict[str, str]:
-    """``{"color", "linestyle"}`` of an agent. The package's models keep their colours; a model
-    it does not know, and an agent with a class of one's own (a subclass of MixFS too), gets a
-    colour of ``_OTHER_COLOURS`` from its name or its classes' paths and sources, the same every
-    time, so that it never looks like the package's agent it derives from. Where a figure holds
-    ``of`` settings of one agent (a sweep over alpha), setting ``shade`` of them gets that colour
-    from darker (0) to lighter."""
+    """``{"color", "linestyle"}`` of an agent: the model (and its rule) fixes the colour; the
+    planner the line (Dyna-MG solid, Dyna-Random dotted), reward sources dash it. A model the
+    package does not know, or an agent with a class of one's own (``own_code``: a subclass of
+    MixFS too), gets an ``_OTHER_COLOURS`` from its name or code, the same every time. Setting
+    ``shade`` of ``of`` settings of one agent (a sweep over alpha) gets a darker or lighter one."""
     key, own = model_key(identity), own_code(identity)
     colour = None if own else _KNOWN.get(key)
     if colour is None:
@@ -75,10 +70,9 @@ def agent_style(identity: Mapping[str, Any], shade: int = 0, of: int = 1) -> dic
 
 
 def order(identity: Mapping[str, Any]) -> tuple:
-    """Sort key of the tables' rows: Q(0), then by planner (Dyna-MG, Dyna-Random, then any
-    other by name), then by model (Simple, MixFS, MixFS (autograd), MixFS3, MixFS3 (autograd),
-    then any other by name); an agent with reward sources right after its plain twin. An
-    accuracy job's model has no planner: by model alone."""
+    """Sort key of the tables' rows: Q(0), then by planner (Dyna-MG, Dyna-Random, any other by
+    name), then by model (``_KNOWN``'s order, any other by name), reward sources after their
+    plain twin; an accuracy job's model by model alone."""
     planner = identity.get("planner", "none")
     planners = list(_PLANNER_LINES)
     known = planner in planners
@@ -110,8 +104,8 @@ def use_agg() -> None:
 
 
 def band(ax, x, values, style: Mapping[str, Any], label: str, lw: float = 1.5):
-    """Draw the mean over runs of ``values [R, T]`` against ``x [T]`` and its 95%
-    percentile-bootstrap band (``summaries.mean_ci``); returns the mean's line."""
+    """The mean over runs of ``values [R, T]`` against ``x [T]`` and its 95% bootstrap band
+    (``summaries.mean_ci``); returns the mean's line."""
     from mixfs_torch.analysis.summaries import mean_ci
 
     mean, lo, hi = mean_ci(values)

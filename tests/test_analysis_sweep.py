@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixfs_torch.analysis import fig2, navigation, style, sweep, sweeps
+from mixfs_torch.analysis import cli, fig2, navigation, style, sweep, sweeps
 from mixfs_torch.stats import bootstrap_ci
 
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
@@ -439,6 +439,15 @@ def test_help(capsys):
     out = capsys.readouterr().out
     assert "python -m mixfs_torch.analysis sweep" in out and "--group-by" in out
     assert "agent.model" in out
+    # the entry point lists the verb with its description's first sentence
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--help"])
+    assert exit_info.value.code == 0
+    out = " ".join(capsys.readouterr().out.split())
+    for verb, line in (("sweep", "Any sweep as a table: one row per setting, best first."),
+                       ("fig2", "The models' accuracy on the 1-D system: Figure 2"),
+                       ("navigation", "Learning curves of control jobs: Figures 4 and 5")):
+        assert f"{verb} {line}" in out
 
 
 # --- --plot ----------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ import numpy as np
 
 from mixfs_torch.analysis import cli, navigation, style, summaries, sweeps
 
-DESCRIPTION = __doc__
+DESCRIPTION = " ".join(__doc__.split())  # one paragraph: its first sentence is the help line
 TABLE_N = (10, 100, 500, 2000)
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ from mixfs_torch.analysis import cli, data, style, summaries, sweeps
 from mixfs_torch.analysis.data import SweepError
 from mixfs_torch.drawing import is_mountain_car, one_run, task_name
 
-DESCRIPTION = __doc__
+DESCRIPTION = " ".join(__doc__.split())  # one paragraph: its first sentence is the help line
 MAZE_TITLE = "Learning curves of the navigation task"  # the curves' title for the maze
 log = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ from typing import Any
 
 from mixfs_torch.analysis import cli, data, fig2, navigation, summaries, sweeps
 
-DESCRIPTION = __doc__
+DESCRIPTION = " ".join(__doc__.split())  # one paragraph: its first sentence is the help line
 log = logging.getLogger(__name__)
 
 

@@ -12,6 +12,7 @@ import json
 import logging
 import re
 import shutil
+import types
 from pathlib import Path
 
 import numpy as np
@@ -395,6 +396,21 @@ def test_a_class_of_ones_own_never_looks_like_the_package_agent_it_derives_from(
     # a planner of one's own too: the model's colour would hide that it is another agent
     planner = {**package, "planner_class": "my_planners.MyDynaMG", "planner_source": "0b1c"}
     assert style.agent_style(planner)["color"] not in known
+
+
+def test_no_two_curves_of_a_figure_look_the_same():
+    """Two classes of one's own whose colours happen to meet: the second curve of the figure
+    takes another colour; the first, and the package's agents, keep theirs."""
+    clip = {**MIXFS, "model_class": "my_models.ClipMixFS", "model_source": "0"}
+    meets = next({**clip, "model_source": str(k)} for k in range(1, 1000)
+                 if style.agent_style({**clip, "model_source": str(k)})
+                 == style.agent_style(clip))
+    curves = [{"agent": types.SimpleNamespace(look=style.agent_style(i))}
+              for i in (MIXFS, clip, meets)]
+    looks = style.looks(curves)
+    assert looks[:2] == [style.agent_style(MIXFS), style.agent_style(clip)]
+    assert len({tuple(look.values()) for look in looks}) == 3
+    assert style.looks(curves[:1] * 2)[1] != style.agent_style(MIXFS)  # one agent drawn twice
 
 
 def test_the_rows_order_planner_then_model_then_reward_sources():

@@ -65,8 +65,8 @@ def draw_accuracy(ax, curves: list[dict], names: list[str] | None = None,
                   log_x: bool = True, log_y: bool = True) -> None:
     """The RMS curves on ``ax``, with their legend entries ``names`` (default: label and runs)."""
     names = names or [f"{c['label']} ({c['rms'].shape[0]} runs)" for c in curves]
-    for c, name in zip(curves, names, strict=True):
-        style.band(ax, c["n"], c["rms"], c["agent"].look, name, lw=1.8)
+    for c, name, look in zip(curves, names, style.looks(curves), strict=True):
+        style.band(ax, c["n"], c["rms"], look, name, lw=1.8)
     if log_x:
         ax.set_xscale("log")
         style.plain_log_ticks(ax.xaxis)

@@ -107,10 +107,9 @@ def draw_returns(ax, curves: list[dict], smooth: int, names: list[str] | None = 
     """The learning curves on ``ax``, each run smoothed over ``smooth`` episodes before the mean
     over runs; legend entries ``names`` (default: label and runs)."""
     names = names or [f"{c['label']} ({len(c['returns'])} runs)" for c in curves]
-    for c, name in zip(curves, names, strict=True):
+    for c, name, look in zip(curves, names, style.looks(curves), strict=True):
         x = np.arange(1, c["returns"].shape[1] + 1)
-        style.band(ax, x, summaries.moving_average(c["returns"], smooth), c["agent"].look,
-                   name, lw=lw)
+        style.band(ax, x, summaries.moving_average(c["returns"], smooth), look, name, lw=lw)
     ax.set_xlim(1, max(c["returns"].shape[1] for c in curves))
     ax.set_xlabel("episode")
     ax.grid(True, alpha=0.3)
@@ -281,9 +280,11 @@ def plot_values(values: tuple[str, list[tuple], list[str]], out: Path, title: st
     fig, axes = plt.subplots(rows, cols, layout="constrained", squeeze=False, figsize=(
         width, 4.0 * rows if kind == "maze" else 3.7 * rows + 0.6))
     try:
-        for ax, (c, task, theta, features) in zip(axes.flat, found, strict=False):
+        colours = [look["color"] for look in style.looks([c for c, *_ in found])]
+        for ax, (c, task, theta, features), colour in zip(axes.flat, found, colours,
+                                                          strict=False):
             panel = drawing.value_panel(task, theta, features, grid, env_factory)
-            paint_panel(ax, task, panel, c["label"], c["agent"].look["color"])
+            paint_panel(ax, task, panel, c["label"], colour)
         for ax in axes.flat[n:]:
             ax.set_visible(False)
         if kind == "maze":

@@ -69,6 +69,19 @@ def agent_style(identity: Mapping[str, Any], shade: int = 0, of: int = 1) -> dic
             "linestyle": _WITH_SOURCES[line] if identity.get("reward_sources") else line}
 
 
+def looks(curves: list[dict]) -> list[dict[str, str]]:
+    """The looks of one figure's curves (``Setting.look``), where two would look alike (two
+    classes of one's own whose colours meet) the later one taking the first other colour that
+    sets it apart: no two curves of a figure look the same."""
+    found: list[dict[str, str]] = []
+    for c in curves:
+        look = dict(c["agent"].look)
+        look["color"] = next(colour for colour in [look["color"], *_OTHER_COLOURS] if all(
+            (colour, look["linestyle"]) != (o["color"], o["linestyle"]) for o in found))
+        found.append(look)
+    return found
+
+
 def order(identity: Mapping[str, Any]) -> tuple:
     """Sort key of the tables' rows: Q(0), then by planner (Dyna-MG, Dyna-Random, any other by
     name), then by model (``_KNOWN``'s order, any other by name), reward sources after their

@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import shutil
+import types
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +20,18 @@ import pytest
 import torch
 
 from mixfs_torch import drawing
-from mixfs_torch.analysis import ablation, compare, data, fig2, navigation, paired, style, sweeps
+from mixfs_torch.analysis import (
+    ablation,
+    cli,
+    compare,
+    data,
+    fig2,
+    navigation,
+    paired,
+    style,
+    summaries,
+    sweeps,
+)
 from mixfs_torch.identity import label
 
 Q0 = {"planner": "none", "model": None, "update_rule": None, "reward_sources": False}
@@ -255,9 +268,9 @@ def test_a_window_shorter_than_the_runs_is_marked(tmp_path, capsys):
 
 def test_moving_average():
     x = np.array([[1.0, 2.0, 3.0, 4.0, 5.0], [2.0, 2.0, 2.0, 2.0, 2.0]])
-    smooth = navigation.moving_average(x, 2)
+    smooth = summaries.moving_average(x, 2)
     assert smooth == pytest.approx(np.array([[1.0, 1.5, 2.5, 3.5, 4.5], [2.0] * 5]))
-    assert navigation.moving_average(x, 0) is x
+    assert summaries.moving_average(x, 0) is x
 
 
 def test_reward_sources_are_their_own_agent(tmp_path):
@@ -361,6 +374,45 @@ def test_the_models_colour_and_the_planners_line_tell_every_agent_apart():
     assert style.agent_style({**SIMPLE, "model": "linear"})["color"] not in colours
 
 
+def test_a_class_of_ones_own_never_looks_like_the_package_agent_it_derives_from(tmp_path):
+    """A subclass of MixFS outside the package (``my_models.ClipMixFS``) is another agent: a
+    colour of its own, none of the package's models', the same every time; the package's
+    MixFS keeps its red."""
+    code = {"planner_class": "mixfs_torch.agent.dyna_mg.DynaMG", "planner_source": None,
+            "planner_file": None}
+    package = {**MIXFS, **code, "model_class": "mixfs_torch.models.mixfs.MixFS",
+               "model_source": None, "model_file": None}
+    clip = {**package, "model_class": "my_models.ClipMixFS", "model_source": "d5da3110",
+            "model_file": "/elsewhere/my_models.py"}
+    navigation_job(tmp_path / "m" / "0", package, np.zeros((2, 5)))
+    navigation_job(tmp_path / "m" / "1", clip, np.zeros((2, 5)))
+    looks = {a.label: a.look for a in sweeps.group_agents(sweeps.load([tmp_path / "m"]))}
+    assert looks["Dyna-MG(MixFS)"] == {"color": "tab:red", "linestyle": "-"}
+    assert looks["Dyna-MG(ClipMixFS)"] != looks["Dyna-MG(MixFS)"]
+    known = {style.agent_style(i)["color"] for i in (Q0, SIMPLE, MIXFS, AUTOGRAD, MIXFS3,
+                                                      MIXFS3_AUTOGRAD)}
+    assert looks["Dyna-MG(ClipMixFS)"]["color"] not in known
+    assert style.agent_style(dict(clip)) == looks["Dyna-MG(ClipMixFS)"]  # stable
+    # a planner of one's own too: the model's colour would hide that it is another agent
+    planner = {**package, "planner_class": "my_planners.MyDynaMG", "planner_source": "0b1c"}
+    assert style.agent_style(planner)["color"] not in known
+
+
+def test_no_two_curves_of_a_figure_look_the_same():
+    """Two classes of one's own whose colours happen to meet: the second curve of the figure
+    takes another colour; the first, and the package's agents, keep theirs."""
+    clip = {**MIXFS, "model_class": "my_models.ClipMixFS", "model_source": "0"}
+    meets = next({**clip, "model_source": str(k)} for k in range(1, 1000)
+                 if style.agent_style({**clip, "model_source": str(k)})
+                 == style.agent_style(clip))
+    curves = [{"agent": types.SimpleNamespace(look=style.agent_style(i))}
+              for i in (MIXFS, clip, meets)]
+    looks = style.looks(curves)
+    assert looks[:2] == [style.agent_style(MIXFS), style.agent_style(clip)]
+    assert len({tuple(look.values()) for look in looks}) == 3
+    assert style.looks(curves[:1] * 2)[1] != style.agent_style(MIXFS)  # one agent drawn twice
+
+
 def test_the_rows_order_planner_then_model_then_reward_sources():
     expected = [Q0, SIMPLE, sources(SIMPLE), MIXFS, sources(MIXFS), AUTOGRAD, MIXFS3,
                 sources(MIXFS3), MIXFS3_AUTOGRAD, RANDOM_SIMPLE, sources(RANDOM_SIMPLE),
@@ -380,7 +432,8 @@ def test_maze_figure_with_a_stand_in_environment(tmp_path):
     curves = navigation.learning_curves(
         sweeps.group_agents(sweeps.load([tmp_path / "m"], sweeps.NAVIGATION)), last=20)
     out_png = tmp_path / "maze.png"
-    navigation.plot_maze(curves, out_png, "synthetic", grid=41, env_factory=StandInMaze)
+    navigation.plot_values(navigation.value_panels(curves), out_png, "synthetic", grid=41,
+                           env_factory=StandInMaze)
     assert out_png.stat().st_size > 10_000
 
     job = curves[0]["agent"].jobs[0]
@@ -388,7 +441,7 @@ def test_maze_figure_with_a_stand_in_environment(tmp_path):
     # theta = 1 for "right" only: the greedy path goes right from the start into the goal
     theta = torch.zeros_like(theta)
     theta[3] = 1.0
-    path, how = drawing.greedy_path(theta, features, navigation.maze_task(job), StandInMaze)
+    path, how = drawing.greedy_path(theta, features, job.metrics["task"], StandInMaze)
     assert path[0] == pytest.approx(TASK["start"])
     # x1: -0.8 + 0.3 k reaches 0.7, within 0.15 of the goal at 0.75, after k = 5 actions
     assert path[-1][0] == pytest.approx(0.7, abs=1e-6) and how == "reached the goal in 5 actions"
@@ -446,7 +499,8 @@ def test_mixed_or_wrong_kind_of_jobs_is_an_error(tmp_path, capsys):
     navigation_job(tmp_path / "nav" / "0", Q0, np.zeros((2, 3)))
     with pytest.raises(SystemExit):
         fig2.main([str(tmp_path / "nav")])
-    assert "python -m mixfs_torch.analysis.navigation" in capsys.readouterr().err
+    # names the verb that reads them (the entry point's, or its module's alias)
+    assert re.search(r"python -m mixfs_torch\.analysis[ .]navigation", capsys.readouterr().err)
 
 
 @pytest.mark.parametrize("kind", ["navigation", "accuracy"])
@@ -488,7 +542,8 @@ def test_help(tool, capsys):
         tool.main(["--help"])
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
-    assert "MULTIRUN_DIR" in out and f"python -m {tool.__name__}" in out
+    verb = {v: k for k, v in cli.VERBS.items()}[tool.__name__.rsplit(".", 1)[-1]]
+    assert "MULTIRUN_DIR" in out and f"python -m mixfs_torch.analysis {verb}" in out
 
 
 def test_pooling_jobs_with_different_configs_warns(tmp_path, caplog):

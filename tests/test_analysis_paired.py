@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixfs_torch.analysis import paired, style
+from mixfs_torch.analysis import paired, summaries
 from mixfs_torch.stats import bootstrap_ci
 
 # every test here is in the quick tier (make check)
@@ -251,9 +251,9 @@ def test_accuracy_rms_lower_is_better(tmp_path, capsys):
                         ("RMS at N_smp1 = 400 (N=500)", 3)):
         diff = autograd[:, k] - two_step[:, k]
         # four decimals, as the ablation's table, unless a number is below 1e-3 in size
-        fmt = style.value_format([*mean_ci(two_step[:, k]), *mean_ci(autograd[:, k])])
+        fmt = summaries.number_format([*mean_ci(two_step[:, k]), *mean_ci(autograd[:, k])])
         expected[quantity] = [cell(two_step[:, k], fmt), cell(autograd[:, k], fmt),
-                              cell(diff, style.value_format(mean_ci(diff))),
+                              cell(diff, summaries.number_format(mean_ci(diff))),
                               f"{int((diff < 0).sum())}/5 (1 ties)"]
     assert block["rows"] == expected
     assert expected["RMS at N_smp1 = 10"][3] == "3/5 (1 ties)"  # lower RMS is better

@@ -79,13 +79,14 @@ def test_the_verdicts_follow_the_differences_made_by_hand(sweep_dir):
     assert {link: suite.verdict(p) for link, p in pole.pairs.items()} == {
         ("Q(0)", "Simple"): "holds", ("Simple", "MixFS"): "holds", ("Q(0)", "MixFS"): "holds",
         ("MixFS", "MixFS3"): "holds"}
-    assert pole.pairs["Q(0)", "Simple"].rows[0]["diff"] == pytest.approx((10.0, 10.0, 10.0))
+    auc = pole.pairs["Q(0)", "Simple"][0]["diff"]  # the AUC's paired difference
+    assert (auc["mean"], auc["lo"], auc["hi"]) == pytest.approx((10.0, 10.0, 10.0))
     assert {link: suite.verdict(p) for link, p in bot.pairs.items()} == {
         ("Q(0)", "Simple"): "reversed", ("Simple", "MixFS"): "not shown",
         ("Q(0)", "MixFS"): "reversed"}
-    mean, lo, hi = bot.pairs["Simple", "MixFS"].rows[0]["diff"]
-    assert mean == pytest.approx(0.0) and lo < 0 < hi
-    assert bot.pairs["Q(0)", "MixFS"].rows[0]["diff"][0] == pytest.approx(-50.0)
+    auc = bot.pairs["Simple", "MixFS"][0]["diff"]
+    assert auc["mean"] == pytest.approx(0.0) and auc["lo"] < 0 < auc["hi"]
+    assert bot.pairs["Q(0)", "MixFS"][0]["diff"]["mean"] == pytest.approx(-50.0)
 
 
 def test_the_report_says_where_the_ordering_holds(sweep_dir, tmp_path, capsys):

@@ -1,223 +1,26 @@
-"""Two agents of one sweep, run by run: the paired difference second - first.
-
-    python -m mixfs_torch.navigate -m agent=dyna_mixfs,dyna_random_mixfs \\
-        reward_sources=false,true hydra.sweep.dir=outputs/multirun/search_control
-    python -m mixfs_torch.analysis.paired outputs/multirun/search_control \\
-        --pair agent=dyna_mixfs agent=dyna_random_mixfs --by reward_sources
-
-``--pair FIRST SECOND`` names the two by ``key=value[,key=value]`` over the keys ``--group-by``
-takes elsewhere: keys of the jobs' overrides (``agent=dyna_mixfs``), dotted config keys
-(``model.lambda_x=0.1``) and the identity fields (``agent.planner=dyna_random,
-agent.model=mixfs``). Each must select one setting (``sweeps.settings``: an agent with one value
-of each key the sweep varies, its seeds' runs pooled; add terms where it selects several).
-``--by KEY`` splits every pair by the values of another key and compares the two at each. Runs
-are paired by seed and run index (``sweeps.pair_runs``; a run a job dropped pairs by its run
-index): two such runs share their basis and their random streams (``mixfs_torch.seeding``), so
-their difference removes what they share, and its 95% percentile-bootstrap interval over the
-pairs (``mixfs_torch.stats``) is a sharper test than two overlapping intervals. Per pair:
-navigation jobs, the AUC (a run's mean return over all episodes) and the mean return over the
-last episodes (the jobs' ``config.last_episodes``, or ``--last``); accuracy jobs, the RMS at
-N_smp1 = ``--at`` (lower is better); and the pairs in which second is the better. Two classes
-are two agents: ``agent.model_class=my_models.ClipMixFS`` selects one. Every job that is not
-complete is named under the tables.
-"""
+"""``paired``: two agents of one sweep, run by run; and the pairing ``suite`` and ``ablation``
+compare by (``differences``)."""
 
 from __future__ import annotations
 
-import argparse
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+import sys
+from typing import Any
 
 import numpy as np
 
-from mixfs_torch.analysis import fig2, navigation, style, sweeps
-
-if TYPE_CHECKING:
-    from mixfs_torch.analysis import data
+from mixfs_torch.analysis import cli, data, fig2, style, summaries, sweeps
 from mixfs_torch.analysis.sweep import parse_at
-from mixfs_torch.stats import bootstrap_ci
+from mixfs_torch.identity import PARTS, of_package
 
-# --- selecting an agent --------------------------------------------------------------------------
-
+DESCRIPTION = (
+    "Two agents of one sweep, run by run: the paired difference second - first. Runs pair by "
+    "seed and run index (a run a job dropped by its run index): they share their basis and "
+    "random streams, so the 95% bootstrap interval of their differences over the pairs is a "
+    "sharper test than two overlapping intervals. Navigation jobs: the AUC and the mean return "
+    "over the last episodes (the jobs' config.last_episodes, or --last); accuracy jobs: the RMS "
+    "at the N_smp1 of --at (lower is better); and the pairs in which second is the better. "
+    "Every job that is not complete is named under the tables.")
 ROLES = ("FIRST", "SECOND")  # of --pair's two selectors, as errors name them
-SELECTOR_HELP = ("key=value[,key=value]: keys of the jobs' overrides (agent=dyna_mixfs), dotted "
-                 "config keys (model.lambda_x=0.1) or identity fields (agent.planner=dyna_mg,"
-                 "agent.model=mixfs); the keys --group-by takes")
-
-
-def value_matches(value: Any, text: str) -> bool:
-    """Whether a job's value of a key (``Job.value``) is the selector's ``text``: a string as
-    written (or as the same number), a boolean as ``true``/``false``, None as ``null``, a number
-    by value, a list or a dict as its JSON."""
-    if value is sweeps.UNSET or value is sweeps.DELETED:
-        return False
-    if isinstance(value, bool):
-        return text.lower() == str(value).lower()
-    if value is None:
-        return text.lower() in ("null", "none")
-    if isinstance(value, str) and value == text:
-        return True
-    if isinstance(value, int | float | str):  # a number, or an override's text of one
-        try:
-            return float(value) == float(text)
-        except ValueError:
-            return False
-    return sweeps.format_values([value]) == text
-
-
-@dataclass(frozen=True)
-class Selector:
-    """``--pair``'s ``key=value[,key=value]``: the jobs whose values of all those keys match."""
-
-    text: str
-    terms: tuple[tuple[str, str], ...]
-
-    @classmethod
-    def parse(cls, text: str) -> Selector:
-        terms = []
-        for part in text.split(","):
-            key, sep, value = part.partition("=")
-            if not sep or not key.strip() or not value.strip():
-                raise sweeps.SweepError(f"--pair {text!r}: give key=value[,key=value] "
-                                        "(agent.planner=dyna_mg,agent.model=mixfs)")
-            terms.append((key.strip(), value.strip()))
-        keys = [k for k, _ in terms]
-        if len(set(keys)) < len(keys):
-            raise sweeps.SweepError(f"--pair {text!r}: a key is given twice")
-        return cls(text, tuple(terms))
-
-    @property
-    def keys(self) -> list[str]:
-        return [k for k, _ in self.terms]
-
-    def select(self, jobs: list[data.Job], role: str, where: str) -> list[data.Job]:
-        """The jobs that match; fails, naming the first term that no job matches and the values
-        its key has there, where none does."""
-        found = jobs
-        for i, (key, text) in enumerate(self.terms):
-            matched = [j for j in found if value_matches(j.value(key), text)]
-            if not matched:
-                among = (" among those with " + ",".join(f"{k}={v}" for k, v in self.terms[:i])
-                         if i else "")
-                values = sweeps.format_values([v for v, _ in sweeps.split_by(found, key)])
-                raise sweeps.SweepError(f"{role} {self.text!r} matches no agent{where}: no job "
-                                        f"has {key}={text}{among} (their {key}: {values})")
-            found = matched
-        return found
-
-
-def one_setting(sweep: sweeps.Sweep, jobs: list[data.Job], selector: Selector, keys: list[str],
-                role: str, where: str) -> sweeps.Setting:
-    """The one setting (``sweeps.group_settings`` by ``keys``) of the jobs ``selector``
-    selects; fails where they make none or several."""
-    found = sweeps.group_settings(sweep, keys, selector.select(jobs, role, where))
-    if len(found) > 1:
-        raise sweeps.SweepError(
-            f"{role} {selector.text!r} matches {len(found)} agents{where}: "
-            + "; ".join(s.label for s in found)
-            + ". Add key=value terms that tell them apart, or split them with --by KEY")
-    return found[0]
-
-
-# --- the paired differences ----------------------------------------------------------------------
-
-@dataclass
-class Pair:
-    """Two settings compared at one value of ``--by`` (``by``: ``"key=value"``, or "")."""
-
-    first: sweeps.Setting
-    second: sweeps.Setting
-    selectors: tuple[Selector, Selector]
-    by: str
-    # per quantity: quantity, first, second, diff (each mean, lo, hi), pairs, better, ties,
-    # and the formats of the means (fmt) and of the difference (diff_fmt)
-    rows: list[dict]
-    runs: tuple[int, int]  # of first and second
-    paired: str  # which runs pair up
-
-
-def quantity_row(quantity: str, first: np.ndarray, second: np.ndarray,
-                 lower_is_better: bool) -> dict:
-    """The numbers of one quantity given per paired run (``[P]`` each, row ``p`` of one paired
-    with row ``p`` of the other): means with their intervals and the paired difference."""
-    diff = second - first  # [P]
-    lo, hi = bootstrap_ci(diff)
-    return {"quantity": quantity, "first": style.mean_ci(first),
-            "second": style.mean_ci(second), "diff": (diff.mean(), float(lo), float(hi)),
-            "pairs": diff.size, "better": int(np.sum(diff < 0 if lower_is_better else diff > 0)),
-            "ties": int(np.sum(diff == 0))}
-
-
-def compare(first: sweeps.Setting, second: sweeps.Setting, selectors: tuple[Selector, Selector],
-            by: str, last: int | None, at: tuple[int, ...]) -> Pair:
-    """``second - first`` over their paired runs: the AUC and the mean return over the last
-    ``last`` episodes (``None``: the jobs' ``config.last_episodes``) of navigation jobs, the RMS
-    at each N_smp1 of ``at`` of accuracy jobs."""
-    where = f"{first.label} / {second.label}" + (f" ({by})" if by else "")
-    if [id(j) for j in first.jobs] == [id(j) for j in second.jobs]:
-        raise sweeps.SweepError(f"{selectors[0].text!r} and {selectors[1].text!r} select the "
-                                f"same agent{f' at {by}' if by else ''}: {first.label}")
-    accuracy = first.jobs[0].kind == sweeps.ACCURACY
-    key = "rms_runs" if accuracy else "returns"
-    a, b = first.stack(key), second.stack(key)  # [R_first, T], [R_second, T]
-    pairs = sweeps.pair_runs(first, second, key, where)
-    if pairs is None:
-        raise sweeps.SweepError(f"{where}: no run of one pairs with a run of the other (same "
-                                "seed and run index)")
-    i, j = pairs
-    ids = first.run_ids(key)
-    paired = f"by seed and run index, {len(i)} runs ({sweeps.runs_text([ids[k] for k in i])})"
-    rows = []
-    if accuracy:
-        curves = fig2.accuracy_curves([first]) + fig2.accuracy_curves([second])
-        n = curves[0]["n"]
-        if not np.array_equal(n, curves[1]["n"]):
-            raise sweeps.SweepError(f"{where}: the two were evaluated at different n_samples")
-        for target in at:
-            k = fig2.nearest(curves[0], target)
-            quantity = f"RMS at N_smp1 = {target}"
-            if n[k] != target:  # not evaluated there: say which N the row is from
-                quantity += f" (N={n[k]:g})"
-            row = quantity_row(quantity, a[i, k], b[j, k], lower_is_better=True)
-            # as the ablation's table: four decimals unless a number is below 1e-3
-            row["fmt"] = style.value_format([*row["first"], *row["second"]])
-            row["diff_fmt"] = style.value_format(row["diff"])
-            rows.append(row)
-    else:
-        if a.shape[1] != b.shape[1]:
-            raise sweeps.SweepError(f"{where}: {a.shape[1]} episodes against {b.shape[1]}; the "
-                                    "paired difference needs the same episodes")
-        window = min(sweeps.last_episodes(first.jobs + second.jobs, last), a.shape[1])
-        rows.append(quantity_row("AUC (mean return, all episodes)", a[i].mean(axis=1),
-                                 b[j].mean(axis=1), lower_is_better=False))
-        rows.append(quantity_row(f"mean return, last {window} episodes",
-                                 a[i, -window:].mean(axis=1), b[j, -window:].mean(axis=1),
-                                 lower_is_better=False))
-        fmt = navigation.return_format([{"returns": a}, {"returns": b}])
-        for row in rows:
-            row["fmt"] = row["diff_fmt"] = fmt
-    return Pair(first, second, selectors, by, rows, (len(a), len(b)), paired)
-
-
-def report(pair: Pair) -> str:
-    """A pair's heading, what the two are and which runs pair up, and its table."""
-    first, second = pair.first, pair.second
-    lines = [f"## {first.label} vs {second.label}" + (f", {pair.by}" if pair.by else ""), "",
-             f"- first: {first.label} ({pair.selectors[0].text}), {pair.runs[0]} runs",
-             f"- second: {second.label} ({pair.selectors[1].text}), {pair.runs[1]} runs",
-             f"- paired {pair.paired}", ""]
-    body = []
-    for r in pair.rows:
-        better = f"{r['better']}/{r['pairs']}" + (f" ({r['ties']} ties)" if r["ties"] else "")
-        body.append([r["quantity"], style.mean_interval(*r["first"], r["fmt"]),
-                     style.mean_interval(*r["second"], r["fmt"]),
-                     style.mean_interval(*r["diff"], r["diff_fmt"]), better])
-    lines.append(style.markdown_table(
-        ["quantity", "first", "second", "second - first (paired)", "second better in"], body,
-        right={4}))
-    return "\n".join(lines)
-
-
 NOTE = """\
 Mean over the paired runs [95% percentile-bootstrap interval]. Paired: the per-run difference
 second - first between runs with the same seed and run index, which share the basis and the
@@ -226,43 +29,150 @@ difference the runs' spread does not explain. "second better in": pairs in which
 higher return or the lower RMS."""
 
 
-def pairs(sweep: sweeps.Sweep, given: list[tuple[Selector, Selector]], keys: list[str],
-          by: str | None, last: int | None, at: tuple[int, ...]) -> list[Pair]:
-    """Every ``--pair``, at every value of ``by`` that its two have (each, if by is None, once);
-    ``keys`` group the selected jobs into settings (``by`` is never among them)."""
-    jobs = sweep.complete()
-    found = []
-    for selectors in given:
-        if by is None:
-            parts = [("", jobs)]
-        else:  # the values of by that either of the two has
-            chosen = {id(j) for s, role in zip(selectors, ROLES, strict=True)
-                      for j in s.select(jobs, role, "")}
-            parts = [(f"{by}={sweeps.format_values([v])}", part) for v, part
-                     in sweeps.split_by([j for j in jobs if id(j) in chosen], by)]
-        for where, part in parts:
-            at_by = f" with {where}" if where else ""
-            first, second = (one_setting(sweep, part, s, keys, role, at_by)
-                             for s, role in zip(selectors, ROLES, strict=True))
-            found.append(compare(first, second, selectors, where, last, at))
+def package_agent(identity: dict) -> bool:
+    """Whether each part of an agent is the package's class (what ``suite`` and ``ablation``
+    compare: a class of one's own is another agent, whatever ``model`` it says)."""
+    return all(of_package(identity.get(f"{part}_class")) for part in PARTS)
+
+
+def differences(first: sweeps.Setting, second: sweeps.Setting, last: int | None,
+                at: tuple[int, ...], where: str = "", over_pairs: bool = True
+                ) -> tuple[list[dict], list[tuple[int, int]] | None]:
+    """Per quantity, ``second - first`` over the runs that pair (``sweeps.pair_runs``:
+    ``summaries.paired_difference``, its ``diff``) and each one's mean (over the pairs, or if not
+    ``over_pairs`` over all its runs), with the (seed, run) of the pairs; where no run pairs,
+    fails (no ``diff`` and no pairs if not ``over_pairs``). Navigation jobs: the AUC and the mean
+    return over the last ``last`` episodes (None: the jobs' ``config.last_episodes``), written
+    as returns are (``fmt``: two decimals where one reaches 100 in size); accuracy jobs: the RMS
+    at each N_smp1 of ``at``, lower is better (``fmt`` "": by the row's numbers)."""
+    where = where or f"{first.label} / {second.label}"
+    key = "rms_runs" if first.jobs[0].kind == data.ACCURACY else "returns"
+    if key == "rms_runs":
+        a, b = fig2.accuracy_curves([first, second])
+        if not np.array_equal(a["n"], b["n"]):
+            raise data.SweepError(f"{where}: the two were evaluated at different n_samples")
+        ks = [(n, summaries.nearest(a["n"], n)) for n in at]
+        quantities = [(f"RMS at N_smp1 = {n}" + ("" if a["n"][k] == n else f" (N={a['n'][k]:g})"),
+                       a["rms"][:, k], b["rms"][:, k], True) for n, k in ks]
+        fmt = ""
+    else:
+        a, b = first.stack(key), second.stack(key)
+        if a.shape[1] != b.shape[1]:
+            raise data.SweepError(f"{where}: {a.shape[1]} episodes against {b.shape[1]}; the "
+                                  "paired difference needs the same episodes")
+        n = min(sweeps.last_episodes(first.jobs + second.jobs, last), a.shape[1])
+        quantities = [("AUC (mean return, all episodes)", summaries.auc(a), summaries.auc(b),
+                       False), (f"mean return, last {n} episodes", summaries.last_mean(a, n)[0],
+                                summaries.last_mean(b, n)[0], False)]
+        fmt = summaries.number_format(np.r_[a.ravel(), b.ravel()], large=100)
+    pairs = sweeps.pair_runs(first, second, key, where)
+    if pairs is None and over_pairs:
+        raise data.SweepError(f"{where}: no run of one pairs with a run of the other (same "
+                              "seed and run index)")
+    i, j = pairs if pairs is not None else (slice(None), slice(None))
+    rows = [{"quantity": name, "runs": (len(x), len(y)), "fmt": fmt,
+             "first": summaries.mean_ci(x[i] if over_pairs else x),
+             "second": summaries.mean_ci(y[j] if over_pairs else y),
+             "diff": pairs and summaries.paired_difference(x[i], y[j], lower_is_better)}
+            for name, x, y, lower_is_better in quantities]
+    ids = first.run_ids(key)
+    return rows, pairs and [ids[k] for k in i]
+
+
+def interval(values: dict | tuple, fmt: str = "") -> str:
+    """A mean and its interval (``paired_difference``'s, or ``mean_ci``'s) as the tables write
+    it, in ``fmt`` or, where "", by their own numbers (``summaries.number_format``)."""
+    values = (values["mean"], values["lo"], values["hi"]) if isinstance(values, dict) else values
+    return summaries.interval(*values, fmt or summaries.number_format(values))
+
+
+def better(diff: dict) -> str:
+    """``3/4 (1 ties)``: the pairs in which second is the better, of all, and the ties."""
+    return f"{diff['better']}/{diff['pairs']}" + (f" ({diff['ties']} ties)" if diff["ties"]
+                                                   else "")
+
+
+def matches(value: Any, text: str) -> bool:
+    """Whether a job's value of a key (``Job.value``) is a selector's ``text``: a string as
+    written (or as the same number), a boolean as true/false, None as null, a number by value,
+    a list or a dict as its JSON."""
+    if value is sweeps.UNSET or value is sweeps.DELETED:
+        return False
+    if isinstance(value, bool):
+        return text.lower() == str(value).lower()
+    if value is None:
+        return text.lower() in ("null", "none")
+    if value == text:
+        return True
+    if not isinstance(value, int | float | str):
+        return sweeps.format_values([value]) == text
+    try:  # a number, or an override's text of one
+        return float(value) == float(text)
+    except ValueError:
+        return False
+
+
+def terms(text: str) -> list[tuple[str, str]]:
+    """``--pair``'s ``key=value[,key=value]`` as ``(key, value)`` terms."""
+    found = [tuple(s.strip() for s in part.partition("=")[::2]) for part in text.split(",")]
+    if not all(key and value for key, value in found):
+        raise data.SweepError(f"--pair {text!r}: give key=value[,key=value] "
+                              "(agent.planner=dyna_mg,agent.model=mixfs)")
+    if len(dict(found)) < len(found):
+        raise data.SweepError(f"--pair {text!r}: a key is given twice")
     return found
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m mixfs_torch.analysis.paired",
-        description="The paired difference second - first of two agents of one sweep, runs "
-                    "paired by seed and run index, with 95% bootstrap intervals over the pairs: "
-                    "navigation jobs, the AUC and the mean return over the last episodes (the "
-                    "jobs' config.last_episodes, or --last); accuracy jobs, the RMS at the "
-                    "N_smp1 of --at; and the pairs in which second is the better.")
-    parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
-                        help="Hydra multirun directories (or job directories), all of "
-                             "navigation jobs or all of accuracy jobs")
-    parser.add_argument("--pair", nargs=2, action="append", required=True,
-                        metavar=("FIRST", "SECOND"),
-                        help=f"the two agents, each {SELECTOR_HELP}; each must select one "
-                             "setting (at each value of --by); may be given more than once")
+def select(jobs: list[data.Job], text: str, role: str, where: str) -> list[data.Job]:
+    """The jobs that match every term of ``text``; fails, naming the first term that none
+    matches and the values its key has there, where none does."""
+    done: list[str] = []
+    for key, value in terms(text):
+        matched = [j for j in jobs if matches(j.value(key), value)]
+        if not matched:
+            among = f" among those with {','.join(done)}" if done else ""
+            values = sweeps.format_values([v for v, _ in sweeps.split_by(jobs, key)])
+            raise data.SweepError(f"{role} {text!r} matches no agent{where}: no job has "
+                                  f"{key}={value}{among} (their {key}: {values})")
+        jobs, done = matched, [*done, f"{key}={value}"]
+    return jobs
+
+
+def setting(sweep: data.Sweep, jobs: list[data.Job], keys: list[str], text: str, role: str,
+            where: str) -> sweeps.Setting:
+    """The one setting (by ``keys``) of the jobs ``text`` selects; fails where they make more."""
+    found = sweeps.group_settings(sweep, keys, select(jobs, text, role, where))
+    if len(found) > 1:
+        raise data.SweepError(f"{role} {text!r} matches {len(found)} agents{where}: "
+                              + "; ".join(s.label for s in found) + ". Add key=value terms "
+                              "that tell them apart, or split them with --by KEY")
+    return found[0]
+
+
+def report(first: sweeps.Setting, second: sweeps.Setting, rows: list[dict], ids: list,
+           by: str, texts: tuple[str, str]) -> str:
+    """A pair's heading, what the two are and which runs pair up, and its table."""
+    body = []
+    for r in rows:
+        fmt = r["fmt"] or summaries.number_format([*r["first"], *r["second"]])
+        body.append([r["quantity"], interval(r["first"], fmt), interval(r["second"], fmt),
+                     interval(r["diff"], r["fmt"]), better(r["diff"])])
+    return "\n".join([
+        f"## {first.label} vs {second.label}" + (f", {by}" if by else ""), "",
+        *(f"- {role}: {s.label} ({text}), {n} runs" for role, s, text, n
+          in zip(("first", "second"), (first, second), texts, rows[0]["runs"], strict=True)),
+        f"- paired by seed and run index, {len(ids)} runs ({sweeps.runs_text(ids)})", "",
+        style.markdown_table(["quantity", "first", "second", "second - first (paired)",
+                              "second better in"], body, right={4})])
+
+
+def add_arguments(parser) -> None:
+    cli.add_dirs(parser, "jobs, all of navigation jobs or all of accuracy jobs")
+    parser.add_argument(
+        "--pair", nargs=2, action="append", required=True, metavar=("FIRST", "SECOND"),
+        help="the two agents, each key=value[,key=value] over the keys --group-by takes "
+             "(agent=dyna_mixfs, model.lambda_x=0.1, agent.planner=dyna_mg,agent.model=mixfs); "
+             "each must select one setting (at each value of --by); may be given more than once")
     parser.add_argument("--by", metavar="KEY",
                         help="compare every pair at each value of KEY (a key as in --pair, e.g. "
                              "reward_sources: once without and once with reward sources)")
@@ -273,43 +183,54 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--at", metavar="N[,N...]",
                         help="accuracy sweeps: the N_smp1 of the RMS rows (default: "
                              + ",".join(map(str, fig2.TABLE_N)) + ")")
-    args = parser.parse_args(argv)
-    if args.last is not None and args.last < 1:
-        parser.error(f"--last must be >= 1, got {args.last}")
-    at = parse_at(parser, args.at)
-    sweeps.setup_logging()
-    left_out: list[sweeps.LeftOut] = []
-    try:
-        given = [(Selector.parse(a), Selector.parse(b)) for a, b in args.pair]
-        sweep = sweeps.load(args.dirs, left_out=left_out)
-        kind, jobs = sweep.kind, sweep.complete()
-        if kind == sweeps.NAVIGATION and args.at is not None:
-            parser.error("--at is for accuracy sweeps; these are navigation jobs")
-        if kind == sweeps.ACCURACY and args.last is not None:
-            parser.error("--last is for navigation sweeps; these are accuracy jobs")
-        sweeps.check_keys(sweep, jobs, [k for pair in given for s in pair for k in s.keys],
-                          "--pair")
-        if args.by is not None:
-            sweeps.check_keys(sweep, jobs, [args.by], "--by")
-            for selector in (s for pair in given for s in pair):
-                if args.by in selector.keys:
-                    parser.error(f"--by {args.by}: --pair {selector.text!r} fixes it; leave "
-                                 f"{args.by} out of the selectors to compare at each value")
-        # the keys that vary, seed excepted: a selector picks one setting of them
-        keys = [k for k in sweep.swept if k != args.by]
-        found = pairs(sweep, given, keys, args.by, args.last, at)
-    except sweeps.SweepError as e:
-        sweeps.refuse(parser, e)
-    print("\n\n".join(map(report, found)))
+
+
+def run(args) -> None:
+    at, by, left_out = parse_at(args.parser, args.at), args.by, []
+    texts = [text for pair in args.pair for text in pair]
+    keys = [key for text in texts for key, _ in terms(text)]
+    sweep = sweeps.load(args.dirs, left_out=left_out)
+    jobs = sweep.complete()
+    if sweep.kind == data.NAVIGATION and args.at is not None:
+        args.parser.error("--at is for accuracy sweeps; these are navigation jobs")
+    if sweep.kind == data.ACCURACY and args.last is not None:
+        args.parser.error("--last is for navigation sweeps; these are accuracy jobs")
+    sweeps.check_keys(sweep, jobs, keys, "--pair")
+    if by is not None:
+        sweeps.check_keys(sweep, jobs, [by], "--by")
+        for text in (t for t in texts if by in dict(terms(t))):
+            args.parser.error(f"--by {by}: --pair {text!r} fixes it; leave {by} out of the "
+                              "selectors to compare at each value")
+    found, compared = [], {}
+    for pair in args.pair:  # at every value of --by that either of the two has
+        parts = [("", jobs)]
+        if by is not None:
+            chosen = [j for text, role in zip(pair, ROLES, strict=True)
+                      for j in select(jobs, text, role, "")]
+            parts = [(f"{by}={sweeps.format_values([v])}", part) for v, part
+                     in sweeps.split_by([j for j in jobs if j in chosen], by)]
+        for where, part in parts:
+            first, second = (setting(sweep, part, [k for k in sweep.swept if k != by], text,
+                                     role, f" with {where}" if where else "")
+                             for text, role in zip(pair, ROLES, strict=True))
+            if first.jobs == second.jobs:
+                raise data.SweepError(f"{pair[0]!r} and {pair[1]!r} select the same agent"
+                                      f"{f' at {where}' if where else ''}: {first.label}")
+            rows, ids = differences(first, second, args.last, at, f"{first.label} / "
+                                    f"{second.label} ({where})" if where else "")
+            found.append(report(first, second, rows, ids, where, pair))
+            compared.update({id(s): s for s in (first, second)})
+    print("\n\n".join(found))
     print()
     print(NOTE)
-    compared = list({id(s): s for p in found for s in (p.first, p.second)}.values())
-    averaged = sweeps.averaged_lines(compared, sweep)
+    averaged = sweeps.averaged_lines(list(compared.values()), sweep)
     if averaged:
         print()
         print(sweeps.averaged_text(averaged))
     sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
 
 
+main = cli.alias("paired")
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,86 +1,70 @@
-"""The classic-control suite: does the paper's ordering, MixFS over Simple over Q(0), hold on
-tasks of more than two dimensions?
-
-    python -m mixfs_torch.control -m experiment=classic_control \\
-        hydra.sweep.dir=outputs/multirun/classic_control
-    python -m mixfs_torch.analysis.suite outputs/multirun/classic_control \\
-        --out outputs/classic_control.png
-
-Per task (the jobs' ``task`` record: CartPole-v1, Acrobot-v1, Mountain Car), the agents' table
-(the AUC, a run's mean score over all its episodes, and the mean over its last episodes, each
-with its 95% percentile-bootstrap interval over runs), then the paired differences along the
-ordering (``LINKS``: Simple - Q(0), MixFS - Simple, MixFS - Q(0), and MixFS3 - MixFS), runs
-paired by seed and run index (``paired.compare``), and a verdict for each link: ``holds``
-where the paired AUC difference's interval lies above 0, ``reversed`` where it lies below,
-``not shown`` where it holds 0. A score is the task's own return (CartPole's: its length, also
-where the learner had the failure signal; Acrobot's and Mountain Car's: minus their steps), so
-higher is better on every task. The figure has a panel of learning curves per task. The
-links compare the package's own agents: an agent of one's own class (a subclass of MixFS, which
-says ``model: mixfs``) is a row of its task's table, labelled by its class, that no link
-compares. Every job that is not complete is named under the report.
-"""
+"""``suite``: does the paper's ordering, MixFS over Simple over Q(0), hold on the classic-control
+tasks, of more than two dimensions?"""
 
 from __future__ import annotations
 
-import argparse
 import math
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from mixfs_torch.analysis import navigation, paired, style, sweeps
-from mixfs_torch.identity import PARTS, of_package
+from mixfs_torch.analysis import cli, data, navigation, paired, style, sweeps
 
-#: the agents, by their identity fields (``metrics.json``'s ``agent``), in the suite's words
+DESCRIPTION = (
+    "The classic-control suite's results, per task (the jobs' task record): the agents' AUC and "
+    "last episodes with their 95% bootstrap intervals over runs, the paired differences along "
+    "MixFS > Simple > Q(0) (and MixFS3 - MixFS) with their verdicts, and a figure. A link "
+    "holds where the paired AUC difference's interval lies above 0, is reversed where it lies "
+    "below, not shown where it holds 0; runs pair as paired pairs them. A score is the task's "
+    "own return, higher is better. The links compare the package's own agents: one of one's own "
+    "class (a subclass of MixFS) is a row of its task's table that no link compares. Every job "
+    "that is not complete is named under the report.")
+#: the agents, by their identity fields ``(planner, model)``, in the suite's words
 AGENTS = {"Q(0)": ("none", None), "Simple": ("dyna_mg", "simple"),
           "MixFS": ("dyna_mg", "mixfs"), "MixFS3": ("dyna_mg", "mixfs3")}
-#: the comparisons, ``(first, second)``: each row is second - first; the first three are the
-#: paper's ordering, the last the authors' later variant against MixFS
+#: the comparisons ``(first, second)``, each second - first: the paper's ordering, then the
+#: authors' later variant against MixFS
 LINKS = (("Q(0)", "Simple"), ("Simple", "MixFS"), ("Q(0)", "MixFS"), ("MixFS", "MixFS3"))
 ORDERING = LINKS[:2]  # MixFS > Simple > Q(0)
 
 
 @dataclass
 class Task:
-    """One task of the suite: its name, its jobs' agents (``{name: setting}``), their curves
-    (``navigation.learning_curves``), and the paired comparisons that both of whose agents ran
-    (``{link: paired.Pair}``)."""
+    """One task: its agents by suite name, their curves and the links both of whose agents
+    ran."""
 
     name: str
     settings: dict[str, sweeps.Setting]
     curves: list[dict]
-    pairs: dict[tuple[str, str], paired.Pair]
+    pairs: dict[tuple[str, str], list[dict]]  # per link, paired.differences' rows
 
 
 def task_name(task: dict, config: dict) -> str:
     """``CartPole-v1 (failure signal), 5^4 = 625 units``: the task, the learner's signal where it
     is not the env's own, and the NGnet grid."""
-    name = navigation.task_name(task)
-    if task.get("reward") == "failure":
-        name += " (failure signal)"
+    name = navigation.task_name(task) + (" (failure signal)" if task.get("reward") == "failure"
+                                         else "")
     grid = (config.get("env") or {}).get("features", {}).get("n_per_axis")
     dim = len(task["low"]) if isinstance(task.get("low"), list) else None
     if isinstance(grid, int) and dim:
-        name += f", {grid}^{dim} = {grid**dim} units"
-    elif isinstance(grid, list):
-        name += f", {' x '.join(map(str, grid))} = {math.prod(grid)} units"
+        return f"{name}, {grid}^{dim} = {grid**dim} units"
+    if isinstance(grid, list):
+        return f"{name}, {' x '.join(map(str, grid))} = {math.prod(grid)} units"
     return name
 
 
 def agent_name(identity: dict) -> str | None:
-    """The suite's name of an agent (``AGENTS``), None for any other (which the tables show by
-    its label but no link compares); reward sources, the autograd rule and a class from
-    outside the package (a subclass of MixFS of one's own, whatever ``model`` it says) are
-    other agents."""
-    if identity.get("reward_sources") or identity.get("update_rule") == "autograd":
-        return None
-    if not all(of_package(identity.get(f"{part}_class")) for part in PARTS):
+    """The suite's name of an agent, None for any other: reward sources, the autograd rule and
+    a class from outside the package make other agents."""
+    if (identity.get("reward_sources") or identity.get("update_rule") == "autograd"
+            or not paired.package_agent(identity)):
         return None
     key = (identity.get("planner"), identity.get("model"))
     return next((name for name, fields in AGENTS.items() if fields == key), None)
 
 
-def tasks(sweep: sweeps.Sweep, last: int | None) -> list[Task]:
-    """The sweep's finished jobs by task, each with its agents, curves and paired comparisons."""
+def tasks(sweep: data.Sweep, last: int | None) -> list[Task]:
+    """The complete jobs by task, each task with its agents, curves and links."""
     by_task: dict[str, list] = {}
     for job in sweep.complete():
         by_task.setdefault(sweeps.freeze(job.metrics["task"]), []).append(job)
@@ -88,45 +72,32 @@ def tasks(sweep: sweeps.Sweep, last: int | None) -> list[Task]:
     for jobs in by_task.values():
         settings = sweeps.group_agents(sweep, jobs)
         window = sweeps.last_episodes(jobs, last)
-        curves = navigation.learning_curves(settings, window)
         named = {agent_name(s.identity): s for s in settings}
         named.pop(None, None)
-        pairs = {}
-        for first, second in LINKS:
-            if first in named and second in named:
-                selectors = (paired.Selector.parse(f"agent={first}"),
-                             paired.Selector.parse(f"agent={second}"))
-                pairs[first, second] = paired.compare(named[first], named[second], selectors,
-                                                      "", window, ())
-        found.append(Task(task_name(jobs[0].metrics["task"], jobs[0].config), named, curves,
-                          pairs))
-    found.sort(key=lambda t: t.name)
-    return found
+        found.append(Task(task_name(jobs[0].metrics["task"], jobs[0].config), named,
+                          navigation.learning_curves(settings, window),
+                          {(a, b): paired.differences(named[a], named[b], window, ())[0]
+                           for a, b in LINKS if a in named and b in named}))
+    return sorted(found, key=lambda t: t.name)
 
 
-def verdict(pair: paired.Pair) -> str:
-    """``holds``, ``reversed`` or ``not shown``: where the paired AUC difference's 95% interval
-    lies, above 0, below it, or around it."""
-    _, lo, hi = pair.rows[0]["diff"]
-    return "holds" if lo > 0 else "reversed" if hi < 0 else "not shown"
+def verdict(rows: list[dict]) -> str:
+    """Where the paired AUC difference's 95% interval lies: above 0, below it, or around it."""
+    auc = rows[0]["diff"]
+    return "holds" if auc["lo"] > 0 else "reversed" if auc["hi"] < 0 else "not shown"
 
 
 def report(task: Task, last: int | None) -> str:
     """A task's heading, its agents' table, its paired differences and its verdicts."""
-    window = task.curves[0]["last_n"] if task.curves else last
-    lines = [f"## {task.name}", "", navigation.table(task.curves, window), ""]
+    lines = [f"## {task.name}", "", navigation.table(
+        task.curves, task.curves[0]["last_n"] if task.curves else last), ""]
     if task.pairs:
-        body = []
-        for (first, second), pair in task.pairs.items():
-            for r in pair.rows:
-                body.append([f"{second} - {first}", r["quantity"],
-                             style.mean_interval(*r["diff"], r["diff_fmt"]),
-                             f"{r['better']}/{r['pairs']}", verdict(pair)
-                             if r is pair.rows[0] else ""])
-        lines.append(style.markdown_table(
-            ["difference (paired)", "quantity", "mean [95% CI]", "second better in",
-             "verdict (AUC)"], body, right={3}))
-        lines.append("")
+        body = [[f"{b} - {a}", r["quantity"], paired.interval(r["diff"], r["fmt"]),
+                 f"{r['diff']['better']}/{r['diff']['pairs']}", verdict(rows) if i == 0 else ""]
+                for (a, b), rows in task.pairs.items() for i, r in enumerate(rows)]
+        lines += [style.markdown_table(["difference (paired)", "quantity", "mean [95% CI]",
+                                        "second better in", "verdict (AUC)"], body, right={3}),
+                  ""]
     held = [verdict(task.pairs[link]) for link in ORDERING if link in task.pairs]
     if len(held) == len(ORDERING):
         ordering = ("holds" if held == ["holds", "holds"] else
@@ -134,18 +105,10 @@ def report(task: Task, last: int | None) -> str:
         lines.append(f"The paper's ordering, MixFS > Simple > Q(0) by AUC, {ordering} here "
                      f"(Simple - Q(0): {held[0]}; MixFS - Simple: {held[1]}).")
     else:
+        missing = sorted({a for link in ORDERING for a in link} - set(task.settings))
         lines.append("The paper's ordering cannot be read here: the sweep lacks "
-                     + ", ".join(sorted({a for link in ORDERING for a in link} -
-                                        set(task.settings))) + ".")
+                     + ", ".join(missing) + ".")
     return "\n".join(lines)
-
-
-def summary(found: list[Task]) -> str:
-    """One row per task: the verdict of every link."""
-    header = ["task", *(f"{b} > {a}" for a, b in LINKS)]
-    rows = [[t.name, *(verdict(t.pairs[link]) if link in t.pairs else "(not run)"
-                       for link in LINKS)] for t in found]
-    return style.markdown_table(header, rows)
 
 
 NOTE = """\
@@ -164,56 +127,42 @@ def plot(found: list[Task], out: Path, smooth: int) -> None:
     fig, axes = plt.subplots(1, len(found), figsize=(4.6 * len(found), 4.4),
                              layout="constrained", squeeze=False)
     for ax, task in zip(axes[0], found, strict=True):
-        navigation.draw_returns(ax, task.curves, smooth,
-                                names=[f"{c['label']} ({len(c['returns'])} runs)"
-                                       for c in task.curves])
+        navigation.draw_returns(ax, task.curves, smooth)
         ax.set_title(task.name, fontsize=9)
         ax.set_ylabel("score per episode (the task's own return)")
         ax.legend(fontsize=7, loc="best")
-    title = "The classic-control suite: " + style.BAND_TITLE
-    if smooth > 1:
-        title += f", each run a moving average over {smooth} episodes"
-    fig.suptitle(title, fontsize=10)
+    fig.suptitle("The classic-control suite: " + style.BAND_TITLE + (
+        f", each run a moving average over {smooth} episodes" if smooth > 1 else ""),
+        fontsize=10)
     fig.savefig(out, dpi=style.DPI)
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(
-        prog="python -m mixfs_torch.analysis.suite",
-        description="The classic-control suite's results: per task, the agents' AUC and last "
-                    "episodes with 95%% intervals, the paired differences along MixFS > Simple "
-                    "> Q(0) (and MixFS3 - MixFS) with their verdicts, and a figure.")
-    parser.add_argument("dirs", nargs="+", metavar="MULTIRUN_DIR",
-                        help="the suite's multirun directory (or several, or job directories)")
-    parser.add_argument("--out", type=Path, help="the figure (PNG): a panel per task")
-    parser.add_argument("--smooth", type=int, default=1, metavar="N",
-                        help="the figure's moving average over N episodes (default 1: none)")
-    parser.add_argument("--last", type=int, metavar="N",
-                        help="the episodes at the end that the 'last' numbers average "
-                             "(default: the jobs' config.last_episodes)")
-    args = parser.parse_args(argv)
-    if args.last is not None and args.last < 1:
-        parser.error(f"--last must be >= 1, got {args.last}")
-    sweeps.setup_logging()
+def add_arguments(parser) -> None:
+    cli.add_dirs(parser, "the suite (its multirun directory, or several)")
+    parser.add_argument("--out", type=Path, metavar="OUT.png",
+                        help="the figure (PNG): a panel per task")
+    cli.add_episodes(parser)
+
+
+def run(args) -> None:
     left_out: list[sweeps.LeftOut] = []
-    try:
-        sweep = sweeps.load(args.dirs, kind=sweeps.NAVIGATION, left_out=left_out)
-        found = tasks(sweep, args.last)
-    except sweeps.SweepError as e:
-        sweeps.refuse(parser, e)
+    sweep = sweeps.load(args.dirs, data.NAVIGATION, left_out)
+    found = tasks(sweep, args.last)
     print("\n\n".join(report(t, args.last) for t in found))
-    print()
-    print("## Summary")
-    print()
-    print(summary(found))
+    print("\n## Summary\n")
+    print(style.markdown_table(["task", *(f"{b} > {a}" for a, b in LINKS)], [
+        [t.name, *(verdict(t.pairs[link]) if link in t.pairs else "(not run)" for link in LINKS)]
+        for t in found]))
     print()
     print(NOTE)
     sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
     if args.out is not None:
-        plot(found, args.out, max(args.smooth, 1))
+        plot(found, args.out, args.smooth)
         print(f"\nwrote {args.out}")
 
 
+main = cli.alias("suite")
+
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

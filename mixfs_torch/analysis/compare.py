@@ -1,7 +1,4 @@
-"""``compare``: two navigation sweeps, agent by agent and run by run.
-
-    python -m mixfs_torch.analysis compare outputs/multirun/fig4 outputs/multirun/fig5
-"""
+"""``compare``: two navigation sweeps, agent by agent and run by run."""
 
 from __future__ import annotations
 
@@ -13,28 +10,26 @@ from mixfs_torch.analysis import cli, data, style, summaries, sweeps
 
 DESCRIPTION = (
     "Compare two navigation sweeps agent by agent, run by run (e.g. Fig. 4 against Fig. 5). An "
-    "agent of one is compared with the agent of the other that has the same planner, model and "
-    "update rule (their classes and sources too), with or without reward sources; runs pair by "
-    "seed and run index, a run that several jobs of one agent hold being their mean, counted "
-    "once. Per agent, over the paired runs only: the paired AUC difference (second - first) "
-    "with its 95% bootstrap interval over the pairs, the runs that improved, the median episode "
-    "of the first goal, and the first episode where the 10-episode moving average of the mean "
-    "return passes --level. The jobs no row holds, and the agents one sweep lacks, are named "
-    "under the table.")
+    "agent of one pairs with the agent of the other of the same planner, model and update rule "
+    "(classes and sources included), with or without reward sources, and its runs by seed and "
+    "run index. Per agent, over the paired runs: the AUC difference second - first with its 95% "
+    "bootstrap interval over the pairs, the runs improved, the median episode of the first "
+    "goal, and the first episode where the 10-episode moving average of the mean return "
+    "passes --level. The jobs no row holds, and the agents one sweep lacks, are named under "
+    "the table.")
 
 
 def first_goal(returns: np.ndarray) -> np.ndarray:
-    """Per run, the first episode (1-based) with a positive return, the goal reached; one past
-    the last where there is none."""
+    """Per run, the first episode (from 1) with a positive return; one past the last if none."""
     reached = returns > 0
     return np.where(reached.any(axis=1), reached.argmax(axis=1) + 1, returns.shape[1] + 1)
 
 
 def passes(returns: np.ndarray, level: float, window: int = 10) -> int | None:
-    """The episode (1-based) that ends the first ``window`` whose mean of the mean return
-    exceeds ``level``; None where none does (or the runs are shorter than one window)."""
-    smooth = summaries.moving_average(returns.mean(axis=0), window)[window - 1:]
-    above = np.flatnonzero(smooth > level)
+    """The last episode (from 1) of the first ``window`` episodes whose mean of the mean return
+    exceeds ``level``; None where none does."""
+    above = np.flatnonzero(
+        summaries.moving_average(returns.mean(axis=0), window)[window - 1:] > level)
     return int(above[0]) + window if above.size else None
 
 
@@ -44,7 +39,7 @@ def plain(agent: sweeps.Setting) -> dict:
 
 
 def by_agent(root: str, left_out: list[sweeps.LeftOut]) -> dict[str, sweeps.Setting]:
-    """The agents of one sweep by ``plain`` identity (two classes are two agents)."""
+    """A sweep's agents by ``plain`` identity (two classes are two agents)."""
     found: dict[str, sweeps.Setting] = {}
     for agent in sweeps.group_agents(sweeps.load([root], data.NAVIGATION, left_out)):
         key = sweeps.freeze(plain(agent))
@@ -53,34 +48,6 @@ def by_agent(root: str, left_out: list[sweeps.LeftOut]) -> dict[str, sweeps.Sett
                                   "it; compare a sweep without reward sources with one with them")
         found[key] = agent
     return found
-
-
-def rows(first: dict[str, sweeps.Setting], second: dict[str, sweeps.Setting],
-         level: float) -> list[list[str]]:
-    """A row per agent in both sweeps, in the tables' order, named by its label among the agents
-    of both (``data.labels``)."""
-    names = data.labels(map(plain, {**first, **second}.values()))
-    body = []
-    for key in sorted(first.keys() & second.keys(), key=lambda k: style.order(plain(first[k]))):
-        a, b = first[key].stack("returns"), second[key].stack("returns")
-        if a.shape[1] != b.shape[1]:
-            raise data.SweepError(f"{names[key]}: {a.shape[1]} episodes in one sweep, "
-                                  f"{b.shape[1]} in the other; the AUC difference needs the "
-                                  "same episodes")
-        pairs = sweeps.pair_runs(first[key], second[key], "returns", names[key])
-        if pairs is None:
-            raise data.SweepError(f"{names[key]}: no run of one sweep pairs with a run of the "
-                                  "other (same seed and run index)")
-        runs = str(len(pairs[0]))
-        if len(pairs[0]) < max(len(a), len(b)):  # a run dropped in one sweep: how many each has
-            runs += f" (of {len(a)} / {len(b)})"
-        a, b = a[pairs[0]], b[pairs[1]]  # [P, E] each: row p of one is row p of the other
-        d = summaries.paired_difference(summaries.auc(a), summaries.auc(b))
-        body.append([names[key], runs, summaries.interval(d["mean"], d["lo"], d["hi"]),
-                     f"{d['better']}/{d['pairs']}",
-                     f"{np.median(first_goal(a)):g} / {np.median(first_goal(b)):g}",
-                     f"{passes(a, level)} / {passes(b, level)}"])
-    return body
 
 
 def add_arguments(parser) -> None:
@@ -93,7 +60,27 @@ def add_arguments(parser) -> None:
 def run(args) -> None:
     left_out: list[sweeps.LeftOut] = []
     first, second = by_agent(args.first, left_out), by_agent(args.second, left_out)
-    body = rows(first, second, args.level)
+    # each agent by its label among the agents of both, in the tables' order
+    names = data.labels(map(plain, {**first, **second}.values()))
+    body = []
+    for key in sorted(first.keys() & second.keys(), key=lambda k: style.order(plain(first[k]))):
+        a, b = first[key].stack("returns"), second[key].stack("returns")
+        if a.shape[1] != b.shape[1]:
+            raise data.SweepError(f"{names[key]}: {a.shape[1]} episodes in one sweep, "
+                                  f"{b.shape[1]} in the other; the AUC difference needs the "
+                                  "same episodes")
+        pairs = sweeps.pair_runs(first[key], second[key], "returns", names[key])
+        if pairs is None:
+            raise data.SweepError(f"{names[key]}: no run of one sweep pairs with a run of the "
+                                  "other (same seed and run index)")
+        runs = str(len(pairs[0])) + (f" (of {len(a)} / {len(b)})"  # a run dropped in one
+                                     if len(pairs[0]) < max(len(a), len(b)) else "")
+        a, b = a[pairs[0]], b[pairs[1]]  # [P, E] each: row p of one is row p of the other
+        d = summaries.paired_difference(summaries.auc(a), summaries.auc(b))
+        body.append([names[key], runs, summaries.interval(d["mean"], d["lo"], d["hi"]),
+                     f"{d['better']}/{d['pairs']}",
+                     f"{np.median(first_goal(a)):g} / {np.median(first_goal(b)):g}",
+                     f"{passes(a, args.level)} / {passes(b, args.level)}"])
     if not body:
         raise data.SweepError("no agent is in both sweeps")
     for root, agents, other in ((args.first, first, second), (args.second, second, first)):

@@ -12,16 +12,13 @@ from mixfs_torch.identity import label
 log = logging.getLogger(__name__)
 
 DESCRIPTION = (
-    "The MixFS update-rule ablation, the two-step rule of Alg. 2 against full autograd: one "
-    "figure of Fig. 2's RMS against N_smp1 and Figs. 4 and 5's learning curves (without and "
-    "with reward sources), with 95% bootstrap bands, and a Markdown table of the RMS at "
-    "N_smp1 = " + ", ".join(map(str, fig2.TABLE_N)) + ", the AUC and the mean return over the "
-    "last episodes (the jobs' config.last_episodes, or --last) per rule, with the paired "
-    "difference autograd - two-step: run r of a job draws from the streams of (seed, "
-    "first_run + r) whatever the rule, so runs with the same seed and run index share basis "
-    "and random streams. The agents compared are the package's MixFS: every other agent (a "
-    "MixFS of one's own class among them), and every job that is not complete, is named "
-    "under the table.")
+    "The MixFS update-rule ablation: the two-step rule against full autograd, run by run. A "
+    "figure of Fig. 2's RMS against N_smp1 and Figs. 4 and 5's learning curves with 95% "
+    "bootstrap bands, and a table of the RMS at N_smp1 = " + ", ".join(map(str, fig2.TABLE_N))
+    + ", the AUC and the mean return over the last episodes per rule (Alg. 2's two-step, "
+    "autograd), with the paired difference autograd - two-step: run r of a job draws from the "
+    "streams of (seed, first_run + r) whatever its rule. Only the package's MixFS is compared: "
+    "every other agent, and every job that is not complete, is named under the table.")
 TWO_STEP, AUTOGRAD = RULES = ("two_step", "autograd")
 RULE_NAME = {TWO_STEP: "two-step (Alg. 2)", AUTOGRAD: "autograd"}
 RULE_LEGEND = {TWO_STEP: "two-step rule (Alg. 2)",

@@ -9,8 +9,9 @@ import numpy as np
 from mixfs_torch.analysis import cli, data, style, summaries, sweeps
 
 DESCRIPTION = (
-    "Compare two navigation sweeps agent by agent, run by run (e.g. Fig. 4 against Fig. 5). An "
-    "agent of one pairs with the agent of the other of the same planner, model and update rule "
+    "Two navigation sweeps compared agent by agent, run by run: the paired AUC difference, the "
+    "first goal and when the mean return passes a level. An agent of one (Fig. 4, say) pairs "
+    "with the agent of the other (Fig. 5) of the same planner, model and update rule "
     "(classes and sources included), with or without reward sources, and its runs by seed and "
     "run index. Per agent, over the paired runs: the AUC difference second - first with its 95% "
     "bootstrap interval over the pairs, the runs improved, the median episode of the first "

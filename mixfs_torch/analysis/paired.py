@@ -38,13 +38,11 @@ def package_agent(identity: dict) -> bool:
 def differences(first: sweeps.Setting, second: sweeps.Setting, last: int | None,
                 at: tuple[int, ...], where: str = "", over_pairs: bool = True
                 ) -> tuple[list[dict], list[tuple[int, int]] | None]:
-    """Per quantity, ``second - first`` over the runs that pair (``sweeps.pair_runs``:
-    ``summaries.paired_difference``, its ``diff``) and each one's mean (over the pairs, or if not
-    ``over_pairs`` over all its runs), with the (seed, run) of the pairs; where no run pairs,
-    fails (no ``diff`` and no pairs if not ``over_pairs``). Navigation jobs: the AUC and the mean
-    return over the last ``last`` episodes (None: the jobs' ``config.last_episodes``), written
-    as returns are (``fmt``: two decimals where one reaches 100 in size); accuracy jobs: the RMS
-    at each N_smp1 of ``at``, lower is better (``fmt`` "": by the row's numbers)."""
+    """Per quantity, ``second - first`` over the runs that pair (``sweeps.pair_runs``), its
+    ``diff``, and each one's mean over the pairs (over all its runs if not ``over_pairs``: then
+    no pair is no ``diff``, not an error); and the (seed, run) of the pairs. Navigation jobs: the
+    AUC and the mean return over the last ``last`` episodes (None: ``config.last_episodes``),
+    ``fmt`` that of returns; accuracy jobs: the RMS at each N_smp1 of ``at``, lower is better."""
     where = where or f"{first.label} / {second.label}"
     key = "rms_runs" if first.jobs[0].kind == data.ACCURACY else "returns"
     if key == "rms_runs":
@@ -173,16 +171,12 @@ def add_arguments(parser) -> None:
         help="the two agents, each key=value[,key=value] over the keys --group-by takes "
              "(agent=dyna_mixfs, model.lambda_x=0.1, agent.planner=dyna_mg,agent.model=mixfs); "
              "each must select one setting (at each value of --by); may be given more than once")
-    parser.add_argument("--by", metavar="KEY",
-                        help="compare every pair at each value of KEY (a key as in --pair, e.g. "
-                             "reward_sources: once without and once with reward sources)")
-    parser.add_argument("--last", type=int, metavar="N",
-                        help="navigation sweeps: the episodes at the end that the 'last "
-                             "episodes' numbers average (default: the jobs' "
-                             "config.last_episodes)")
-    parser.add_argument("--at", metavar="N[,N...]",
-                        help="accuracy sweeps: the N_smp1 of the RMS rows (default: "
-                             + ",".join(map(str, fig2.TABLE_N)) + ")")
+    parser.add_argument("--by", metavar="KEY", help="compare every pair at each value of KEY "
+                        "(a key as in --pair, e.g. reward_sources: without and with them)")
+    parser.add_argument("--last", type=int, metavar="N", help="navigation sweeps: the episodes "
+                        "the 'last episodes' numbers average (default: config.last_episodes)")
+    parser.add_argument("--at", metavar="N[,N...]", help="accuracy sweeps: the N_smp1 of the "
+                        f"RMS rows (default: {','.join(map(str, fig2.TABLE_N))})")
 
 
 def run(args) -> None:

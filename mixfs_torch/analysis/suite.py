@@ -11,14 +11,14 @@ from pathlib import Path
 from mixfs_torch.analysis import cli, data, navigation, paired, style, sweeps
 
 DESCRIPTION = (
-    "The classic-control suite's results, per task (the jobs' task record): the agents' AUC and "
-    "last episodes with their 95% bootstrap intervals over runs, the paired differences along "
-    "MixFS > Simple > Q(0) (and MixFS3 - MixFS) with their verdicts, and a figure. A link "
-    "holds where the paired AUC difference's interval lies above 0, is reversed where it lies "
-    "below, not shown where it holds 0; runs pair as paired pairs them. A score is the task's "
-    "own return, higher is better. The links compare the package's own agents: one of one's own "
-    "class (a subclass of MixFS) is a row of its task's table that no link compares. Every job "
-    "that is not complete is named under the report.")
+    "The classic-control suite's report: per task, the agents' table, the paired differences "
+    "along MixFS > Simple > Q(0) (and MixFS3 - MixFS) with their verdicts, and a figure. The "
+    "tasks are the jobs' task records; a table gives the AUC and the last episodes' mean with "
+    "95% bootstrap intervals over runs. A link holds where the paired AUC difference's interval "
+    "lies above 0, is reversed below, not shown around 0. Scores are the tasks' own returns, "
+    "higher is better. Only the package's agents are linked: one of one's own class (a subclass "
+    "of MixFS) is a row of its task's table that no link compares. Every job that is not "
+    "complete is named under the report.")
 #: the agents, by their identity fields ``(planner, model)``, in the suite's words
 AGENTS = {"Q(0)": ("none", None), "Simple": ("dyna_mg", "simple"),
           "MixFS": ("dyna_mg", "mixfs"), "MixFS3": ("dyna_mg", "mixfs3")}
@@ -30,8 +30,7 @@ ORDERING = LINKS[:2]  # MixFS > Simple > Q(0)
 
 @dataclass
 class Task:
-    """One task: its agents by suite name, their curves and the links both of whose agents
-    ran."""
+    """One task: its agents by suite name, all agents' curves, the links both of whose ran."""
 
     name: str
     settings: dict[str, sweeps.Setting]
@@ -87,10 +86,9 @@ def verdict(rows: list[dict]) -> str:
     return "holds" if auc["lo"] > 0 else "reversed" if auc["hi"] < 0 else "not shown"
 
 
-def report(task: Task, last: int | None) -> str:
+def report(task: Task) -> str:
     """A task's heading, its agents' table, its paired differences and its verdicts."""
-    lines = [f"## {task.name}", "", navigation.table(
-        task.curves, task.curves[0]["last_n"] if task.curves else last), ""]
+    lines = [f"## {task.name}", "", navigation.table(task.curves, task.curves[0]["last_n"]), ""]
     if task.pairs:
         body = [[f"{b} - {a}", r["quantity"], paired.interval(r["diff"], r["fmt"]),
                  f"{r['diff']['better']}/{r['diff']['pairs']}", verdict(rows) if i == 0 else ""]
@@ -149,7 +147,7 @@ def run(args) -> None:
     left_out: list[sweeps.LeftOut] = []
     sweep = sweeps.load(args.dirs, data.NAVIGATION, left_out)
     found = tasks(sweep, args.last)
-    print("\n\n".join(report(t, args.last) for t in found))
+    print("\n\n".join(map(report, found)))
     print("\n## Summary\n")
     print(style.markdown_table(["task", *(f"{b} > {a}" for a, b in LINKS)], [
         [t.name, *(verdict(t.pairs[link]) if link in t.pairs else "(not run)" for link in LINKS)]

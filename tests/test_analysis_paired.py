@@ -302,3 +302,24 @@ def test_by_a_value_that_one_of_the_two_lacks_is_an_error(tmp_path, capsys):
     found = run(capsys, root, "--pair", "agent=q0", "agent=dyna_mixfs", "--by", "reward_sources")
     assert list(found) == ["Q(0) vs Dyna-MG(MixFS), reward_sources=false",
                            "Q(0) vs Dyna-MG(MixFS) + reward sources, reward_sources=true"]
+
+
+# --- the entry point -----------------------------------------------------------------------------
+
+def test_the_entry_point_lists_the_paired_verbs_each_by_its_first_sentence(capsys, monkeypatch):
+    """``python -m mixfs_torch.analysis --help``: a line per verb, the whole first sentence of
+    its description (not cut at an abbreviation's period, no ``%`` that argparse would read)."""
+    from mixfs_torch.analysis import ablation, cli, compare, suite
+
+    monkeypatch.setenv("COLUMNS", "400")  # one line per verb
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--help"])
+    assert stop.value.code == 0
+    lines = [" ".join(line.split()) for line in capsys.readouterr().out.splitlines()]
+    for verb, module in (("compare", compare), ("paired", paired), ("suite", suite),
+                         ("ablation", ablation)):
+        (line,) = [line for line in lines if line.startswith(f"{verb} ")]
+        sentence = line[len(verb) + 1:]
+        assert sentence.endswith(".") and module.DESCRIPTION.startswith(sentence)
+        assert module.DESCRIPTION[len(sentence):len(sentence) + 1] in ("", " ")
+        assert not sentence.endswith(("e.g.", "Fig.", "Figs.", "Alg."))

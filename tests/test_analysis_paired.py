@@ -1,4 +1,4 @@
-"""python -m mixfs_torch.analysis.paired on synthetic sweeps of Dyna-Random and MixFS3.
+"""``python -m mixfs_torch.analysis paired`` on synthetic sweeps of Dyna-Random and MixFS3.
 
 The jobs are written here as the apps write them (identity fields, ``overrides``, ``config``),
 with returns and RMS values made by hand; every expected number is worked out here with numpy

@@ -1,4 +1,4 @@
-"""python -m mixfs_torch.analysis.suite on a synthetic suite: two tasks, four agents, returns
+"""``python -m mixfs_torch.analysis suite`` on a synthetic suite: two tasks, four agents, returns
 made by hand so that each link of the ordering holds, is reversed or is not shown by
 construction; the paired means are worked out here."""
 

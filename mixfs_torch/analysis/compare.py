@@ -27,8 +27,8 @@ def first_goal(returns: np.ndarray) -> np.ndarray:
 
 
 def passes(returns: np.ndarray, level: float, window: int = 10) -> int | None:
-    """The last episode (from 1) of the first ``window`` episodes whose mean of the mean return
-    exceeds ``level``; None where none does."""
+    """The episode (from 1) that ends the first ``window`` episodes over which the mean return
+    averages above ``level``; None where none does."""
     above = np.flatnonzero(
         summaries.moving_average(returns.mean(axis=0), window)[window - 1:] > level)
     return int(above[0]) + window if above.size else None

@@ -59,9 +59,10 @@ def differences(first: sweeps.Setting, second: sweeps.Setting, last: int | None,
             raise data.SweepError(f"{where}: {a.shape[1]} episodes against {b.shape[1]}; the "
                                   "paired difference needs the same episodes")
         n = min(sweeps.last_episodes(first.jobs + second.jobs, last), a.shape[1])
-        quantities = [("AUC (mean return, all episodes)", summaries.auc(a), summaries.auc(b),
-                       False), (f"mean return, last {n} episodes", summaries.last_mean(a, n)[0],
-                                summaries.last_mean(b, n)[0], False)]
+        quantities = [
+            ("AUC (mean return, all episodes)", summaries.auc(a), summaries.auc(b), False),
+            (f"mean return, last {n} episodes", summaries.last_mean(a, n)[0],
+             summaries.last_mean(b, n)[0], False)]
         fmt = summaries.number_format(np.r_[a.ravel(), b.ravel()], large=100)
     pairs = sweeps.pair_runs(first, second, key, where)
     if pairs is None and over_pairs:

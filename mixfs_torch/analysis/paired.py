@@ -92,21 +92,16 @@ def better(diff: dict) -> str:
 
 
 def matches(value: Any, text: str) -> bool:
-    """Whether a job's value of a key (``Job.value``) is a selector's ``text``: a string as
-    written (or as the same number), a boolean as true/false, None as null, a number by value,
-    a list or a dict as its JSON."""
+    """Whether a job's value of a key (``Job.value``) is a selector's ``text``: as a table writes
+    it (``sweeps.format_values``: a string as it is, a list or a dict as its JSON), true, false
+    and null (or none) in any case, a number (or an override's text of one) by value."""
     if value is sweeps.UNSET or value is sweeps.DELETED:
         return False
-    if isinstance(value, bool):
-        return text.lower() == str(value).lower()
-    if value is None:
-        return text.lower() in ("null", "none")
-    if value == text:
-        return True
-    if not isinstance(value, int | float | str):
-        return sweeps.format_values([value]) == text
-    try:  # a number, or an override's text of one
-        return float(value) == float(text)
+    shown = sweeps.format_values([value])
+    if value is None or isinstance(value, bool):
+        return text.lower() in {shown, "none" if value is None else shown}
+    try:
+        return text == shown or isinstance(value, int | float | str) and float(value) == float(text)
     except ValueError:
         return False
 

@@ -1,4 +1,4 @@
-"""python -m mixfs_torch.analysis.paired on synthetic sweeps of Dyna-Random and MixFS3.
+"""``python -m mixfs_torch.analysis paired`` on synthetic sweeps of Dyna-Random and MixFS3.
 
 The jobs are written here as the apps write them (identity fields, ``overrides``, ``config``),
 with returns and RMS values made by hand; every expected number is worked out here with numpy
@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mixfs_torch.analysis import paired, style
+from mixfs_torch.analysis import paired, summaries
 from mixfs_torch.stats import bootstrap_ci
 
 # every test here is in the quick tier (make check)
@@ -251,9 +251,9 @@ def test_accuracy_rms_lower_is_better(tmp_path, capsys):
                         ("RMS at N_smp1 = 400 (N=500)", 3)):
         diff = autograd[:, k] - two_step[:, k]
         # four decimals, as the ablation's table, unless a number is below 1e-3 in size
-        fmt = style.value_format([*mean_ci(two_step[:, k]), *mean_ci(autograd[:, k])])
+        fmt = summaries.number_format([*mean_ci(two_step[:, k]), *mean_ci(autograd[:, k])])
         expected[quantity] = [cell(two_step[:, k], fmt), cell(autograd[:, k], fmt),
-                              cell(diff, style.value_format(mean_ci(diff))),
+                              cell(diff, summaries.number_format(mean_ci(diff))),
                               f"{int((diff < 0).sum())}/5 (1 ties)"]
     assert block["rows"] == expected
     assert expected["RMS at N_smp1 = 10"][3] == "3/5 (1 ties)"  # lower RMS is better
@@ -302,3 +302,24 @@ def test_by_a_value_that_one_of_the_two_lacks_is_an_error(tmp_path, capsys):
     found = run(capsys, root, "--pair", "agent=q0", "agent=dyna_mixfs", "--by", "reward_sources")
     assert list(found) == ["Q(0) vs Dyna-MG(MixFS), reward_sources=false",
                            "Q(0) vs Dyna-MG(MixFS) + reward sources, reward_sources=true"]
+
+
+# --- the entry point -----------------------------------------------------------------------------
+
+def test_the_entry_point_lists_the_paired_verbs_each_by_its_first_sentence(capsys, monkeypatch):
+    """``python -m mixfs_torch.analysis --help``: a line per verb, the whole first sentence of
+    its description (not cut at an abbreviation's period, no ``%`` that argparse would read)."""
+    from mixfs_torch.analysis import ablation, cli, compare, suite
+
+    monkeypatch.setenv("COLUMNS", "400")  # one line per verb
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--help"])
+    assert stop.value.code == 0
+    lines = [" ".join(line.split()) for line in capsys.readouterr().out.splitlines()]
+    for verb, module in (("compare", compare), ("paired", paired), ("suite", suite),
+                         ("ablation", ablation)):
+        (line,) = [line for line in lines if line.startswith(f"{verb} ")]
+        sentence = line[len(verb) + 1:]
+        assert sentence.endswith(".") and module.DESCRIPTION.startswith(sentence)
+        assert module.DESCRIPTION[len(sentence):len(sentence) + 1] in ("", " ")
+        assert not sentence.endswith(("e.g.", "Fig.", "Figs.", "Alg."))

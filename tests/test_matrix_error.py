@@ -418,10 +418,13 @@ def test_the_predecessor_links_by_hand():
     columns[0, 1, 1, 0] = 0.2  # 1 -> 0, below th2
     truth[0, 1, 0, 1] = 0.4  # 0 -> 1, under the other action: the same link
     truth[0, 0, 1, 0] = 0.6  # 1 -> 0
-    found = predecessors({"columns": columns, "truth": truth, "th2": 0.3})
+    found = predecessors(columns, truth, 0.3)
     assert found["links"].tolist() == [1] and found["true_links"].tolist() == [2]
     assert found["recall"].tolist() == [0.5] and found["precision"].tolist() == [1.0]
-    assert predecessors({"columns": columns, "truth": truth, "th2": None}) is None
+    assert predecessors(columns, truth, None) is None
+    # without the true columns: the matrix's own links alone
+    alone = predecessors(columns, None, 0.3)
+    assert alone["links"].tolist() == [1] and alone["recall"] is None
 
 
 @pytest.mark.parametrize("agent", ["model=mixfs", "model=mixfs_autograd"])
@@ -456,7 +459,7 @@ def test_a_model_with_a_matrix_of_its_own_is_measured_as_its_planner_sees_it():
 
 @pytest.mark.quick
 def test_spearman_by_hand():
-    from mixfs_torch.analysis.planning_errors import spearman
+    from mixfs_torch.analysis.summaries import spearman
 
     # no ties: 1 - 6 sum d^2 / (n (n^2 - 1)) = 1 - 6 * 2 / 60
     assert float(spearman(np.array([1.0, 2, 3, 4]), np.array([1.0, 3, 2, 4]))) == \
@@ -470,12 +473,22 @@ def test_spearman_by_hand():
 def test_which_error_predicts_planning_from_two_tiny_sweeps(tmp_path, capsys):
     from mixfs_torch.analysis import planning_errors
 
-    for agent in ("dyna_simple", "dyna_mixfs"):
+    for agent in ("dyna_simple", "dyna_mixfs", "q0"):
         train(helpers.compose("navigate", f"agent={agent}", runs=3, episodes=2,
                               tensorboard=False), output_dir=tmp_path / agent)
-    planning_errors.main([str(tmp_path / "dyna_simple"), str(tmp_path / "dyna_mixfs"),
-                          "--structure", "--out", str(tmp_path / "errors.png")])
+    broken = tmp_path / "broken"  # a job whose metrics.json cannot be read
+    broken.mkdir()
+    (broken / "metrics.json").write_text("{not json")
+    assert planning_errors.main([str(tmp_path / name) for name in
+                                 ("dyna_simple", "dyna_mixfs", "q0", "broken")]
+                                + ["--structure", "--out", str(tmp_path / "errors.png")]) == 0
     out = capsys.readouterr().out
     assert "| no             | Simple" in out and "| no             | MixFS, two-step" in out
     assert "Simple vs MixFS" in out and "predecessor_recall" in out
     assert (tmp_path / "errors.png").stat().st_size > 0
+    # the two jobs no row holds are named under the tables, each with why
+    left = out[out.index("Not in the table"):].splitlines()
+    assert left[0] == "Not in the table (2 of 4 jobs: 1 unreadable, 1 complete):"
+    assert left[1].startswith(f"- {broken}: unreadable") and "metrics.json" in left[1]
+    assert left[2] == f"- {tmp_path / 'q0'}: its agent (Q(0)) has no model, so no model errors"
+    assert "Q(0)" not in out[:out.index("Not in the table")]

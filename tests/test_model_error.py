@@ -1,8 +1,8 @@
-"""``python -m mixfs_torch.analysis.model_error`` on any task: a maze job whose model the test
+"""``python -m mixfs_torch.analysis model-error`` on any task: a maze job whose model the test
 sets by hand (its error worked out from the maze's moves and eq. (3)), tiny CartPole (4-D) and
 Acrobot (6-D, which cannot be stepped from a state) jobs with the picture over two axes, the
 note without them and ``--no-picture``; and the lines, status 2, that bad input gets from it
-and from ``planning_errors``."""
+and from ``planning-errors``."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from mixfs_torch import drawing
-from mixfs_torch.analysis import model_error, planning_errors
+from mixfs_torch.analysis import cli, model_error, planning_errors
 from mixfs_torch.experiments.control import train
 from mixfs_torch.logging import load_checkpoint, save_checkpoint
 
@@ -24,10 +24,18 @@ CARTPOLE = ("env=cartpole", "env.features.n_per_axis=2")  # 2^4 = 16 units
 ACROBOT = ("env=acrobot", "env.features.n_per_axis=2")  # 2^6 = 64 units
 
 
-def run(*argv: str, capsys) -> tuple[int, str, str]:
-    code = model_error.main([str(a) for a in argv])
+def run(*argv: str, capsys, verb=model_error) -> tuple[int, str, str]:
+    """The verb's exit status (a refusal exits), stdout and stderr."""
+    try:
+        code = verb.main([str(a) for a in argv])
+    except SystemExit as exit:
+        code = exit.code
     out, err = capsys.readouterr()
     return code, out, err
+
+
+def refusal(verb: str, line: str) -> str:
+    return f"{cli.PROG} {verb}: error: {line}\n"
 
 
 def hand_phi(x, centres, variance) -> np.ndarray:
@@ -111,7 +119,7 @@ def test_bad_input_is_one_line_and_status_2(maze_job, tmp_path, capsys):
              ("--axes", "0"): "--axes takes two axes i,j, got '0'"}
     for extra, line in cases.items():
         code, out, err = run(folder, *extra, capsys=capsys)
-        assert (code, out, err) == (2, "", f"{model_error.PROG}: {line}\n")
+        assert (code, out, err) == (2, "", refusal("model-error", line))
     code, out, err = run(tmp_path, capsys=capsys)
     assert code == 2 and err.count("\n") == 1 and "metrics.json: missing" in err
     # a job whose model class cannot be imported where it is inspected
@@ -168,8 +176,8 @@ def test_a_4d_jobs_picture_over_two_axes(cartpole_job, tmp_path, capsys):
     assert np.isin(inside.view([("", inside.dtype)] * 3),
                    drawing.VIRIDIS.view([("", np.uint8)] * 3)).all()
     code, _, err = run(folder, "--axes", "0,4", capsys=capsys)
-    assert code == 2 and err == (f"{model_error.PROG}: --axes takes two distinct axes in "
-                                 "[0, 4) of the job's 4-D state, got '0,4'\n")
+    assert code == 2 and err == refusal("model-error", "--axes takes two distinct axes in "
+                                        "[0, 4) of the job's 4-D state, got '0,4'")
 
 
 @pytest.mark.quick
@@ -209,17 +217,15 @@ def test_a_task_that_cannot_be_stepped_gets_what_needs_no_true_columns(tmp_path,
 def test_planning_errors_structure_without_th2_is_one_line(tmp_path, capsys):
     train(helpers.compose("navigate", "agent=dyna_random_simple", runs=2, episodes=1,
                           tensorboard=False), output_dir=tmp_path / "random")
-    code = planning_errors.main([str(tmp_path / "random"), "--structure"])
-    out, err = capsys.readouterr()
+    code, out, err = run(tmp_path / "random", "--structure", capsys=capsys, verb=planning_errors)
     assert code == 2 and out == "" and err.count("\n") == 1 and "Traceback" not in err
-    assert err.startswith("python -m mixfs_torch.analysis.planning_errors: ")
+    assert err.startswith("python -m mixfs_torch.analysis planning-errors: error: ")
     assert "--structure counts Dyna-MG's predecessor links" in err
     assert "its planner (dyna_random) has no th2" in err
     # and a folder without a job of an agent with a model: the error of runs_frame, one line
     train(helpers.compose("navigate", "agent=q0", runs=1, episodes=1, tensorboard=False),
           output_dir=tmp_path / "q0")
-    code = planning_errors.main([str(tmp_path / "q0")])
-    out, err = capsys.readouterr()
+    code, out, err = run(tmp_path / "q0", capsys=capsys, verb=planning_errors)
     assert code == 2 and out == "" and err == (
-        "python -m mixfs_torch.analysis.planning_errors: no complete job of an agent with a "
-        "model and its matrix errors\n")
+        "python -m mixfs_torch.analysis planning-errors: error: no complete job of an agent "
+        "with a model and its matrix errors\n")

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from mixfs_torch.analysis import cli
 from mixfs_torch.analysis.data import SweepError
@@ -57,6 +56,8 @@ def read_metrics(job_dir: Path) -> dict[str, Any]:
 
 def _mapped(state_file: Path) -> dict[str, Any]:
     """``model_state.pt`` as a memory map: a tensor is read from the file only where sliced."""
+    import torch
+
     return torch.load(state_file, map_location="cpu", mmap=True, weights_only=True)
 
 
@@ -65,6 +66,7 @@ def inspect(job_dir: str | Path) -> dict[str, Any]:
     None where the task cannot be stepped from a state, ``cannot`` saying why), ``predecessors``,
     ``task``, ``features``, ``runs_kept`` and ``metrics``. Run by run, each run's model copied
     out of a fresh map of the file and let go before the next: one run's matrices in memory."""
+    import torch
     from omegaconf import OmegaConf
 
     from mixfs_torch.experiments.model_error import MODEL_STATE
@@ -104,7 +106,8 @@ def inspect(job_dir: str | Path) -> dict[str, Any]:
         truth = None if cannot else me.true_columns(first if r == 0 else next(tasks), one)
         if truth is not None:
             errors[r] = me.column_errors(model, truth)[0]
-        links.append(predecessors(me.planner_columns(model), truth, th2))
+        if th2 is not None:
+            links.append(predecessors(me.planner_columns(model), truth, th2))
         del model, truth
     plain, visited = (None, None) if cannot else me.summaries(errors, mass)
     found = None if th2 is None else {
@@ -115,20 +118,20 @@ def inspect(job_dir: str | Path) -> dict[str, Any]:
             "features": features, "runs_kept": runs_kept, "metrics": metrics}
 
 
-def predecessors(columns: torch.Tensor, truth: torch.Tensor | None,
-                 th2: float | None) -> dict[str, torch.Tensor | None] | None:
+def predecessors(columns, truth, th2: float | None) -> dict[str, Any] | None:
     """The links Dyna-MG's sweeps follow in the planner's ``columns [R, A, K, K]``, ``j`` a
     predecessor of ``i != j`` where ``max_a F_a[i, j] > th2`` (eq. 7): ``links [R]``, and
     against ``truth``'s links (None without it) ``true_links``, ``recall`` and ``precision``."""
     if th2 is None:
         return None
 
-    def linked(c: torch.Tensor) -> torch.Tensor:  # c[r, a, j, i] = F_a[i, j], from j to i
-        best = c.amax(dim=1)
-        return (best > th2) & ~torch.eye(best.shape[-1], dtype=torch.bool)
+    def linked(c):  # c[r, a, j, i] = F_a[i, j], from j to i, by its best action; j != i
+        found = c.amax(dim=1) > th2
+        found.diagonal(dim1=-2, dim2=-1).fill_(False)
+        return found
 
-    def count(where: torch.Tensor) -> torch.Tensor:
-        return torch.count_nonzero(where, dim=(1, 2)).double()
+    def count(where):
+        return where.sum(dim=(1, 2)).double()
 
     model = linked(columns)
     found = {"links": count(model), "true_links": None, "recall": None, "precision": None}
@@ -194,11 +197,17 @@ def report(found: dict[str, Any], run: int, worst: int = 5) -> str:
 
 
 def agent(metrics: dict[str, Any], rule: bool = True) -> str:
-    """The job's agent's label; with ``rule``, an autograd rule's optimizer and lambda_x."""
+    """The job's agent's label; with ``rule``, an autograd rule's ``autograd``."""
     identity = {k: v for k, v in metrics["agent"].items() if k != "kernels"}
-    model = metrics["config"].get("model") or {}
-    return label(identity) + (f", {model.get('optimizer')}, lambda_x = {model.get('lambda_x'):g}"
-                              if rule and identity.get("update_rule") == "autograd" else "")
+    if rule and identity.get("update_rule") == "autograd":
+        return f"{label(identity)}, {autograd(metrics['config'])}"
+    return label(identity)
+
+
+def autograd(config: dict[str, Any]) -> str:
+    """``adam, lambda_x = 1``: what tells an autograd rule's variants apart."""
+    model = config.get("model") or {}
+    return f"{model.get('optimizer')}, lambda_x = {model.get('lambda_x'):g}"
 
 
 def picture(found: dict[str, Any], run: int, out: Path, axes: tuple[int, int] = (0, 1)) -> None:
@@ -226,7 +235,8 @@ def picture(found: dict[str, Any], run: int, out: Path, axes: tuple[int, int] = 
 
 def add_arguments(parser) -> None:
     parser.add_argument("job", type=Path, metavar="JOB_DIR", help="a control job's folder")
-    parser.add_argument("--run", type=int, default=0,
+    # dest: cli keeps the verb's function in args.run
+    parser.add_argument("--run", type=int, default=0, dest="index", metavar="RUN",
                         help="the run of the picture and of the largest errors (default: 0)")
     parser.add_argument("--out", type=Path, metavar="OUT.png",
                         help="the picture (default: JOB_DIR/model_error.png)")
@@ -242,8 +252,8 @@ def run(args) -> None:
 
     metrics = read_metrics(args.job)  # what the options are checked against, before the work
     runs, box = int(metrics["config"]["runs"]), drawing.state_box(metrics.get("task") or {})
-    if not 0 <= args.run < runs:
-        raise SweepError(f"--run must be in [0, {runs}), the job's runs; got {args.run}")
+    if not 0 <= args.index < runs:
+        raise SweepError(f"--run must be in [0, {runs}), the job's runs; got {args.index}")
     dims, axes = None if box is None else len(box[0]), (0, 1)
     if args.axes is not None and dims is not None:
         try:
@@ -256,7 +266,7 @@ def run(args) -> None:
         if dims == 2 and axes != (0, 1):
             raise SweepError(f"--axes {args.axes}: a 2-D state's picture is over its axes 0,1")
     found = inspect(args.job)
-    print(report(found, args.run))
+    print(report(found, args.index))
     if args.no_picture:
         return
     why_not = ("the job has no matrix error to draw" if found["errors"] is None
@@ -268,7 +278,7 @@ def run(args) -> None:
         print(f"no picture: {why_not}")
         return
     out = args.out if args.out is not None else args.job / "model_error.png"
-    picture(found, args.run, out, axes)
+    picture(found, args.index, out, axes)
     print(f"wrote {out}")
 
 

@@ -6,13 +6,16 @@ from __future__ import annotations
 import sys
 import warnings
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
-from mixfs_torch.analysis import cli, data, style, sweeps
+from mixfs_torch.analysis import cli, data, model_error, style, sweeps
 from mixfs_torch.analysis.summaries import spearman
 from mixfs_torch.identity import PARTS, model_label, of_package
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 DESCRIPTION = (
     "Which of a model's errors predicts planning: Spearman's rank correlation of each error "
@@ -46,8 +49,7 @@ def variant_name(identity: dict, config: dict) -> str:
         return model_label(identity.get("model"), identity.get("update_rule"))
     if identity.get("update_rule") != "autograd":
         return "MixFS, two-step"
-    model = config.get("model") or {}
-    return f"MixFS, autograd, {model.get('optimizer')}, lambda_x = {model.get('lambda_x'):g}"
+    return f"MixFS, autograd, {model_error.autograd(config)}"
 
 
 def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
@@ -56,7 +58,7 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
     ``model``, ``update_rule``, ``reward_sources``, ``job``, ``run``, ``auc``, the four errors
     and, with ``structure``, the predecessor links of its final matrix (``model_error``). The
     other complete jobs go into ``left_out``; a job without the links is a ``SweepError``."""
-    from mixfs_torch.analysis import model_error
+    import pandas as pd
 
     rows = []
     for job in sweep.complete():

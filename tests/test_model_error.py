@@ -229,3 +229,19 @@ def test_planning_errors_structure_without_th2_is_one_line(tmp_path, capsys):
     assert code == 2 and out == "" and err == (
         "python -m mixfs_torch.analysis planning-errors: error: no complete job of an agent "
         "with a model and its matrix errors\n")
+
+
+def test_planning_errors_keeps_two_sources_of_one_class_apart(tmp_path, capsys):
+    # a job of a class of one's own, and a copy whose metrics say its file was another then
+    first, second = tmp_path / "first", tmp_path / "second"
+    train(helpers.compose("navigate", "model._target_=own_model_example.HalfMatrix", runs=2,
+                          episodes=1, tensorboard=False), output_dir=first)
+    metrics = json.loads((first / "metrics.json").read_text())
+    source, metrics["agent"]["model_source"] = metrics["agent"]["model_source"], "0" * 64
+    second.mkdir()
+    (second / "metrics.json").write_text(json.dumps(metrics))
+    code, out, err = run(first, second, capsys=capsys, verb=planning_errors)
+    assert code == 0 and "Not in the table" not in out
+    for digest in (source[:12], "0" * 12):  # one row each, by the digest's first 12 digits
+        assert out.count(f"| own_model_example.HalfMatrix: MixFS, two-step, "
+                         f"agent.model_source={digest} |") == 1

@@ -12,7 +12,7 @@ import numpy as np
 
 from mixfs_torch.analysis import cli, data, model_error, style, sweeps
 from mixfs_torch.analysis.summaries import spearman
-from mixfs_torch.identity import PARTS, model_label, of_package
+from mixfs_torch.identity import PARTS, model_label, of_package, short
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -54,10 +54,11 @@ def variant_name(identity: dict, config: dict) -> str:
 
 def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
                structure: bool = False) -> pd.DataFrame:
-    """A row per run of every complete control job with a model and its errors: ``variant``,
-    ``model``, ``update_rule``, ``reward_sources``, ``job``, ``run``, ``auc``, the four errors
-    and, with ``structure``, the predecessor links of its final matrix (``model_error``). The
-    other complete jobs go into ``left_out``; a job without the links is a ``SweepError``."""
+    """A row per run of every complete control job with a model and its errors: ``variant``
+    (and its classes' source, ``code``), ``model``, ``update_rule``, ``reward_sources``, ``job``,
+    ``run``, ``auc``, the four errors and, with ``structure``, the predecessor links of its
+    final matrix (``model_error``). The other complete jobs go into ``left_out``; a job
+    without the links is a ``SweepError``."""
     import pandas as pd
 
     rows = []
@@ -83,9 +84,11 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
             extra = {key: edges[part][found["runs_kept"]].tolist() for key, part in
                      zip(STRUCTURE, ("links", "recall", "precision"), strict=True)}
         name, identity = variant_name(job.identity, job.config), job.identity
+        code = ", ".join(f"agent.{k}={short(v)}" for k, v in identity.items()
+                         if k.endswith("_source") and v)
         for n, (run, returns) in enumerate(zip(job.metrics["runs_kept"], job.metrics["returns"],
                                                strict=True)):
-            rows.append({"variant": name, "model": identity.get("model"),
+            rows.append({"variant": name, "code": code, "model": identity.get("model"),
                          "update_rule": identity.get("update_rule"),
                          "reward_sources": bool(identity.get("reward_sources")),
                          "job": job.id, "run": run, "auc": float(np.mean(returns)),
@@ -93,7 +96,10 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
                             for e in ERRORS}, **{k: v[n] for k, v in extra.items()}})
     if not rows:
         raise data.SweepError("no complete job of an agent with a model and its matrix errors")
-    return pd.DataFrame(rows)
+    frame = pd.DataFrame(rows)  # two sources of one class are two variants, never pooled:
+    apart = frame.groupby("variant")["code"].transform("nunique") > 1
+    frame.loc[apart, "variant"] += ", " + frame.loc[apart, "code"]
+    return frame
 
 
 def correlations(frame: pd.DataFrame, error: str, seed: int = 0) -> dict[str, tuple]:

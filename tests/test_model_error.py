@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from mixfs_torch import drawing
-from mixfs_torch.analysis import cli, model_error, planning_errors
+from mixfs_torch.analysis import model_error, planning_errors
 from mixfs_torch.experiments.control import train
 from mixfs_torch.logging import load_checkpoint, save_checkpoint
 
@@ -35,7 +35,8 @@ def run(*argv: str, capsys, verb=model_error) -> tuple[int, str, str]:
 
 
 def refusal(verb: str, line: str) -> str:
-    return f"{cli.PROG} {verb}: error: {line}\n"
+    """The one line a refusal of the entry point's ``verb`` writes on stderr."""
+    return f"python -m mixfs_torch.analysis {verb}: error: {line}\n"
 
 
 def hand_phi(x, centres, variance) -> np.ndarray:
@@ -219,16 +220,15 @@ def test_planning_errors_structure_without_th2_is_one_line(tmp_path, capsys):
                           tensorboard=False), output_dir=tmp_path / "random")
     code, out, err = run(tmp_path / "random", "--structure", capsys=capsys, verb=planning_errors)
     assert code == 2 and out == "" and err.count("\n") == 1 and "Traceback" not in err
-    assert err.startswith("python -m mixfs_torch.analysis planning-errors: error: ")
+    assert err.startswith(refusal("planning-errors", "")[:-1])
     assert "--structure counts Dyna-MG's predecessor links" in err
     assert "its planner (dyna_random) has no th2" in err
     # and a folder without a job of an agent with a model: the error of runs_frame, one line
     train(helpers.compose("navigate", "agent=q0", runs=1, episodes=1, tensorboard=False),
           output_dir=tmp_path / "q0")
     code, out, err = run(tmp_path / "q0", capsys=capsys, verb=planning_errors)
-    assert code == 2 and out == "" and err == (
-        "python -m mixfs_torch.analysis planning-errors: error: no complete job of an agent "
-        "with a model and its matrix errors\n")
+    assert (code, out, err) == (2, "", refusal("planning-errors", "no complete job of an agent "
+                                                "with a model and its matrix errors"))
 
 
 def test_planning_errors_keeps_two_sources_of_one_class_apart(tmp_path, capsys):

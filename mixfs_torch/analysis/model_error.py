@@ -18,9 +18,7 @@ DESCRIPTION = (
     "A finished job's transition matrix against its task: the planner's matrix error per run "
     "(mean over units and actions, and weighted by the feature mass of the real steps), and "
     "the error picture of one run. The job's task and model are built again from its config, "
-    "one run at a time (25 runs of CartPole or Acrobot within 1 GB); a state of more than 2 "
-    "dimensions is drawn over --axes, the other coordinates at the box's centre; a task that "
-    "cannot be stepped from any state (Acrobot) has no matrix error, and no picture.")
+    "one run at a time; a state of more than 2 dimensions is drawn over --axes, or not at all.")
 
 
 def build(what: str, cfg: Any, job_dir: Path, **kwargs: Any) -> Any:

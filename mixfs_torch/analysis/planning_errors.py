@@ -21,11 +21,9 @@ DESCRIPTION = (
     "Which of a model's errors predicts planning: Spearman's rank correlation of each error "
     "(feature RMS, state error, matrix error, matrix error weighted by visits) with the AUC, "
     "over variants, over runs and within variants, for MixFS's update rules and for Simple "
-    "against MixFS. A variant is an agent (with the autograd rule's optimizer and "
-    "model.lambda_x), with and without reward sources apart; a run's AUC is its mean return. "
-    "Over variants: of their mean error and mean AUC; over runs: every run pooled; within "
-    "variants: the mean of each variant's own correlation. Each with a 95% percentile-bootstrap "
-    "interval (2000 resamples, seeded; within variants the runs inside each variant).")
+    "against MixFS. A variant is an agent, the autograd rule's with its optimizer and "
+    "model.lambda_x, with and without reward sources apart; a run's AUC is its mean return; "
+    "each rho has a 95% percentile-bootstrap interval (2000 resamples of the points, seeded).")
 ERRORS = ("feature_rms", "state_error", "matrix_error", "matrix_error_visited")
 STRUCTURE = ("predecessor_links", "predecessor_recall", "predecessor_precision")
 ERROR_NAMES = {"feature_rms": "feature RMS (real steps)",
@@ -104,8 +102,9 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
 
 def correlations(frame: pd.DataFrame, error: str, seed: int = 0) -> dict[str, tuple]:
     """``{"variants", "runs", "within"}``: each ``(rho, lo, hi, n)`` of ``error`` with the AUC
-    over ``frame``'s runs (one set of variants, one setting of reward sources); NaN (no
-    warning) where the ranks all tie, and such a variant left out of the mean within them."""
+    over ``frame`` (one set of variants, one setting of reward sources): of the variants' means,
+    of every run pooled, and the mean of each variant's own rho (a variant whose runs all tie
+    left out), whose bootstrap resamples the runs inside each variant."""
     rng = np.random.default_rng(seed)
 
     def resampled(x: np.ndarray, y: np.ndarray) -> np.ndarray:

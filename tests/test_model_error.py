@@ -134,6 +134,12 @@ def test_bad_input_is_one_line_and_status_2(maze_job, tmp_path, capsys):
     assert code == 2 and out == "" and err.count("\n") == 1, err
     assert "the job's model class 'no_such_module.ClipMixFS' cannot be imported" in err
     assert "No module named 'no_such_module'" in err and "Traceback" not in err
+    # a job without an agent (an accuracy job's metrics.json): no planner, so no matrix error
+    del metrics["agent"]
+    (moved_job / "metrics.json").write_text(json.dumps(metrics))
+    code, out, err = run(moved_job, capsys=capsys)
+    assert (code, out, err) == (2, "", refusal("model-error", f"{moved_job / 'metrics.json'}: "
+                                               "no 'agent'; the model's error is a control job's"))
 
 
 @pytest.fixture(scope="module")

@@ -49,6 +49,8 @@ def read_metrics(job_dir: Path) -> dict[str, Any]:
         raise SweepError(f"{file}: missing; the model's error needs the job's config") from None
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise SweepError(f"{file}: cannot be read: {type(error).__name__}: {error}") from None
+    if not isinstance(metrics.get("agent"), dict):  # an accuracy job's: no agent, no planner
+        raise SweepError(f"{file}: no 'agent'; the model's error is a control job's")
     return metrics
 
 

@@ -233,8 +233,9 @@ def test_planning_errors_structure_without_th2_is_one_line(tmp_path, capsys):
     train(helpers.compose("navigate", "agent=q0", runs=1, episodes=1, tensorboard=False),
           output_dir=tmp_path / "q0")
     code, out, err = run(tmp_path / "q0", capsys=capsys, verb=planning_errors)
-    assert (code, out, err) == (2, "", refusal("planning-errors", "no complete job of an agent "
-                                                "with a model and its matrix errors"))
+    assert (code, out, err) == (2, "", refusal(  # and why the one job makes no row
+        "planning-errors", "no complete job of an agent with a model and its matrix errors: "
+        f"{tmp_path / 'q0'}: its agent (Q(0)) has no model, so no model errors"))
 
 
 def test_planning_errors_keeps_two_sources_of_one_class_apart(tmp_path, capsys):

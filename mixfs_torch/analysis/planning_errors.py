@@ -93,7 +93,9 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
                          **{e: np.nan if errors.get(e) is None else float(errors[e][n])
                             for e in ERRORS}, **{k: v[n] for k, v in extra.items()}})
     if not rows:
-        raise data.SweepError("no complete job of an agent with a model and its matrix errors")
+        why = "; ".join(map(str, left_out))  # each job, and why it makes no row
+        raise data.SweepError("no complete job of an agent with a model and its matrix errors"
+                              + (f": {why}" if why else ""))
     frame = pd.DataFrame(rows)  # two sources of one class are two variants, never pooled:
     apart = frame.groupby("variant")["code"].transform("nunique") > 1
     frame.loc[apart, "variant"] += ", " + frame.loc[apart, "code"]

@@ -61,12 +61,13 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
 
     rows = []
     for job in sweep.complete():
-        errors = (job.metrics.get("model_errors") if job.kind == data.NAVIGATION else None) or {}
+        errors = job.metrics.get("model_errors") or {}
         # Simple has no state part, so no state error: NaN, left out of that error's numbers
         missing = [e for e in ERRORS if e != "state_error" and errors.get(e) is None]
-        if missing:
-            why = (f"no {', '.join(missing)} in its model_errors" if errors else
-                   f"its agent ({sweep.label(job.identity)}) has no model, so no model errors")
+        if missing or job.kind != data.NAVIGATION:
+            why = ("an accuracy job: no planning" if job.kind != data.NAVIGATION
+                   else f"no {', '.join(missing)} in its model_errors" if errors
+                   else f"its agent ({sweep.label(job.identity)}) has no model, so no model errors")
             left_out.append(sweeps.LeftOut(job.path, why, job.status))
             continue
         extra = {}

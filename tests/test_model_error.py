@@ -1,8 +1,8 @@
-"""``python -m mixfs_torch.analysis.model_error`` on any task: a maze job whose model the test
+"""``python -m mixfs_torch.analysis model-error`` on any task: a maze job whose model the test
 sets by hand (its error worked out from the maze's moves and eq. (3)), tiny CartPole (4-D) and
 Acrobot (6-D, which cannot be stepped from a state) jobs with the picture over two axes, the
 note without them and ``--no-picture``; and the lines, status 2, that bad input gets from it
-and from ``planning_errors``."""
+and from ``planning-errors``."""
 
 from __future__ import annotations
 
@@ -24,10 +24,19 @@ CARTPOLE = ("env=cartpole", "env.features.n_per_axis=2")  # 2^4 = 16 units
 ACROBOT = ("env=acrobot", "env.features.n_per_axis=2")  # 2^6 = 64 units
 
 
-def run(*argv: str, capsys) -> tuple[int, str, str]:
-    code = model_error.main([str(a) for a in argv])
+def run(*argv: str, capsys, verb=model_error) -> tuple[int, str, str]:
+    """The verb's exit status (a refusal exits), stdout and stderr."""
+    try:
+        code = verb.main([str(a) for a in argv])
+    except SystemExit as exit:
+        code = exit.code
     out, err = capsys.readouterr()
     return code, out, err
+
+
+def refusal(verb: str, line: str) -> str:
+    """The one line a refusal of the entry point's ``verb`` writes on stderr."""
+    return f"python -m mixfs_torch.analysis {verb}: error: {line}\n"
 
 
 def hand_phi(x, centres, variance) -> np.ndarray:
@@ -111,7 +120,7 @@ def test_bad_input_is_one_line_and_status_2(maze_job, tmp_path, capsys):
              ("--axes", "0"): "--axes takes two axes i,j, got '0'"}
     for extra, line in cases.items():
         code, out, err = run(folder, *extra, capsys=capsys)
-        assert (code, out, err) == (2, "", f"{model_error.PROG}: {line}\n")
+        assert (code, out, err) == (2, "", refusal("model-error", line))
     code, out, err = run(tmp_path, capsys=capsys)
     assert code == 2 and err.count("\n") == 1 and "metrics.json: missing" in err
     # a job whose model class cannot be imported where it is inspected
@@ -125,6 +134,12 @@ def test_bad_input_is_one_line_and_status_2(maze_job, tmp_path, capsys):
     assert code == 2 and out == "" and err.count("\n") == 1, err
     assert "the job's model class 'no_such_module.ClipMixFS' cannot be imported" in err
     assert "No module named 'no_such_module'" in err and "Traceback" not in err
+    # a job without an agent (an accuracy job's metrics.json): no planner, so no matrix error
+    del metrics["agent"]
+    (moved_job / "metrics.json").write_text(json.dumps(metrics))
+    code, out, err = run(moved_job, capsys=capsys)
+    assert (code, out, err) == (2, "", refusal("model-error", f"{moved_job / 'metrics.json'}: "
+                                               "no 'agent'; the model's error is a control job's"))
 
 
 @pytest.fixture(scope="module")
@@ -168,8 +183,8 @@ def test_a_4d_jobs_picture_over_two_axes(cartpole_job, tmp_path, capsys):
     assert np.isin(inside.view([("", inside.dtype)] * 3),
                    drawing.VIRIDIS.view([("", np.uint8)] * 3)).all()
     code, _, err = run(folder, "--axes", "0,4", capsys=capsys)
-    assert code == 2 and err == (f"{model_error.PROG}: --axes takes two distinct axes in "
-                                 "[0, 4) of the job's 4-D state, got '0,4'\n")
+    assert code == 2 and err == refusal("model-error", "--axes takes two distinct axes in "
+                                        "[0, 4) of the job's 4-D state, got '0,4'")
 
 
 @pytest.mark.quick
@@ -209,17 +224,31 @@ def test_a_task_that_cannot_be_stepped_gets_what_needs_no_true_columns(tmp_path,
 def test_planning_errors_structure_without_th2_is_one_line(tmp_path, capsys):
     train(helpers.compose("navigate", "agent=dyna_random_simple", runs=2, episodes=1,
                           tensorboard=False), output_dir=tmp_path / "random")
-    code = planning_errors.main([str(tmp_path / "random"), "--structure"])
-    out, err = capsys.readouterr()
+    code, out, err = run(tmp_path / "random", "--structure", capsys=capsys, verb=planning_errors)
     assert code == 2 and out == "" and err.count("\n") == 1 and "Traceback" not in err
-    assert err.startswith("python -m mixfs_torch.analysis.planning_errors: ")
+    assert err.startswith(refusal("planning-errors", "")[:-1])
     assert "--structure counts Dyna-MG's predecessor links" in err
     assert "its planner (dyna_random) has no th2" in err
     # and a folder without a job of an agent with a model: the error of runs_frame, one line
     train(helpers.compose("navigate", "agent=q0", runs=1, episodes=1, tensorboard=False),
           output_dir=tmp_path / "q0")
-    code = planning_errors.main([str(tmp_path / "q0")])
-    out, err = capsys.readouterr()
-    assert code == 2 and out == "" and err == (
-        "python -m mixfs_torch.analysis.planning_errors: no complete job of an agent with a "
-        "model and its matrix errors\n")
+    code, out, err = run(tmp_path / "q0", capsys=capsys, verb=planning_errors)
+    assert (code, out, err) == (2, "", refusal(  # and why the one job makes no row
+        "planning-errors", "no complete job of an agent with a model and its matrix errors: "
+        f"{tmp_path / 'q0'}: its agent (Q(0)) has no model, so no model errors"))
+
+
+def test_planning_errors_keeps_two_sources_of_one_class_apart(tmp_path, capsys):
+    # a job of a class of one's own, and a copy whose metrics say its file was another then
+    first, second = tmp_path / "first", tmp_path / "second"
+    train(helpers.compose("navigate", "model._target_=own_model_example.HalfMatrix", runs=2,
+                          episodes=1, tensorboard=False), output_dir=first)
+    metrics = json.loads((first / "metrics.json").read_text())
+    source, metrics["agent"]["model_source"] = metrics["agent"]["model_source"], "0" * 64
+    second.mkdir()
+    (second / "metrics.json").write_text(json.dumps(metrics))
+    code, out, err = run(first, second, capsys=capsys, verb=planning_errors)
+    assert code == 0 and "Not in the table" not in out
+    for digest in (source[:12], "0" * 12):  # one row each, by the digest's first 12 digits
+        assert out.count(f"| own_model_example.HalfMatrix: MixFS, two-step, "
+                         f"agent.model_source={digest} |") == 1

@@ -1,28 +1,12 @@
 """What a job and the analysis both draw: one run's value panel and error panel, computed, and
 their pictures, drawn with NumPy and Pillow.
 
-A panel (``ValuePanel``) is a map over two axes of a task's state with, for a value panel, one
-greedy path: ``value_panel`` computes run 0's ``max_a Q`` over the task's 2-D state and the
-path from its start (the maze's, Mountain Car's ``p = -0.5, v = 0``, a Gymnasium env's
-``reset(seed=0)``); ``error_panel`` the planner's matrix error felt over the state. A picture of
-a panel (``picture``) is what a job writes to TensorBoard (``experiments.images``,
-``experiments.model_error``) and ``analysis.model_error`` writes as a PNG; the analysis' figures
-paint the same panels with matplotlib (``analysis.panels``).
-
-This module sits below the jobs (``experiments``) and the analysis: it imports neither, and
-both import it. It needs torch only to compute a panel, and never matplotlib: the job's
-pictures come without the ``plot`` extra, so the colour table is matplotlib's viridis written
-out (``VIRIDIS``; a test holds it to ``matplotlib.colormaps["viridis"]``), which also spares a
-job the 0.3 s that importing ``matplotlib.colors`` takes.
-
-A picture, ``picture(task, panel, title)``: the two title lines at the top (the title, and how
-the path ended or the panel's caption), the map, each pixel the colour of the grid cell under
-it (as ``imshow(origin="lower", interpolation="nearest")`` colours it: ``colour_index``),
-framed in black; the maze's walls (black) and goal (a gold ring) or Mountain Car's goal line
-(gold); the path (white) from its start (a white dot) to its end (a red dot); a colour bar
-from the lowest colour at the bottom to the highest at the top, its range at its ends and its
-name beside it; and a line below naming the axes and their ranges. Text is Pillow's own font
-(its scalable one from Pillow 10.1 with FreeType, else its bitmap one).
+A panel (``ValuePanel``) is a map over two axes of a task's state (``grid_states``) with, for a
+value panel, the greedy path from the task's start (``greedy_trajectory``). A picture of a panel
+(``picture``) is what a job writes to TensorBoard and ``analysis.model_error`` writes as a PNG;
+the analysis' figures paint the same panels with matplotlib (``analysis.panels``). This module
+imports neither the jobs nor the analysis, and never matplotlib: the jobs' pictures come without
+the ``plot`` extra, so the colour table is viridis written out (``VIRIDIS``).
 """
 
 from __future__ import annotations
@@ -45,11 +29,10 @@ ERROR_NAME = "sum_i phi_i(x) mean_a |F_a e_i - phi(T(c_i, a))|"
 
 @dataclass
 class ValuePanel:
-    """One run's panel, computed: ``value [grid, grid]`` (row ``i`` at the ``i``-th value of the
-    second axis, ``imshow(origin="lower")``'s order), the greedy path's states ``[T + 1, D]``,
-    how it ended (``how``), and for a box task its actions ``[T]`` and Mountain Car's goal
-    position (``goal_line``; None elsewhere). A map without a path (an error panel) has
-    ``states`` None and its caption in ``how``."""
+    """One run's panel: ``value [grid, grid]`` (row ``i`` at the ``i``-th value of the second
+    axis, ``imshow(origin="lower")``'s order), the greedy path's states ``[T + 1, D]`` and actions
+    ``[T]``, how it ended (``how``) and Mountain Car's goal position (``goal_line``). An error
+    panel has no path (``states`` None) and its caption in ``how``."""
 
     value: np.ndarray
     states: np.ndarray | None
@@ -82,6 +65,15 @@ def is_mountain_car(task: dict) -> bool:
         return gymnasium.spec(str(task.get("id"))).entry_point == GYM_MOUNTAIN_CAR
     except (gymnasium.error.Error, ImportError, AttributeError):
         return False
+
+
+def goal_line(task: dict) -> float | None:
+    """Mountain Car's goal position (MountainCar-v0's ``goal_position``); None elsewhere."""
+    if not is_mountain_car(task):
+        return None
+    from mixfs_torch.envs.mountain_car import GOAL_POSITION
+
+    return GOAL_POSITION
 
 
 def task_name(task: dict) -> str:
@@ -120,12 +112,12 @@ def cannot_draw(task: dict[str, Any]) -> str | None:
     return None
 
 
-# --- the value panel ----------------------------------------------------------------------------
+# --- the map ------------------------------------------------------------------------------------
 
 def one_run(theta, centres, covariances, run: int = 0):
     """``(theta [A, K], features)`` of run ``run`` of a learner's ``theta [R, A, K]`` and basis
-    (``centres [R, K, D]``, ``covariances [R, K, D, D]``), on the CPU in float64: what a value
-    panel is computed from."""
+    (``centres [R, K, D]``, ``covariances [R, K, D, D]``), on the CPU in float64: what a panel is
+    computed from."""
     import torch
 
     from mixfs_torch.features import NGnet
@@ -134,6 +126,35 @@ def one_run(theta, centres, covariances, run: int = 0):
     features = NGnet(centres[run:run + 1].cpu().to(torch.float64),
                      covariances[run:run + 1].cpu().to(torch.float64))
     return theta, features
+
+
+def grid_states(task: dict, grid: int = GRID, axes: tuple[int, int] = (0, 1)) -> np.ndarray:
+    """A ``grid x grid`` map of the task's state box over two of its axes, ``[grid, grid, D]``:
+    row ``i`` at the ``i``-th value of ``axes[1]``, column ``j`` at the ``j``-th of
+    ``axes[0]``, every other coordinate at the box's centre."""
+    low, high = state_box(task)
+    i, j = axes
+    xx, yy = np.meshgrid(np.linspace(low[i], high[i], grid), np.linspace(low[j], high[j], grid),
+                         indexing="xy")
+    x = np.broadcast_to((low + high) / 2, (grid, grid, len(low))).copy()
+    x[..., i], x[..., j] = xx, yy
+    return x
+
+
+def grid_features(task: dict, features, grid: int = GRID, axes: tuple[int, int] = (0, 1)):
+    """One run's features (an NGnet of that run alone) on ``grid_states``, ``[grid, grid, K]``
+    (the basis never changes during a job, so a job computes it once)."""
+    import torch
+
+    x = torch.as_tensor(grid_states(task, grid, axes), dtype=features.centres.dtype)
+    with torch.no_grad():
+        return features(x.unsqueeze(0))[0]
+
+
+def value_map(theta, features, task: dict, grid: int = GRID) -> np.ndarray:
+    """``max_a Q(x, a)`` (``theta [A, K]``, ``features`` of one run) on the task's map,
+    ``[grid, grid]``."""
+    return (grid_features(task, features, grid) @ theta.T).max(dim=-1).values.numpy()
 
 
 def q_values(theta, features, x: np.ndarray) -> np.ndarray:
@@ -146,58 +167,7 @@ def q_values(theta, features, x: np.ndarray) -> np.ndarray:
         return (phi @ theta.T).numpy()
 
 
-def value_map(theta, features, low: np.ndarray, high: np.ndarray, grid: int) -> np.ndarray:
-    """``max_a Q(x, a)`` on a ``grid x grid`` map of the box ``[low, high]`` (``[2]`` each):
-    ``[grid, grid]``, row ``i`` at ``x2 = linspace(low[1], high[1], grid)[i]``, column ``j`` at
-    ``x1 = linspace(low[0], high[0], grid)[j]`` (``imshow(origin="lower")``'s order)."""
-    xx, yy = np.meshgrid(np.linspace(low[0], high[0], grid), np.linspace(low[1], high[1], grid),
-                         indexing="xy")
-    return q_values(theta, features, np.stack([xx, yy], axis=-1)).max(axis=-1)
-
-
-def maze_env(task: dict):
-    """The reference environment (``Maze2DEnv``) on a maze job's task (its ``settings()``)."""
-    from mixfs_torch.envs.maze2d import Maze2DEnv
-
-    return Maze2DEnv(**{k: v for k, v in task.items() if k != "env"})
-
-
-def greedy_path(theta, features, maze: dict, env_factory=None) -> tuple[np.ndarray, str]:
-    """Roll out ``argmax_a Q(x, a)`` from the maze's start: positions ``[T + 1, D]`` and how it
-    ended. ``env_factory(maze)`` builds the environment (default: ``maze_env``)."""
-    env = (env_factory or maze_env)(maze)
-    obs, _ = env.reset(seed=0)
-    path = [np.asarray(obs, dtype=np.float64)]
-    terminated = truncated = False
-    for _ in range(MAX_PATH):
-        if terminated or truncated:
-            break
-        action = int(np.argmax(q_values(theta, features, path[-1])))
-        obs, _, terminated, truncated, _ = env.step(action)
-        path.append(np.asarray(obs, dtype=np.float64))
-    env.close()
-    end = path[-1]
-    steps = len(path) - 1
-    if np.linalg.norm(end - np.asarray(maze["goal"])) <= maze["goal_radius"]:
-        how = f"reached the goal in {steps} actions"
-    elif np.any(np.abs(end) > maze.get("bound", 1.0)):
-        how = f"left the area after {steps} actions"
-    elif truncated:
-        how = f"no goal within {steps} actions"
-    else:
-        how = f"ended after {steps} actions"
-    return np.stack(path), how
-
-
-def maze_panel(maze: dict, theta, features, grid: int = GRID,
-               env_factory=None) -> ValuePanel:
-    """One run's maze panel: ``max_a Q`` (``theta [A, K]``, ``features`` of one run) on a
-    ``grid x grid`` map of the area and the greedy path from the start (``greedy_path``)."""
-    b = float(maze.get("bound", 1.0))
-    value = value_map(theta, features, np.array([-b, -b]), np.array([b, b]), grid)
-    path, how = greedy_path(theta, features, maze, env_factory)
-    return ValuePanel(value, path, how)
-
+# --- the greedy path ----------------------------------------------------------------------------
 
 class MountainCarRollout:
     """``BatchedMountainCar`` with one run, sent to a fixed start (``MOUNTAIN_CAR_START``) by
@@ -236,15 +206,11 @@ class MountainCarRollout:
 
 
 class GymRollout:
-    """``gymnasium.make(id, **kwargs)`` of a ``gym`` job, reset with seed 0, each decision
-    applied for ``action_repeat`` Gymnasium steps or until one ends the episode."""
+    """A Gymnasium environment reset with seed 0, each decision applied for ``repeat`` steps or
+    until one ends the episode; action ``a`` is the env's ``first_action + a``."""
 
-    def __init__(self, task: dict) -> None:
-        import gymnasium
-
-        self.env = gymnasium.make(task["id"], **(task.get("kwargs") or {}))
-        self.repeat = int(task["action_repeat"])
-        self.first_action = int(self.env.action_space.start)
+    def __init__(self, env, repeat: int = 1, first_action: int = 0) -> None:
+        self.env, self.repeat, self.first_action = env, int(repeat), int(first_action)
         self.steps = 0
 
     def reset(self) -> np.ndarray:
@@ -265,39 +231,61 @@ class GymRollout:
         self.env.close()
 
 
-def rollout_env(task: dict):
-    """The environment a greedy trajectory on a box task steps."""
-    return MountainCarRollout(task) if task["env"] == "mountain_car" else GymRollout(task)
+def rollout_env(task: dict, env_factory=None):
+    """What a greedy rollout on ``task`` steps: ``env_factory(task)``, a Gymnasium environment,
+    where given; else the maze's ``Maze2DEnv``, the batched Mountain Car from
+    ``MOUNTAIN_CAR_START``, or ``gymnasium.make`` of a ``gym`` task."""
+    if env_factory is not None:
+        return GymRollout(env_factory(task), task.get("action_repeat", 1))
+    if task["env"] == "maze2d":
+        from mixfs_torch.envs.maze2d import Maze2DEnv
+
+        return GymRollout(Maze2DEnv(**{k: v for k, v in task.items() if k != "env"}))
+    if task["env"] == "mountain_car":
+        return MountainCarRollout(task)
+    import gymnasium
+
+    env = gymnasium.make(task["id"], **(task.get("kwargs") or {}))
+    return GymRollout(env, task["action_repeat"], env.action_space.start)
 
 
 @dataclass
 class Trajectory:
     """A greedy rollout: the states before each decision and after the last ``[T + 1, D]``,
-    the actions ``[T]``, the Gymnasium steps they took and how the episode ended; ``goal``:
-    termination is reaching the goal (Mountain Car)."""
+    the actions ``[T]``, the (Gymnasium) steps they took, how the episode ended and, in words,
+    ``how``."""
 
     states: np.ndarray
     actions: np.ndarray
     steps: int
     terminated: bool
     truncated: bool
-    goal: bool
+    how: str
 
-    @property
-    def how(self) -> str:
-        # MountainCar-v0 truncates on the 200th step even where that step reaches the goal
-        if self.terminated:
-            return (f"reached the goal in {self.steps} Gymnasium steps" if self.goal
-                    else f"terminated after {self.steps} Gymnasium steps")
-        if self.truncated:
-            return f"truncated after {self.steps} Gymnasium steps"
-        return f"stopped after {len(self.actions)} decisions"
+
+def ending(task: dict, end: np.ndarray, steps: int, decisions: int, terminated: bool,
+           truncated: bool) -> str:
+    """How a greedy rollout ended, in words: the maze's by where it ended (its goal, outside
+    its area), a box task's by its Gymnasium steps (Mountain Car's termination is its goal;
+    MountainCar-v0 truncates on the 200th step even where that step reaches the goal)."""
+    if task.get("env") == "maze2d":
+        if np.linalg.norm(end - np.asarray(task["goal"])) <= task["goal_radius"]:
+            return f"reached the goal in {steps} actions"
+        if np.any(np.abs(end) > task.get("bound", 1.0)):
+            return f"left the area after {steps} actions"
+        return f"no goal within {steps} actions" if truncated else f"ended after {steps} actions"
+    if terminated:
+        return (f"reached the goal in {steps} Gymnasium steps" if is_mountain_car(task)
+                else f"terminated after {steps} Gymnasium steps")
+    if truncated:
+        return f"truncated after {steps} Gymnasium steps"
+    return f"stopped after {decisions} decisions"
 
 
 def greedy_trajectory(theta, features, task: dict, env_factory=None) -> Trajectory:
-    """Roll out ``argmax_a Q(x, a)`` on a box task from its start state. ``env_factory(task)``
-    builds the environment (default: ``rollout_env``)."""
-    env = (env_factory or rollout_env)(task)
+    """Roll out ``argmax_a Q(x, a)`` from the task's start (``theta [A, K]``, ``features`` of
+    one run) in ``rollout_env(task, env_factory)``."""
+    env = rollout_env(task, env_factory)
     states, actions = [np.asarray(env.reset(), dtype=np.float64)], []
     terminated = truncated = False
     for _ in range(MAX_PATH):
@@ -308,73 +296,33 @@ def greedy_trajectory(theta, features, task: dict, env_factory=None) -> Trajecto
         states.append(np.asarray(x, dtype=np.float64))
     env.close()
     return Trajectory(np.stack(states), np.asarray(actions, dtype=np.int64), env.steps,
-                      terminated, truncated, goal=is_mountain_car(task))
+                      terminated, truncated,
+                      ending(task, states[-1], env.steps, len(actions), terminated, truncated))
 
 
-def box_panel(task: dict, theta, features, grid: int = GRID,
-              env_factory=None) -> ValuePanel:
-    """One run's panel of a task with a 2-D state box: ``max_a Q`` (``theta [A, K]``,
-    ``features`` of one run) on a ``grid x grid`` map of the box and the greedy trajectory
-    (``greedy_trajectory``); Mountain Car's goal position."""
-    from mixfs_torch.envs.mountain_car import GOAL_POSITION  # MountainCar-v0's goal_position
-
-    low, high = (np.asarray(task[k], dtype=np.float64) for k in ("low", "high"))
-    value = value_map(theta, features, low, high, grid)
-    trajectory = greedy_trajectory(theta, features, task, env_factory)
-    return ValuePanel(value, trajectory.states, trajectory.how, trajectory.actions,
-                      GOAL_POSITION if is_mountain_car(task) else None)
-
+# --- the panels ---------------------------------------------------------------------------------
 
 def value_panel(task: dict, theta, features, grid: int = GRID,
                 env_factory=None) -> ValuePanel:
-    """One run's value panel of ``task`` (its ``settings()``): ``maze_panel`` or
-    ``box_panel``."""
-    compute = maze_panel if task.get("env") == "maze2d" else box_panel
-    return compute(task, theta, features, grid, env_factory)
+    """One run's value panel of ``task`` (its ``settings()``): ``max_a Q`` (``theta [A, K]``,
+    ``features`` of one run) on its map and the greedy trajectory (``greedy_trajectory``)."""
+    path = greedy_trajectory(theta, features, task, env_factory)
+    return ValuePanel(value_map(theta, features, task, grid), path.states, path.how,
+                      path.actions, goal_line(task))
 
 
-# --- the error panel ----------------------------------------------------------------------------
-
-def grid_states(task: dict, grid: int = GRID, axes: tuple[int, int] = (0, 1)) -> np.ndarray:
-    """A ``grid x grid`` map of the task's state box over two of its axes, ``[grid, grid, D]``:
-    row ``i`` at the ``i``-th value of ``axes[1]``, column ``j`` at the ``j``-th of
-    ``axes[0]``, every other coordinate at the box's centre."""
-    low, high = state_box(task)
-    i, j = axes
-    centre = (low + high) / 2
-    xx, yy = np.meshgrid(np.linspace(low[i], high[i], grid), np.linspace(low[j], high[j], grid),
-                         indexing="xy")
-    x = np.broadcast_to(centre, (grid, grid, len(centre))).copy()
-    x[..., i], x[..., j] = xx, yy
-    return x
-
-
-def grid_features(task: dict, features, grid: int = GRID, axes: tuple[int, int] = (0, 1)):
-    """One run's features (``features``: an NGnet of that run alone) on ``grid_states``,
-    ``[grid, grid, K]``: what ``error_panel`` mixes the units' errors with (the basis never
-    changes during a job, so a job computes it once)."""
-    import torch
-
-    x = torch.as_tensor(grid_states(task, grid, axes), dtype=features.centres.dtype)
-    with torch.no_grad():
-        return features(x.unsqueeze(0))[0]
+maze_panel = box_panel = value_panel  # the names the analysis' figures call
 
 
 def error_panel(task: dict, errors, features, caption: str, grid: int = GRID, phi=None,
                 axes: tuple[int, int] = (0, 1)) -> ValuePanel:
     """One run's error map (``errors [A, K]``) over two axes of the task's state: the error
     felt at ``x``, ``sum_i phi_i(x) mean_a errors[a, i]`` (``phi``: ``grid_features``, computed
-    here from ``features`` where not given). At a unit's centre it is mostly that unit's error,
-    between units the features' mixture of theirs, as the planner mixes their columns for a
-    state there. No path; ``caption`` below the title; Mountain Car's goal line."""
+    here from ``features`` where not given), as the planner mixes the units' columns for a state
+    there. No path; ``caption`` below the title."""
     phi = grid_features(task, features, grid, axes) if phi is None else phi
     value = (phi @ errors.mean(dim=0).to(phi.dtype)).numpy()
-    goal = None
-    if task.get("env") != "maze2d" and is_mountain_car(task):
-        from mixfs_torch.envs.mountain_car import GOAL_POSITION
-
-        goal = GOAL_POSITION
-    return ValuePanel(value, None, caption, None, goal)
+    return ValuePanel(value, None, caption, None, goal_line(task))
 
 
 # --- the picture --------------------------------------------------------------------------------

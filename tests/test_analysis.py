@@ -388,7 +388,9 @@ def test_maze_figure_with_a_stand_in_environment(tmp_path):
     # theta = 1 for "right" only: the greedy path goes right from the start into the goal
     theta = torch.zeros_like(theta)
     theta[3] = 1.0
-    path, how = drawing.greedy_path(theta, features, navigation.maze_task(job), StandInMaze)
+    trajectory = drawing.greedy_trajectory(theta, features, navigation.maze_task(job),
+                                           StandInMaze)
+    path, how = trajectory.states, trajectory.how
     assert path[0] == pytest.approx(TASK["start"])
     # x1: -0.8 + 0.3 k reaches 0.7, within 0.15 of the goal at 0.75, after k = 5 actions
     assert path[-1][0] == pytest.approx(0.7, abs=1e-6) and how == "reached the goal in 5 actions"

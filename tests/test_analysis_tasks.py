@@ -170,8 +170,7 @@ def test_the_value_map_is_max_q_with_velocity_along_the_rows(tmp_path):
     theta[:, RIGHT, 1] = 1.0  # max_a Q = phi_1: depends on v only, grows with it, 1/2 at v = 0
     job = control_job(tmp_path / "m" / "0", MOUNTAIN_CAR, theta, velocity_sign_basis())
     (loaded,) = navigation.sweeps.load([job], navigation.sweeps.NAVIGATION).complete()
-    value = drawing.value_map(*navigation.load_final_state(loaded), np.array(LOW),
-                                 np.array(HIGH), grid=21)
+    value = drawing.value_map(*navigation.load_final_state(loaded), MOUNTAIN_CAR, grid=21)
     assert value.shape == (21, 21)
     assert value == pytest.approx(np.repeat(value[:, :1], 21, axis=1), abs=1e-12)
     assert np.all(np.diff(value[:, 0]) > 0)

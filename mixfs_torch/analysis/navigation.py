@@ -203,7 +203,7 @@ def draw_maze_panel(ax, maze: dict, theta, features, title: str, grid: int = 101
                     env_factory=None, color=None) -> None:
     """One agent's maze panel on ``ax``: ``max_a Q`` of one run (``theta [A, K]``, ``features``
     of one run) on a ``grid x grid`` map of the area, the walls, the goal and the greedy path
-    from the start (``drawing.greedy_path``), titled ``title`` and how the path ended."""
+    from the start (``drawing.greedy_trajectory``), titled ``title`` and how the path ended."""
     panel = drawing.maze_panel(maze, theta, features, grid, env_factory)
     panels.paint_maze_panel(ax, maze, panel, title, color)
 

@@ -43,10 +43,9 @@ def rms_error(model: DynamicsModel, x: torch.Tensor, phi: torch.Tensor,
 
 
 def preflight(cfg: DictConfig, here: bool = True, made: dict | None = None) -> None:
-    """What a job of ``cfg`` refuses before its first sample, refused now (``ConfigError``)
-    without running it: every value's rule (``validate``; ``here=False``: a job that runs on
-    another machine, whose GPU is its own to check) and the 1-D system's own checks. ``made``
-    is for the next job of a sweep (nothing here is worth keeping)."""
+    """What a job of ``cfg`` refuses before its first sample, refused now (``ConfigError``):
+    every value's rule (``here=False``: the job's GPU is its own machine's to check) and the 1-D
+    system's own checks. ``made``: the sweep's store (nothing here is worth keeping)."""
     validate(cfg, OmegaConf.get_type(cfg), here=here)
     with keys("env.system."):
         instantiate(cfg.env.system)
@@ -54,12 +53,9 @@ def preflight(cfg: DictConfig, here: bool = True, made: dict | None = None) -> N
 
 def train(cfg: DictConfig, output_dir: str | Path | None = None,
           job: Job | None = None) -> dict[str, Any]:
-    """Train ``cfg.runs`` models at once and return the metrics (also written to
-    ``output_dir/metrics.json`` with the TensorBoard curves, when ``output_dir`` is given).
-
-    Every value is checked first (``ConfigError`` before any work). ``job`` (from the app) gives
-    the folder and the overrides, which ``metrics.json`` records. The job logs a start line and
-    an end line, as the control app's jobs do."""
+    """Train ``cfg.runs`` models at once and return the metrics (also ``output_dir``'s
+    ``metrics.json`` and TensorBoard curves; ``job``, from the app, gives the folder and the
+    overrides). Every value is checked first (``ConfigError`` before any work)."""
     if job is not None:
         output_dir = job.output_dir
     overrides = [] if job is None else list(job.overrides)

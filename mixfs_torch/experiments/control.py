@@ -1,20 +1,11 @@
 """Learning to control a task, every run at once: Figs. 4 and 5, and any task after them.
 
-Three pieces, each with one job:
-
-- ``build(cfg, device, dtype) -> Setup``: the task, the features and the agent of every run,
-  made from the config. It is the only place that reads the task's and the agent's config; a
-  job is given its builder (``train(cfg, build=...)``), so a new task is a new builder or a new
-  ``env`` config, never a change to the loop.
-- ``Rollout``: all runs' task, features, agent, action streams and episode records between two
-  batched steps; ``step()`` is one real step of every active run (DESIGN's flow of one step).
-- ``Loop``: the job, a short loop over batched steps that calls hooks
-  (``mixfs_torch.experiments.hooks``) for logging, checkpoints, the numerical guard, the
-  progress bar and the results.
-
-A run whose episode ends starts its next one on the following step, with its own episode
-counter, so no run waits for the slowest; a run that has finished all its episodes waits,
-masked, until the others are done. Every run does exactly ``cfg.episodes`` episodes.
+``build(cfg, device, dtype) -> Setup`` makes every run's task, features and agent, the only
+place that reads their config (a new task is a new builder or ``env`` config, never a change to
+the loop); ``Rollout`` holds them between two batched steps, ``step()`` being one real step of
+every active run; ``Loop`` is the job, a short loop over batched steps that calls the hooks
+(``experiments.hooks``). A run whose episode ends starts its next one on the following step, so
+no run waits for the slowest; a run done with its ``cfg.episodes`` waits, masked.
 """
 
 from __future__ import annotations
@@ -88,12 +79,8 @@ Builder = Callable[[DictConfig, torch.device, torch.dtype], Setup]
 
 
 def build(cfg: DictConfig, device: torch.device, dtype: torch.dtype) -> Setup:
-    """The task of ``cfg.env`` (any class of the batched task protocol, ``envs.base``), an NGnet
-    grid over its box and the agent.
-
-    A component that refuses one of its arguments is refused as the config key that gave it
-    (``keys``), before any step.
-    """
+    """The task of ``cfg.env`` (the batched task protocol, ``envs.base``), an NGnet grid over
+    its box and the agent; an argument a component refuses is refused as its config key."""
     runs = cfg.runs
     task, features = task_and_features(cfg, runs, device, dtype)
     n_actions, n_units = task.n_actions, features.n_units
@@ -161,15 +148,12 @@ def reward_sources(cfg: DictConfig, reward: RewardModel) -> tuple[torch.Tensor, 
 
 
 def preflight(cfg: DictConfig, here: bool = True, made: dict | None = None) -> None:
-    """What a job of ``cfg`` refuses before its first step, refused now (``ConfigError``)
-    without running it: every value's rule (``validate``); the task's and the features' own
-    checks and the units limit (both made for one run, on the CPU); the memory estimate of all
-    its runs; and the reward sources against the task. ``here``: the job runs on this machine;
-    where it does not, what depends on the machine (a GPU, the memory free) is left to its own
-    start there. ``made`` keeps the task and features of each distinct task config, for the
-    next job of a sweep. A builder of one's own (``train(cfg, builder=...)``), and what the
-    constructor of a model or planner of one's own refuses beyond the schema's rules, are
-    checked as the job starts."""
+    """What a job of ``cfg`` refuses before its first step, refused now (``ConfigError``): every
+    value's rule, the task's and features' own checks (made for one run, on the CPU), the memory
+    estimate and the reward sources. ``here``: the job runs on this machine (else what depends on
+    the machine is left to its start there). ``made`` keeps each distinct task config's task and
+    features for the next job of a sweep. A builder, model or planner of one's own is checked as
+    the job starts."""
     validate(cfg, OmegaConf.get_type(cfg), here=here)
     dtype, cpu = getattr(torch, cfg.dtype), torch.device("cpu")
     made = {} if made is None else made
@@ -211,13 +195,11 @@ def fits_in_memory(cfg: DictConfig, n_units: int, n_actions: int, model: Any,
 
 @has_twin
 class Rollout:
-    """Every run's task, features, agent, action stream and episode records, stepped at once.
-
-    Attributes (all runs at once): ``x [R, D]`` and ``phi [R, K]`` now; ``episode [R]`` (the
-    episodes each run has finished); ``returns``, ``lengths [R, E]``; ``active [R]`` (the runs
-    that still step) and ``dropped [R]`` (left out by the guard). Host-side counters, for the
-    hooks: ``steps`` (batched steps), ``ended`` (episodes that ended in the last step),
-    ``episodes_done`` (summed over runs) and ``slowest`` (episodes every kept run has finished).
+    """Every run's task, features, agent, action stream and episode records, stepped at once:
+    ``x [R, D]``, ``phi [R, K]``, ``episode [R]`` (episodes finished), ``returns``, ``lengths
+    [R, E]``, ``active [R]``, ``dropped [R]``; and host-side counters for the hooks: ``steps``,
+    ``ended`` (in the last step), ``episodes_done`` (over runs) and ``slowest`` (episodes every
+    kept run has finished).
     """
 
     _STATE = ("x", "phi", "episode", "episode_return", "episode_length", "returns", "lengths",
@@ -255,12 +237,9 @@ class Rollout:
 
     @torch.inference_mode()
     def step(self) -> torch.Tensor:
-        """One real step of every active run; returns the runs whose episode ended ``[R]``.
-
-        It runs in inference mode, which spares every tensor operation autograd's bookkeeping
-        (a quarter of a step's time on a CPU); a model that learns by autograd leaves it for
-        its own update.
-        """
+        """One real step of every active run; returns the runs whose episode ended ``[R]``. In
+        inference mode (a quarter of a step's time spared on a CPU); a model that learns by
+        autograd leaves it for its own update."""
         active = self.active
         u = self.streams.next(active)
         action = self.agent.act(self.phi, u)
@@ -364,11 +343,9 @@ class Rollout:
     def nonfinite(self) -> dict[int, list[str]]:
         """The runs whose learner state holds a NaN or an infinity, with the tensors that do.
 
-        A cheap sentinel first: every learned per-run tensor summed to one number (a NaN or an
-        infinity anywhere makes the sum non-finite), one full reduction per tensor and a single
-        sync. Only when it fires is every tensor inspected, run by run (a sum that overflows
-        from finite values fires it too, and then finds nothing). Once some run has been
-        dropped, the sentinel is one number per run, and the dropped ones are left out.
+        A cheap sentinel first: every learned per-run tensor summed to one number (one sync; one
+        number per run once some run is dropped); only when it is not finite is every tensor
+        inspected, run by run (an overflowing sum fires it too, and then finds nothing).
         """
         runs = self.runs
         if self._learned is None:
@@ -397,13 +374,11 @@ class Rollout:
     _truth: torch.Tensor | None = None
 
     def matrix_errors(self, keep: bool = False) -> torch.Tensor | None:
-        """The planner's transition matrix against the task, ``|F_a e_i - phi(T(c_i, a))|``
-        per run, action and unit, ``[R, A, K]`` (``models.matrix_error``); None without a
-        model, or where the task cannot be stepped from any state (``cannot_step_from``).
-        ``keep``: the true columns are kept for the calls after this one (the task and the
-        basis do not change), as a job that measures the error every few episodes asks;
-        without it, true columns already kept are used, and otherwise they are made one
-        action at a time and let go (a job's one measurement, at its end)."""
+        """The planner's transition matrix against the task, ``|F_a e_i - phi(T(c_i, a))|``,
+        ``[R, A, K]`` (``models.matrix_error``); None without a model or where the task cannot
+        be stepped from any state. ``keep``: keep the true columns for later calls (a job that
+        measures every few episodes); without it, they are made an action at a time and let go
+        unless kept already."""
         if not self.agent.plans or cannot_step_from(self.task) is not None:
             return None
         if self._truth is None and not keep:
@@ -412,22 +387,10 @@ class Rollout:
             self._truth = true_columns(self.task, self.features)
         return column_errors(self.agent.model, self._truth)
 
-    def matrix_summaries(self) -> dict[str, torch.Tensor | None]:
-        """``matrix_error`` and ``matrix_error_visited`` per run, ``[R]`` each
-        (``matrix_error.summaries``, weighted by the agent's ``feature_mass``), None each where
-        there is no matrix error."""
-        errors = self.matrix_errors()
-        if errors is None:
-            return {"matrix_error": None, "matrix_error_visited": None}
-        plain, visited = summaries(errors, self.agent.feature_mass)
-        return {"matrix_error": plain, "matrix_error_visited": visited}
-
     def metrics(self, status: str, dropped_runs: list[dict[str, Any]]) -> dict[str, Any]:
-        """The curves of the kept runs and their AUC with a 95% bootstrap interval.
-
-        While a job is unfinished (stopped), each run lists only the episodes it completed and
-        the AUC is null. Dropped runs are left out of the curves and listed in ``dropped_runs``.
-        """
+        """The curves of the kept runs (of a stopped job, the episodes each completed) and, for a
+        complete job, their AUC with a 95% bootstrap interval; the dropped runs in
+        ``dropped_runs``."""
         kept = (~self.dropped).nonzero().flatten().tolist()
         episodes = self.episode.tolist()
         returns = self.returns.double().cpu()
@@ -437,8 +400,11 @@ class Rollout:
             lo, hi = bootstrap_ci(auc)
             auc_mean, ci = float(auc.mean()), [float(lo), float(hi)]
         errors = self.agent.model_errors()
-        if errors is not None:
-            errors.update(self.matrix_summaries())
+        if errors is not None:  # and the planner's matrix against the task, per run
+            matrix = self.matrix_errors()
+            plain, visited = ((None, None) if matrix is None
+                              else summaries(matrix, self.agent.feature_mass))
+            errors.update(matrix_error=plain, matrix_error_visited=visited)
         return {
             "status": status,
             "agent": {**self.agent.identity(),
@@ -458,13 +424,10 @@ class Rollout:
 
 
 class Loop:
-    """The job: batched steps until every run has done its episodes, and hooks around them.
-
-    Before any hook writes, the numerical guard looks at the learner (and may take the job back
-    to an earlier step, from which it steps again); see ``mixfs_torch.experiments.hooks``.
-    ``record`` is what the job was asked (``{"overrides": [...], "config": {...}}``) and where
-    it came from (``"provenance"``): it goes into the metrics and the checkpoints. ``fit()``
-    returns the metrics (``Rollout.metrics`` with the record) and leaves them in ``result``.
+    """The job: batched steps until every run has done its episodes, and hooks around them
+    (before any hook writes, the numerical guard looks at the learner). ``record`` (the
+    overrides, the config, the provenance) goes into the metrics and the checkpoints; ``fit()``
+    returns the metrics and leaves them in ``result``.
     """
 
     def __init__(self, rollout: Rollout, hooks: Sequence[H.Hook] = (),
@@ -568,7 +531,8 @@ def starting_point(cfg: DictConfig, job: Job) -> Start:
                                       "(through the app), or the folder of a job"))
     else:
         run_dir = Path(resume)
-    done = _complete_metrics(run_dir / H.METRICS)
+    done = read_metrics(run_dir / H.METRICS)  # unreadable: its checkpoint decides
+    done = done if done is not None and done.get("status") == "complete" else None
     checkpoint = None
     if done is None and (run_dir / H.CHECKPOINT).is_file():
         checkpoint = _read_checkpoint(run_dir / H.CHECKPOINT, resume)
@@ -586,13 +550,6 @@ def starting_point(cfg: DictConfig, job: Job) -> Start:
     saved = OmegaConf.create(before["config"])
     return Start(saved, run_dir, list(ran_with) if ran_with is not None else overrides,
                  checkpoint, done)
-
-
-def _complete_metrics(path: Path) -> dict[str, Any] | None:
-    """A complete job's metrics; None where the job is not complete, or where its
-    ``metrics.json`` cannot be read (``app.read_metrics``: then its checkpoint decides)."""
-    metrics = read_metrics(path)
-    return metrics if metrics is not None and metrics.get("status") == "complete" else None
 
 
 class UnreadableCheckpoint(ConfigError, pickle.UnpicklingError):
@@ -663,12 +620,9 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     """Run ``cfg.runs`` agents for ``cfg.episodes`` episodes each and return the metrics.
 
     Every value is checked first (``ConfigError`` before any work). The job writes into its
-    folder (``output_dir``, or ``job.output_dir`` when the app starts it): ``metrics.json``,
-    TensorBoard curves, ``final_state.pt`` and ``checkpoint.pt`` (every ``checkpoint_every``
-    episodes of the slowest run, on SIGINT / SIGTERM, and at the end unless
-    ``keep_checkpoint`` is false). ``cfg.resume`` continues a stopped job (``starting_point``),
-    and its provenance keeps the first start and adds the segment (``provenance.Provenance``).
-    """
+    folder (``output_dir``, or ``job.output_dir`` from the app) what its hooks write;
+    ``cfg.resume`` continues a stopped job (``starting_point``), its provenance adding the
+    segment."""
     job = job if job is not None else Job(Path(output_dir) if output_dir is not None else None)
     schema = OmegaConf.get_type(cfg)  # the resumed config is plain: check it against this
     schema = schema if dataclasses.is_dataclass(schema) else None
@@ -691,7 +645,9 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
     made.add_code(code(identity))
     progress = H.Progress()
     if start.checkpoint is not None:
-        rollout.load_state_dict(_rollout_state(start.checkpoint))
+        # "navigation": the rollout's state in checkpoints of earlier versions
+        rollout.load_state_dict(start.checkpoint.get("rollout", start.checkpoint.get(
+            "navigation")))
         progress = H.Progress.from_state(start.checkpoint["progress"])
         log.info("resuming %s at batched step %d", out, rollout.steps)
     record = {"overrides": start.overrides,
@@ -735,11 +691,9 @@ def train(cfg: DictConfig, output_dir: str | Path | None = None, builder: Builde
 def same_code(made: Provenance, now: dict[str, dict[str, Any]], resume: str,
               resume_code: str, out: Path | None) -> None:
     """Refuse to resume a job whose own code changed since its checkpoint (``ConfigError``: a
-    line per part, naming it, its class and both source digests, their first 12 hex digits),
-    unless ``resume_code`` is ``continue``: then the job goes on with the new code, said in its
-    log, and its provenance's ``code`` keeps both (``Provenance.add_code``). A package class is
-    named by the package's version and git state, so only another class changes it; a class of
-    one's own changes with its source files (``mixfs_torch.identity``)."""
+    line per part, naming its class and both source digests), unless ``resume_code`` is
+    ``continue``: then the job goes on with the new code, said in its log, and its provenance's
+    ``code`` keeps both (``mixfs_torch.identity`` says what a class's code is)."""
     lines = []
     for part, then, code_now in made.changed_code(now):
         was, cls = then.get("class"), code_now.get("class")
@@ -756,11 +710,6 @@ def same_code(made: Provenance, now: dict[str, dict[str, Any]], resume: str,
                                  "with the new code"))
     if lines:
         raise ConfigError("\n".join(lines))
-
-
-def _rollout_state(checkpoint: dict[str, Any]) -> dict[str, Any]:
-    # "navigation": the name the rollout's state had in checkpoints of earlier versions
-    return checkpoint["rollout"] if "rollout" in checkpoint else checkpoint["navigation"]
 
 
 def hparams(cfg: DictConfig, overrides: Sequence[str], identity: dict[str, Any],

@@ -1,20 +1,12 @@
 """What a job does around its steps, one small class each: logging, checkpoints, the numerical
 guard, the progress bar, the results, stopping on a signal.
 
-The loop (``mixfs_torch.experiments.control.Loop``) calls every hook at the same points, in
-the spirit of Lightning's callbacks:
-
-- ``on_fit_start(loop)`` once, before the first step (also after a resume);
-- ``due(loop)`` after every batched step: whether the hook has something to write now. The loop
-  lets the numerical guard look at the learner first, so nothing non-finite leaves the job;
-- ``on_step_end(loop)`` after every step the guard has not taken back;
-- ``on_fit_end(loop)`` once every run has done its episodes, with ``loop.result`` (the
-  metrics) filled in; ``on_stop(loop, stop)`` instead when the job stops early (a signal, a
-  non-finite value), with the partial metrics;
-- ``teardown(loop)`` last, whatever happened.
-
-A hook reads the learner through ``loop.rollout`` (its ``steps``, ``slowest``, ``ended``, ...)
-and the job's own progress through ``loop.progress`` (a ``Progress``, saved in checkpoints).
+The loop (``experiments.control.Loop``) calls every hook at the same points: ``on_fit_start``
+once (also after a resume); ``due`` after every batched step (whether it has something to write:
+the numerical guard then looks at the learner first, so nothing non-finite leaves the job);
+``on_step_end`` after every step the guard has not taken back; ``on_fit_end`` once every run has
+done its episodes (``loop.result`` filled in), or ``on_stop`` when the job stops early (with the
+partial metrics); ``teardown`` last, whatever happened.
 """
 
 from __future__ import annotations
@@ -43,15 +35,10 @@ FINAL_STATE = "final_state.pt"
 
 @dataclass
 class Progress:
-    """How far a job has come, beyond the learner's own state; it goes into the checkpoint.
-
-    Attributes:
-        episodes_logged: episodes that every kept run has finished and TensorBoard has shown.
-        next_checkpoint: the periodic checkpoint is due once every kept run has finished this
-            many episodes (0: the checkpoint hook sets it when the job starts).
-        dropped_runs: the runs the guard left out (``on_nonfinite=drop``): ``run``, ``step``,
-            ``episode`` and the ``tensors`` that were not finite.
-    """
+    """How far a job has come beyond the learner's own state (it goes into the checkpoint): the
+    episodes TensorBoard has shown, the episodes of the slowest kept run at which the next
+    checkpoint is due (0: set at the start), and the runs the guard dropped (``run``, ``step``,
+    ``episode``, ``tensors``)."""
 
     episodes_logged: int = 0
     next_checkpoint: int = 0
@@ -82,11 +69,9 @@ class NonFiniteError(JobStopped, FloatingPointError):
 
 
 class Loop(Protocol):
-    """What a hook sees of the job: the runs' state between two steps (``rollout``, an
-    ``experiments.control.Rollout``), the job's ``progress``, what it was asked and where it
-    came from (``record``) and its metrics once it ends (``result``). The job's own loop,
-    ``experiments.control.Loop``, is one; the hooks name this instead of it, so that no hook
-    module imports the module that runs them."""
+    """What a hook sees of the job (``experiments.control.Loop``, named by this protocol so that
+    no hook imports the module that runs it): the ``rollout``, the job's ``progress``, what it
+    was asked and where it came from (``record``) and its metrics once it ends (``result``)."""
 
     rollout: Any
     progress: Progress
@@ -119,11 +104,10 @@ class Hook:
 # --- the numerical guard -------------------------------------------------------------------------
 
 def clone_state(state: Any, into: Any = None, share: Container[int] = ()) -> Any:
-    """A copy of a state dict that later steps do not change. ``into``: an earlier copy, whose
-    tensors take the new values where they fit (the same shape, dtype and device), so that a
-    copy made again and again takes no new memory (at 576 units and 10 runs, 106 MB of fresh
-    pages cost about 70 ms more than the copy itself). ``share``: the storages (their
-    ``data_ptr``) of tensors taken as they are, not copied; the containers are made anew."""
+    """A copy of a state dict that later steps do not change. ``into``: an earlier copy whose
+    tensors take the new values where they fit, so a copy made again and again takes no new
+    memory (fresh pages cost more than the copy). ``share``: the storages (``data_ptr``) of
+    tensors taken as they are; the containers are made anew."""
     if isinstance(state, torch.Tensor):
         if state.untyped_storage().data_ptr() in share:
             return state
@@ -144,18 +128,13 @@ def clone_state(state: Any, into: Any = None, share: Container[int] = ()) -> Any
 class NumericalGuard(Hook):
     """Finds the exact step where a run's learned tensors stopped being finite.
 
-    Looking costs a sum over every learned tensor, so the guard looks every ``every`` steps and
-    before anything leaves the job (the loop calls ``check`` whenever some hook is due, and at
-    the end). It keeps a copy of a state it found finite, made again once ``keep_every`` steps
-    (default ``8 * every``) have passed since the last: a copy costs as much as a checkpoint, a
-    look a sum. On a hit it goes back to that copy and takes the steps since one at a time,
-    looking after each (the steps replay bit for bit on a CPU), so the step it names is the one
-    where the value appeared; the steps up to the last look, which found the state finite, have
-    been seen by the hooks already. The replay stops at the step of the hit, since a GPU may not
-    replay exactly.
-
-    ``mode``: ``stop`` raises ``NonFiniteError`` (the job then saves what it has); ``drop``
-    leaves the run out, records it in ``loop.progress.dropped_runs`` and goes on.
+    A look is a sum over every learned tensor: the guard looks every ``every`` steps and before
+    anything leaves the job (``check``, whenever some hook is due). It keeps a copy of a state
+    it found finite, made again every ``keep_every`` steps (default ``8 * every``: a copy costs
+    a checkpoint). On a hit it goes back to that copy and replays the steps one at a time (bit
+    for bit on a CPU; up to the hit's step, as a GPU may not replay exactly), looking after
+    each, so it names the step where the value appeared. ``mode``: ``stop`` raises
+    ``NonFiniteError``; ``drop`` leaves the run out (``loop.progress.dropped_runs``), goes on.
     """
 
     def __init__(self, every: int, mode: OnNonFinite | str = OnNonFinite.stop,
@@ -214,15 +193,12 @@ class NumericalGuard(Hook):
 class TensorBoard(Hook):
     """Learning curves, speed and the planner's work in TensorBoard; HParams at the end.
 
-    Every episode that all kept runs have finished goes out as one event: the mean return and
-    length over runs (``charts/episodic_return``, ``charts/episodic_length``) and, with the
-    writer's ``per_run``, each run's (``.../run_XX``). Every ``log_every`` batched steps:
-    ``time/steps_per_second`` (real steps summed over runs), ``planner/updates`` (backups of
-    ``theta`` per run so far), ``planner/queue_size`` (features queued, Dyna-MG) and
-    ``model/feature_rms`` (the model's one-step feature-prediction error on the real transitions
-    of those steps, Fig. 2's RMS; mean over runs and, with ``per_run``, each run's). At the end,
-    ``hparams`` with the metrics ``metrics(result)`` gives (``{"hparams/auc": ...}``; none where
-    no run completed, and then no HParams).
+    Each episode every kept run has finished: ``charts/episodic_return`` and ``.../length``, the
+    mean over runs (and each run's, ``.../run_XX``, with the writer's ``per_run``). Every
+    ``log_every`` batched steps: ``time/steps_per_second`` (real steps summed over runs),
+    ``planner/updates``, ``planner/queue_size`` (Dyna-MG) and ``model/feature_rms`` (Fig. 2's RMS
+    on those steps' real transitions). At the end, ``hparams`` with ``metrics(result)`` (none,
+    and no HParams, where no run completed).
     """
 
     def __init__(self, writer: Writer, log_every: int, hparams: dict[str, Any] | None = None,
@@ -299,17 +275,13 @@ class TensorBoard(Hook):
 class Checkpoint(Hook):
     """``checkpoint.pt`` every ``every`` episodes (of the slowest kept run), when the job stops
     early, and at the end unless ``keep`` is false (then a finished job removes it): the job's
-    record (its config and overrides, ``loop.record``), the learner's whole state and the job's
-    progress, with the keys ``extra(loop)`` gives beside them (a file another hook would write
-    as well: ``holds`` says whether the checkpoint on disk is of this very moment).
+    ``record``, the learner's whole state, the progress and the keys ``extra(loop)`` gives
+    (``holds``: whether the file on disk is of this very moment).
 
-    The last one is taken as the last step ends and written on a thread of its own while the
-    job computes its metrics (the planner's matrix against the task's): at 576 units and 10
-    runs, 108 MB written and synced, about 0.3 s, of a job whose loop takes 2.7 s. What it
-    writes is that moment's: the record, the progress and every tensor copied, except the
-    learned parameters (the agent's ``parameters()``), which nothing changes after the last
-    step and which are nearly all of its bytes. ``on_fit_end`` (and ``holds``, ``on_stop``)
-    wait for the file and raise what the writing raised.
+    The last one is written on a thread of its own while the job computes its metrics (about
+    0.3 s saved at 576 units and 10 runs): that moment's contents, every tensor copied except
+    the learned parameters, which nothing changes after the last step. ``on_fit_end``,
+    ``holds`` and ``on_stop`` wait for it and raise what writing it raised.
     """
 
     def __init__(self, path: str | Path, every: int, keep: bool = True,
@@ -414,9 +386,8 @@ class Results(Hook):
 
 
 class WallClock(Hook):
-    """Keeps the wall time of the job's provenance (``provenance.Provenance``) up to date: after
-    each step in which an episode ended (a checkpoint is due only then) and as the job ends or
-    stops, before the hooks after it save the record."""
+    """Keeps the wall time of the job's provenance up to date: after each step in which an
+    episode ended (a checkpoint is due only then) and as the job ends or stops."""
 
     def __init__(self, provenance: Any) -> None:
         self.provenance = provenance
@@ -433,12 +404,10 @@ class WallClock(Hook):
 
 
 class StopOnSignal(Hook):
-    """SIGINT and SIGTERM become a stop between two steps: the job saves what it has (every
-    hook's ``on_stop``) and raises ``Stopped``, whose message says how to continue (``hint``).
-
-    In a sweep (``stop_file``), a signal also asks the whole sweep to stop (``app.request_stop``),
-    and a stop that another process asked for (its file exists) stops this job too; the file is
-    looked for every ``LOOK_EVERY`` steps.
+    """SIGINT and SIGTERM become a stop between two steps: the job saves what it has and raises
+    ``Stopped``, whose message says how to continue (``hint``). In a sweep (``stop_file``), a
+    signal also asks the whole sweep to stop, and another process's stop (its file, looked for
+    every ``LOOK_EVERY`` steps) stops this job too.
     """
 
     SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -480,12 +449,9 @@ class StopOnSignal(Hook):
 
 
 class ProgressBar(Hook):
-    """What the job is doing, for the person waiting on it.
-
-    A start line (``what``, the overrides, the folder) and an end line (the AUC, the runs kept,
-    the real steps per second, the folder) in the log; between them a bar of the episodes done
-    over all runs on a terminal, and where stderr is not one (nohup, Slurm, a joblib worker) a
-    log line each time every kept run has done another ``every`` episodes.
+    """What the job is doing, for the person waiting on it: a start line and an end line (the
+    AUC, the runs kept, the speed) in the log, and between them a bar of the episodes done on a
+    terminal, or off one (nohup, Slurm) a line each time every kept run has done ``every`` more.
     """
 
     def __init__(self, name: str, what: str = "", overrides: Sequence[str] = (),
@@ -541,16 +507,10 @@ class ProgressBar(Hook):
 
 
 class Heartbeat(Hook):
-    """A line every ``seconds`` of wall time, whatever the episodes do: a job whose episodes take
-    minutes (Acrobot's first ones, at K = 729) says it is alive, how fast it steps and about how
-    long it has left. On a terminal and off one alike (the bar moves only when an episode ends).
-
-    The line: the batched steps so far, the episodes done over all runs, the real steps per
-    second (summed over runs) and the batched steps per second since the job (or its resume)
-    started, and the time left at the pace of the episodes done since then: the wall time so
-    far times the episodes left over those done (``time_left``); none before the first episode
-    has ended. ``seconds = 0``: no lines. ``clock`` gives the wall time in seconds (a test's own
-    clock in place of ``time.perf_counter``).
+    """A line every ``seconds`` of wall time (0: none), whatever the episodes do, so that a job
+    whose episodes take minutes says it is alive: its steps, episodes and speed since it (or its
+    resume) started, and the time left at the pace of the episodes done since then
+    (``time_left``). ``clock``: the wall time in seconds (``time.perf_counter``, or a test's).
     """
 
     def __init__(self, name: str, seconds: float = 30.0,

@@ -1,20 +1,17 @@
-"""Pictures of what a job has learned, in TensorBoard while it learns.
-
-``images/value_function``: run 0's value function ``max_a Q(x, a)`` over the task's 2-D state,
-with the maze's walls and goal (Mountain Car's goal line) and one greedy path from the task's
-start, the panel of the README's value figures, on any task that figure draws: the maze
-(``maze2d``), Mountain Car (``mountain_car``) and a Gymnasium env with a 2-D state through the
-bridge (``gym``). The job computes the panel (``drawing.value_panel``) and draws it itself, with
-NumPy and Pillow (``drawing.picture``): a few milliseconds a picture, and no matplotlib.
+"""Pictures of what a job has learned, in TensorBoard while it learns: ``images/value_function``,
+run 0's ``max_a Q(x, a)`` over the task's 2-D state with its greedy path, the panel of the
+README's value figures (``drawing.value_panel``), drawn with NumPy and Pillow
+(``drawing.picture``): a few milliseconds a picture, and no matplotlib.
 """
 
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from typing import Any
 
 from mixfs_torch import drawing
-from mixfs_torch.drawing import GRID, cannot_draw
+from mixfs_torch.drawing import GRID, ValuePanel, cannot_draw
 from mixfs_torch.experiments.hooks import Hook, Loop
 from mixfs_torch.identity import label
 from mixfs_torch.logging import Writer
@@ -25,20 +22,13 @@ TAG = "images/value_function"
 
 
 class ValueImage(Hook):
-    """``images/value_function`` every ``every`` episodes and once at the end (0: never).
+    """``images/value_function`` of run 0 on ``task`` (its ``settings()``), titled ``name``
+    (default: the agent's label), every ``every`` episodes of the slowest kept run and at the end
+    unless the last one shows the final learner (0: never), at the index of the last episode
+    every kept run has finished (the step of its ``charts/episodic_return``).
 
-    The picture comes once the episodes every kept run has finished (``loop.rollout.slowest``)
-    reach the next multiple of ``every``, at the index of the last of them (the step of its
-    ``charts/episodic_return``: episode 49 for the first 50), after the numerical
-    guard has looked at the learner, and at the end unless the last one already shows the
-    final learner. It shows run 0 (``loop.rollout.agent.q.theta[0]`` on run 0's basis) on
-    ``task``, the task's ``settings()``; ``name`` (default: the agent's label) titles it. The
-    job draws each picture between two steps (``drawing.picture``) and writes it at once.
-
-    A task the picture cannot draw (``cannot_draw``) gets one info line, and a job without
-    Pillow (``drawing.missing``) one warning, at the start; neither writes anything. Nor
-    does a job whose run 0 the guard dropped, from then on. A picture that fails to draw is a
-    warning, and the job goes on without pictures: none is worth stopping a job for.
+    A task the picture cannot draw (``cannot_draw``) gets one info line, a job without Pillow
+    one warning, at the start, and then no picture; nor does a job whose run 0 was dropped.
     """
 
     def __init__(self, writer: Writer, every: int, task: dict[str, Any],
@@ -63,17 +53,14 @@ class ValueImage(Hook):
             return
         if self.name is None:
             self.name = label(loop.rollout.agent.identity())
-        self._next = self._after(loop.rollout.slowest)  # a resumed job: the next one to come
-
-    def _after(self, episodes: int) -> int:
-        return (episodes // self.every + 1) * self.every
+        self._next = after(loop.rollout.slowest, self.every)  # resumed: the next one to come
 
     def due(self, loop: Loop) -> bool:
         return self.on and loop.rollout.slowest >= self._next
 
     def on_step_end(self, loop: Loop) -> None:
         if self.due(loop):
-            self._next = self._after(loop.rollout.slowest)
+            self._next = after(loop.rollout.slowest, self.every)
             self.write(loop)
 
     def on_fit_end(self, loop: Loop) -> None:
@@ -81,9 +68,7 @@ class ValueImage(Hook):
             self.write(loop)
 
     def write(self, loop: Loop) -> None:
-        """Draw run 0 now and write it at the index of the last episode every kept run has
-        finished, ``loop.rollout.slowest - 1``: the step of that episode's scalars
-        (``charts/episodic_return`` runs 0 to E - 1)."""
+        """Draw run 0 now, at the index of the last episode every kept run has finished."""
         run, step = loop.rollout, loop.rollout.slowest - 1
         if bool(run.dropped[0]):
             log.info("no more %s: run 0 was dropped", TAG)
@@ -91,13 +76,25 @@ class ValueImage(Hook):
             return
         theta, features = drawing.one_run(run.agent.q.theta, run.features.centres,
                                           run.features.covariances, 0)
-        try:
-            panel = drawing.value_panel(self.task, theta, features, self.grid)
-            image = drawing.picture(self.task, panel, f"{self.name}, run 0, episode {step}")
-        except Exception:
-            log.warning("%s could not be drawn at episode %d; the job goes on without it",
-                        TAG, step, exc_info=True)
-            self.on = False
-            return
-        self.writer.image(TAG, image, step)
+        self.on = draw(self.writer, TAG, self.task, lambda: drawing.value_panel(
+            self.task, theta, features, self.grid), f"{self.name}, run 0, episode {step}", step)
         self._written = step
+
+
+def after(episodes: int, every: int) -> int:
+    """The next multiple of ``every`` past ``episodes``: when a picture is due (0: never)."""
+    return (episodes // every + 1) * every if every > 0 else 0
+
+
+def draw(writer: Writer, tag: str, task: dict[str, Any], panel: Callable[[], ValuePanel],
+         title: str, step: int, bar: str = drawing.VALUE_NAME) -> bool:
+    """Compute ``panel()``, draw it (``drawing.picture``) and write it as ``tag`` at ``step``;
+    False where that fails, a warning: no picture is worth stopping a job for."""
+    try:
+        image = drawing.picture(task, panel(), title, bar)
+    except Exception:
+        log.warning("%s could not be drawn at episode %d; the job goes on without it", tag,
+                    step, exc_info=True)
+        return False
+    writer.image(tag, image, step)
+    return True

@@ -1,15 +1,7 @@
-"""The planner's transition matrix against the task, while a job learns and after it.
-
-``MatrixError`` writes ``model/matrix_error`` and ``model/matrix_error_visited``
-(``models.matrix_error``: ``|F_a e_i - phi(T(c_i, a))|`` averaged over units and actions, and
-weighted by the feature mass of the real steps) against the episodes, the x-axis of
-``charts/episodic_return``, and the picture ``images/model_error``: run 0's per-unit error over
-the task's 2-D state (the maze's map, Mountain Car's position-velocity plane), drawn as the
-value pictures are (``drawing.error_panel`` and ``drawing.picture``: NumPy and Pillow).
-
-``ModelState`` keeps what inspecting the model afterwards needs (``model_state.pt``: the
-dynamics model's parameters, the feature mass and the basis), whatever ``keep_checkpoint``
-says; ``python -m mixfs_torch.analysis.model_error JOB_DIR`` reads it.
+"""The planner's transition matrix against the task, while a job learns (``MatrixError``: the
+scalars ``model/matrix_error`` and ``model/matrix_error_visited`` of ``models.matrix_error`` and
+the picture ``images/model_error``) and after it (``ModelState``: ``model_state.pt``, what
+``python -m mixfs_torch.analysis model_error JOB_DIR`` reads).
 """
 
 from __future__ import annotations
@@ -23,7 +15,7 @@ import torch
 from mixfs_torch import drawing
 from mixfs_torch.drawing import GRID, cannot_draw, error_panel, grid_features
 from mixfs_torch.experiments.hooks import Checkpoint, Hook, Loop
-from mixfs_torch.features import NGnet
+from mixfs_torch.experiments.images import after, draw
 from mixfs_torch.identity import label
 from mixfs_torch.logging import Writer, link_file, save_checkpoint
 from mixfs_torch.models.matrix_error import cannot_step_from, summaries
@@ -36,18 +28,12 @@ MODEL_STATE = "model_state.pt"
 
 
 class MatrixError(Hook):
-    """``model/matrix_error`` and ``model/matrix_error_visited`` every ``every`` episodes
-    (of the slowest kept run) and at the end, and ``images/model_error`` every ``image_every``
-    episodes and at the end (0: never either).
-
-    The scalars are the means over the kept runs, with ``.../run_XX`` for each where the writer
-    has ``per_run``, at the index of the last episode every kept run has finished (the step of
-    that episode's ``charts/episodic_return``). The picture shows run 0 as
-    ``drawing.error_panel`` computes it. A job without a model, or on a task that cannot be
-    stepped from any state (``matrix_error.cannot_step_from``; the job says so once), writes
-    neither; a task the picture cannot draw (``drawing.cannot_draw``: not 2-D) gets the
-    scalars without it. The error of a (unit, action) costs one pass over the model's ``R A``
-    columns: about a millisecond for 25 runs of 64 units in the maze.
+    """``model/matrix_error`` and ``model/matrix_error_visited`` (the means over the kept runs,
+    and each run's with the writer's ``per_run``) every ``every`` episodes, and run 0's
+    ``images/model_error`` (``drawing.error_panel``) every ``image_every`` (0: never), and at the
+    end, at the index of the last episode every kept run has finished. None for a job without a
+    model or on a task that cannot be stepped from any state (``cannot_step_from``); no picture
+    where ``cannot_draw``.
     """
 
     def __init__(self, writer: Writer, every: int, image_every: int, task: dict[str, Any],
@@ -74,8 +60,8 @@ class MatrixError(Hook):
                 self.pictures = False
         if self.name is None:
             self.name = label(run.agent.identity())
-        self._next = _after(run.slowest, self.every)
-        self._next_image = _after(run.slowest, self.image_every)
+        self._next = after(run.slowest, self.every)
+        self._next_image = after(run.slowest, self.image_every)
 
     def due(self, loop: Loop) -> bool:
         return self.on and any(self._due(loop))
@@ -92,9 +78,9 @@ class MatrixError(Hook):
         scalars, picture = self._due(loop)
         slowest = loop.rollout.slowest
         if scalars:
-            self._next = _after(slowest, self.every)
+            self._next = after(slowest, self.every)
         if picture:
-            self._next_image = _after(slowest, self.image_every)
+            self._next_image = after(slowest, self.image_every)
         self.write(loop, scalars, picture)
 
     def on_fit_end(self, loop: Loop) -> None:
@@ -133,32 +119,20 @@ class MatrixError(Hook):
     def _picture(self, run: Any, errors: torch.Tensor, plain: torch.Tensor,
                  visited: torch.Tensor | None, step: int) -> None:
         if self._phi is None:  # run 0's features on the map, once: its basis is fixed
-            features = NGnet(run.features.centres[:1].cpu().double(),
-                             run.features.covariances[:1].cpu().double())
+            _, features = drawing.one_run(run.agent.q.theta, run.features.centres,
+                                          run.features.covariances)
             self._phi = grid_features(self.task, features, self.grid)
         caption = f"matrix error {float(plain[0]):.4f}"
         if visited is not None:
             caption += f", weighted by the visits {float(visited[0]):.4f}"
-        try:
-            panel = error_panel(self.task, errors[0].cpu().double(), None, caption,
-                                self.grid, self._phi)
-            image = drawing.picture(self.task, panel, f"{self.name}, run 0, episode {step}",
-                                    drawing.ERROR_NAME)
-        except Exception:
-            log.warning("%s could not be drawn at episode %d; the job goes on without it",
-                        IMAGE_TAG, step, exc_info=True)
-            self.pictures = False
-            return
-        self.writer.image(IMAGE_TAG, image, step)
-
-
-def _after(episodes: int, every: int) -> int:
-    return (episodes // every + 1) * every if every > 0 else 0
+        self.pictures = draw(self.writer, IMAGE_TAG, self.task, lambda: error_panel(
+            self.task, errors[0].cpu().double(), None, caption, self.grid, self._phi),
+            f"{self.name}, run 0, episode {step}", step, drawing.ERROR_NAME)
 
 
 def model_state(loop: Loop) -> dict[str, Any] | None:
-    """What ``model_state.pt`` holds (``ModelState``), on the CPU; None for an agent without a
-    model."""
+    """What ``model_state.pt`` holds, on the CPU: the dynamics model's state dict (``model``),
+    ``feature_mass [R, A, K]``, the basis and ``runs_kept``; None for an agent without a model."""
     agent = loop.rollout.agent
     if not agent.plans:
         return None
@@ -171,18 +145,13 @@ def model_state(loop: Loop) -> dict[str, Any] | None:
 
 
 class ModelState(Hook):
-    """``model_state.pt`` in ``out`` at the end and when the job stops early, whatever
-    ``keep_checkpoint`` says: the dynamics model's state dict (``model``), the feature mass
-    (``feature_mass [R, A, K]``, ``DynaAgent.feature_mass``), the basis (``centres``,
-    ``covariances``) and the runs kept (``runs_kept``), on the CPU (``model_state``). Nothing
-    for a job without a model.
+    """``model_state.pt`` (``model_state``) in ``out`` at the end and when the job stops early,
+    whatever ``keep_checkpoint`` says; nothing for a job without a model.
 
     ``checkpoint``: the job's ``Checkpoint`` hook, saving ``model_state``'s keys beside its own
-    (its ``extra``) and running before this one. Where the checkpoint on disk is of the same
-    moment, ``model_state.pt`` is a second name of that file (a hard link; the checkpoint's
-    own keys come with it) instead of a copy of the model's tensors: at 576 units and 10 runs,
-    107 MB and about 0.3 s less at the job's end. Where the file system has no hard links, or
-    the checkpoint was not just saved (``keep_checkpoint=false``), the file is written.
+    and running before this one. Where its file on disk is of the same moment, ``model_state.pt``
+    is a hard link to it, not a copy of the model's tensors (about 0.3 s less at 576 units and 10
+    runs); where there are no hard links, or no fresh checkpoint, the file is written.
     """
 
     def __init__(self, out: str | Path, checkpoint: Checkpoint | None = None) -> None:

@@ -1,7 +1,7 @@
 """The planner's transition matrix against the task, while a job learns (``MatrixError``: the
 scalars ``model/matrix_error`` and ``model/matrix_error_visited`` of ``models.matrix_error`` and
 the picture ``images/model_error``) and after it (``ModelState``: ``model_state.pt``, what
-``python -m mixfs_torch.analysis model_error JOB_DIR`` reads).
+``python -m mixfs_torch.analysis model-error JOB_DIR`` reads).
 """
 
 from __future__ import annotations

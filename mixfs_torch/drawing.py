@@ -311,7 +311,6 @@ def value_panel(task: dict, theta, features, grid: int = GRID,
                       path.actions, goal_line(task))
 
 
-maze_panel = box_panel = value_panel  # the names the analysis' figures call
 
 
 def error_panel(task: dict, errors, features, caption: str, grid: int = GRID, phi=None,

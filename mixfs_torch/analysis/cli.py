@@ -88,8 +88,6 @@ def parser() -> argparse.ArgumentParser:
     verbs = top.add_subparsers(dest="verb", metavar="VERB", required=True)
     for verb, name in VERBS.items():
         module = importlib.import_module(f"mixfs_torch.analysis.{name}")
-        if not hasattr(module, "add_arguments"):  # TRANSITIONAL: every verb has one at merge
-            continue
         sub = verbs.add_parser(verb, help=module.DESCRIPTION.split(". ")[0].rstrip(".") + ".",
                                description=module.DESCRIPTION)
         module.add_arguments(sub)

@@ -311,8 +311,6 @@ def value_panel(task: dict, theta, features, grid: int = GRID,
                       path.actions, goal_line(task))
 
 
-
-
 def error_panel(task: dict, errors, features, caption: str, grid: int = GRID, phi=None,
                 axes: tuple[int, int] = (0, 1)) -> ValuePanel:
     """One run's error map (``errors [A, K]``) over two axes of the task's state: the error

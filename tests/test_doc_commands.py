@@ -210,7 +210,8 @@ def test_a_shown_analysis_command_is_parsed_by_the_entry_point(where, line):
 def job_folder(tiny_sweep, placeholder: str, into: Path) -> Path:
     """A copy, in ``into``, of the job a placeholder stands for (``JOBS``)."""
     name, values = JOBS[placeholder]
-    rows = job_frame(tiny_sweep(*SWEEPS[name]))
+    app, overrides = SWEEPS[name]
+    rows = job_frame(tiny_sweep(app, *overrides))
     for key, value in values.items():
         rows = rows[rows[key] == value]
     assert len(rows), f"no job of {name} is {values}"
@@ -223,7 +224,8 @@ def test_a_shown_analysis_command_runs_on_its_sweep(where, line, tiny_sweep, tmp
     argv, written = [], []
     for word in analysis_argv(line):
         if (m := SWEEP_DIR.match(word)):
-            word = str(tiny_sweep(*SWEEPS[m[1]]))
+            app, overrides = SWEEPS[m[1]]
+            word = str(tiny_sweep(app, *overrides))
         elif word in JOBS:
             word = str(job_folder(tiny_sweep, word, tmp_path))
         elif word.endswith(".png"):

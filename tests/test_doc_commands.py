@@ -204,7 +204,7 @@ def test_the_pages_show_every_verb_and_every_sweep_it_reads():
 def test_a_shown_analysis_command_is_parsed_by_the_entry_point(where, line):
     argv = analysis_argv(line)
     args = analysis.parser().parse_args(argv)  # a verb or an option it does not know: exit 2
-    assert args.run.__module__ == f"mixfs_torch.analysis.{analysis.VERBS[argv[0]]}"
+    assert args.verb_run.__module__ == f"mixfs_torch.analysis.{analysis.VERBS[argv[0]]}"
 
 
 def job_folder(tiny_sweep, placeholder: str, into: Path) -> Path:

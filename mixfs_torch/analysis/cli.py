@@ -91,7 +91,7 @@ def parser() -> argparse.ArgumentParser:
         sub = verbs.add_parser(verb, help=module.DESCRIPTION.split(". ")[0].rstrip(".") + ".",
                                description=module.DESCRIPTION)
         module.add_arguments(sub)
-        sub.set_defaults(run=module.run, parser=sub)
+        sub.set_defaults(verb_run=module.run, parser=sub)
     return top
 
 
@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
     _checked(args)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s: %(message)s")
     try:
-        return args.run(args) or 0
+        return args.verb_run(args) or 0
     except SweepError as error:
         args.parser.exit(2, f"{args.parser.prog}: error: {error}\n")
 

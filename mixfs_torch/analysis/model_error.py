@@ -235,8 +235,7 @@ def picture(found: dict[str, Any], run: int, out: Path, axes: tuple[int, int] = 
 
 def add_arguments(parser) -> None:
     parser.add_argument("job", type=Path, metavar="JOB_DIR", help="a control job's folder")
-    # dest: cli keeps the verb's function in args.run
-    parser.add_argument("--run", type=int, default=0, dest="index", metavar="RUN",
+    parser.add_argument("--run", type=int, default=0, metavar="RUN",
                         help="the run of the picture and of the largest errors (default: 0)")
     parser.add_argument("--out", type=Path, metavar="OUT.png",
                         help="the picture (default: JOB_DIR/model_error.png)")
@@ -252,8 +251,8 @@ def run(args) -> None:
 
     metrics = read_metrics(args.job)  # what the options are checked against, before the work
     runs, box = int(metrics["config"]["runs"]), drawing.state_box(metrics.get("task") or {})
-    if not 0 <= args.index < runs:
-        raise SweepError(f"--run must be in [0, {runs}), the job's runs; got {args.index}")
+    if not 0 <= args.run < runs:
+        raise SweepError(f"--run must be in [0, {runs}), the job's runs; got {args.run}")
     dims, axes = None if box is None else len(box[0]), (0, 1)
     if args.axes is not None and dims is not None:
         try:
@@ -266,7 +265,7 @@ def run(args) -> None:
         if dims == 2 and axes != (0, 1):
             raise SweepError(f"--axes {args.axes}: a 2-D state's picture is over its axes 0,1")
     found = inspect(args.job)
-    print(report(found, args.index))
+    print(report(found, args.run))
     if args.no_picture:
         return
     why_not = ("the job has no matrix error to draw" if found["errors"] is None
@@ -278,7 +277,7 @@ def run(args) -> None:
         print(f"no picture: {why_not}")
         return
     out = args.out if args.out is not None else args.job / "model_error.png"
-    picture(found, args.index, out, axes)
+    picture(found, args.run, out, axes)
     print(f"wrote {out}")
 
 

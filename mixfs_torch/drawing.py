@@ -3,8 +3,8 @@ their pictures, drawn with NumPy and Pillow.
 
 A panel (``ValuePanel``) is a map over two axes of a task's state (``grid_states``) with, for a
 value panel, the greedy path from the task's start (``greedy_trajectory``). A picture of a panel
-(``picture``) is what a job writes to TensorBoard and ``analysis.model_error`` writes as a PNG;
-the analysis' figures paint the same panels with matplotlib (``analysis.panels``). This module
+(``picture``) is what a job writes to TensorBoard and the model-error verb writes as a PNG;
+the analysis' figures paint the same panels with matplotlib (``analysis.navigation``). This module
 imports neither the jobs nor the analysis, and never matplotlib: the jobs' pictures come without
 the ``plot`` extra, so the colour table is viridis written out (``VIRIDIS``).
 """

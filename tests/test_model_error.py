@@ -221,6 +221,26 @@ def test_a_task_that_cannot_be_stepped_gets_what_needs_no_true_columns(tmp_path,
     assert not (tmp_path / "model_error.png").exists()
 
 
+def test_planning_errors_structure_leaves_a_job_without_th2_out_and_names_it(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    for agent in ("dyna_random_simple", "dyna_simple"):
+        train(helpers.compose("navigate", f"agent={agent}", runs=2, episodes=1,
+                              tensorboard=False), output_dir=sweep / agent)
+    code, out, err = run(sweep, "--structure", capsys=capsys, verb=planning_errors)
+    assert code == 0 and "Traceback" not in err
+    table, _, notes = out.partition("Not in the table")
+    variants = [row.split("|")[2].strip() for row in table.splitlines() if row.startswith("| no")]
+    assert variants == ["Simple"]  # Dyna-MG(Simple)'s row; Dyna-Random's job is named below
+    (line,) = [x for x in notes.splitlines() if "dyna_random_simple" in x]
+    assert "--structure counts Dyna-MG's predecessor links" in line
+    assert "its planner (dyna_random) has no th2" in line
+    # without --structure both make rows, each its own variant: two planners are never pooled
+    code, out, err = run(sweep, capsys=capsys, verb=planning_errors)
+    table = out.partition("\n\n")[0]
+    variants = [row.split("|")[2].strip() for row in table.splitlines() if row.startswith("| no")]
+    assert code == 0 and sorted(variants) == ["Simple", "dyna_random: Simple"]
+
+
 def test_planning_errors_structure_without_th2_is_one_line(tmp_path, capsys):
     train(helpers.compose("navigate", "agent=dyna_random_simple", runs=2, episodes=1,
                           tensorboard=False), output_dir=tmp_path / "random")

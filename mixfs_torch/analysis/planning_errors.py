@@ -38,7 +38,11 @@ RESAMPLES = 2000
 def variant_name(identity: dict, config: dict) -> str:
     """``MixFS, two-step``, ``MixFS, autograd, adam, lambda_x = 1``, ``Simple``: a job's
     variant; a class from outside the package is a variant of its own, named first by its
-    import path (``my_models.ClipMixFS: MixFS, two-step``)."""
+    import path (``my_models.ClipMixFS: MixFS, two-step``), and so is another planner than
+    Dyna-MG, named first (``dyna_random: Simple``)."""
+    if identity.get("planner") not in (None, "dyna_mg"):
+        return f"{identity['planner']}: " + variant_name({**identity, "planner": "dyna_mg"},
+                                                         config)
     own = [identity[f"{p}_class"] for p in PARTS if not of_package(identity.get(f"{p}_class"))]
     if own:
         return f"{', '.join(own)}: " + variant_name(
@@ -55,8 +59,8 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
     """A row per run of every complete control job with a model and its errors: ``variant``
     (and its classes' source, ``code``), ``model``, ``update_rule``, ``reward_sources``, ``job``,
     ``run``, ``auc``, the four errors and, with ``structure``, the predecessor links of its
-    final matrix (``model_error``). The other complete jobs go into ``left_out``; a job
-    without the links is a ``SweepError``."""
+    final matrix (``model_error``). The other complete jobs go into ``left_out``, a job without
+    the links (a planner without th2, a task without true columns) among them."""
     import pandas as pd
 
     rows = []
@@ -77,9 +81,10 @@ def runs_frame(sweep: data.Sweep, left_out: list[sweeps.LeftOut],
             if edges is None or edges["recall"] is None:
                 why = (f"its planner ({job.identity.get('planner')}) has no th2" if edges is None
                        else f"its task has no true columns ({found['cannot']})")
-                raise data.SweepError(f"{job.path}: --structure counts Dyna-MG's predecessor "
-                                      "links (max_a F_a[i, j] > th2) against the true "
-                                      f"columns'; {why}")
+                left_out.append(sweeps.LeftOut(
+                    job.path, "--structure counts Dyna-MG's predecessor links (max_a F_a[i, j] "
+                    f"> th2) against the true columns'; {why}", job.status))
+                continue
             extra = {key: edges[part][found["runs_kept"]].tolist() for key, part in
                      zip(STRUCTURE, ("links", "recall", "precision"), strict=True)}
         name, identity = variant_name(job.identity, job.config), job.identity

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mixfs_torch.analysis import cli, navigation, style, summaries, sweeps
+from mixfs_torch.analysis import cli, style, summaries, sweeps
 
 DESCRIPTION = " ".join(__doc__.split())  # one paragraph: its first sentence is the help line
 TABLE_N = (10, 100, 500, 2000)
@@ -113,7 +113,7 @@ def run(args) -> None:
     settings = sweeps.settings(sweep, args.group_by)[1]
     curves = accuracy_curves(settings)
     print(table(curves))
-    navigation.print_notes(settings, sweep, left_out)
+    sweeps.print_notes(settings, sweep, left_out)
     if not args.table_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         plot(curves, args.out, args.title, log_x=not args.linear_x, log_y=not args.linear_y)

@@ -93,15 +93,6 @@ def table(curves: list[dict], last: int, keys: list[str] | None = None) -> str:
     return style.markdown_table(header, rows, right={len(keys) + 1})
 
 
-def print_notes(settings: list[sweeps.Setting], sweep: sweeps.Sweep,
-                left_out: list[sweeps.LeftOut]) -> None:
-    """Under a table: the runs that several jobs of a row hold, and every job no row holds."""
-    averaged = sweeps.averaged_lines(settings, sweep)
-    if averaged:
-        print(f"\n{sweeps.averaged_text(averaged)}")
-    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
-
-
 def draw_returns(ax, curves: list[dict], smooth: int, names: list[str] | None = None,
                  lw: float = 1.5) -> None:
     """The learning curves on ``ax``, each run smoothed over ``smooth`` episodes before the mean
@@ -326,7 +317,7 @@ def run(args) -> None:
     # before anything is drawn: a task without a value figure fails here
     values = None if args.values is None or args.table_only else value_panels(curves)
     print(table(curves, last))
-    print_notes(settings, sweep, left_out)
+    sweeps.print_notes(settings, sweep, left_out)
     if values and values[2]:
         print(f"\nNot in the value figure {args.values}:", *(f"- {m}" for m in values[2]),
               sep="\n")

@@ -213,11 +213,7 @@ def run(args) -> None:
     print("\n\n".join(found))
     print()
     print(NOTE)
-    averaged = sweeps.averaged_lines(list(compared.values()), sweep)
-    if averaged:
-        print()
-        print(sweeps.averaged_text(averaged))
-    sweeps.print_left_out(left_out, jobs=len(sweep.jobs))
+    sweeps.print_notes(list(compared.values()), sweep, left_out)
 
 
 main = cli.alias("paired")

@@ -140,7 +140,7 @@ def run(args) -> None:
         print_records(records(ranked, keys, last, at, sweep), args.json)
     else:
         print(text)
-        navigation.print_notes(settings, sweep, left_out)
+        sweeps.print_notes(settings, sweep, left_out)
     if args.plot is None:
         return
     title = args.title or ("sweep over " + ", ".join(keys) if keys else "sweep")

@@ -230,6 +230,14 @@ def averaged_lines(settings: Sequence[Setting], sweep: Sweep) -> list[str]:
     return lines
 
 
+def print_notes(settings: Sequence[Setting], sweep: Sweep, left_out: Sequence[LeftOut]) -> None:
+    """Under a table: the runs that several jobs of its rows hold, and every job no row holds."""
+    averaged = averaged_lines(settings, sweep)
+    if averaged:
+        print(f"\n{averaged_text(averaged)}")
+    print_left_out(left_out, jobs=len(sweep.jobs))
+
+
 def identity_fields(kind: str | None) -> list[str]:
     """The identity fields of a kind of job, as ``--group-by`` and ``--pair`` take them after
     ``agent.``: ``planner``, ``model``, ..., ``model_class``, ``model_source``."""

@@ -161,8 +161,8 @@ def made_sweeps() -> dict[str, tuple[str, list[str]]]:
     found = {}
     for _, line in reversed(COMMANDS):
         words = shlex.split(line, comments=True)
-        named = [m[1] for w in words if (m := SWEEP_DIR.match(w.removeprefix("hydra.sweep.dir=")))
-                 and w.startswith("hydra.sweep.dir=")]
+        named = [m[1] for w in words if w.startswith("hydra.sweep.dir=")
+                 and (m := SWEEP_DIR.match(w.removeprefix("hydra.sweep.dir=")))]
         if words[2].removeprefix("mixfs_torch.") in APPS and named:
             found[named[0]] = (words[2].removeprefix("mixfs_torch."),
                                [w for w in words[3:] if w not in ("-m", "--multirun")])

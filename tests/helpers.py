@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import copy
 import fcntl
 import hashlib
 import importlib
@@ -28,14 +29,24 @@ CONF_DIR = str(ROOT / "conf")
 CPU, F64 = torch.device("cpu"), torch.float64
 
 
+#: every config ``compose`` made, by what it was made of: Hydra composes the same files and
+#: overrides into the same config, and a test gets a copy of its own
+_COMPOSED: dict[tuple, DictConfig] = {}
+
+
 def compose(app: str, *overrides: str, hydra: bool = False, **values: Any) -> DictConfig:
     """The real config of ``app`` (``conf/<app>.yaml``) with ``overrides``, as the command line
     gives them. ``values`` shrink it (``runs=2, tensorboard=False``): each is set inside
     ``open_dict`` unless an override sets that key itself. ``hydra=True`` gives Hydra's own
-    config (``hydra.*``) beside the app's."""
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
-        cfg = hydra_compose(app, overrides=list(overrides), return_hydra_config=hydra)
+    config (``hydra.*``, whose ``runtime.cwd`` is the working directory) beside the app's.
+    Each distinct config is composed once per process (about a fifth of a second each)."""
+    key = (app, overrides, hydra, os.getcwd() if hydra else None)
+    GlobalHydra.instance().clear()  # as after a composition, whether made or found
+    if key not in _COMPOSED:
+        with initialize_config_dir(config_dir=CONF_DIR, version_base="1.3"):
+            _COMPOSED[key] = hydra_compose(app, overrides=list(overrides),
+                                           return_hydra_config=hydra)
+    cfg = copy.deepcopy(_COMPOSED[key])
     given = {o.split("=", 1)[0].lstrip("+~") for o in overrides}
     with open_dict(cfg):
         for key, value in values.items():
@@ -174,9 +185,11 @@ def doc_block(page: Path, name: str) -> str:
     return block.removeprefix("```python\n").removesuffix("```").strip()
 
 
-#: the sizes a sweep runs at in the tests (``tiny_sweep``), by app
-TINY = {"accuracy": ["runs=2", "n_samples=[10,20]"], "navigate": ["runs=2", "episodes=2"],
-        "control": ["runs=2", "episodes=2"]}
+#: the sizes a sweep runs at in the tests (``tiny_sweep``), by app; no TensorBoard events (the
+#: tests of the logs write and read their own)
+TINY = {"accuracy": ["runs=2", "n_samples=[10,20]", "tensorboard=false"],
+        "navigate": ["runs=2", "episodes=2", "tensorboard=false"],
+        "control": ["runs=2", "episodes=2", "tensorboard=false"]}
 #: a preset's own shrinking beside TINY: the suite's 6-D Acrobot at 3^6 units would take minutes
 SMALLER = {"experiment=classic_control": ["env.features.n_per_axis=2"]}
 

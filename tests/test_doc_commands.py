@@ -25,8 +25,10 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import open_dict
 
+from mixfs_torch import options
 from mixfs_torch.analysis import cli as analysis
 from mixfs_torch.analysis import jobs as job_frame
+from mixfs_torch.analysis import style
 from mixfs_torch.config import validate
 from mixfs_torch.experiments import control
 from mixfs_torch.refusals import refusals
@@ -86,8 +88,12 @@ def jobs(app: str, overrides: list[str]) -> list[list[str]]:
     and those of the preset it names (``hydra.sweeper.params``), its own winning a key both
     sweep, as in Hydra's sweeper."""
     given = OverridesParser.create().parse_overrides(overrides)
-    plain = [o.input_line for o in given if not o.is_sweep_override()]
-    swept = dict(helpers.compose(app, *plain, hydra=True).hydra.sweeper.params or {})
+    # a preset's sweep is its group's: composed of the line's group choices alone (a value,
+    # th2=0.1, sets no hydra.sweeper.params), once for the lines that make the same choices
+    groups = options.groups(app)
+    chosen = [o.input_line for o in given
+              if not o.is_sweep_override() and o.key_or_group in groups]
+    swept = dict(helpers.compose(app, *chosen, hydra=True).hydra.sweeper.params or {})
     keys = {o.key_or_group for o in given}
     preset = [f"{k}={v}" for k, v in swept.items() if k not in keys]
     choices = []
@@ -233,6 +239,7 @@ def test_a_shown_analysis_command_runs_on_its_sweep(where, line, tiny_sweep, tmp
             written.append(Path(word))
         argv.append(word)
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(style, "DPI", 30)  # every figure drawn whole, in fewer pixels
     assert analysis.main(argv) == 0
     out, err = capsys.readouterr()
     assert out and "Traceback" not in err

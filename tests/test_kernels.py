@@ -139,29 +139,45 @@ def sequences():
     return get
 
 
+@pytest.fixture(scope="module")
+def references(sequences):
+    """``references(agent, extra)``: a fresh torch-path learner of that job after its sequence
+    (``sequences``), and Q's TD error at each step; learned once for the fused and the
+    part-by-part test, which only read it."""
+    done: dict[tuple[str, str], tuple[torch.nn.Module, list[torch.Tensor]]] = {}
+
+    def get(agent: str, extra: str) -> tuple[torch.nn.Module, list[torch.Tensor]]:
+        if (agent, extra) not in done:
+            reference = rollout(job_cfg(agent, extra, runs=5, episodes=100,
+                                        kernels="torch")).agent
+            assert reference.q.kernels is None and not reference.fused()
+            with torch.inference_mode():
+                deltas = [reference.learn(tr).clone() for tr in sequences(agent, extra)]
+            done[agent, extra] = reference, deltas
+        return done[agent, extra]
+
+    return get
+
+
 @pytest.mark.xdist_group("kernels-sequences")  # one worker: each sequence recorded once
 @pytest.mark.parametrize("fused", [True, False])
 @pytest.mark.parametrize("agent, extra", [*[(a, "seed=3") for a in AGENTS], *VARIANTS])
 def test_a_fixed_sequence_of_transitions_gives_the_same_learner(compiled_kernels, sequences,
-                                                                agent, extra, fused):
+                                                                references, agent, extra, fused):
     """A job's first 400 transitions, the same for both paths, into fresh learners (Q, the
     model, the reward model, the planner's queue): every tensor within 1e-12 at the end, and
     Q's TD errors at every step. The compiled learner learns in one call (``fused``, where
     its parts allow: Dyna-MG with Simple, MixFS or MixFS3) or part by part."""
-    cfg = job_cfg(agent, extra, runs=5, episodes=100)
-    sequence = sequences(agent, extra)
-    compiled = rollout(cfg).agent
-    reference = rollout(job_cfg(agent, extra, runs=5, episodes=100, kernels="torch")).agent
-    assert compiled.q.kernels is compiled_kernels and reference.q.kernels is None
+    compiled = rollout(job_cfg(agent, extra, runs=5, episodes=100)).agent
+    reference, deltas = references(agent, extra)
+    assert compiled.q.kernels is compiled_kernels
     if not fused:
         compiled.kernels = None
     assert compiled.fused() is (fused and agent.startswith("dyna_mixfs") or
                                 fused and agent == "dyna_simple")
-    assert not reference.fused()
     with torch.inference_mode():
-        for step, tr in enumerate(sequence):
-            delta = compiled.learn(tr), reference.learn(tr)
-            assert (delta[0] - delta[1]).abs().max() <= TOL, step
+        for step, (tr, delta) in enumerate(zip(sequences(agent, extra), deltas, strict=True)):
+            assert (compiled.learn(tr) - delta).abs().max() <= TOL, step
     assert_close(compiled, reference)
     if compiled.plans:
         for transposed in (False, True):

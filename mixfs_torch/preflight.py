@@ -14,6 +14,8 @@ Where the jobs run on other machines (``hydra/launcher=slurm``), what depends on
 (whether a GPU is visible, the memory free) is the job's machine's: it is checked as each job
 starts there, and the launching process checks the rest. A sweeper other than Hydra's basic one
 (an optimiser's) chooses its jobs as it goes: each of them is checked as it starts.
+Slurm's launcher on a machine outside a Slurm cluster (no ``srun``) is refused in one line
+once the values pass (``cannot_submit``), and ``--check`` says so under its own line.
 
 ``python -m mixfs_torch.navigate --check ...`` (with or without ``-m``) checks the job or every
 job of the sweep and stops there: exit status 0 where every one is allowed, 2 with the refusals
@@ -267,9 +269,12 @@ class SweepCheck(Callback):
                    "starts" if not sweeper.endswith(BASIC_SWEEPER) else
                    "a primary config of one's own: each job is checked as it starts"
                    if check is None else None)
+        launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
         if unknown is not None:
             if CHECK_ONLY:
                 _refuse(f"{unknown}, so --check cannot check them")
+            if cannot := cannot_submit(launcher):
+                _refuse(cannot)
             log.info("%s", unknown)
             return
         from hydra.core.override_parser.overrides_parser import OverridesParser
@@ -281,7 +286,6 @@ class SweepCheck(Callback):
             jobs = points(given)
         except Exception as err:  # noqa: BLE001  (Hydra's sweeper says it again, its way)
             _refuse(f"the sweep cannot be expanded: {_first_line(err)}")
-        launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
         here = not launcher.endswith(ELSEWHERE)
         refused = Check(config, check, here).refusals(jobs)
         seconds = time.perf_counter() - started
@@ -291,10 +295,31 @@ class SweepCheck(Callback):
                                  "checked as each job starts where it runs)")
         said = f"{len(jobs)} job{'s' if len(jobs) != 1 else ''} checked before the first " \
                f"starts: every value allowed ({seconds:.1f} s){where}"
+        cannot = cannot_submit(launcher)
         if CHECK_ONLY:
-            sys.stdout.write(f"{said}; --check: none is run\n")
+            sys.stdout.write(f"{said}; --check: none is run\n"
+                             + (f"{cannot}\n" if cannot else ""))
             sys.exit(0)
+        if cannot:
+            _refuse(cannot)
         log.info("%s", said)
+
+
+def cannot_submit(launcher: str) -> str | None:
+    """Why the launcher ``launcher`` (its ``_target_``) cannot send jobs from this machine, in
+    one line; None where it can. Slurm's launcher submits through Slurm, which a machine
+    outside a cluster lacks (submitit's own test: ``srun`` on the ``PATH``); every other
+    launcher of the package runs its jobs here."""
+    if not launcher.endswith(ELSEWHERE):
+        return None
+    from submitit import SlurmExecutor
+
+    if SlurmExecutor.affinity() > 0:
+        return None
+    return ("hydra/launcher=slurm: this machine is not in a Slurm cluster (no srun on its PATH), "
+            "so no job can be submitted from here; run the sweep on the cluster, or here with "
+            "hydra/launcher=local (or hydra/launcher=local_submitit, the cluster's path on this "
+            "machine)")
 
 
 def _app_check(config: DictConfig) -> Callable[[DictConfig, bool, dict], None] | None:

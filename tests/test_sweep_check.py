@@ -11,6 +11,7 @@ from __future__ import annotations
 import itertools
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -79,6 +80,33 @@ def test_slurm_is_checked_before_it_submits_leaving_the_machine_to_the_job(tmp_p
     assert code == 0, err
     assert out.startswith("2 jobs checked before the first starts: every value allowed")
     assert "checked as each job starts where it runs" in out
+
+
+def test_slurm_outside_a_cluster_is_refused_in_one_line_once_its_values_pass(tmp_path):
+    """Where no ``srun`` is on the ``PATH`` (submitit's own test of a Slurm cluster), the Slurm
+    launcher cannot submit: one line naming what is missing and the launchers that run here,
+    exit status 2, no folder; a bad value is still said first, and ``--check`` says the line
+    under its own, exit 0 (values can be checked away from the cluster)."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    if shutil.which("srun"):
+        pytest.skip("this machine is in a Slurm cluster: the launcher submits from here")
+    sweep = tmp_path / "sweep"
+    code, out, err = run_main("navigate", tmp_path, "-m", "hydra/launcher=slurm",
+                              "th1=0.5,0.6", *SMALL, f"hydra.sweep.dir={sweep}")
+    assert code == 2 and out == "" and "Traceback" not in err
+    assert err.strip().splitlines()[-1] == (
+        "hydra/launcher=slurm: this machine is not in a Slurm cluster (no srun on its PATH), so "
+        "no job can be submitted from here; run the sweep on the cluster, or here with "
+        "hydra/launcher=local (or hydra/launcher=local_submitit, the cluster's path on this "
+        "machine)")
+    assert not sweep.exists()
+    code, _, err = run_main("navigate", tmp_path, "-m", "hydra/launcher=slurm", "th1=0.5,2",
+                            *SMALL, f"hydra.sweep.dir={sweep}")
+    assert code == 2 and "job 1 (th1=2)" in err and "srun" not in err
+    code, out, _ = run_main("navigate", tmp_path, "--check", "-m", "hydra/launcher=slurm",
+                            "th1=0.5,0.6", *SMALL)
+    assert code == 0
+    assert out.splitlines()[1].startswith("hydra/launcher=slurm: this machine is not in a Slurm")
 
 
 def test_here_a_device_is_checked_against_this_machine(tmp_path):

@@ -270,10 +270,11 @@ class SweepCheck(Callback):
                    "a primary config of one's own: each job is checked as it starts"
                    if check is None else None)
         launcher = str(OmegaConf.select(config, "hydra.launcher._target_") or "")
+        cannot = cannot_submit(launcher)  # said once the values are checked, where they can be
         if unknown is not None:
             if CHECK_ONLY:
                 _refuse(f"{unknown}, so --check cannot check them")
-            if cannot := cannot_submit(launcher):
+            if cannot:
                 _refuse(cannot)
             log.info("%s", unknown)
             return
@@ -295,7 +296,6 @@ class SweepCheck(Callback):
                                  "checked as each job starts where it runs)")
         said = f"{len(jobs)} job{'s' if len(jobs) != 1 else ''} checked before the first " \
                f"starts: every value allowed ({seconds:.1f} s){where}"
-        cannot = cannot_submit(launcher)
         if CHECK_ONLY:
             sys.stdout.write(f"{said}; --check: none is run\n"
                              + (f"{cannot}\n" if cannot else ""))
